@@ -1,0 +1,56 @@
+# VMPC / MPC path-tracking controller (paper Sections 3-4, Table 2). SI units.
+# `schedule` picks one of `schedules`; the other entries are the baselines of the comparison.
+# A schedule is a list of segments {count: steps, dt: step length in s, hold: zoh | foh}.
+schedule: vmpc
+schedules:
+  # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
+  # T_l = 0.1 s: N_p = 25 prediction points over 1.54 s.
+  vmpc:
+    - {count: 12, dt: 0.02, hold: zoh}
+    - {count: 13, dt: 0.10, hold: foh}
+  # standard MPC: the same 25 points, all short (0.5 s of preview)
+  mpc:
+    - {count: 25, dt: 0.02, hold: zoh}
+  # standard MPC over the VMPC's 1.54 s (77 points, three times the QP rows)
+  mpc_long:
+    - {count: 77, dt: 0.02, hold: zoh}
+
+control_period: 0.02    # s, T_s: one controller step per tick (50 Hz)
+control_horizon: 10     # N_c (Table 2): free steering increments
+
+# Weights of eq. (23). The paper does not give Q, R or rho; these were chosen on the built-in
+# roads (README, "Controller tuning").
+weights:
+  lateral_error: 10.0      # Q on e_y, 1/m^2
+  heading_error: 10.0      # Q on e_phi, 1/rad^2
+  steer_increment: 2000.0  # R on each increment du, 1/rad^2
+  slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
+
+limits:
+  steer_angle: 0.5236      # rad, |delta_f| (also capped by the vehicle's max_steer_angle)
+  steer_rate: 0.6          # rad/s: |du_i| <= steer_rate * dt_i (also capped by the vehicle)
+  lateral_error: 1.0       # m, soft bound on predicted |e_y| (an envelope, not the target)
+  heading_error: 0.35      # rad, soft bound on predicted |e_phi|
+  # Upper bound of the relaxation factor eps (a fraction of the output bounds: the predicted
+  # outputs stay within bound x (1 + eps)). Table 2 lists eps = 0.0148 without defining it; used
+  # as this bound it makes the QP infeasible as soon as a predicted output leaves its bound by
+  # 1.5 % (e.g. a vehicle that starts 1.02 m off the path), and OSQP then spends hundreds of
+  # iterations proving infeasibility before the controller can only hold the steering. We
+  # therefore default to 10 (infeasible only beyond 11 m / 3.8 rad, where the node's tracking
+  # watchdog has long stopped the vehicle); set 0.0148 to reproduce the paper's literal value.
+  slack_max: 10.0
+
+model:
+  min_speed: 1.0           # m/s: below this the model is evaluated at 1 m/s (it divides by v_x)
+  max_speed: 45.0          # m/s: above this step() refuses (status speed_out_of_range)
+  # The model, its discretization, the prediction matrices and the QP matrices depend on the
+  # speed only: they are rebuilt when the speed moved by more than this fraction since the
+  # last build (0: every tick). 1 % of speed is far below the model's own uncertainty
+  # (cornering stiffness).
+  relinearize_speed_change: 0.01
+
+solver:                    # OSQP
+  eps_abs: 1.0e-5
+  eps_rel: 1.0e-5
+  max_iter: 400
+  polish: false

@@ -1,0 +1,16 @@
+# E-Class sedan of the paper's Table 1 (Meng et al.), used in the simulation study (Section 4).
+# SI units. Errata (GUIDE.md section 1): the yaw inertia is 4175 kg m^2 (the table prints N m^2);
+# the cornering stiffnesses are per tire (the model uses 2 C per axle, eq. 2).
+name: sedan
+mass: 1903.0                        # kg
+yaw_inertia: 4175.0                 # kg m^2
+cg_to_front_axle: 1.232             # m, l_f
+cg_to_rear_axle: 1.468              # m, l_r (wheelbase 2.700 m)
+cornering_stiffness_front: 58228.0  # N/rad, one front tire
+cornering_stiffness_rear: 49223.0   # N/rad, one rear tire
+track_width_front: 1.600            # m ("wheelbase of front axle" in Table 1)
+track_width_rear: 1.600             # m
+cg_height: 0.460                    # m
+# Not in the paper: typical passenger-car steering (front wheel angle, not hand wheel).
+max_steer_angle: 0.5236             # rad (30 deg)
+max_steer_rate: 0.6                 # rad/s (about 34 deg/s at the wheels, ~540 deg/s at the hand wheel for 16:1)

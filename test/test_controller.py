@@ -1,0 +1,199 @@
+"""The QP (eqs. 23-25) and the per-tick controller: closed form, slack, limits, signs, bad input.
+
+Reference values: the unconstrained minimizer of eq. (23) in closed form,
+dU* = -(Theta' Q Theta + R I)^-1 Theta' Q Y_free (least squares); limits and signs from the
+configuration and REP-103 (left positive).
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from vmpc_ros.core.controller import PathTrackingController
+from vmpc_ros.core.discretization import discretize
+from vmpc_ros.core.params import load_controller
+
+ZERO = np.zeros(4)
+
+
+def make(sedan, controller_file, schedule="vmpc", **changes):
+    params = dataclasses.replace(load_controller(controller_file, schedule), **changes)
+    return PathTrackingController(sedan, params)
+
+
+def loose(sedan, controller_file, schedule="vmpc"):
+    """No constraint can be active: huge limits; tight solver tolerances with polishing."""
+    return make(sedan, controller_file, schedule, steer_angle_limit=1.2, steer_rate_limit=10.0,
+                lateral_error_limit=100.0, heading_error_limit=math.pi, solver_eps_abs=1e-10,
+                solver_eps_rel=1e-10, solver_polish=True, solver_max_iter=10000)
+
+
+@pytest.mark.parametrize("schedule", ["vmpc", "mpc", "mpc_long"])
+def test_unconstrained_qp_matches_least_squares(sedan, controller_file, schedule):
+    big = dataclasses.replace(sedan, max_steer_angle=1.2, max_steer_rate=10.0)
+    params = dataclasses.replace(loose(sedan, controller_file, schedule).params)
+    ctl = PathTrackingController(big, params)
+    speed, x0, u_prev = 12.0, np.array([0.3, -0.1, 0.02, 0.01]), 0.01
+    kappa = np.linspace(0.0, 0.01, ctl.schedule.num_steps)
+    res = ctl.step(x0, speed, kappa, u_prev)
+    assert res.status == "solved"
+    model = ctl.dynamics.at_speed(speed)
+    pm = ctl.predictor.matrices([discretize(model, st) for st in ctl.schedule.distinct])
+    y_free = pm.psi @ np.append(x0, u_prev) + pm.gamma @ kappa
+    q = np.tile([params.weight_lateral_error, params.weight_heading_error], ctl.schedule.num_steps)
+    H = pm.theta.T @ (q[:, None] * pm.theta) + params.weight_steer_increment * np.eye(10)
+    du_ref = -np.linalg.solve(H, pm.theta.T @ (q * y_free))
+    du_got = np.diff(np.concatenate(([u_prev], res.predicted_steer)))
+    np.testing.assert_allclose(du_got, du_ref, rtol=1e-6, atol=1e-9)
+    assert res.steer == pytest.approx(u_prev + du_ref[0], abs=1e-9)
+    # objective of eq. (23) at the optimum (slack 0)
+    y = y_free + pm.theta @ du_ref
+    j_ref = y @ (q * y) + params.weight_steer_increment * du_ref @ du_ref
+    assert res.objective == pytest.approx(j_ref, rel=1e-6)
+    assert abs(res.slack) < 1e-8
+
+
+def test_unreachable_output_bound_is_absorbed_by_the_slack(sedan, controller_file):
+    # e_y starts at 0.3 m with a 0.1 m bound: the first predicted points cannot satisfy it, so
+    # eps must be at least max|e_y| / 0.1 - 1 > 1.9. With a generous slack_max the QP stays
+    # solved and the bound holds in its softened form |e_y| <= 0.1 (1 + eps).
+    ctl = make(sedan, controller_file, lateral_error_limit=0.1, slack_max=100.0,
+               solver_eps_abs=1e-8, solver_eps_rel=1e-8, solver_polish=True,
+               solver_max_iter=20000)
+    res = ctl.step(np.array([0.3, 0.0, 0.0, 0.0]), 10.0, np.zeros(25), 0.0)
+    assert res.status == "solved"
+    e_y = res.predicted_outputs[:, 0]
+    assert res.slack > 1.9
+    assert np.max(np.abs(e_y)) <= 0.1 * (1.0 + res.slack) + 1e-5
+    # the slack is as small as the worst point allows (rho is large against Q): it is active
+    assert np.max(np.abs(e_y)) == pytest.approx(0.1 * (1.0 + res.slack), rel=1e-3)
+
+
+def test_slack_bound_too_small_makes_the_qp_infeasible_and_holds(sedan, controller_file):
+    # Table 2's literal 0.0148 as the slack bound cannot absorb a 0.3 m error against a 0.1 m
+    # bound: the QP is infeasible (or runs out of iterations proving it) and the steering is held.
+    ctl = make(sedan, controller_file, lateral_error_limit=0.1, slack_max=0.0148)
+    res = ctl.step(np.array([0.3, 0.0, 0.0, 0.0]), 10.0, np.zeros(25), 0.004)
+    assert res.status in ("primal_infeasible", "max_iter_reached") and not res.used_solution
+    assert res.steer == pytest.approx(0.004)
+
+
+@pytest.mark.parametrize("schedule", ["vmpc", "mpc", "mpc_long"])
+def test_steering_and_rate_limits_hold_in_every_command(sedan, controller_file, schedule):
+    ctl = make(sedan, controller_file, schedule)
+    limit = min(ctl.params.steer_angle_limit, sedan.max_steer_angle)
+    max_change = ctl.params.steer_rate_limit * ctl.params.control_period
+    rng = np.random.default_rng(11)
+    steer = 0.0
+    for i in range(300):
+        x0 = rng.normal(0, [1.0, 1.0, 0.2, 0.3]) * (3.0 if i % 50 == 0 else 1.0)
+        kappa = np.full(ctl.schedule.num_steps, rng.normal(0, 0.05))
+        res = ctl.step(x0, rng.uniform(1.0, 40.0), kappa, steer)
+        assert math.isfinite(res.steer)
+        assert abs(res.steer) <= limit + 1e-12
+        assert abs(res.steer - steer) <= max_change + 1e-12
+        steer = res.steer
+    assert ctl.rebuilds > 100  # speeds were random: the matrices were really rebuilt
+
+
+def test_straight_path_on_the_path_gives_zero_steer(sedan, controller_file):
+    res = make(sedan, controller_file).step(ZERO, 15.0, np.zeros(25), 0.0)
+    assert res.status == "solved" and abs(res.steer) < 1e-7
+
+
+def test_left_curve_gives_positive_steer(sedan, controller_file):
+    # REP-103: counterclockwise (left) positive; a left curve has kappa > 0.
+    ctl = make(sedan, controller_file)
+    steer = 0.0
+    for _ in range(50):  # let the rate limit ramp the command up
+        steer = ctl.step(ZERO, 15.0, np.full(25, 0.02), steer).steer
+    assert steer > 0.0
+    # a right curve mirrors it
+    ctl = make(sedan, controller_file)
+    steer_r = 0.0
+    for _ in range(50):
+        steer_r = ctl.step(ZERO, 15.0, np.full(25, -0.02), steer_r).steer
+    assert steer_r == pytest.approx(-steer, rel=1e-4)
+
+
+def test_vehicle_left_of_path_steers_right(sedan, controller_file):
+    res = make(sedan, controller_file).step(np.array([0.5, 0, 0, 0]), 15.0, np.zeros(25), 0.0)
+    assert res.steer < 0.0
+    res = make(sedan, controller_file).step(np.array([-0.5, 0, 0, 0]), 15.0, np.zeros(25), 0.0)
+    assert res.steer > 0.0
+
+
+@pytest.mark.parametrize("state, speed, kappa, prev, status", [
+    ([np.nan, 0, 0, 0], 10.0, None, 0.05, "invalid_state"),
+    ([0, np.inf, 0, 0], 10.0, None, 0.05, "invalid_state"),
+    ([0, 0, 0], 10.0, None, 0.05, "invalid_state"),
+    (None, 0.0, None, 0.05, "speed_out_of_range"),
+    (None, -3.0, None, 0.05, "speed_out_of_range"),
+    (None, math.nan, None, 0.05, "speed_out_of_range"),
+    (None, 1e3, None, 0.05, "speed_out_of_range"),
+    (None, 10.0, np.full(24, 0.01), 0.05, "invalid_curvature"),
+    (None, 10.0, np.r_[np.full(24, 0.01), np.nan], 0.05, "invalid_curvature"),
+    (None, 10.0, None, math.nan, "invalid_previous_steer"),
+])
+def test_bad_input_gives_status_and_holds_steering(sedan, controller_file, state, speed, kappa,
+                                                   prev, status):
+    ctl = make(sedan, controller_file)
+    first = ctl.step(ZERO, 10.0, np.zeros(25), 0.05)  # a good tick: its command is remembered
+    state = ZERO if state is None else np.array(state, dtype=float)
+    kappa = np.zeros(25) if kappa is None else kappa
+    res = ctl.step(state, speed, kappa, prev)
+    assert res.status == status and not res.used_solution
+    expected = first.steer if status == "invalid_previous_steer" else 0.05
+    assert res.steer == pytest.approx(expected, abs=1e-15)
+    assert math.isnan(res.objective) and res.predicted_outputs.shape == (0, 2)
+    # and the controller keeps working afterwards
+    assert ctl.step(ZERO, 10.0, np.zeros(25), res.steer).status == "solved"
+
+
+def test_fallback_moves_a_held_command_back_inside_the_limits(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    res = ctl.step(np.array([np.nan] * 4), 10.0, np.zeros(25), 2.0)  # 2 rad: beyond the limit
+    assert res.steer == pytest.approx(min(ctl.params.steer_angle_limit, sedan.max_steer_angle))
+
+
+def test_solver_failure_falls_back(sedan, controller_file):
+    # One OSQP iteration cannot converge: the status says so and the steering is held.
+    ctl = make(sedan, controller_file, solver_max_iter=1)
+    res = ctl.step(np.array([0.4, 0.1, 0.05, 0.0]), 10.0, np.full(25, 0.01), 0.02)
+    assert res.status == "max_iter_reached" and not res.used_solution
+    assert res.steer == pytest.approx(0.02)
+
+
+def test_low_speed_uses_the_minimum_model_speed(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    res = ctl.step(np.array([0.2, 0, 0, 0]), 0.3, np.zeros(25), 0.0)
+    assert res.status == "solved" and res.model_speed == pytest.approx(1.0)
+    assert res.steer < 0.0
+
+
+def test_relinearization_tolerance(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    for v in (10.0, 10.05, 10.09, 10.2):  # 1 % of 10 m/s = 0.1 m/s
+        ctl.step(ZERO, v, np.zeros(25), 0.0)
+    assert ctl.rebuilds == 2
+    every = make(sedan, controller_file, relinearize_speed_change=0.0)
+    for v in (10.0, 10.0, 10.05):
+        every.step(ZERO, v, np.zeros(25), 0.0)
+    assert every.rebuilds == 2  # the same speed is never rebuilt, any change is
+
+
+def test_retune_changes_the_solution_and_rejects_bad_values(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    x0 = np.array([0.02, 0, 0, 0])  # small enough that the rate limit is not active
+    a = ctl.step(x0, 10.0, np.zeros(25), 0.0).steer
+    ctl.retune(weight_steer_increment=20.0)  # 100x cheaper moves: a larger first move
+    ctl.reset()
+    b = ctl.step(x0, 10.0, np.zeros(25), 0.0).steer
+    assert b < a < 0.0
+    with pytest.raises(ValueError, match="weight_slack"):
+        ctl.retune(weight_slack=-1.0)
+    with pytest.raises(ValueError, match="control_horizon"):
+        ctl.retune(control_horizon=5)
+    assert ctl.params.weight_steer_increment == 20.0

@@ -1,0 +1,1 @@
+"""Pure-Python core of vmpc_ros: path geometry, vehicle model, MPC (never imports rclpy)."""

@@ -1,0 +1,238 @@
+"""The VMPC / MPC path-tracking controller: one `step()` per control tick.
+
+Per tick (paper Sections 3.1-3.4):
+1. the error model of eq. (11) at the current speed (clamped below at `min_model_speed`);
+2. one exact discretization (eq. 18) per distinct (dt, hold) pair of the schedule;
+3. the prediction of eq. (22) by rolling the per-step models, with the curvature previewed at
+   the middle of each step (`preview_arc_lengths`: arc length the vehicle covers by then at the
+   current speed);
+4. the QP of eq. (25), warm-started; the command is u(k) = u(k-1) + du_0 (eq. 26).
+
+Steps 1-3 and the QP's matrices depend on the speed only, so they are redone only when the speed
+has moved by more than `relinearize_speed_change` (a fraction, 1 % by default; 0 re-linearizes
+every tick) since the last build; otherwise a tick costs the free response and one warm-started
+solve. `rebuilds` counts the re-linearizations.
+
+Every input is checked first; a bad input or a solver failure returns a status and the safe
+fallback (hold the previous steering, moved back inside the steering and rate limits), never an
+exception and never a NaN command. Every returned command satisfies |u| <= steer limit, and
+|u - u_prev| <= steer_rate * control_period whenever u_prev is itself within the steer limit.
+
+Statuses (`StepResult.status`):
+    solved, solved_inaccurate  QP solution used
+    invalid_state              error state not 4 finite numbers
+    speed_out_of_range         speed <= 0, non-finite or above max_speed
+    invalid_curvature          curvature preview of the wrong length or not finite
+    invalid_previous_steer     previous command not finite (the controller's own last command
+                               is used instead)
+    primal_infeasible, dual_infeasible, max_iter_reached, time_limit_reached, non_convex,
+    unsolved, solver_error     the QP gave no usable solution
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vmpc_ros.core.discretization import discretize
+from vmpc_ros.core.model import NUM_STATES, ErrorDynamics
+from vmpc_ros.core.params import ControllerParams, VehicleParams
+from vmpc_ros.core.prediction import PredictionMatrices, Predictor
+from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
+
+SOLVED_STATUSES = ("solved", "solved_inaccurate")
+
+
+@dataclass(frozen=True)
+class StepResult:
+    steer: float                 # front wheel angle command (rad), always finite
+    status: str
+    used_solution: bool          # False: the fallback (hold) was returned
+    iterations: int
+    objective: float             # J of eq. (23) (NaN when no solution)
+    slack: float                 # relaxation factor eps (NaN when no solution)
+    build_time: float            # s: model, discretization, prediction, QP matrices
+    solve_time: float            # s: OSQP update + solve
+    model_speed: float           # m/s the model was evaluated at (NaN when not evaluated)
+    predicted_outputs: np.ndarray  # (Np, 2) predicted [e_y, e_phi]; empty (0, 2) when no solution
+    predicted_steer: np.ndarray    # (Nc,) planned front wheel angles; empty when no solution
+
+    @property
+    def total_time(self) -> float:
+        return self.build_time + self.solve_time
+
+
+_EMPTY_OUT = np.zeros((0, 2))
+_EMPTY_OUT.flags.writeable = False
+_EMPTY_U = np.zeros(0)
+_EMPTY_U.flags.writeable = False
+
+
+class PathTrackingController:
+    """VMPC when given the variable-step schedule, standard MPC with a uniform one."""
+
+    def __init__(self, vehicle: VehicleParams, params: ControllerParams):
+        self.vehicle = vehicle
+        self.params = params
+        self.schedule = params.schedule
+        self.dynamics = ErrorDynamics(vehicle)
+        self.predictor = Predictor(params.schedule, params.control_horizon)
+        self._distinct = params.schedule.distinct
+        dts = params.schedule.dts
+        # preview at the middle of each step (midpoint rule for the held disturbance)
+        self._preview_times = params.schedule.start_times + 0.5 * dts
+        # move i changes u between points i-1 and i: its step length is dt_{i-1}; move 0 follows
+        # the last applied command by one control period
+        nc = params.control_horizon
+        self._move_dts = np.concatenate(([params.control_period], dts[: nc - 1]))
+        self._max_tick_change = params.steer_rate_limit * params.control_period
+        self._steer_limit = min(params.steer_angle_limit, vehicle.max_steer_angle)
+        self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
+                             QpSettings(params.solver_eps_abs, params.solver_eps_rel,
+                                        params.solver_max_iter, params.solver_polish))
+        self._last_steer = 0.0
+        self._prediction: PredictionMatrices | None = None
+        self._prediction_speed = math.nan
+        self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
+
+    # -- configuration ----------------------------------------------------------------------
+
+    def _weights(self) -> QpWeights:
+        p = self.params
+        return QpWeights(p.weight_lateral_error, p.weight_heading_error,
+                         p.weight_steer_increment, p.weight_slack)
+
+    def _limits(self) -> QpLimits:
+        p = self.params
+        rate = min(p.steer_rate_limit, self.vehicle.max_steer_rate)
+        return QpLimits(steer_angle=self._steer_limit, increment=rate * self._move_dts,
+                        lateral_error=p.lateral_error_limit, heading_error=p.heading_error_limit,
+                        slack_max=p.slack_max)
+
+    def _theta_pattern(self) -> np.ndarray:
+        """Structural non-zeros of Theta: roll the predictor once with dense random models."""
+        rng = np.random.default_rng(0)
+        model = self.dynamics.at_speed(10.0)
+        steps = []
+        for st in self._distinct:
+            d = discretize(model, st)
+            steps.append(type(d)(d.dt, d.hold, rng.uniform(0.5, 1.0, d.A.shape),
+                                 rng.uniform(0.5, 1.0, 4),
+                                 rng.uniform(0.5, 1.0, 4) if np.any(d.B2) else np.zeros(4),
+                                 rng.uniform(0.5, 1.0, 4)))
+        return self.predictor.matrices(steps).theta != 0.0
+
+    def retune(self, **changes: float) -> None:
+        """Change weights or limits between ticks (keys are `ControllerParams` field names of
+        the weights and limits); the QP structure is kept. Raises ValueError on a bad value."""
+        allowed = {"weight_lateral_error", "weight_heading_error", "weight_steer_increment",
+                   "weight_slack", "steer_angle_limit", "steer_rate_limit",
+                   "lateral_error_limit", "heading_error_limit", "slack_max"}
+        unknown = set(changes) - allowed
+        if unknown:
+            raise ValueError(f"cannot retune {', '.join(sorted(unknown))} on a running controller")
+        for key, value in changes.items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{key} = {value!r} must be a finite number >= 0")
+            if key in ("weight_steer_increment", "weight_slack", "steer_angle_limit",
+                       "steer_rate_limit", "lateral_error_limit", "heading_error_limit") \
+                    and value <= 0.0:
+                raise ValueError(f"{key} = {value!r} must be > 0")
+        self.params = dataclasses.replace(self.params, **changes)
+        self._max_tick_change = self.params.steer_rate_limit * self.params.control_period
+        self._steer_limit = min(self.params.steer_angle_limit, self.vehicle.max_steer_angle)
+        self.qp.set_weights(self._weights())
+        self.qp.set_limits(self._limits())
+        self._prediction = None  # P and A carry the weights and bounds: refresh next tick
+
+    # -- per tick ---------------------------------------------------------------------------
+
+    @property
+    def preview_offsets_time(self) -> np.ndarray:
+        """Time from now (s) at which each step's curvature is previewed."""
+        return self._preview_times
+
+    def preview_arc_lengths(self, s: float, speed: float) -> np.ndarray:
+        """Arc lengths at which to sample the reference curvature for `step()`."""
+        return s + max(speed, 0.0) * self._preview_times
+
+    def reset(self, steer: float = 0.0) -> None:
+        self._last_steer = float(steer) if math.isfinite(steer) else 0.0
+
+    def step(self, error_state: np.ndarray, speed: float, curvature_preview: np.ndarray,
+             previous_steer: float) -> StepResult:
+        t0 = time.perf_counter()
+        status = None
+        if not (isinstance(previous_steer, (int, float, np.floating)) and math.isfinite(previous_steer)):
+            previous_steer = self._last_steer
+            status = "invalid_previous_steer"
+        x0 = np.asarray(error_state, dtype=float)
+        kappa = np.asarray(curvature_preview, dtype=float)
+        if status is None:
+            if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
+                status = "invalid_state"
+            elif not (math.isfinite(speed) and 0.0 < speed <= self.params.max_speed):
+                status = "speed_out_of_range"
+            elif kappa.shape != (self.schedule.num_steps,) or not np.all(np.isfinite(kappa)):
+                status = "invalid_curvature"
+        if status is not None:
+            return self._fallback(previous_steer, status, t0)
+        v_model = max(speed, self.params.min_model_speed)
+        try:
+            pm = self._prediction_at(v_model)
+            y_free = pm.psi @ np.append(x0, previous_steer) + pm.gamma @ kappa
+            t1 = time.perf_counter()
+            sol = self.qp.solve(y_free, previous_steer)
+            t2 = time.perf_counter()
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            self._prediction = None
+            return self._fallback(previous_steer, "solver_error", t0)
+        v_model = self._prediction_speed
+        if not sol.accepted:
+            return self._fallback(previous_steer, sol.status, t0, t1=t1, t2=t2,
+                                  iterations=sol.iterations, model_speed=v_model)
+        du = sol.increments
+        steer = self._limit(previous_steer + du[0], previous_steer)
+        self._last_steer = steer
+        outputs = (y_free + pm.theta @ du).reshape(-1, 2)
+        return StepResult(
+            steer=steer, status=sol.status, used_solution=True,
+            iterations=sol.iterations, objective=sol.objective, slack=sol.slack,
+            build_time=t1 - t0, solve_time=t2 - t1, model_speed=v_model,
+            predicted_outputs=outputs, predicted_steer=previous_steer + np.cumsum(du),
+        )
+
+    def _prediction_at(self, v_model: float) -> PredictionMatrices:
+        """Prediction matrices at `v_model`; rebuilt (model, discretization, rolling, QP matrix
+        refresh) only when the speed moved by more than the re-linearization tolerance."""
+        pm, v_built = self._prediction, self._prediction_speed
+        if pm is not None and abs(v_model - v_built) <= self.params.relinearize_speed_change * v_built:
+            return pm
+        model = self.dynamics.at_speed(v_model)
+        pm = self.predictor.matrices([discretize(model, st) for st in self._distinct])
+        self.qp.set_prediction(pm.theta)
+        self._prediction, self._prediction_speed = pm, v_model
+        self.rebuilds += 1
+        return pm
+
+    def _limit(self, steer: float, previous: float) -> float:
+        lim = self._max_tick_change
+        steer = min(max(steer, previous - lim), previous + lim)
+        return min(max(steer, -self._steer_limit), self._steer_limit)
+
+    def _fallback(self, previous_steer: float, status: str, t0: float, *, t1: float | None = None,
+                  t2: float | None = None, iterations: int = 0,
+                  model_speed: float = math.nan) -> StepResult:
+        steer = self._limit(previous_steer, previous_steer)
+        self._last_steer = steer
+        now = time.perf_counter()
+        t1 = now if t1 is None else t1
+        t2 = now if t2 is None else t2
+        return StepResult(steer=steer, status=status, used_solution=False, iterations=iterations,
+                          objective=math.nan, slack=math.nan, build_time=t1 - t0,
+                          solve_time=t2 - t1, model_speed=model_speed,
+                          predicted_outputs=_EMPTY_OUT, predicted_steer=_EMPTY_U)

@@ -1,0 +1,82 @@
+"""Continuous path-tracking error model of the paper, eqs. (10)-(11), with the errata applied.
+
+State x = [e_y, e_y', e_phi, e_phi'] (lateral error, its rate, heading error, its rate), input
+u = delta_f (front wheel angle), disturbance the reference yaw rate phi_ref' = v_x kappa (eq. 4):
+
+    x' = A(v_x) x + B u + W,                                                        (11)
+
+    A = [[0, 1,                         0,                     0                          ],
+         [0, -(2C_f + 2C_r)/(m v),       (2C_f + 2C_r)/m,       (-2 l_f C_f + 2 l_r C_r)/(m v)],
+         [0, 0,                         0,                     1                          ],
+         [0, (-2 l_f C_f + 2 l_r C_r)/(I v), (2 l_f C_f - 2 l_r C_r)/I, -(2 l_f^2 C_f + 2 l_r^2 C_r)/(I v)]]
+    B = [0, 2 C_f / m, 0, 2 l_f C_f / I]
+    W = [0, (-2 l_f C_f + 2 l_r C_r)/(m v) - v, 0, -(2 l_f^2 C_f + 2 l_r^2 C_r)/(I v)] * phi_ref'
+
+(Rajamani, Vehicle Dynamics and Control, eq. 2.45; the paper's eq. (10) prints l_f twice in the
+numerator of the e_phi'' <- e_y' term, eq. (11) is right.) C_f and C_r are per tire, so 2 C is the
+axle's stiffness (Table 1, eq. 2).
+
+The disturbance is returned per unit curvature, `w_per_curvature = g(v) * v`, so that
+W = w_per_curvature * kappa for any previewed curvature kappa.
+
+Low speed: A and W divide by v_x. The model is only evaluated for v_x >= `min_speed` (a config
+value, 1 m/s by default: walking pace); the controller evaluates it at max(v_x, min_speed), i.e.
+below walking pace it predicts with the dynamics of a vehicle at walking pace. Zero, negative
+and non-finite speeds are rejected here with ValueError (the controller turns them into a status).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vmpc_ros.core.params import VehicleParams
+
+NUM_STATES = 4
+STATE_NAMES = ("e_y", "e_y_dot", "e_phi", "e_phi_dot")
+# Rows of the state that are the outputs eta = [e_y, e_phi] (eq. 21).
+OUTPUT_ROWS = (0, 2)
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """A(v), B and the disturbance per unit curvature at one speed (eq. 11)."""
+
+    speed: float
+    A: np.ndarray
+    B: np.ndarray
+    w_per_curvature: np.ndarray
+
+
+class ErrorDynamics:
+    """Builds `ErrorModel`s of one vehicle; the speed-independent coefficients are computed once."""
+
+    def __init__(self, vehicle: VehicleParams):
+        m, iz = vehicle.mass, vehicle.yaw_inertia
+        lf, lr = vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle
+        cf, cr = 2.0 * vehicle.cornering_stiffness_front, 2.0 * vehicle.cornering_stiffness_rear
+        self.vehicle = vehicle
+        self._a22 = -(cf + cr) / m            # times 1/v
+        self._a23 = (cf + cr) / m
+        self._a24 = (-lf * cf + lr * cr) / m  # times 1/v
+        self._a42 = (-lf * cf + lr * cr) / iz  # times 1/v
+        self._a43 = (lf * cf - lr * cr) / iz
+        self._a44 = -(lf * lf * cf + lr * lr * cr) / iz  # times 1/v
+        self._B = np.array([0.0, cf / m, 0.0, lf * cf / iz])
+        self._B.flags.writeable = False
+
+    def at_speed(self, speed: float) -> ErrorModel:
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"the error model needs a positive finite speed, got v_x = {speed!r} m/s")
+        inv_v = 1.0 / speed
+        A = np.array([
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, self._a22 * inv_v, self._a23, self._a24 * inv_v],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, self._a42 * inv_v, self._a43, self._a44 * inv_v],
+        ])
+        # W = g(v) phi_ref' with phi_ref' = v kappa  ->  per unit curvature: g(v) v
+        w = np.array([0.0, self._a24 - speed * speed, 0.0, self._a44])
+        return ErrorModel(speed=speed, A=A, B=self._B, w_per_curvature=w)

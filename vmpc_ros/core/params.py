@@ -1,0 +1,300 @@
+"""Vehicle and controller parameters, loaded from YAML and validated in one place.
+
+Every field is declared once in a table of `FieldSpec` (key, unit, allowed range, description);
+loading checks every key against it and raises `ConfigError` naming the file, the key, the value
+and the allowed range. Values are SI (m, kg, rad, s) unless a key says otherwise.
+
+Vehicle parameters follow the paper's Table 1 (with the errata of GUIDE.md section 1: yaw inertia
+4175 kg m^2; cornering stiffnesses are per tire, the model of eqs. (2), (10), (11) uses 2 C per
+axle). Controller parameters follow Table 2 where the paper gives them (N_p, N_s, N_c, T_s, T_l); the
+weights, limits, output bounds and the slack bound (Table 2's 0.0148 and why it is not the
+default) are documented in config/controller.yaml.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from vmpc_ros.core.schedule import HOLDS, Schedule, Step
+
+
+class ConfigError(ValueError):
+    """A configuration file or mapping is malformed; the message names key, value and range."""
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    key: str
+    unit: str
+    low: float
+    high: float
+    description: str
+    low_inclusive: bool = True
+    integer: bool = False
+
+    def range_text(self) -> str:
+        lo = "[" if self.low_inclusive else "("
+        return f"{lo}{self.low:g}, {self.high:g}]"
+
+    def check(self, value: Any, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: {self.key} = {value!r} is not a number "
+                              f"(expected {self.unit} in {self.range_text()})")
+        if self.integer and not float(value).is_integer():
+            raise ConfigError(f"{where}: {self.key} = {value!r} is not an integer "
+                              f"(allowed range {self.range_text()})")
+        v = float(value)
+        below = v < self.low or (v == self.low and not self.low_inclusive)
+        if not math.isfinite(v) or below or v > self.high:
+            raise ConfigError(f"{where}: {self.key} = {value!r} is out of range "
+                              f"{self.range_text()} {self.unit}")
+        return int(v) if self.integer else v
+
+
+VEHICLE_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("mass", "kg", 1.0, 1e5, "total vehicle mass m", low_inclusive=False),
+    FieldSpec("yaw_inertia", "kg m^2", 0.1, 1e6, "yaw moment of inertia I_z"),
+    FieldSpec("cg_to_front_axle", "m", 0.05, 10.0, "distance l_f from the centre of mass to the front axle"),
+    FieldSpec("cg_to_rear_axle", "m", 0.05, 10.0, "distance l_r from the centre of mass to the rear axle"),
+    FieldSpec("cornering_stiffness_front", "N/rad", 100.0, 1e6, "cornering stiffness C_af of ONE front tire"),
+    FieldSpec("cornering_stiffness_rear", "N/rad", 100.0, 1e6, "cornering stiffness C_ar of ONE rear tire"),
+    FieldSpec("track_width_front", "m", 0.1, 5.0, "front track width"),
+    FieldSpec("track_width_rear", "m", 0.1, 5.0, "rear track width"),
+    FieldSpec("cg_height", "m", 0.0, 5.0, "height of the centre of mass above ground"),
+    FieldSpec("max_steer_angle", "rad", 0.01, 1.2, "largest front wheel angle magnitude"),
+    FieldSpec("max_steer_rate", "rad/s", 0.01, 10.0, "largest front wheel angle rate magnitude"),
+)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Single-track vehicle parameters (paper Table 1 for the sedan)."""
+
+    name: str
+    mass: float
+    yaw_inertia: float
+    cg_to_front_axle: float
+    cg_to_rear_axle: float
+    cornering_stiffness_front: float
+    cornering_stiffness_rear: float
+    track_width_front: float
+    track_width_rear: float
+    cg_height: float
+    max_steer_angle: float
+    max_steer_rate: float
+
+    @property
+    def wheelbase(self) -> float:
+        return self.cg_to_front_axle + self.cg_to_rear_axle
+
+
+CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("control_period", "s", 0.001, 1.0, "period of the control loop (one step() per tick)"),
+    FieldSpec("control_horizon", "moves", 1, 200, "N_c: number of free steering increments", integer=True),
+    FieldSpec("weights.lateral_error", "1/m^2", 0.0, 1e9, "Q weight on e_y"),
+    FieldSpec("weights.heading_error", "1/rad^2", 0.0, 1e9, "Q weight on e_phi"),
+    FieldSpec("weights.steer_increment", "1/rad^2", 0.0, 1e12, "R weight on each steering increment",
+              low_inclusive=False),
+    FieldSpec("weights.slack", "1", 0.0, 1e12, "rho: weight on the squared relaxation factor",
+              low_inclusive=False),
+    FieldSpec("limits.steer_angle", "rad", 0.001, 1.2, "|front wheel angle| bound used by the QP"),
+    FieldSpec("limits.steer_rate", "rad/s", 0.001, 10.0, "|front wheel angle rate| bound (du <= rate * dt)"),
+    FieldSpec("limits.lateral_error", "m", 0.001, 100.0, "soft bound on predicted |e_y|"),
+    FieldSpec("limits.heading_error", "rad", 0.001, math.pi, "soft bound on predicted |e_phi|"),
+    FieldSpec("limits.slack_max", "1", 0.0, 1e6, "upper bound of the relaxation factor (fraction of the output bounds)"),
+    FieldSpec("model.min_speed", "m/s", 0.1, 10.0, "the model is evaluated at max(v_x, min_speed)"),
+    FieldSpec("model.max_speed", "m/s", 1.0, 100.0, "speeds above this are rejected (status speed_out_of_range)"),
+    FieldSpec("model.relinearize_speed_change", "1", 0.0, 0.2,
+              "re-linearize when the speed moved by more than this fraction since the last build"),
+    FieldSpec("solver.eps_abs", "1", 1e-10, 1.0, "OSQP absolute tolerance"),
+    FieldSpec("solver.eps_rel", "1", 0.0, 1.0, "OSQP relative tolerance"),
+    FieldSpec("solver.max_iter", "iterations", 1, 1e6, "OSQP iteration cap", integer=True),
+)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything the VMPC/MPC core needs besides the vehicle. See config/controller.yaml."""
+
+    name: str
+    schedule: Schedule
+    control_period: float
+    control_horizon: int
+    weight_lateral_error: float
+    weight_heading_error: float
+    weight_steer_increment: float
+    weight_slack: float
+    steer_angle_limit: float
+    steer_rate_limit: float
+    lateral_error_limit: float
+    heading_error_limit: float
+    slack_max: float
+    min_model_speed: float
+    max_speed: float
+    relinearize_speed_change: float = 0.01
+    solver_eps_abs: float = 1e-5
+    solver_eps_rel: float = 1e-5
+    solver_max_iter: int = 200
+    solver_polish: bool = False
+
+    def __post_init__(self) -> None:
+        if self.control_horizon > self.schedule.num_steps:
+            raise ConfigError(f"{self.name}: control_horizon = {self.control_horizon} exceeds the "
+                              f"{self.schedule.num_steps} prediction steps of the schedule")
+        if self.min_model_speed >= self.max_speed:
+            raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} must be below "
+                              f"model.max_speed = {self.max_speed}")
+
+
+# ----------------------------------------------------------------------------------------------
+# loading
+
+
+def _lookup(tree: Mapping[str, Any], dotted: str, where: str) -> Any:
+    node: Any = tree
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            raise ConfigError(f"{where}: missing key {dotted}")
+        node = node[part]
+    return node
+
+
+def _known_keys(fields: Sequence[FieldSpec]) -> set[str]:
+    keys = set()
+    for f in fields:
+        parts = f.key.split(".")
+        for i in range(1, len(parts) + 1):
+            keys.add(".".join(parts[:i]))
+    return keys
+
+
+def _check_unknown(tree: Mapping[str, Any], known: set[str], where: str, prefix: str = "") -> None:
+    for key, value in tree.items():
+        dotted = f"{prefix}{key}"
+        if dotted not in known:
+            raise ConfigError(f"{where}: unknown key {dotted}")
+        if isinstance(value, Mapping):
+            _check_unknown(value, known, where, dotted + ".")
+
+
+def _read_yaml(path: str | Path) -> tuple[dict, str]:
+    p = Path(path)
+    where = str(p)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read ({exc.strerror})") from None
+    try:
+        tree = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{where}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{where}: expected a mapping at the top level")
+    return tree, where
+
+
+def vehicle_from_mapping(tree: Mapping[str, Any], where: str = "vehicle") -> VehicleParams:
+    name = tree.get("name", "vehicle")
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}: name = {name!r} is not a string")
+    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | {"name"}, where)
+    values = {f.key: f.check(_lookup(tree, f.key, where), where) for f in VEHICLE_FIELDS}
+    return VehicleParams(name=name, **values)
+
+
+def load_vehicle(path: str | Path) -> VehicleParams:
+    tree, where = _read_yaml(path)
+    return vehicle_from_mapping(tree, where)
+
+
+def schedule_from_list(items: Any, where: str) -> Schedule:
+    """A schedule in YAML: a list of segments `{count: N, dt: seconds, hold: zoh|foh}`."""
+    if not isinstance(items, list) or not items:
+        raise ConfigError(f"{where}: a schedule must be a non-empty list of "
+                          "{count, dt, hold} segments, got {items!r}")
+    count_spec = FieldSpec("count", "steps", 1, 1000, "steps in this segment", integer=True)
+    dt_spec = FieldSpec("dt", "s", 1e-4, 10.0, "step length")
+    steps: list[Step] = []
+    for i, seg in enumerate(items):
+        here = f"{where}[{i}]"
+        if not isinstance(seg, Mapping) or set(seg) != {"count", "dt", "hold"}:
+            raise ConfigError(f"{here}: expected keys count, dt, hold; got {seg!r}")
+        count = count_spec.check(seg["count"], here)
+        dt = dt_spec.check(seg["dt"], here)
+        hold = seg["hold"]
+        if hold not in HOLDS:
+            raise ConfigError(f"{here}: hold = {hold!r} is not one of {', '.join(HOLDS)}")
+        steps.extend([Step(dt, hold)] * count)
+    return Schedule(tuple(steps))
+
+
+def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None = None,
+                            where: str = "controller") -> ControllerParams:
+    known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish"}
+    schedules = tree.get("schedules")
+    if not isinstance(schedules, Mapping) or not schedules:
+        raise ConfigError(f"{where}: missing key schedules (a mapping name -> list of segments)")
+    known |= {f"schedules.{k}" for k in schedules}
+    _check_unknown({k: v for k, v in tree.items() if k != "schedules"}, known, where)
+    name = schedule_name if schedule_name is not None else tree.get("schedule")
+    if name not in schedules:
+        raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
+    schedule = schedule_from_list(schedules[name], f"{where}: schedules.{name}")
+    v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
+    polish = tree.get("solver", {}).get("polish", False)
+    if not isinstance(polish, bool):
+        raise ConfigError(f"{where}: solver.polish = {polish!r} is not true/false")
+    return ControllerParams(
+        name=str(name),
+        schedule=schedule,
+        control_period=v["control_period"],
+        control_horizon=v["control_horizon"],
+        weight_lateral_error=v["weights.lateral_error"],
+        weight_heading_error=v["weights.heading_error"],
+        weight_steer_increment=v["weights.steer_increment"],
+        weight_slack=v["weights.slack"],
+        steer_angle_limit=v["limits.steer_angle"],
+        steer_rate_limit=v["limits.steer_rate"],
+        lateral_error_limit=v["limits.lateral_error"],
+        heading_error_limit=v["limits.heading_error"],
+        slack_max=v["limits.slack_max"],
+        min_model_speed=v["model.min_speed"],
+        max_speed=v["model.max_speed"],
+        relinearize_speed_change=v["model.relinearize_speed_change"],
+        solver_eps_abs=v["solver.eps_abs"],
+        solver_eps_rel=v["solver.eps_rel"],
+        solver_max_iter=v["solver.max_iter"],
+        solver_polish=polish,
+    )
+
+
+def load_controller(path: str | Path, schedule_name: str | None = None) -> ControllerParams:
+    """Load config/controller.yaml; `schedule_name` picks one of its schedules (default: `schedule`)."""
+    tree, where = _read_yaml(path)
+    return controller_from_mapping(tree, schedule_name, where)
+
+
+def schedule_names(path: str | Path) -> list[str]:
+    tree, where = _read_yaml(path)
+    schedules = tree.get("schedules")
+    if not isinstance(schedules, Mapping):
+        raise ConfigError(f"{where}: missing key schedules")
+    return list(schedules)
+
+
+def config_dir() -> Path:
+    """config/ of the source tree, or share/vmpc_ros/config of an installed package."""
+    here = Path(__file__).resolve().parents[2] / "config"
+    if here.is_dir():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory("vmpc_ros")) / "config"
+    except Exception:  # noqa: BLE001 - no ament index available: fall back to the prefix layout
+        import sys
+        return Path(sys.prefix) / "share" / "vmpc_ros" / "config"

@@ -1,0 +1,231 @@
+"""The tracking QP of eqs. (23)-(25), set up once in OSQP and updated every tick.
+
+Decision vector z = [dU; eps]: the Nc steering increments and the relaxation factor (slack).
+With the prediction Y = Y_free + Theta dU of eq. (22) (Y_free = Psi [x0; u_prev] + Gamma kappa)
+and eta_ref = 0 (track the path), the cost of eq. (23)
+
+    J = sum_i ||eta_i||_Q^2 + sum_i R du_i^2 + rho eps^2
+
+is, in OSQP's form 1/2 z'Pz + q'z + const,
+
+    P = 2 blockdiag(Theta' Q Theta + R I, rho),   q = 2 [Theta' Q Y_free; 0],
+    const = Y_free' Q Y_free.
+
+Constraints (eq. 24), rows of l <= A z <= u:
+
+    increments   -rate dt_i          <= du_i                       <= rate dt_i
+                 (the solver sees v_i = du_i / (rate dt_i) in [-1, 1]: the increments are
+                 scaled to their bounds, which OSQP's convergence needs)
+    steering     -u_max - u_prev     <= du_0 + ... + du_i           <= u_max - u_prev
+    outputs      (Theta_o dU)/b_o - eps <= 1 - Y_free,o / b_o     (one row per output)
+                 (Theta_o dU)/b_o + eps >= -1 - Y_free,o / b_o    (one row per output)
+    slack        0 <= eps <= eps_max
+
+The output rows are scaled by their bounds b_o (e_y, e_phi), so the relaxation factor is a
+fraction of the bound and one factor serves both outputs: the outputs stay within b (1 + eps).
+(The paper's printed A_qp omits the slack column, which would leave eps without any effect; here
+it softens the output constraints as Section 3.4 describes.) If the outputs cannot be brought
+within b (1 + eps_max) the QP is infeasible and the controller falls back. The increment bound
+is a rate limit times the step length dt_i of each move.
+
+The sparsity pattern of P and A is fixed at set-up (taken from the structure of Theta). P and A
+depend on the speed only (through Theta): `set_prediction` passes their new values (`Px`, `Ax`,
+one refactorization) when the controller re-linearizes; every tick `solve` passes only the
+vectors (`q`, `l`, `u`) for the new state, curvature and previous command, and OSQP warm-starts
+from the previous solution shifted by one move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+_STATUS_NAMES = {
+    osqp.SolverStatus.OSQP_SOLVED: "solved",
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: "solved_inaccurate",
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: "primal_infeasible",
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: "primal_infeasible",
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: "dual_infeasible",
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: "dual_infeasible",
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: "max_iter_reached",
+    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: "time_limit_reached",
+    osqp.SolverStatus.OSQP_NON_CVX: "non_convex",
+    osqp.SolverStatus.OSQP_SIGINT: "interrupted",
+    osqp.SolverStatus.OSQP_UNSOLVED: "unsolved",
+}
+_ACCEPTED = {"solved", "solved_inaccurate"}
+INFINITY = 1e30  # OSQP_INFTY
+
+
+@dataclass(frozen=True)
+class QpWeights:
+    lateral_error: float
+    heading_error: float
+    steer_increment: float
+    slack: float
+
+
+@dataclass(frozen=True)
+class QpLimits:
+    steer_angle: float
+    increment: np.ndarray  # (Nc,) bound of each |du_i| (rate x step length)
+    lateral_error: float
+    heading_error: float
+    slack_max: float
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    status: str
+    accepted: bool
+    increments: np.ndarray  # (Nc,) du; NaN-free only when accepted
+    slack: float            # eps: the predicted outputs stay within b (1 + slack)
+    objective: float        # J of eq. (23), including the constant term
+    iterations: int
+
+
+@dataclass(frozen=True)
+class QpSettings:
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 200
+    polish: bool = False
+
+
+class TrackingQp:
+    """One OSQP instance for one (Np, Nc) layout; `solve` is called once per tick."""
+
+    def __init__(self, theta_pattern: np.ndarray, weights: QpWeights, limits: QpLimits,
+                 settings: QpSettings = QpSettings()):
+        n_out, nc = theta_pattern.shape
+        self.nc = nc
+        self.n_out = n_out
+        self.weights = weights
+        self.limits = limits
+        nz = nc + 1
+        r_inc, r_steer, r_up, r_lo = 0, nc, 2 * nc, 2 * nc + n_out
+        r_slack = 2 * nc + 2 * n_out
+        self._rows = slice(r_up, r_lo), slice(r_lo, r_slack)
+        m = r_slack + 1
+        A = np.zeros((m, nz))
+        A[r_inc:r_steer, :nc] = np.eye(nc)
+        A[r_steer:r_up, :nc] = np.tril(np.ones((nc, nc)))
+        A[r_up:r_lo, nc] = -1.0
+        A[r_lo:r_slack, nc] = 1.0
+        A[r_slack, nc] = 1.0
+        pattern = A != 0.0
+        pattern[r_up:r_lo, :nc] = theta_pattern
+        pattern[r_lo:r_slack, :nc] = theta_pattern
+        self._A = A
+        self._a_rows, self._a_cols = _csc_order(pattern)
+        p_pattern = np.zeros((nz, nz), dtype=bool)
+        p_pattern[:nc, :nc] = np.triu(np.ones((nc, nc), dtype=bool))
+        p_pattern[nc, nc] = True
+        self._p_rows, self._p_cols = _csc_order(p_pattern)
+        self._P = np.zeros((nz, nz))
+        self._m = m
+        self._r_steer = slice(r_steer, r_up)
+        self._l = np.full(m, -INFINITY)
+        self._u = np.full(m, INFINITY)
+        self._q = np.zeros(nz)
+        self.set_weights(weights)
+        self.set_limits(limits)
+        # placeholder values with the full pattern for set-up (pattern entries must be non-zero)
+        A_setup = np.where(pattern, 1.0, 0.0)
+        P_setup = np.where(p_pattern, 1.0, 0.0) + np.eye(nz) * nz
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=_csc(P_setup, self._p_rows, self._p_cols), q=self._q,
+            A=_csc(A_setup, self._a_rows, self._a_cols), l=self._l, u=self._u,
+            eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
+            polishing=settings.polish, warm_starting=True, verbose=False,
+            adaptive_rho_interval=25, check_termination=5,
+        )
+        self._z_prev = np.zeros(nz)
+
+    # -- tuning (between ticks) ---------------------------------------------------------------
+
+    def set_weights(self, weights: QpWeights) -> None:
+        self.weights = weights
+        self._q_out = np.tile([weights.lateral_error, weights.heading_error], self.n_out // 2)
+        self._P[self.nc, self.nc] = 2.0 * weights.slack
+
+    def set_limits(self, limits: QpLimits) -> None:
+        if limits.increment.shape != (self.nc,):
+            raise ValueError(f"increment bounds need shape ({self.nc},), got {limits.increment.shape}")
+        self.limits = limits
+        nc = self.nc
+        # the solver works in scaled increments du = D v, D = diag(increment bounds), |v| <= 1
+        self._scale = limits.increment.copy()
+        self._l[:nc] = -1.0
+        self._u[:nc] = 1.0
+        self._A[nc:2 * nc, :nc] = np.tril(np.ones((nc, nc))) * self._scale
+        self._l[-1] = 0.0
+        self._u[-1] = limits.slack_max
+        self._inv_bound = 1.0 / np.tile([limits.lateral_error, limits.heading_error], self.n_out // 2)
+
+    # -- per tick -------------------------------------------------------------------------------
+
+    def set_prediction(self, theta: np.ndarray) -> None:
+        """New Theta (a new speed): refresh P and A in the solver (a refactorization)."""
+        nc = self.nc
+        theta = theta * self._scale                        # Theta D: response to v
+        self._theta_q = theta.T * self._q_out              # D Theta' Q
+        P = self._P
+        P[:nc, :nc] = 2.0 * (self._theta_q @ theta)
+        P[:nc, :nc].flat[:: nc + 1] += 2.0 * self.weights.steer_increment * self._scale**2
+        theta_n = theta * self._inv_bound[:, None]
+        up, lo = self._rows
+        A = self._A
+        A[up, :nc] = theta_n
+        A[lo, :nc] = theta_n
+        self._solver.update(Px=P[self._p_rows, self._p_cols], Ax=A[self._a_rows, self._a_cols])
+
+    def solve(self, y_free: np.ndarray, u_prev: float) -> QpSolution:
+        """Solve for the current free response (Theta from the last `set_prediction`)."""
+        nc = self.nc
+        self._q[:nc] = 2.0 * (self._theta_q @ y_free)
+        const = float(y_free @ (self._q_out * y_free))
+        yf_n = y_free * self._inv_bound
+        up, lo = self._rows
+        self._u[up] = 1.0 - yf_n
+        self._l[lo] = -1.0 - yf_n
+        self._l[self._r_steer] = -self.limits.steer_angle - u_prev
+        self._u[self._r_steer] = self.limits.steer_angle - u_prev
+        solver = self._solver
+        solver.update(q=self._q, l=self._l, u=self._u)
+        z_ws = np.empty_like(self._z_prev)  # previous solution shifted by one move
+        z_ws[: nc - 1] = self._z_prev[1:nc] / self._scale[: nc - 1]
+        z_ws[nc - 1] = 0.0
+        z_ws[nc:] = self._z_prev[nc:]
+        solver.warm_start(x=z_ws)
+        res = solver.solve(raise_error=False)
+        status = _STATUS_NAMES.get(res.info.status_val, "unknown")
+        accepted = status in _ACCEPTED and bool(np.all(np.isfinite(res.x)))
+        if accepted:
+            z = np.array(res.x)
+            z[:nc] *= self._scale
+            self._z_prev = z
+            objective = float(res.info.obj_val) + const
+        else:
+            z = np.full(nc + 1, np.nan)
+            self._z_prev = np.zeros(nc + 1)
+            objective = float("nan")
+        return QpSolution(status=status, accepted=accepted, increments=z[:nc],
+                          slack=float(z[nc]), objective=objective,
+                          iterations=int(res.info.iter))
+
+
+def _csc_order(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of the True entries of `pattern` in CSC (column-major) order."""
+    cols, rows = np.nonzero(pattern.T)
+    return rows, cols
+
+
+def _csc(dense: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> sp.csc_matrix:
+    m = sp.csc_matrix((dense[rows, cols], (rows, cols)), shape=dense.shape)
+    m.sort_indices()
+    return m
