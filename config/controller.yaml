@@ -21,9 +21,9 @@ control_horizon: 10     # N_c (Table 2): free steering increments
 # Weights of eq. (23). The paper does not give Q, R or rho; these were chosen on the built-in
 # roads (README, "Controller tuning").
 weights:
-  lateral_error: 10.0      # Q on e_y, 1/m^2
-  heading_error: 10.0      # Q on e_phi, 1/rad^2
-  steer_increment: 2000.0  # R on each increment du, 1/rad^2
+  lateral_error: 100.0     # Q on e_y, 1/m^2
+  heading_error: 100.0     # Q on e_phi, 1/rad^2
+  steer_increment: 200.0   # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
 
 limits:

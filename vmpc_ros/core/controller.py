@@ -98,6 +98,7 @@ class PathTrackingController:
         self._prediction: PredictionMatrices | None = None
         self._prediction_speed = math.nan
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
+        self._xi = np.zeros(NUM_STATES + 1)  # [x0; u_prev] of eq. (19)
 
     # -- configuration ----------------------------------------------------------------------
 
@@ -173,18 +174,22 @@ class PathTrackingController:
         x0 = np.asarray(error_state, dtype=float)
         kappa = np.asarray(curvature_preview, dtype=float)
         if status is None:
-            if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
+            # a sum is finite only if every element is (NaN and inf propagate)
+            if x0.shape != (NUM_STATES,) or not math.isfinite(float(x0.sum())):
                 status = "invalid_state"
             elif not (math.isfinite(speed) and 0.0 < speed <= self.params.max_speed):
                 status = "speed_out_of_range"
-            elif kappa.shape != (self.schedule.num_steps,) or not np.all(np.isfinite(kappa)):
+            elif kappa.shape != (self.schedule.num_steps,) or not math.isfinite(float(kappa.sum())):
                 status = "invalid_curvature"
         if status is not None:
             return self._fallback(previous_steer, status, t0)
         v_model = max(speed, self.params.min_model_speed)
         try:
             pm = self._prediction_at(v_model)
-            y_free = pm.psi @ np.append(x0, previous_steer) + pm.gamma @ kappa
+            xi = self._xi
+            xi[:NUM_STATES] = x0
+            xi[NUM_STATES] = previous_steer
+            y_free = pm.psi @ xi + pm.gamma @ kappa
             t1 = time.perf_counter()
             sol = self.qp.solve(y_free, previous_steer)
             t2 = time.perf_counter()

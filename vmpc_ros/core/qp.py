@@ -37,6 +37,7 @@ from the previous solution shifted by one move.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,6 +145,7 @@ class TrackingQp:
             polishing=settings.polish, warm_starting=True, verbose=False,
             adaptive_rho_interval=25, check_termination=5,
         )
+        self._engine = self._solver._solver  # see solve()
         self._z_prev = np.zeros(nz)
 
     # -- tuning (between ticks) ---------------------------------------------------------------
@@ -195,28 +197,32 @@ class TrackingQp:
         self._l[lo] = -1.0 - yf_n
         self._l[self._r_steer] = -self.limits.steer_angle - u_prev
         self._u[self._r_steer] = self.limits.steer_angle - u_prev
-        solver = self._solver
-        solver.update(q=self._q, l=self._l, u=self._u)
+        # Hot path on the solver engine of osqp-python (the `OSQP` wrapper's update/solve add
+        # ~35 us a tick of argument checks, a derivative cache and a results namespace).
+        engine = self._engine
+        engine.update_data_vec(q=self._q, l=self._l, u=self._u)
         z_ws = np.empty_like(self._z_prev)  # previous solution shifted by one move
         z_ws[: nc - 1] = self._z_prev[1:nc] / self._scale[: nc - 1]
         z_ws[nc - 1] = 0.0
         z_ws[nc:] = self._z_prev[nc:]
-        solver.warm_start(x=z_ws)
-        res = solver.solve(raise_error=False)
-        status = _STATUS_NAMES.get(res.info.status_val, "unknown")
-        accepted = status in _ACCEPTED and bool(np.all(np.isfinite(res.x)))
+        engine.warm_start(z_ws, None)
+        engine.solve()
+        info = engine.info
+        status = _STATUS_NAMES.get(info.status_val, "unknown")
+        x = np.array(engine.solution.x)
+        accepted = status in _ACCEPTED and math.isfinite(float(x.sum()))
         if accepted:
-            z = np.array(res.x)
+            z = x
             z[:nc] *= self._scale
             self._z_prev = z
-            objective = float(res.info.obj_val) + const
+            objective = float(info.obj_val) + const
         else:
             z = np.full(nc + 1, np.nan)
             self._z_prev = np.zeros(nc + 1)
             objective = float("nan")
         return QpSolution(status=status, accepted=accepted, increments=z[:nc],
                           slack=float(z[nc]), objective=objective,
-                          iterations=int(res.info.iter))
+                          iterations=int(info.iter))
 
 
 def _csc_order(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,54 @@
+"""Shared command-line plumbing: config lookup, one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+from vmpc_ros.core.params import (ConfigError, ControllerParams, VehicleParams, config_dir,
+                                  load_controller, load_vehicle, schedule_names)
+
+CONTROLLERS = ("vmpc", "mpc", "mpc_long")
+VEHICLES = ("sedan", "chassis")
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicle", default="sedan",
+                        help="vehicle: 'sedan' (Table 1), 'chassis' (Section 5) or a YAML file")
+    parser.add_argument("--controller-config", type=Path, default=None,
+                        help="controller YAML (default: config/controller.yaml)")
+
+
+def resolve_vehicle(prog: str, name: str) -> VehicleParams:
+    path = config_dir() / f"vehicle_{name}.yaml" if name in VEHICLES else Path(name)
+    try:
+        return load_vehicle(path)
+    except ConfigError as exc:
+        fail(prog, str(exc))
+
+
+def resolve_controllers(prog: str, config: Path | None, names: list[str]) -> list[ControllerParams]:
+    path = config if config is not None else config_dir() / "controller.yaml"
+    try:
+        known = schedule_names(path)
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            fail(prog, f"unknown controller {unknown[0]!r} (choose from {', '.join(known)})")
+        return [load_controller(path, n) for n in names]
+    except ConfigError as exc:
+        fail(prog, str(exc))
+
+
+def speeds_ms(prog: str, speeds_kmh: list[float], low_kmh: float = 1.0,
+              high_kmh: float = 150.0) -> list[float]:
+    for v in speeds_kmh:
+        if not (low_kmh <= v <= high_kmh):
+            fail(prog, f"--speed-kmh {v:g} is out of range [{low_kmh:g}, {high_kmh:g}] km/h")
+    return [v / 3.6 for v in speeds_kmh]
