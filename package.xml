@@ -1,0 +1,44 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>vmpc_ros</name>
+  <version>0.1.0</version>
+  <description>
+    Variable-step model predictive path-tracking controller (VMPC) for ROS 2 Jazzy,
+    after Meng et al.: a linear time-varying MPC whose prediction horizon uses
+    non-uniform (variable) step lengths, solved as a sparse QP with OSQP.
+  </description>
+  <!-- catkin_pkg validates this address; an invalid one makes colcon silently
+       build a plain Python package (no ament index entry). -->
+  <maintainer email="vmpc-ros@example.org">vmpc_ros maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <!-- No buildtool_depend: like ros2/demos demo_nodes_py and the ament_python
+       template of `ros2 pkg create`, the build type is declared in export only
+       (ament_python is not a rosdep key). -->
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+
+  <!-- rosdep keys from ros/rosdistro rosdep/python.yaml -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- osqp (PyPI "osqp") and commonroad-vehicle-models (PyPI, pulls omegaconf)
+       have no rosdep key in rosdistro (neither python3-osqp nor a -pip key), so
+       they cannot be listed here without breaking `rosdep install`. Install them
+       with pip; see README.md "Deployment on the chassis computer". -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

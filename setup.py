@@ -1,0 +1,49 @@
+"""ament_python package definition for vmpc_ros (same shape as ros2/demos demo_nodes_py)."""
+import glob
+import os
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'vmpc_ros'
+
+# Every executable of the package, one line each: `name = module:function`.
+# colcon installs them to lib/vmpc_ros/ (for `ros2 run vmpc_ros <name>`, see
+# setup.cfg); `pip install -e .` puts them in .venv/bin/. Add new nodes here.
+CONSOLE_SCRIPTS = [
+    'vmpc-demo = vmpc_ros.tools.demo:main',
+    'vmpc-bench = vmpc_ros.tools.bench:main',
+]
+
+_here = os.path.dirname(os.path.abspath(__file__))
+
+
+def _rel_glob(pattern):
+    """Files matching pattern (relative to this file), as sorted relative paths."""
+    return sorted(os.path.relpath(p, _here)
+                  for p in glob.glob(os.path.join(_here, pattern)))
+
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml']),
+]
+_config = _rel_glob('config/*.yaml')
+if _config:  # config/ may be empty or absent
+    data_files.append(('share/' + package_name + '/config', _config))
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='vmpc_ros maintainers',
+    maintainer_email='vmpc-ros@example.org',
+    description='Variable-step MPC path-tracking controller (Meng et al.) for ROS 2',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': CONSOLE_SCRIPTS,
+    },
+)

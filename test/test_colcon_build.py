@@ -1,0 +1,141 @@
+"""The chassis-computer deployment path: colcon builds vmpc_ros as an ament_python package.
+
+The package is copied into a temporary colcon workspace and built with the venv's
+colcon (colcon-core + colcon-python-setup-py + colcon-ros from PyPI). The test then
+checks what `ros2 run vmpc_ros <exe>` and `get_package_share_directory` rely on, and
+starts one installed executable from the install prefix. No DDS context is created.
+"""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PKG = 'vmpc_ros'
+EXECUTABLES = ('vmpc-demo', 'vmpc-bench')
+
+pytestmark = pytest.mark.timeout(240)
+
+# Not part of the package source; skipped when copying the repository.
+_IGNORE = shutil.ignore_patterns(
+    '.git', '.venv', 'build', 'install', 'log', 'out', '__pycache__',
+    '*.egg-info', '.pytest_cache')
+
+
+def _venv_prefix():
+    """The virtualenv that runs this test (where the PyPI ROS wheels live)."""
+    return os.environ.get('VIRTUAL_ENV') or sys.prefix
+
+
+def _colcon():
+    exe = shutil.which('colcon', path=os.path.dirname(sys.executable))
+    if exe is None:
+        exe = shutil.which('colcon', path=os.path.join(_venv_prefix(), 'bin'))
+    assert exe, 'colcon not found next to %s (make venv installs it)' % sys.executable
+    return exe
+
+
+def _env(tmp_path):
+    env = dict(os.environ)
+    prefix = _venv_prefix()
+    # The venv's own ROS packages are found only with the venv on AMENT_PREFIX_PATH.
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
+        p for p in (prefix, env.get('AMENT_PREFIX_PATH')) if p)
+    env['PATH'] = os.pathsep.join(
+        p for p in (os.path.dirname(sys.executable), env.get('PATH')) if p)
+    env['COLCON_HOME'] = str(tmp_path / 'colcon_home')  # no user defaults/mixins
+    env['PYTHONDONTWRITEBYTECODE'] = '1'
+    return env
+
+
+@pytest.fixture(scope='module')
+def built(tmp_path_factory):
+    """colcon-build a copy of the package; return (workspace, install base, env).
+
+    The workspace holds only this package, so no --packages-select (that option
+    comes from colcon-package-selection, which the venv does not have).
+    """
+    tmp_path = tmp_path_factory.mktemp('colcon_ws')
+    ws = tmp_path / 'ws'
+    shutil.copytree(REPO, ws / 'src' / PKG, ignore=_IGNORE, symlinks=True)
+    env = _env(tmp_path)
+    install = ws / 'install'
+    cmd = [
+        _colcon(), '--log-base', str(ws / 'log'),
+        'build',
+        '--base-paths', str(ws / 'src'),
+        '--build-base', str(ws / 'build'),
+        '--install-base', str(install),
+        '--event-handlers', 'console_direct+',
+    ]
+    proc = subprocess.run(cmd, cwd=ws, env=env, stdin=subprocess.DEVNULL,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          text=True, timeout=180)
+    assert proc.returncode == 0, 'colcon build failed:\n' + proc.stdout
+    return ws, install, env
+
+
+def test_built_as_ament_python_package(built):
+    _, install, _ = built
+    marker = install / PKG / 'share' / 'ament_index' / 'resource_index' / 'packages' / PKG
+    assert marker.is_file(), 'no ament index marker (setup.py data_files?)'
+    share = install / PKG / 'share' / PKG
+    assert (share / 'package.xml').is_file()
+    # setup.py installs the marker in any case; only colcon-ros' ament_python build
+    # adds this hook (AMENT_PREFIX_PATH), without which get_package_share_directory
+    # and `ros2 run` cannot find the package.
+    assert (share / 'hook' / 'ament_prefix_path.dsv').is_file(), (
+        'colcon built vmpc_ros as a plain Python package, not ament_python '
+        '(package.xml invalid? e.g. a maintainer e-mail catkin_pkg rejects)')
+
+
+def test_config_files_installed(built):
+    _, install, _ = built
+    expected = {p.name for p in (REPO / 'config').glob('*.yaml')}
+    share_config = install / PKG / 'share' / PKG / 'config'
+    installed = {p.name for p in share_config.glob('*.yaml')}
+    assert installed == expected
+
+
+@pytest.mark.parametrize('exe', EXECUTABLES)
+def test_executables_installed_for_ros2_run(built, exe):
+    _, install, _ = built
+    path = install / PKG / 'lib' / PKG / exe
+    assert path.is_file(), '%s missing (setup.cfg script_dir/install_scripts?)' % path
+    assert os.access(path, os.X_OK)
+
+
+def _sourced(install, command):
+    """Run `command` in sh after `. install/setup.sh`, from a cwd outside the source tree."""
+    return ['sh', '-c', '. "$1/setup.sh" && shift && exec "$@"', 'sh',
+            str(install)] + command
+
+
+def test_installed_executable_runs_from_install_prefix(built, tmp_path):
+    _, install, env = built
+    outside = tmp_path / 'elsewhere'
+    outside.mkdir()
+    run = dict(cwd=outside, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+               stderr=subprocess.PIPE, text=True, timeout=60)
+
+    exe = install / PKG / 'lib' / PKG / 'vmpc-bench'
+    proc = subprocess.run(_sourced(install, [str(exe), '--help']), **run)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'usage' in proc.stdout.lower()
+
+    probe = ('import vmpc_ros\n'
+             'from ament_index_python.packages import get_package_share_directory\n'
+             'print(vmpc_ros.__file__)\n'
+             'print(get_package_share_directory("vmpc_ros"))\n')
+    proc = subprocess.run(_sourced(install, [sys.executable, '-c', probe]), **run)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    module_file, share_dir = (Path(line).resolve()
+                              for line in proc.stdout.strip().splitlines()[-2:])
+    prefix = (install / PKG).resolve()
+    assert prefix in module_file.parents, (
+        'vmpc_ros imported from %s, not from the install prefix %s' % (module_file, prefix))
+    assert REPO not in module_file.parents
+    assert share_dir == prefix / 'share' / PKG

@@ -1,0 +1,1 @@
+"""Variable-step MPC path-tracking controller (VMPC) for ROS 2."""
