@@ -14,10 +14,8 @@ so the equivalent axle stiffnesses match the controller's model within 0.4 %). F
 Everything else (steering and longitudinal limits' structure) comes from the library's vehicle 2
 (BMW 320i); its steering limits are replaced by the vehicle's.
 
-Actuators between controller and body:
-- steering: first-order lag with time constant `steer_time_constant` towards the command,
-  rate-limited to the vehicle's `max_steer_rate`, after a pure dead time `steer_dead_time`;
-- speed: a proportional speed loop a = k (v_ref - v), limited to [-max_decel, max_accel].
+Actuators between controller and body: `vmpc_ros.sim.actuators` (steering lag, rate limit and
+dead time; a proportional speed loop).
 
 Integration: classical Runge-Kutta 4 with a fixed sub-step (2 ms by default).
 """
@@ -25,7 +23,6 @@ Integration: classical Runge-Kutta 4 with a fixed sub-step (2 ms by default).
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -34,17 +31,9 @@ from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
 from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
 
 from vmpc_ros.core.params import VehicleParams
+from vmpc_ros.sim.actuators import ActuatorParams, Actuators
 
 GRAVITY = 9.81  # m/s^2, the value vehicle_dynamics_st uses
-
-
-@dataclass(frozen=True)
-class ActuatorParams:
-    steer_time_constant: float = 0.05  # s
-    steer_dead_time: float = 0.0       # s
-    speed_gain: float = 1.0            # 1/s
-    max_accel: float = 3.0             # m/s^2
-    max_decel: float = 6.0             # m/s^2
 
 
 @dataclass(frozen=True)
@@ -97,19 +86,16 @@ class SingleTrackPlant:
     def __init__(self, vehicle: VehicleParams, actuators: ActuatorParams = ActuatorParams(),
                  mu: float = 1.0, substep: float = 0.002):
         self.vehicle = vehicle
-        self.actuators = actuators
+        self.actuators = Actuators(actuators, vehicle.max_steer_rate)
         self.params = commonroad_parameters(vehicle, mu)
         self.substep = substep
         self._x = np.zeros(7)
         self._time = 0.0
-        self._delay: deque[tuple[float, float]] = deque()
-        self._steer_target = 0.0
 
     def reset(self, x: float, y: float, yaw: float, speed: float, steer: float = 0.0) -> PlantState:
         self._x = np.array([x, y, steer, speed, yaw, 0.0, 0.0])
         self._time = 0.0
-        self._delay.clear()
-        self._steer_target = steer
+        self.actuators.reset(steer)
         return self.state
 
     @property
@@ -119,23 +105,13 @@ class SingleTrackPlant:
 
     def advance(self, steer_command: float, speed_command: float, duration: float) -> PlantState:
         """Apply the commands for `duration` seconds (a whole number of sub-steps)."""
-        act = self.actuators
-        if act.steer_dead_time > 0.0:
-            self._delay.append((self._time + act.steer_dead_time, steer_command))
-        else:
-            self._steer_target = steer_command
+        self.actuators.command(steer_command, self._time)
         n = max(1, int(round(duration / self.substep)))
         h = duration / n
         p = self.params
-        rate_max = self.vehicle.max_steer_rate
         for _ in range(n):
-            while self._delay and self._delay[0][0] <= self._time + 1e-12:
-                self._steer_target = self._delay.popleft()[1]
             x = self._x
-            steer_rate = min(max((self._steer_target - x[2]) / act.steer_time_constant,
-                                 -rate_max), rate_max)
-            accel = min(max(act.speed_gain * (speed_command - x[3]), -act.max_decel), act.max_accel)
-            u = (steer_rate, accel)
+            u = self.actuators.inputs(self._time, x[2], x[3], speed_command)
             k1 = np.array(vehicle_dynamics_st(x, u, p))
             k2 = np.array(vehicle_dynamics_st(x + 0.5 * h * k1, u, p))
             k3 = np.array(vehicle_dynamics_st(x + 0.5 * h * k2, u, p))
