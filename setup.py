@@ -13,6 +13,7 @@ package_name = 'vmpc_ros'
 CONSOLE_SCRIPTS = [
     'vmpc-demo = vmpc_ros.tools.demo:main',
     'vmpc-bench = vmpc_ros.tools.bench:main',
+    'vmpc-eval = vmpc_ros.tools.evaluate:main',
 ]
 
 _here = os.path.dirname(os.path.abspath(__file__))

@@ -26,6 +26,13 @@ weights:
   steer_increment: 200.0   # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
 
+# Output reference eta_ref of eq. (23): e_y = 0 always; the heading error either the
+# steady-state cornering value of the previewed curvature (steady_state: the yaw that a vehicle
+# holding the path has, -l_r kappa + l_f m v^2 kappa / (2 C_r L)) or literally 0 (zero: the paper
+# does not say; with it the heading weight pulls the vehicle off the path in every bend).
+reference:
+  heading_error: steady_state
+
 limits:
   steer_angle: 0.5236      # rad, |delta_f| (also capped by the vehicle's max_steer_angle)
   steer_rate: 0.6          # rad/s: |du_i| <= steer_rate * dt_i (also capped by the vehicle)

@@ -42,14 +42,22 @@ def test_unconstrained_qp_matches_least_squares(sedan, controller_file, schedule
     model = ctl.dynamics.at_speed(speed)
     pm = ctl.predictor.matrices([discretize(model, st) for st in ctl.schedule.distinct])
     y_free = pm.psi @ np.append(x0, u_prev) + pm.gamma @ kappa
+    # eta_ref: e_y = 0, e_phi = the steady-state cornering heading error of each point's
+    # curvature (Rajamani eq. 3.13: -l_r kappa + l_f m v^2 kappa / (2 C_r L))
+    m, lf, lr, L = big.mass, big.cg_to_front_axle, big.cg_to_rear_axle, big.wheelbase
+    gain = -lr + lf * m * speed**2 / (2 * big.cornering_stiffness_rear * L)
+    assert ctl.dynamics.steady_state_heading_error(speed) == pytest.approx(gain, rel=1e-9)
+    y_ref = np.zeros_like(y_free)
+    y_ref[1::2] = gain * kappa
+    y_dev = y_free - y_ref
     q = np.tile([params.weight_lateral_error, params.weight_heading_error], ctl.schedule.num_steps)
     H = pm.theta.T @ (q[:, None] * pm.theta) + params.weight_steer_increment * np.eye(10)
-    du_ref = -np.linalg.solve(H, pm.theta.T @ (q * y_free))
+    du_ref = -np.linalg.solve(H, pm.theta.T @ (q * y_dev))
     du_got = np.diff(np.concatenate(([u_prev], res.predicted_steer)))
     np.testing.assert_allclose(du_got, du_ref, rtol=1e-6, atol=1e-9)
     assert res.steer == pytest.approx(u_prev + du_ref[0], abs=1e-9)
     # objective of eq. (23) at the optimum (slack 0)
-    y = y_free + pm.theta @ du_ref
+    y = y_dev + pm.theta @ du_ref
     j_ref = y @ (q * y) + params.weight_steer_increment * du_ref @ du_ref
     assert res.objective == pytest.approx(j_ref, rel=1e-6)
     assert abs(res.slack) < 1e-8
@@ -197,3 +205,24 @@ def test_retune_changes_the_solution_and_rejects_bad_values(sedan, controller_fi
     with pytest.raises(ValueError, match="control_horizon"):
         ctl.retune(control_horizon=5)
     assert ctl.params.weight_steer_increment == 20.0
+
+
+@pytest.mark.parametrize("schedule", ["vmpc", "mpc", "mpc_long"])
+def test_steady_cornering_on_the_model_itself_has_no_offset(sedan, controller_file, schedule):
+    # Plant = the controller's own discrete model (exact ZOH at the control period) on a
+    # constant curvature: with the steady-state heading reference the loop settles on the path
+    # (e_y -> 0) at the model's steady-state steer and heading (Rajamani eqs. 3.12-3.13).
+    from vmpc_ros.core.schedule import Step
+    ctl = make(sedan, controller_file, schedule)
+    speed, kappa = 13.9, 1 / 80
+    d = discretize(ctl.dynamics.at_speed(speed), Step(0.02, "zoh"))
+    x, u = np.zeros(4), 0.0
+    for _ in range(1000):
+        u = ctl.step(x, speed, np.full(ctl.schedule.num_steps, kappa), u).steer
+        x = d.A @ x + d.B1 * u + d.W_per_curvature * kappa
+    m, lf, lr, L = sedan.mass, sedan.cg_to_front_axle, sedan.cg_to_rear_axle, sedan.wheelbase
+    kv = lr * m / (2 * sedan.cornering_stiffness_front * L) - lf * m / (
+        2 * sedan.cornering_stiffness_rear * L)
+    assert abs(x[0]) < 1e-5
+    assert u == pytest.approx(L * kappa + kv * speed**2 * kappa, rel=1e-4)
+    assert x[2] == pytest.approx(ctl.dynamics.steady_state_heading_error(speed) * kappa, rel=1e-4)

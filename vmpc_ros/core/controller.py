@@ -8,6 +8,11 @@ Per tick (paper Sections 3.1-3.4):
    current speed);
 4. the QP of eq. (25), warm-started; the command is u(k) = u(k-1) + du_0 (eq. 26).
 
+The output reference eta_ref of eq. (23) is e_y = 0 and, with `heading_reference =
+steady_state` (default), the steady-state cornering heading error of the previewed curvature at
+each point (`ErrorDynamics.steady_state_heading_error`); `zero` tracks e_phi = 0 literally,
+which makes the heading weight trade lateral error against the sideslip in every bend.
+
 Steps 1-3 and the QP's matrices depend on the speed only, so they are redone only when the speed
 has moved by more than `relinearize_speed_change` (a fraction, 1 % by default; 0 re-linearizes
 every tick) since the last build; otherwise a tick costs the free response and one warm-started
@@ -99,6 +104,8 @@ class PathTrackingController:
         self._prediction_speed = math.nan
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
         self._xi = np.zeros(NUM_STATES + 1)  # [x0; u_prev] of eq. (19)
+        self._y_ref = np.zeros(2 * params.schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
+        self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
 
     # -- configuration ----------------------------------------------------------------------
 
@@ -190,8 +197,12 @@ class PathTrackingController:
             xi[:NUM_STATES] = x0
             xi[NUM_STATES] = previous_steer
             y_free = pm.psi @ xi + pm.gamma @ kappa
+            y_ref = None
+            if self._heading_gain is not None:
+                y_ref = self._y_ref
+                y_ref[1::2] = self._heading_gain * kappa
             t1 = time.perf_counter()
-            sol = self.qp.solve(y_free, previous_steer)
+            sol = self.qp.solve(y_free, previous_steer, y_ref)
             t2 = time.perf_counter()
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             self._prediction = None
@@ -219,6 +230,8 @@ class PathTrackingController:
             return pm
         model = self.dynamics.at_speed(v_model)
         pm = self.predictor.matrices([discretize(model, st) for st in self._distinct])
+        if self.params.heading_reference == "steady_state":
+            self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
         self.qp.set_prediction(pm.theta)
         self._prediction, self._prediction_speed = pm, v_model
         self.rebuilds += 1

@@ -16,6 +16,11 @@ u = delta_f (front wheel angle), disturbance the reference yaw rate phi_ref' = v
 numerator of the e_phi'' <- e_y' term, eq. (11) is right.) C_f and C_r are per tire, so 2 C is the
 axle's stiffness (Table 1, eq. 2).
 
+On a curve the vehicle cannot hold e_phi = 0 and e_y = 0 together: in steady cornering its yaw
+differs from the path heading by its sideslip. `steady_state_heading_error` gives that e_phi per
+unit curvature; the controller uses it as the heading reference (eta_ref of eq. 23) so that the
+heading weight does not pull the vehicle off the path in long bends.
+
 The disturbance is returned per unit curvature, `w_per_curvature = g(v) * v`, so that
 W = w_per_curvature * kappa for any previewed curvature kappa.
 
@@ -80,3 +85,15 @@ class ErrorDynamics:
         # W = g(v) phi_ref' with phi_ref' = v kappa  ->  per unit curvature: g(v) v
         w = np.array([0.0, self._a24 - speed * speed, 0.0, self._a44])
         return ErrorModel(speed=speed, A=A, B=self._B, w_per_curvature=w)
+
+    def steady_state_heading_error(self, speed: float) -> float:
+        """e_phi per unit curvature when cornering steadily on the path (e_y = 0, all rates 0).
+
+        Rows 2 and 4 of A x + B delta + W = 0 with x = [0, 0, e_phi, 0] give a 2x2 system in
+        (e_phi, delta); the result is e_phi_ss = -l_r kappa + l_f m v^2 kappa / (2 C_r L)
+        (Rajamani eq. 3.13): the vehicle's yaw differs from the path heading by its sideslip.
+        """
+        model = self.at_speed(speed)
+        M = np.array([[model.A[1, 2], model.B[1]], [model.A[3, 2], model.B[3]]])
+        e_phi, _ = np.linalg.solve(M, -model.w_per_curvature[[1, 3]])
+        return float(e_phi)

@@ -23,6 +23,9 @@ import yaml
 from vmpc_ros.core.schedule import HOLDS, Schedule, Step
 
 
+HEADING_REFERENCES = ("steady_state", "zero")
+
+
 class ConfigError(ValueError):
     """A configuration file or mapping is malformed; the message names key, value and range."""
 
@@ -137,6 +140,7 @@ class ControllerParams:
     min_model_speed: float
     max_speed: float
     relinearize_speed_change: float = 0.01
+    heading_reference: str = "steady_state"
     solver_eps_abs: float = 1e-5
     solver_eps_rel: float = 1e-5
     solver_max_iter: int = 200
@@ -235,7 +239,8 @@ def schedule_from_list(items: Any, where: str) -> Schedule:
 
 def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None = None,
                             where: str = "controller") -> ControllerParams:
-    known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish"}
+    known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish",
+                                              "reference", "reference.heading_error"}
     schedules = tree.get("schedules")
     if not isinstance(schedules, Mapping) or not schedules:
         raise ConfigError(f"{where}: missing key schedules (a mapping name -> list of segments)")
@@ -246,6 +251,10 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
     schedule = schedule_from_list(schedules[name], f"{where}: schedules.{name}")
     v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
+    heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
+    if heading_ref not in HEADING_REFERENCES:
+        raise ConfigError(f"{where}: reference.heading_error = {heading_ref!r} is not one of "
+                          f"{', '.join(HEADING_REFERENCES)}")
     polish = tree.get("solver", {}).get("polish", False)
     if not isinstance(polish, bool):
         raise ConfigError(f"{where}: solver.polish = {polish!r} is not true/false")
@@ -266,6 +275,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         min_model_speed=v["model.min_speed"],
         max_speed=v["model.max_speed"],
         relinearize_speed_change=v["model.relinearize_speed_change"],
+        heading_reference=heading_ref,
         solver_eps_abs=v["solver.eps_abs"],
         solver_eps_rel=v["solver.eps_rel"],
         solver_max_iter=v["solver.max_iter"],

@@ -2,14 +2,14 @@
 
 Decision vector z = [dU; eps]: the Nc steering increments and the relaxation factor (slack).
 With the prediction Y = Y_free + Theta dU of eq. (22) (Y_free = Psi [x0; u_prev] + Gamma kappa)
-and eta_ref = 0 (track the path), the cost of eq. (23)
+and the output reference Y_ref (eta_ref of eq. 23), the cost
 
-    J = sum_i ||eta_i||_Q^2 + sum_i R du_i^2 + rho eps^2
+    J = sum_i ||eta_i - eta_ref,i||_Q^2 + sum_i R du_i^2 + rho eps^2
 
-is, in OSQP's form 1/2 z'Pz + q'z + const,
+is, in OSQP's form 1/2 z'Pz + q'z + const, with Y_dev = Y_free - Y_ref,
 
-    P = 2 blockdiag(Theta' Q Theta + R I, rho),   q = 2 [Theta' Q Y_free; 0],
-    const = Y_free' Q Y_free.
+    P = 2 blockdiag(Theta' Q Theta + R I, rho),   q = 2 [Theta' Q Y_dev; 0],
+    const = Y_dev' Q Y_dev.
 
 Constraints (eq. 24), rows of l <= A z <= u:
 
@@ -186,11 +186,14 @@ class TrackingQp:
         A[lo, :nc] = theta_n
         self._solver.update(Px=P[self._p_rows, self._p_cols], Ax=A[self._a_rows, self._a_cols])
 
-    def solve(self, y_free: np.ndarray, u_prev: float) -> QpSolution:
-        """Solve for the current free response (Theta from the last `set_prediction`)."""
+    def solve(self, y_free: np.ndarray, u_prev: float,
+              y_ref: np.ndarray | None = None) -> QpSolution:
+        """Solve for the current free response (Theta from the last `set_prediction`); the cost
+        tracks `y_ref` (eta_ref of eq. 23, zero when None), the bounds apply to the outputs."""
         nc = self.nc
-        self._q[:nc] = 2.0 * (self._theta_q @ y_free)
-        const = float(y_free @ (self._q_out * y_free))
+        y_dev = y_free if y_ref is None else y_free - y_ref
+        self._q[:nc] = 2.0 * (self._theta_q @ y_dev)
+        const = float(y_dev @ (self._q_out * y_dev))
         yf_n = y_free * self._inv_bound
         up, lo = self._rows
         self._u[up] = 1.0 - yf_n

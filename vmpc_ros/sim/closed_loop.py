@@ -10,13 +10,22 @@ integrates for T with that command and the reference speed. The run ends at the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Protocol
 
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.sim.metrics import TrackingMetrics, tracking_metrics
-from vmpc_ros.sim.plant import SingleTrackPlant
+from vmpc_ros.sim.plant import PlantState
+
+
+class Plant(Protocol):
+    def reset(self, x: float, y: float, yaw: float, speed: float,
+              steer: float = 0.0) -> PlantState: ...
+
+    def advance(self, steer_command: float, speed_command: float,
+                duration: float) -> PlantState: ...
 
 
 @dataclass(frozen=True)
@@ -46,10 +55,15 @@ class Trace:
                                 self.steer, self.step_time, self.completed)
 
 
-def run_closed_loop(controller: PathTrackingController, plant: SingleTrackPlant,
+def run_closed_loop(controller: PathTrackingController, plant: Plant,
                     path: ReferencePath, speed: float, *, lateral_offset: float = 0.0,
                     max_time: float | None = None, end_margin: float = 2.0,
-                    divergence_limit: float = 5.0) -> Trace:
+                    divergence_limit: float = 5.0,
+                    speed_profile: Callable[[float], float] | None = None,
+                    progress: Callable[[float], None] | None = None) -> Trace:
+    """`speed` is the reference speed (m/s), or the start speed when `speed_profile` (arc length
+    -> reference speed) is given. `progress` is called about once per simulated second with the
+    fraction of the path done."""
     period = controller.params.control_period
     heading0 = float(path.heading[0])
     state = plant.reset(path.x[0] - lateral_offset * np.sin(heading0),
@@ -57,6 +71,8 @@ def run_closed_loop(controller: PathTrackingController, plant: SingleTrackPlant,
     controller.reset()
     if max_time is None:
         max_time = 3.0 * path.length / speed + 10.0
+    ticks_per_report = max(1, int(round(1.0 / period)))
+    speed_ref = speed
     rows, statuses = [], []
     steer_cmd, s_hint, completed = 0.0, 0.0, False
     window = max(10.0, 3.0 * speed * period + 5.0)
@@ -69,6 +85,10 @@ def run_closed_loop(controller: PathTrackingController, plant: SingleTrackPlant,
             break
         if abs(err.e_y) > divergence_limit:
             break
+        if speed_profile is not None:
+            speed_ref = speed_profile(err.s)
+        if progress is not None and len(rows) % ticks_per_report == 0:
+            progress(err.s / path.length)
         kappa = path.curvature_at(controller.preview_arc_lengths(err.s, state.v_x))
         res = controller.step(err.state_vector(), state.v_x, kappa, steer_cmd)
         steer_cmd = res.steer
@@ -76,7 +96,7 @@ def run_closed_loop(controller: PathTrackingController, plant: SingleTrackPlant,
                      state.sideslip, state.steer, steer_cmd, res.build_time, res.solve_time,
                      res.iterations))
         statuses.append(res.status)
-        state = plant.advance(steer_cmd, speed, period)
+        state = plant.advance(steer_cmd, speed_ref, period)
     a = np.array(rows, dtype=float).reshape(-1, 12)
     return Trace(*(a[:, i].copy() for i in range(11)), iterations=a[:, 11].astype(int),
                  statuses=tuple(statuses), completed=completed, rebuilds=controller.rebuilds)

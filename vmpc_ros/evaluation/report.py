@@ -1,0 +1,66 @@
+"""report.md: the comparison table of the paper's kind, and VMPC's change against the baselines.
+
+Per scenario and speed, one row per controller with the metrics of `vmpc_ros.sim.metrics`, then
+the relative change of VMPC against each baseline, (vmpc - baseline) / baseline (negative =
+VMPC smaller), for the four quantities of the paper's abstract: max |e_y|, max |e_phi|, max
+|beta| and mean solve time.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+COLUMNS = (
+    ("max_abs_lateral_error_m", "max abs e_y [m]", 1.0, "{:.4f}"),
+    ("rms_lateral_error_m", "rms e_y [m]", 1.0, "{:.4f}"),
+    ("max_abs_heading_error_rad", "max abs e_phi [deg]", 57.29577951308232, "{:.3f}"),
+    ("rms_heading_error_rad", "rms e_phi [deg]", 57.29577951308232, "{:.3f}"),
+    ("max_abs_sideslip_rad", "max abs beta [deg]", 57.29577951308232, "{:.3f}"),
+    ("steer_min_rad", "steer min [deg]", 57.29577951308232, "{:.2f}"),
+    ("steer_max_rad", "steer max [deg]", 57.29577951308232, "{:.2f}"),
+    ("rms_steer_rate_rad_s", "rms steer rate [deg/s]", 57.29577951308232, "{:.3f}"),
+    ("solve_time_mean_s", "step mean [ms]", 1e3, "{:.3f}"),
+    ("solve_time_p99_s", "step p99 [ms]", 1e3, "{:.3f}"),
+)
+CLAIMS = (("max_abs_lateral_error_m", "lateral error", -56.6),
+          ("max_abs_heading_error_rad", "heading error", -52.4),
+          ("max_abs_sideslip_rad", "sideslip", -28.5),
+          ("solve_time_mean_s", "mean solve time", -45.7))
+
+
+def _speed(v) -> str:
+    return f"{v:g} km/h" if isinstance(v, (int, float)) else str(v)
+
+
+def render(records: list[dict], title: str, notes: list[str]) -> str:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        groups[(r["scenario"], str(r["speed_kmh"]))].append(r)
+    out = [f"# {title}", ""]
+    out += notes + [""]
+    out.append("| scenario | speed | controller | " + " | ".join(c[1] for c in COLUMNS)
+               + " | completed |")
+    out.append("|" + "---|" * (len(COLUMNS) + 4))
+    for (scenario, _), rows in groups.items():
+        for r in rows:
+            cells = [c[3].format(r[c[0]] * c[2]) for c in COLUMNS]
+            out.append(f"| {scenario} | {_speed(r['speed_kmh'])} | {r['controller']} | "
+                       + " | ".join(cells) + f" | {'yes' if r['completed'] else 'NO'} |")
+    out += ["", "## VMPC against the baselines", "",
+            "Relative change (vmpc - baseline) / baseline; negative means VMPC is smaller. "
+            "The paper's best-case claims against its MPC: " +
+            ", ".join(f"{name} {claim:+.1f} %" for _, name, claim in CLAIMS) + ".", ""]
+    out.append("| scenario | speed | baseline | " + " | ".join(c[1] for c in CLAIMS) + " |")
+    out.append("|" + "---|" * (len(CLAIMS) + 3))
+    for (scenario, _), rows in groups.items():
+        by = {r["controller"]: r for r in rows}
+        if "vmpc" not in by:
+            continue
+        for base in (b for b in ("mpc", "mpc_long") if b in by):
+            cells = []
+            for key, _, _ in CLAIMS:
+                b, v = by[base][key], by["vmpc"][key]
+                cells.append(f"{100.0 * (v - b) / b:+.1f} %" if b else "n/a")
+            out.append(f"| {scenario} | {_speed(by['vmpc']['speed_kmh'])} | {base} | "
+                       + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
