@@ -47,7 +47,7 @@ def resolve_controllers(prog: str, config: Path | None, names: list[str]) -> lis
 
 
 def speeds_ms(prog: str, speeds_kmh: list[float], low_kmh: float = 1.0,
-              high_kmh: float = 150.0) -> list[float]:
+              high_kmh: float = 170.0) -> list[float]:
     for v in speeds_kmh:
         if not (low_kmh <= v <= high_kmh):
             fail(prog, f"--speed-kmh {v:g} is out of range [{low_kmh:g}, {high_kmh:g}] km/h")
