@@ -114,7 +114,10 @@ class MultiBodyPlant:
 
     def advance(self, steer_command, speed_command, duration):
         self.actuators.command(steer_command, self._time)
-        n = max(1, int(round(duration / self.substep)))
+        fz = max(static_tire_loads(self.params)) * 1.5
+        hmax = 2.785 * self.params.I_y_w * max(abs(self._x[3]), 0.1) / (self.params.R_w**2 * self.params.tire.p_kx1 * fz)
+        hh = min(self.substep, hmax)
+        n = max(1, int(math.ceil(duration / hh - 1e-9)))
         h = duration / n
         h2 = 0.5 * h
         h6 = h / 6.0
