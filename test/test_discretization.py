@@ -108,3 +108,13 @@ def test_steady_state_cornering_gives_zero_error_rates(sedan):
     assert delta == pytest.approx(L * kappa + kv * v**2 * kappa, rel=1e-9)
     # steady-state heading error (Rajamani eq. 3.13): -l_r kappa + l_f m v^2 kappa / (cr L)
     assert e_phi == pytest.approx(-lr * kappa + lf * m * v**2 * kappa / (cr * L), rel=1e-9)
+
+
+@pytest.mark.parametrize("speed", SPEEDS)
+def test_steady_state_heading_error_solves_the_model(sedan, speed):
+    # the closed form of ErrorDynamics against the model: A x + B delta + W = 0 at e_y = 0
+    dyn = ErrorDynamics(sedan)
+    model = dyn.at_speed(speed)
+    M = np.array([[model.A[1, 2], model.B[1]], [model.A[3, 2], model.B[3]]])
+    e_phi, _ = np.linalg.solve(M, -model.w_per_curvature[[1, 3]])
+    assert dyn.steady_state_heading_error(speed) == pytest.approx(e_phi, rel=1e-12)

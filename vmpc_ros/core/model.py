@@ -71,6 +71,8 @@ class ErrorDynamics:
         self._a44 = -(lf * lf * cf + lr * lr * cr) / iz  # times 1/v
         self._B = np.array([0.0, cf / m, 0.0, lf * cf / iz])
         self._B.flags.writeable = False
+        self._ss_heading_const = -lr
+        self._ss_heading_v2 = lf * m / (cr * (lf + lr))
 
     def at_speed(self, speed: float) -> ErrorModel:
         if not (math.isfinite(speed) and speed > 0.0):
@@ -91,9 +93,7 @@ class ErrorDynamics:
 
         Rows 2 and 4 of A x + B delta + W = 0 with x = [0, 0, e_phi, 0] give a 2x2 system in
         (e_phi, delta); the result is e_phi_ss = -l_r kappa + l_f m v^2 kappa / (2 C_r L)
-        (Rajamani eq. 3.13): the vehicle's yaw differs from the path heading by its sideslip.
+        (Rajamani eq. 3.13; computed in that closed form): the yaw differs from the path heading
+        by the sideslip.
         """
-        model = self.at_speed(speed)
-        M = np.array([[model.A[1, 2], model.B[1]], [model.A[3, 2], model.B[3]]])
-        e_phi, _ = np.linalg.solve(M, -model.w_per_curvature[[1, 3]])
-        return float(e_phi)
+        return self._ss_heading_const + self._ss_heading_v2 * speed * speed
