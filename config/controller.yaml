@@ -59,5 +59,8 @@ model:
 solver:                    # OSQP
   eps_abs: 1.0e-5
   eps_rel: 1.0e-5
-  max_iter: 400
+  # iteration cap: a warm-started tick needs ~20; a cold start far off the path up to ~1100
+  # (a capped tick holds the steering and its last iterate warm-starts the next tick);
+  # ~2.4 us an iteration here, so 1000 is at most ~2.5 ms of the 20 ms period
+  max_iter: 1000
   polish: false

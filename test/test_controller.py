@@ -162,8 +162,53 @@ def test_bad_input_gives_status_and_holds_steering(sedan, controller_file, state
 
 def test_fallback_moves_a_held_command_back_inside_the_limits(sedan, controller_file):
     ctl = make(sedan, controller_file)
-    res = ctl.step(np.array([np.nan] * 4), 10.0, np.zeros(25), 2.0)  # 2 rad: beyond the limit
-    assert res.steer == pytest.approx(min(ctl.params.steer_angle_limit, sedan.max_steer_angle))
+    limit = min(ctl.params.steer_angle_limit, sedan.max_steer_angle)
+    res = ctl.step(np.array([np.nan] * 4), 10.0, np.zeros(25), 0.6)  # 0.6 rad: beyond the limit
+    assert res.status == "invalid_state" and res.steer == pytest.approx(limit)
+
+
+def test_corrupt_previous_steer_is_replaced_by_the_last_command(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    first = ctl.step(np.array([0.05, 0, 0, 0]), 10.0, np.zeros(25), 0.0)
+    res = ctl.step(ZERO, 10.0, np.zeros(25), 2.0)  # 2 rad: no actuator gets there
+    assert res.status == "invalid_previous_steer" and res.steer == pytest.approx(first.steer)
+
+
+@pytest.mark.parametrize("state, speed, kappa, prev, status", [
+    (["a", 0, 0, 0], 10.0, None, 0.0, "invalid_state"),
+    ([[0, 0], [0]], 10.0, None, 0.0, "invalid_state"),
+    ([0j, 0, 0, 0], 10.0, None, 0.0, "invalid_state"),
+    (None, None, None, 0.0, "speed_out_of_range"),
+    (None, "10", None, 0.0, "speed_out_of_range"),
+    (None, 10.0, [[0.0]] * 3, 0.0, "invalid_curvature"),
+    (None, 10.0, "flat", 0.0, "invalid_curvature"),
+    (None, 10.0, None, "0.0", "invalid_previous_steer"),
+    ([1e200, 0, 0, 0], 10.0, None, 0.0, "invalid_state"),  # finite, but overflows Y_free
+])
+def test_malformed_input_never_raises(sedan, controller_file, state, speed, kappa, prev, status):
+    ctl = make(sedan, controller_file)
+    state = ZERO if state is None else state
+    kappa = np.zeros(25) if kappa is None else kappa
+    res = ctl.step(state, speed, kappa, prev)
+    assert res.status == status and not res.used_solution and math.isfinite(res.steer)
+
+
+def test_integer_previous_steer_is_accepted(sedan, controller_file):
+    res = make(sedan, controller_file).step(ZERO, 10.0, np.zeros(25), np.int64(0))
+    assert res.status == "solved"
+
+
+def test_large_initial_offset_is_recovered_within_a_few_ticks(sedan, controller_file):
+    # 1.5 m off the path at 15 km/h: a cold-started QP needs ~1100 OSQP iterations. Whatever the
+    # first tick does, the warm start must carry over so that the controller steers again at
+    # once (an earlier version held the steering for 9.6 s here).
+    ctl = make(sedan, controller_file, solver_max_iter=400)
+    x, steer, failures = np.array([1.5, 0, 0, 0]), 0.0, 0
+    for _ in range(10):
+        res = ctl.step(x, 15 / 3.6, np.zeros(25), steer)
+        failures += not res.used_solution
+        steer = res.steer
+    assert failures <= 2 and steer < -0.05
 
 
 def test_solver_failure_falls_back(sedan, controller_file):
@@ -200,11 +245,25 @@ def test_retune_changes_the_solution_and_rejects_bad_values(sedan, controller_fi
     ctl.reset()
     b = ctl.step(x0, 10.0, np.zeros(25), 0.0).steer
     assert b < a < 0.0
-    with pytest.raises(ValueError, match="weight_slack"):
+    with pytest.raises(ValueError, match="weights.slack = -1.0 is out of range"):
         ctl.retune(weight_slack=-1.0)
-    with pytest.raises(ValueError, match="control_horizon"):
+    with pytest.raises(ValueError, match="limits.heading_error = 4.0 is out of range"):
+        ctl.retune(heading_error_limit=4.0)
+    with pytest.raises(ValueError, match="not a number"):
+        ctl.retune(steer_rate_limit=True)
+    with pytest.raises(ValueError, match="control_horizon cannot be changed"):
         ctl.retune(control_horizon=5)
+    with pytest.raises(ValueError):  # one bad value: nothing changes
+        ctl.retune(weight_lateral_error=1.0, weight_slack=-1.0)
     assert ctl.params.weight_steer_increment == 20.0
+    assert ctl.params.weight_lateral_error == 100.0
+
+
+def test_a_huge_rate_limit_cannot_lift_the_vehicle_rate_limit(sedan, controller_file):
+    ctl = make(sedan, controller_file)
+    ctl.retune(steer_rate_limit=10.0)
+    res = ctl.step(np.array([1.0, 0, 0, 0]), 10.0, np.zeros(25), 0.0)
+    assert abs(res.steer) <= sedan.max_steer_rate * 0.02 + 1e-12
 
 
 @pytest.mark.parametrize("schedule", ["vmpc", "mpc", "mpc_long"])

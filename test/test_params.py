@@ -106,6 +106,14 @@ def test_bad_schedule_is_named(segments, words):
         assert w in str(exc.value)
 
 
+def test_first_step_must_be_the_control_period():
+    tree = controller_tree()
+    tree["schedules"]["vmpc"][0]["dt"] = 0.05
+    with pytest.raises(ConfigError, match=r"first step of the schedule \(0.05 s\) must equal "
+                                          r"control_period \(0.02 s\)"):
+        controller_from_mapping(tree)
+
+
 def test_unreadable_and_malformed_files(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_vehicle(tmp_path / "nope.yaml")

@@ -28,8 +28,8 @@ Statuses (`StepResult.status`):
     invalid_state              error state not 4 finite numbers
     speed_out_of_range         speed <= 0, non-finite or above max_speed
     invalid_curvature          curvature preview of the wrong length or not finite
-    invalid_previous_steer     previous command not finite (the controller's own last command
-                               is used instead)
+    invalid_previous_steer     previous command not a finite real, or beyond 1.5 x the steering
+                               limit (the controller's own last command is used instead)
     primal_infeasible, dual_infeasible, max_iter_reached, time_limit_reached, non_convex,
     unsolved, solver_error     the QP gave no usable solution
 """
@@ -40,16 +40,19 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 
 from vmpc_ros.core.discretization import discretize
 from vmpc_ros.core.model import NUM_STATES, ErrorDynamics
-from vmpc_ros.core.params import ControllerParams, VehicleParams
+from vmpc_ros.core.params import ControllerParams, VehicleParams, check_retune
 from vmpc_ros.core.prediction import PredictionMatrices, Predictor
 from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
 
 SOLVED_STATUSES = ("solved", "solved_inaccurate")
+# a previous steer beyond this many times the steering limit is taken as corrupt
+CORRUPT_STEER_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
@@ -94,8 +97,7 @@ class PathTrackingController:
         # the last applied command by one control period
         nc = params.control_horizon
         self._move_dts = np.concatenate(([params.control_period], dts[: nc - 1]))
-        self._max_tick_change = params.steer_rate_limit * params.control_period
-        self._steer_limit = min(params.steer_angle_limit, vehicle.max_steer_angle)
+        self._apply_limits()
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
                              QpSettings(params.solver_eps_abs, params.solver_eps_rel,
                                         params.solver_max_iter, params.solver_polish))
@@ -116,8 +118,7 @@ class PathTrackingController:
 
     def _limits(self) -> QpLimits:
         p = self.params
-        rate = min(p.steer_rate_limit, self.vehicle.max_steer_rate)
-        return QpLimits(steer_angle=self._steer_limit, increment=rate * self._move_dts,
+        return QpLimits(steer_angle=self._steer_limit, increment=self._steer_rate * self._move_dts,
                         lateral_error=p.lateral_error_limit, heading_error=p.heading_error_limit,
                         slack_max=p.slack_max)
 
@@ -135,27 +136,21 @@ class PathTrackingController:
         return self.predictor.matrices(steps).theta != 0.0
 
     def retune(self, **changes: float) -> None:
-        """Change weights or limits between ticks (keys are `ControllerParams` field names of
-        the weights and limits); the QP structure is kept. Raises ValueError on a bad value."""
-        allowed = {"weight_lateral_error", "weight_heading_error", "weight_steer_increment",
-                   "weight_slack", "steer_angle_limit", "steer_rate_limit",
-                   "lateral_error_limit", "heading_error_limit", "slack_max"}
-        unknown = set(changes) - allowed
-        if unknown:
-            raise ValueError(f"cannot retune {', '.join(sorted(unknown))} on a running controller")
-        for key, value in changes.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{key} = {value!r} must be a finite number >= 0")
-            if key in ("weight_steer_increment", "weight_slack", "steer_angle_limit",
-                       "steer_rate_limit", "lateral_error_limit", "heading_error_limit") \
-                    and value <= 0.0:
-                raise ValueError(f"{key} = {value!r} must be > 0")
-        self.params = dataclasses.replace(self.params, **changes)
-        self._max_tick_change = self.params.steer_rate_limit * self.params.control_period
-        self._steer_limit = min(self.params.steer_angle_limit, self.vehicle.max_steer_angle)
+        """Change weights or limits between ticks (keys: `params.RETUNABLE`, ranges as in the
+        YAML); the QP structure is kept. Raises ConfigError (a ValueError) naming a bad value,
+        and then changes nothing."""
+        checked = {key: check_retune(key, value) for key, value in changes.items()}
+        self.params = dataclasses.replace(self.params, **checked)
+        self._apply_limits()
         self.qp.set_weights(self._weights())
         self.qp.set_limits(self._limits())
         self._prediction = None  # P and A carry the weights and bounds: refresh next tick
+
+    def _apply_limits(self) -> None:
+        p, v = self.params, self.vehicle
+        self._steer_limit = min(p.steer_angle_limit, v.max_steer_angle)
+        self._steer_rate = min(p.steer_rate_limit, v.max_steer_rate)
+        self._max_tick_change = self._steer_rate * p.control_period
 
     # -- per tick ---------------------------------------------------------------------------
 
@@ -174,19 +169,18 @@ class PathTrackingController:
     def step(self, error_state: np.ndarray, speed: float, curvature_preview: np.ndarray,
              previous_steer: float) -> StepResult:
         t0 = time.perf_counter()
-        status = None
-        if not (isinstance(previous_steer, (int, float, np.floating)) and math.isfinite(previous_steer)):
+        status = self._check_previous_steer(previous_steer)
+        if status is not None:
             previous_steer = self._last_steer
-            status = "invalid_previous_steer"
-        x0 = np.asarray(error_state, dtype=float)
-        kappa = np.asarray(curvature_preview, dtype=float)
+        x0 = _as_real_vector(error_state, (NUM_STATES,))
+        kappa = _as_real_vector(curvature_preview, (self.schedule.num_steps,))
         if status is None:
-            # a sum is finite only if every element is (NaN and inf propagate)
-            if x0.shape != (NUM_STATES,) or not math.isfinite(float(x0.sum())):
+            if x0 is None:
                 status = "invalid_state"
-            elif not (math.isfinite(speed) and 0.0 < speed <= self.params.max_speed):
+            elif not (isinstance(speed, Real) and math.isfinite(speed)
+                      and 0.0 < speed <= self.params.max_speed):
                 status = "speed_out_of_range"
-            elif kappa.shape != (self.schedule.num_steps,) or not math.isfinite(float(kappa.sum())):
+            elif kappa is None:
                 status = "invalid_curvature"
         if status is not None:
             return self._fallback(previous_steer, status, t0)
@@ -197,6 +191,8 @@ class PathTrackingController:
             xi[:NUM_STATES] = x0
             xi[NUM_STATES] = previous_steer
             y_free = pm.psi @ xi + pm.gamma @ kappa
+            if not math.isfinite(float(y_free.sum())):  # finite inputs can still overflow
+                return self._fallback(previous_steer, "invalid_state", t0)
             y_ref = None
             if self._heading_gain is not None:
                 y_ref = self._y_ref
@@ -221,6 +217,15 @@ class PathTrackingController:
             build_time=t1 - t0, solve_time=t2 - t1, model_speed=v_model,
             predicted_outputs=outputs, predicted_steer=previous_steer + np.cumsum(du),
         )
+
+    def _check_previous_steer(self, previous_steer) -> str | None:
+        """None if usable; a corrupt value (not a finite real, or far beyond the steering
+        limit, which no actuator reaches) is replaced by the controller's own last command."""
+        if not (isinstance(previous_steer, Real) and math.isfinite(previous_steer)):
+            return "invalid_previous_steer"
+        if abs(previous_steer) > CORRUPT_STEER_FACTOR * self._steer_limit:
+            return "invalid_previous_steer"
+        return None
 
     def _prediction_at(self, v_model: float) -> PredictionMatrices:
         """Prediction matrices at `v_model`; rebuilt (model, discretization, rolling, QP matrix
@@ -254,3 +259,24 @@ class PathTrackingController:
                           objective=math.nan, slack=math.nan, build_time=t1 - t0,
                           solve_time=t2 - t1, model_speed=model_speed,
                           predicted_outputs=_EMPTY_OUT, predicted_steer=_EMPTY_U)
+
+
+# error states and curvatures beyond this magnitude (SI units) are taken as corrupt: they would
+# only overflow the QP data (1e6 m of lateral error, 1e6 1/m of curvature)
+MAX_ABS_INPUT = 1e6
+
+
+def _as_real_vector(values, shape: tuple[int, ...]) -> np.ndarray | None:
+    """`values` as a float array of `shape` with finite entries of magnitude at most
+    MAX_ABS_INPUT, else None (never raises)."""
+    try:
+        a = np.asarray(values)
+        if a.shape != shape or not (np.issubdtype(a.dtype, np.floating)
+                                    or np.issubdtype(a.dtype, np.integer)):
+            return None
+        a = a.astype(float, copy=False)
+    except (TypeError, ValueError):
+        return None
+    if not math.isfinite(float(a.sum())):  # a sum is finite only if every element is
+        return None
+    return a if float(np.max(np.abs(a))) <= MAX_ABS_INPUT else None

@@ -21,7 +21,8 @@ All of them come from one matrix exponential (Van Loan): with the generator
 
 e^{GT} holds A_d, F1 (column a), W_d (column c) and F2 (column b).
 
-`discretize_series` keeps the paper's truncated series of eqs. (16)-(17) for comparison:
+`discretize_series` keeps the paper's truncated series of eqs. (16)-(17) for comparison only
+(it diverges where ||A T|| is large: at 1 m/s with T = 0.1 s, order 8 is off by 4e3):
 A_d = sum_k (AT)^k/k!, F1 = sum_k A^k B T^{k+1}/(k+1)!, B2(FOH) = sum_k A^k B T^{k+1}/(k+2)!,
 B1(FOH) = sum_k A^k B T^{k+1}/(k! (k+2)).
 """

@@ -21,6 +21,14 @@ differs from the path heading by its sideslip. `steady_state_heading_error` give
 unit curvature; the controller uses it as the heading reference (eta_ref of eq. 23) so that the
 heading weight does not pull the vehicle off the path in long bends.
 
+Known limitation (inherited from the paper, which drops the phi_ref'' term of eq. 8 on the way
+to eq. 10): with a curvature that changes along the horizon, W switches the reference yaw rate
+step by step while the vehicle's yaw rate cannot jump, so the predicted e_phi' misses a
+-v_x (kappa_{j+1} - kappa_j) jump at each step boundary. Open loop this mispredicts a clothoid
+entry at 50 km/h by ~0.28 m at the end of the 1.54 s horizon; adding the term did not improve
+the closed loop (max |e_y| 6.4 -> 7.6 mm at 50 km/h on the demo road), so the model stays as
+published.
+
 The disturbance is returned per unit curvature, `w_per_curvature = g(v) * v`, so that
 W = w_per_curvature * kappa for any previewed curvature kappa.
 

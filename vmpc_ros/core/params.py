@@ -120,6 +120,29 @@ CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
 )
 
 
+# ControllerParams fields that may change on a running controller -> their FieldSpec key
+RETUNABLE = {
+    "weight_lateral_error": "weights.lateral_error",
+    "weight_heading_error": "weights.heading_error",
+    "weight_steer_increment": "weights.steer_increment",
+    "weight_slack": "weights.slack",
+    "steer_angle_limit": "limits.steer_angle",
+    "steer_rate_limit": "limits.steer_rate",
+    "lateral_error_limit": "limits.lateral_error",
+    "heading_error_limit": "limits.heading_error",
+    "slack_max": "limits.slack_max",
+}
+_SPEC_BY_KEY = {f.key: f for f in CONTROLLER_FIELDS}
+
+
+def check_retune(field: str, value: Any) -> float:
+    """Validate one new value for a running controller (same ranges as the YAML)."""
+    if field not in RETUNABLE:
+        raise ConfigError(f"{field} cannot be changed on a running controller "
+                          f"(retunable: {', '.join(RETUNABLE)})")
+    return _SPEC_BY_KEY[RETUNABLE[field]].check(value, "retune")
+
+
 @dataclass(frozen=True)
 class ControllerParams:
     """Everything the VMPC/MPC core needs besides the vehicle. See config/controller.yaml."""
@@ -150,6 +173,11 @@ class ControllerParams:
         if self.control_horizon > self.schedule.num_steps:
             raise ConfigError(f"{self.name}: control_horizon = {self.control_horizon} exceeds the "
                               f"{self.schedule.num_steps} prediction steps of the schedule")
+        first = self.schedule.steps[0].dt
+        if abs(first - self.control_period) > 1e-9:
+            raise ConfigError(f"{self.name}: the first step of the schedule ({first:g} s) must "
+                              f"equal control_period ({self.control_period:g} s): the first "
+                              "move is applied for one tick and the warm start shifts by one")
         if self.min_model_speed >= self.max_speed:
             raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} must be below "
                               f"model.max_speed = {self.max_speed}")

@@ -41,7 +41,6 @@ class PredictionMatrices:
     psi: np.ndarray     # (2 Np, 5): response to [x0; u_prev]
     theta: np.ndarray   # (2 Np, Nc): response to the increments
     gamma: np.ndarray   # (2 Np, Np): response to the previewed curvature
-    states: np.ndarray  # (Np, 5, 5 + Nc + Np): every augmented state s_1..s_Np
 
     def outputs(self, x0: np.ndarray, u_prev: float, du: np.ndarray, kappa: np.ndarray) -> np.ndarray:
         return self.psi @ np.append(x0, u_prev) + self.theta @ du + self.gamma @ kappa
@@ -98,5 +97,4 @@ class Predictor:
         y = states[:, self._out_index, :].reshape(2 * self.num_steps, self.num_columns)
         return PredictionMatrices(
             psi=y[:, :_S], theta=y[:, self.col_du:self.col_kappa], gamma=y[:, self.col_kappa:],
-            states=states.copy(),
         )

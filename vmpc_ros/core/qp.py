@@ -203,7 +203,11 @@ class TrackingQp:
         # Hot path on the solver engine of osqp-python (the `OSQP` wrapper's update/solve add
         # ~35 us a tick of argument checks, a derivative cache and a results namespace).
         engine = self._engine
-        engine.update_data_vec(q=self._q, l=self._l, u=self._u)
+        if engine.update_data_vec(q=self._q, l=self._l, u=self._u) != 0:
+            # OSQP refused the vectors (e.g. l > u): it would silently re-solve the old problem
+            return QpSolution(status="solver_error", accepted=False,
+                              increments=np.full(nc, np.nan), slack=math.nan,
+                              objective=math.nan, iterations=0)
         z_ws = np.empty_like(self._z_prev)  # previous solution shifted by one move
         z_ws[: nc - 1] = self._z_prev[1:nc] / self._scale[: nc - 1]
         z_ws[nc - 1] = 0.0
@@ -221,7 +225,13 @@ class TrackingQp:
             objective = float(info.obj_val) + const
         else:
             z = np.full(nc + 1, np.nan)
-            self._z_prev = np.zeros(nc + 1)
+            if math.isfinite(float(x.sum())):
+                # keep OSQP's last iterate as the next warm start: a hard tick (e.g. a large
+                # initial offset) that ran out of iterations then converges in the next ones
+                x[:nc] *= self._scale
+                self._z_prev = x
+            else:
+                self._z_prev = np.zeros(nc + 1)
             objective = float("nan")
         return QpSolution(status=status, accepted=accepted, increments=z[:nc],
                           slack=float(z[nc]), objective=objective,
