@@ -221,7 +221,8 @@ class PathTrackingController:
     def _check_previous_steer(self, previous_steer) -> str | None:
         """None if usable; a corrupt value (not a finite real, or far beyond the steering
         limit, which no actuator reaches) is replaced by the controller's own last command."""
-        if not (isinstance(previous_steer, Real) and math.isfinite(previous_steer)):
+        if not (type(previous_steer) is float or isinstance(previous_steer, Real)) \
+                or not math.isfinite(previous_steer):
             return "invalid_previous_steer"
         if abs(previous_steer) > CORRUPT_STEER_FACTOR * self._steer_limit:
             return "invalid_previous_steer"
@@ -269,14 +270,17 @@ MAX_ABS_INPUT = 1e6
 def _as_real_vector(values, shape: tuple[int, ...]) -> np.ndarray | None:
     """`values` as a float array of `shape` with finite entries of magnitude at most
     MAX_ABS_INPUT, else None (never raises)."""
-    try:
-        a = np.asarray(values)
-        if a.shape != shape or not (np.issubdtype(a.dtype, np.floating)
-                                    or np.issubdtype(a.dtype, np.integer)):
+    if not (type(values) is np.ndarray and values.dtype == np.float64):  # else: convert
+        try:
+            a = np.asarray(values)
+            if a.dtype.kind not in "fiu":  # real floats and integers only (no complex, str)
+                return None
+            values = a.astype(float)
+        except (TypeError, ValueError):
             return None
-        a = a.astype(float, copy=False)
-    except (TypeError, ValueError):
+    if values.shape != shape:
         return None
-    if not math.isfinite(float(a.sum())):  # a sum is finite only if every element is
+    # (NaN fails both comparisons; inf fails one)
+    if not (values.max() <= MAX_ABS_INPUT and values.min() >= -MAX_ABS_INPUT):
         return None
-    return a if float(np.max(np.abs(a))) <= MAX_ABS_INPUT else None
+    return values
