@@ -72,7 +72,10 @@ ratios on the heavier sedan (unscaled, the sedan would roll 9.6 deg/g on the BMW
 Cornering stiffness: the library's tire has one parameter set for all four tires and simplifies
 K_y = p_ky1 F_z (tire_model.py), so dF_y/dalpha at alpha = gamma = 0 is -p_ky1 F_z per tire and
 the front/rear ratio is fixed by the static loads. Static tire loads (init_mb.py: sprung mass
-split by a, b; unsprung masses on their axles): F_z,f = 5027.4 N, F_z,r = 4306.8 N per tire.
+split by a, b; unsprung masses on their axles): F_z,f = 5027.4 N, F_z,r = 4306.8 N per tire, a
+front share of 53.86 % (the whole car's centre of mass lies 13.8 mm behind the sprung CG that a,
+b are measured from), while the yaw equation balances the tire forces about the sprung CG, which
+asks the front axle for l_r / L = 54.37 % of the lateral force.
 p_ky1 matches the sum of the axle stiffnesses of Table 1 exactly; per tire the plant has
 C_f = 57873 N/rad (Table 1 58228, -0.61 %) and C_r = 49578 N/rad (Table 1 49223, +0.72 %).
 Consequences: the linear understeer gradient is K_v = 1.82e-4 s^2/m instead of Table 1's
@@ -103,17 +106,23 @@ free-rolling slip of -0.10 % / -0.07 % that these tire coefficients give): tire 
 F_z / K_zt, sprung heave and pitch with zero suspension deflection, wheel speeds at zero F_x.
 
 Integration: classical Runge-Kutta 4 with a fixed sub-step (1 ms by default), inputs held over a
-sub-step (as in SingleTrackPlant). The stiffest mode is the wheel spin, eigenvalue
--R_w^2 K_x / (I_y_w v_x) with K_x = p_kx1 F_z; RK4 is stable for h |lambda| < 2.785, i.e. at
-1 ms for v_x above 2.8 m/s, in general for h below 0.36 ms per m/s of v_x (measured with fixed
-steps: 1 ms stable at 3.0 m/s, chatters at 2.5 m/s; 2 ms stable at 6, not 5.5 m/s; 4 ms stable at
-12, not 11 m/s; at 100 km/h 5 ms is stable and 10 ms chatters; the chatter is a bounded
-wheel-speed oscillation, not a blow-up).
+sub-step (as in SingleTrackPlant), so the actuator path is first order in h (4 s of a 0.5 Hz,
+0.01 rad steer at 100 km/h: 0.4 mm lateral difference between 1 ms and 0.2 ms). The stiffest
+mode is the wheel spin, eigenvalue -R_w^2 K_x / (I_y_w v_x) with K_x = p_kx1 F_z; RK4 is stable
+for h |lambda| < 2.785, i.e. at 1 ms for v_x above 2.8 m/s, in general for h below 0.36 ms per
+m/s of v_x (measured with fixed steps: 1 ms stable at 3.0 m/s, chatters at 2.5 m/s; 2 ms stable
+at 6, not 5.5 m/s; 4 ms stable at 12, not 11 m/s; at 100 km/h 5 ms is stable and 10 ms chatters;
+the chatter is a bounded wheel-speed oscillation or a wrong orbit, wheels 7-11 % too fast at
+1 m/s, not a blow-up).
 `stable_substep` therefore shortens the step at low speed (with 1.5 x the largest static tire load
 for load transfer): the bound is 0.24 ms per m/s of v_x, so `substep` = 1 ms holds down to
-4.2 m/s and 15 km/h runs 21 sub-steps of 0.95 ms per 20 ms. Valid from MIN_SPEED = 0.5 m/s up; below 0.1 m/s the library switches to
-a kinematic model whose wheel states keep integrating, and at v_x <= 0 the slip ratio divides by
-zero, so stopping, starting from rest and reversing are not supported (`advance` raises).
+4.2 m/s and 15 km/h runs 21 sub-steps of 0.95 ms per 20 ms; the plant runs about 4.7 / 2.4 / 1.2 x
+faster than real time at 2 / 1 / 0.5 m/s. Valid from 0.25 m/s up (at 1 m/s the yaw rate is the
+kinematic v delta / L within 0.01 % and the wheels roll with their hubs, tested; at 0.2 m/s
+within 0.04 %): below 0.1 m/s the library switches to a kinematic model whose wheel states keep
+integrating, and at v_x <= 0 the slip ratio divides by zero, so stopping, starting from rest and
+reversing are not supported. `reset` needs speed >= MIN_SPEED = 0.5 m/s, `advance` raises
+ValueError once v_x < 0.25 m/s.
 Cost: one derivative is about 23 us (plain SimpleNamespace parameters, Python lists), so 1 ms RK4
 runs about 10 x faster than real time; `python -m vmpc_ros.sim.multibody` measures it.
 """
@@ -133,9 +142,9 @@ from vmpc_ros.sim.plant import PlantState, _plain
 
 GRAVITY = 9.81             # m/s^2, the value vehicle_dynamics_mb uses
 NUM_STATES = 29
-MIN_SPEED = 0.5            # m/s, lowest longitudinal speed the plant accepts (see module docstring)
+MIN_SPEED = 0.5            # m/s, lowest start speed (`reset`); `advance` raises below half of it
 RK4_STABILITY = 2.785      # |h lambda| bound of classical RK4 on the negative real axis
-LOAD_MARGIN = 1.5          # largest tire load relative to the largest static one, for the step bound
+LOAD_MARGIN = 1.5          # largest / largest static tire load, for the step bound
 REFERENCE = _plain(parameters_vehicle2())  # vehicle 2 (BMW 320i), read-only
 
 
@@ -157,16 +166,17 @@ def cornering_stiffness(p: SimpleNamespace) -> tuple[float, float]:
 
 
 def multibody_parameters(vehicle: VehicleParams, mu: float = 1.0) -> SimpleNamespace:
-    """Vehicle 2's multi-body parameters adapted to `vehicle` (the table of the module docstring)."""
+    """Vehicle 2's multi-body parameters adapted to `vehicle` (table in the module docstring)."""
     if not mu > 0.0:
         raise ValueError(f"mu = {mu!r} must be > 0")
     ref = REFERENCE
     p = _plain(parameters_vehicle2())
     k_m = vehicle.mass / ref.m
+    parts = vehicle.mass / (ref.m_s + ref.m_uf + ref.m_ur)  # ref's parts sum to m - 6e-5 kg
     p.m = vehicle.mass
-    p.m_s = ref.m_s * k_m
-    p.m_uf = ref.m_uf * k_m
-    p.m_ur = ref.m_ur * k_m
+    p.m_s = ref.m_s * parts
+    p.m_uf = ref.m_uf * parts
+    p.m_ur = ref.m_ur * parts
     p.I_z = vehicle.yaw_inertia
     p.a = vehicle.cg_to_front_axle
     p.b = vehicle.cg_to_rear_axle
@@ -275,9 +285,9 @@ class MultiBodyPlant:
     def advance(self, steer_command: float, speed_command: float, duration: float) -> PlantState:
         """Apply the commands for `duration` seconds, in equal RK4 sub-steps <= `substep`."""
         x = self._x
-        if not x[3] >= MIN_SPEED:
+        if not x[3] >= 0.5 * MIN_SPEED:
             raise ValueError(f"longitudinal speed {x[3]:.3f} m/s is below the multi-body plant's "
-                             f"{MIN_SPEED} m/s (no standstill or reversing)")
+                             f"{0.5 * MIN_SPEED} m/s (no standstill or reversing)")
         self.actuators.command(steer_command, self._time)
         p = self.params
         step = min(self.substep, stable_substep(p, x[3]))
@@ -314,8 +324,10 @@ def benchmark(duration: float = 10.0, speed: float = 100 / 3.6, steer_amplitude:
     for i in range(ticks):
         plant.advance(steer_amplitude * math.sin(2 * math.pi * 0.2 * i * period), speed, period)
     wall = time.perf_counter() - start
-    return {"simulated_s": ticks * period, "wall_s": wall, "real_time_factor": ticks * period / wall,
-            "speed_m_s": speed, "substep_s": min(plant.substep, stable_substep(plant.params, speed))}
+    n = math.ceil(period / min(plant.substep, stable_substep(plant.params, speed)) - 1e-9)
+    return {"simulated_s": ticks * period, "wall_s": wall,
+            "real_time_factor": ticks * period / wall, "speed_m_s": speed,
+            "substep_s": period / n}
 
 
 if __name__ == "__main__":
