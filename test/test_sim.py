@@ -101,3 +101,21 @@ def test_vmpc_recovers_from_an_initial_offset(sedan, controller_file):
     after = trace.lateral_error[trace.time > 5.0]
     assert np.max(np.abs(after)) < 0.02        # settled within 5 s
     assert np.min(trace.lateral_error) > -0.1  # overshoot below 20 % of the offset
+
+
+class _FailingPlant(SingleTrackPlant):
+    """Raises like CommonRoad's wheel model does after a spin (division by a zero speed)."""
+
+    def advance(self, steer_command, speed_command, duration):
+        if self.state.time > 0.5:
+            raise ZeroDivisionError("float division by zero")
+        return super().advance(steer_command, speed_command, duration)
+
+
+def test_a_failing_plant_ends_the_run_as_not_completed(sedan, controller_file):
+    path = road_from_segments([Segment(100.0, 0.0, 0.0)])
+    ctl = PathTrackingController(sedan, load_controller(controller_file, "vmpc"))
+    trace = run_closed_loop(ctl, _FailingPlant(sedan), path, 10.0)
+    assert not trace.completed
+    assert trace.outcome == "plant_failure: ZeroDivisionError: float division by zero"
+    assert trace.time[-1] == pytest.approx(0.51, abs=0.011)  # the tick whose advance failed

@@ -45,7 +45,7 @@ def render(records: list[dict], title: str, notes: list[str]) -> str:
         for r in rows:
             cells = [c[3].format(r[c[0]] * c[2]) for c in COLUMNS]
             out.append(f"| {scenario} | {_speed(r['speed_kmh'])} | {r['controller']} | "
-                       + " | ".join(cells) + f" | {'yes' if r['completed'] else 'NO'} |")
+                       + " | ".join(cells) + f" | {'yes' if r['completed'] else 'NO: ' + r.get('outcome', '')} |")
     out += ["", "## VMPC against the baselines", "",
             "Relative change (vmpc - baseline) / baseline; negative means VMPC is smaller. "
             "The paper's best-case claims against its MPC: " +

@@ -42,6 +42,7 @@ class RunResult:
         return {"scenario": s.scenario.name,
                 "speed_kmh": s.speed_kmh if s.speed_kmh is not None else "profile",
                 "controller": s.controller.name, **self.metrics.as_dict(),
+                "outcome": self.trace.outcome,
                 "simulated_s": float(self.trace.time[-1]) if len(self.trace.time) else 0.0,
                 "wall_s": self.wall_time}
 

@@ -4,7 +4,9 @@ Per tick (period T = `control_period`): the plant's ground-truth pose and veloci
 projected onto the reference path (eq. 3 and its rates), the curvature is previewed at the arc
 lengths of the controller's schedule, the controller returns a front wheel angle, and the plant
 integrates for T with that command and the reference speed. The run ends at the end of the path
-(completed), after `max_time`, or when |e_y| exceeds `divergence_limit` (not completed).
+(outcome `completed`), after `max_time` (`timeout`), when |e_y| exceeds `divergence_limit`
+(`diverged`), or when the plant's integration fails, e.g. a wheel model dividing by zero after
+the vehicle spun (`plant_failure: <reason>`); only `completed` counts as completed.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class Trace:
     iterations: np.ndarray
     statuses: tuple[str, ...]
     completed: bool
+    outcome: str
     rebuilds: int
 
     @property
@@ -74,16 +77,17 @@ def run_closed_loop(controller: PathTrackingController, plant: Plant,
     ticks_per_report = max(1, int(round(1.0 / period)))
     speed_ref = speed
     rows, statuses = [], []
-    steer_cmd, s_hint, completed = 0.0, 0.0, False
+    steer_cmd, s_hint, outcome = 0.0, 0.0, "timeout"
     window = max(10.0, 3.0 * speed * period + 5.0)
     while state.time < max_time:
         err = tracking_error(path, state.x, state.y, state.yaw, state.v_x, state.v_y,
                              state.yaw_rate, s_hint=s_hint, window=window)
         s_hint = err.s
         if err.s >= path.length - end_margin:
-            completed = True
+            outcome = "completed"
             break
         if abs(err.e_y) > divergence_limit:
+            outcome = "diverged"
             break
         if speed_profile is not None:
             speed_ref = speed_profile(err.s)
@@ -96,7 +100,12 @@ def run_closed_loop(controller: PathTrackingController, plant: Plant,
                      state.sideslip, state.steer, steer_cmd, res.build_time, res.solve_time,
                      res.iterations))
         statuses.append(res.status)
-        state = plant.advance(steer_cmd, speed_ref, period)
+        try:
+            state = plant.advance(steer_cmd, speed_ref, period)
+        except (ArithmeticError, ValueError) as exc:
+            outcome = f"plant_failure: {type(exc).__name__}: {exc}"
+            break
     a = np.array(rows, dtype=float).reshape(-1, 12)
     return Trace(*(a[:, i].copy() for i in range(11)), iterations=a[:, 11].astype(int),
-                 statuses=tuple(statuses), completed=completed, rebuilds=controller.rebuilds)
+                 statuses=tuple(statuses), completed=outcome == "completed", outcome=outcome,
+                 rebuilds=controller.rebuilds)

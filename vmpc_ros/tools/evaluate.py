@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                 m = res.metrics
                 print(f"{PROG}: done {res.spec.controller.name} {scenario.name} "
                       f"{res.record()['speed_kmh']}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, "
-                      f"{'completed' if m.completed else 'NOT completed'}, "
+                      f"{res.trace.outcome}, "
                       f"{res.real_time_factor:.1f}x real time", file=sys.stderr, flush=True)
         records = [r.record() for r in results]
         groups = defaultdict(list)
