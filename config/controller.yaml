@@ -19,11 +19,13 @@ control_period: 0.02    # s, T_s: one controller step per tick (50 Hz)
 control_horizon: 10     # N_c (Table 2): free steering increments
 
 # Weights of eq. (23). The paper does not give Q, R or rho; these were chosen on the built-in
-# roads (README, "Controller tuning").
+# roads with the multi-body plant (README, "Results"). R trades tracking for robustness to the
+# unmodelled steering lag (50 ms in the plants): with R = 200 the lateral error halves on the
+# double-lane road, but VMPC and MPC-long fall into a 1.5 Hz steering oscillation at 120 km/h.
 weights:
   lateral_error: 100.0     # Q on e_y, 1/m^2
   heading_error: 100.0     # Q on e_phi, 1/rad^2
-  steer_increment: 200.0   # R on each increment du, 1/rad^2
+  steer_increment: 1000.0  # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
 
 # Output reference eta_ref of eq. (23): e_y = 0 always; the heading error either the
