@@ -202,9 +202,9 @@ def test_large_initial_offset_is_recovered_within_a_few_ticks(sedan, controller_
     # 1.5 m off the path at 15 km/h: a cold-started QP needs ~1000 OSQP iterations, a warm one
     # ~200 while the rate limit saturates. With the default cap every tick must produce a
     # command, each moving the full rate limit (0.6 rad/s x 0.02 s) towards the path (an
-    # earlier version held the steering for 9.6 s here); with a 400 cap at least every other
-    # tick must, because the last iterate warm-starts the next tick.
-    for cap, most_failures, steer_after in ((None, 0, -0.12), (400, 5, -0.048)):
+    # earlier version held the steering for 9.6 s here); with a 400 cap, measured: ticks 0, 1
+    # and then every other tick run out, since each capped iterate warm-starts the next tick.
+    for cap, most_failures, steer_after in ((None, 0, -0.12), (400, 6, -0.048)):
         ctl = make(sedan, controller_file) if cap is None else make(
             sedan, controller_file, solver_max_iter=cap)
         x, steer, failures = np.array([1.5, 0, 0, 0]), 0.0, 0
