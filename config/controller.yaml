@@ -65,4 +65,5 @@ solver:                    # OSQP
   # (a capped tick holds the steering and its last iterate warm-starts the next tick);
   # ~2.4 us an iteration here, so 1000 is at most ~2.5 ms of the 20 ms period
   max_iter: 1000
+  check_termination: 5     # iterations between convergence checks (each check costs residuals)
   polish: false

@@ -51,13 +51,13 @@ def test_demo_rejects_an_invalid_vehicle_value(tmp_path):
 
 def test_bench_json_schema(tmp_path):
     out = tmp_path / "bench.json"
-    proc = run("vmpc-bench", "--ticks", "150", "--controller", "vmpc", "--controller",
-               "mpc_long", "--json", str(out))
+    proc = run("vmpc-bench", "--ticks", "150", "--rounds", "2", "--controller", "vmpc",
+               "--controller", "mpc_long", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     for name in ("vmpc", "mpc_long"):
         for fig in (data[name], data[name]["every_tick"]):
-            assert fig["ticks"] == 150
+            assert fig["ticks"] == 300  # 2 rounds of 150
             assert 0 < fig["median_s"] <= fig["p99_s"] <= fig["max_s"]
             assert 0 < fig["build_median_s"] and 0 < fig["solve_median_s"]
         # the default re-linearizes on 1 % speed changes only; every_tick on any change

@@ -100,12 +100,14 @@ class PathTrackingController:
         self._apply_limits()
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
                              QpSettings(params.solver_eps_abs, params.solver_eps_rel,
-                                        params.solver_max_iter, params.solver_polish))
+                                        params.solver_max_iter, params.solver_polish,
+                                        params.solver_check_termination))
         self._last_steer = 0.0
         self._prediction: PredictionMatrices | None = None
         self._prediction_speed = math.nan
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
-        self._xi = np.zeros(NUM_STATES + 1)  # [x0; u_prev] of eq. (19)
+        self._free_in = np.zeros(NUM_STATES + 1 + params.schedule.num_steps)  # [x0; u_prev; kappa]
+        self._free_response = np.zeros((2 * params.schedule.num_steps, self._free_in.size))
         self._y_ref = np.zeros(2 * params.schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
         self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
 
@@ -187,16 +189,16 @@ class PathTrackingController:
         v_model = max(speed, self.params.min_model_speed)
         try:
             pm = self._prediction_at(v_model)
-            xi = self._xi
-            xi[:NUM_STATES] = x0
-            xi[NUM_STATES] = previous_steer
-            y_free = pm.psi @ xi + pm.gamma @ kappa
-            if not math.isfinite(float(y_free.sum())):  # finite inputs can still overflow
-                return self._fallback(previous_steer, "invalid_state", t0)
+            # Y_free = Psi [x0; u_prev] + Gamma kappa as one product with [x0; u_prev; kappa]
+            free_in = self._free_in
+            free_in[:NUM_STATES] = x0
+            free_in[NUM_STATES] = previous_steer
+            free_in[NUM_STATES + 1:] = kappa
+            y_free = self._free_response @ free_in
             y_ref = None
             if self._heading_gain is not None:
                 y_ref = self._y_ref
-                y_ref[1::2] = self._heading_gain * kappa
+                np.multiply(kappa, self._heading_gain, out=y_ref[1::2])
             t1 = time.perf_counter()
             sol = self.qp.solve(y_free, previous_steer, y_ref)
             t2 = time.perf_counter()
@@ -239,6 +241,7 @@ class PathTrackingController:
         if self.params.heading_reference == "steady_state":
             self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
         self.qp.set_prediction(pm.theta)
+        self._free_response = np.hstack((pm.psi, pm.gamma))
         self._prediction, self._prediction_speed = pm, v_model
         self.rebuilds += 1
         return pm

@@ -117,6 +117,8 @@ CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("solver.eps_abs", "1", 1e-10, 1.0, "OSQP absolute tolerance"),
     FieldSpec("solver.eps_rel", "1", 0.0, 1.0, "OSQP relative tolerance"),
     FieldSpec("solver.max_iter", "iterations", 1, 1e6, "OSQP iteration cap", integer=True),
+    FieldSpec("solver.check_termination", "iterations", 1, 1000,
+              "iterations between OSQP's convergence checks", integer=True),
 )
 
 
@@ -168,6 +170,7 @@ class ControllerParams:
     solver_eps_rel: float = 1e-5
     solver_max_iter: int = 200
     solver_polish: bool = False
+    solver_check_termination: int = 5
 
     def __post_init__(self) -> None:
         if self.control_horizon > self.schedule.num_steps:
@@ -307,6 +310,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         solver_eps_abs=v["solver.eps_abs"],
         solver_eps_rel=v["solver.eps_rel"],
         solver_max_iter=v["solver.max_iter"],
+        solver_check_termination=v["solver.check_termination"],
         solver_polish=polish,
     )
 

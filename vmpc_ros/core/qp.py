@@ -94,6 +94,7 @@ class QpSettings:
     eps_rel: float = 1e-5
     max_iter: int = 200
     polish: bool = False
+    check_termination: int = 5  # iterations between OSQP's convergence checks
 
 
 class TrackingQp:
@@ -143,10 +144,12 @@ class TrackingQp:
             A=_csc(A_setup, self._a_rows, self._a_cols), l=self._l, u=self._u,
             eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
             polishing=settings.polish, warm_starting=True, verbose=False,
-            adaptive_rho_interval=25, check_termination=5,
+            adaptive_rho_interval=25, check_termination=settings.check_termination,
         )
         self._engine = self._solver._solver  # see solve()
-        self._z_prev = np.zeros(nz)
+        self._v_prev = np.zeros(nz)   # last solution (scaled increments, slack)
+        self._ws = np.zeros(nz)       # warm-start buffer
+        self._yf_n = np.zeros(n_out)  # Y_free / b
 
     # -- tuning (between ticks) ---------------------------------------------------------------
 
@@ -162,6 +165,7 @@ class TrackingQp:
         nc = self.nc
         # the solver works in scaled increments du = D v, D = diag(increment bounds), |v| <= 1
         self._scale = limits.increment.copy()
+        self._shift_ratio = self._scale[1:] / self._scale[:-1]  # v_{i+1} -> v_i of the next tick
         self._l[:nc] = -1.0
         self._u[:nc] = 1.0
         self._A[nc:2 * nc, :nc] = np.tril(np.ones((nc, nc))) * self._scale
@@ -175,9 +179,9 @@ class TrackingQp:
         """New Theta (a new speed): refresh P and A in the solver (a refactorization)."""
         nc = self.nc
         theta = theta * self._scale                        # Theta D: response to v
-        self._theta_q = theta.T * self._q_out              # D Theta' Q
+        self._theta_q2 = 2.0 * theta.T * self._q_out       # 2 D Theta' Q
         P = self._P
-        P[:nc, :nc] = 2.0 * (self._theta_q @ theta)
+        P[:nc, :nc] = self._theta_q2 @ theta
         P[:nc, :nc].flat[:: nc + 1] += 2.0 * self.weights.steer_increment * self._scale**2
         theta_n = theta * self._inv_bound[:, None]
         up, lo = self._rows
@@ -191,13 +195,13 @@ class TrackingQp:
         """Solve for the current free response (Theta from the last `set_prediction`); the cost
         tracks `y_ref` (eta_ref of eq. 23, zero when None), the bounds apply to the outputs."""
         nc = self.nc
-        y_dev = y_free if y_ref is None else y_free - y_ref
-        self._q[:nc] = 2.0 * (self._theta_q @ y_dev)
-        const = float(y_dev @ (self._q_out * y_dev))
-        yf_n = y_free * self._inv_bound
         up, lo = self._rows
-        self._u[up] = 1.0 - yf_n
-        self._l[lo] = -1.0 - yf_n
+        y_dev = y_free if y_ref is None else y_free - y_ref
+        np.matmul(self._theta_q2, y_dev, out=self._q[:nc])   # 2 D Theta' Q Y_dev
+        const = float(y_dev @ (self._q_out * y_dev))
+        yf_n = np.multiply(y_free, self._inv_bound, out=self._yf_n)
+        np.subtract(1.0, yf_n, out=self._u[up])
+        np.subtract(-1.0, yf_n, out=self._l[lo])
         self._l[self._r_steer] = -self.limits.steer_angle - u_prev
         self._u[self._r_steer] = self.limits.steer_angle - u_prev
         # Hot path on the solver engine of osqp-python (the `OSQP` wrapper's update/solve add
@@ -208,33 +212,25 @@ class TrackingQp:
             return QpSolution(status="solver_error", accepted=False,
                               increments=np.full(nc, np.nan), slack=math.nan,
                               objective=math.nan, iterations=0)
-        z_ws = np.empty_like(self._z_prev)  # previous solution shifted by one move
-        z_ws[: nc - 1] = self._z_prev[1:nc] / self._scale[: nc - 1]
-        z_ws[nc - 1] = 0.0
-        z_ws[nc:] = self._z_prev[nc:]
-        engine.warm_start(z_ws, None)
+        # warm start: the previous (scaled) solution shifted by one move
+        ws, prev = self._ws, self._v_prev
+        np.multiply(prev[1:nc], self._shift_ratio, out=ws[: nc - 1])
+        ws[nc - 1] = 0.0
+        ws[nc] = prev[nc]
+        engine.warm_start(ws, None)
         engine.solve()
         info = engine.info
         status = _STATUS_NAMES.get(info.status_val, "unknown")
-        x = np.array(engine.solution.x)
-        accepted = status in _ACCEPTED and math.isfinite(float(x.sum()))
-        if accepted:
-            z = x
-            z[:nc] *= self._scale
-            self._z_prev = z
-            objective = float(info.obj_val) + const
-        else:
-            z = np.full(nc + 1, np.nan)
-            if math.isfinite(float(x.sum())):
-                # keep OSQP's last iterate as the next warm start: a hard tick (e.g. a large
-                # initial offset) that ran out of iterations then converges in the next ones
-                x[:nc] *= self._scale
-                self._z_prev = x
-            else:
-                self._z_prev = np.zeros(nc + 1)
-            objective = float("nan")
-        return QpSolution(status=status, accepted=accepted, increments=z[:nc],
-                          slack=float(z[nc]), objective=objective,
+        v = np.array(engine.solution.x)
+        finite = math.isfinite(float(v.sum()))
+        # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
+        # (e.g. a large initial offset) that ran out of iterations converges in the next ones
+        self._v_prev = v if finite else np.zeros(nc + 1)
+        if not (finite and status in _ACCEPTED):
+            return QpSolution(status=status, accepted=False, increments=np.full(nc, np.nan),
+                              slack=math.nan, objective=math.nan, iterations=int(info.iter))
+        return QpSolution(status=status, accepted=True, increments=v[:nc] * self._scale,
+                          slack=float(v[nc]), objective=float(info.obj_val) + const,
                           iterations=int(info.iter))
 
 

@@ -1,7 +1,8 @@
 """vmpc-bench: time the controller step (build + solve) in a curved-road closed loop.
 
 For each controller, runs the closed loop (sedan, single-track plant) for `--ticks` control
-ticks on the built-in curved road (repeated as often as needed) and times every `step()`:
+ticks on the built-in curved road (repeated as often as needed), `--rounds` times interleaved
+with the other controllers, and times every `step()`:
 build = error model, discretization, prediction and QP matrices (when re-linearized) plus the
 free response; solve = OSQP update and solve. Printed: median, p99 and max of the total, the
 medians of build and solve, how many ticks re-linearized, and the ratio vmpc / mpc_long. A
@@ -41,6 +42,8 @@ def figures(step: np.ndarray, build: np.ndarray, solve: np.ndarray, rebuilds: in
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=2000, help="control ticks per controller (>= 100)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="interleaved rounds of --ticks ticks per controller (default 3)")
     parser.add_argument("--speed-kmh", type=float, default=50.0, help="reference speed (km/h)")
     parser.add_argument("--controller", action="append", default=None,
                         help=f"controller (repeatable; default: {', '.join(CONTROLLERS)})")
@@ -49,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.ticks < 100:
         fail(PROG, f"--ticks {args.ticks} is too few (at least 100)")
+    if not 1 <= args.rounds <= 20:
+        fail(PROG, f"--rounds {args.rounds} is out of range [1, 20]")
     vehicle = resolve_vehicle(PROG, args.vehicle)
     controllers = resolve_controllers(PROG, args.controller_config,
                                       args.controller or list(CONTROLLERS))
@@ -57,28 +62,39 @@ def main(argv: list[str] | None = None) -> int:
     one_lap = road_from_segments(curved_road()).length
     laps = int(np.ceil((args.ticks + 50) * period * speed / one_lap)) + 1
     path = road_from_segments(curved_road() * laps)
-    print(f"{PROG}: {args.ticks} ticks per controller at {args.speed_kmh:g} km/h on "
+    print(f"{PROG}: {args.rounds} x {args.ticks} ticks per controller at {args.speed_kmh:g} km/h on "
           f"{path.length:.0f} m of curved road; {platform.python_version()}, "
           f"{os.cpu_count()} cpus")
     print(f"{'controller':<10} {'mode':<11} {'median ms':>9} {'p99 ms':>8} {'max ms':>8} "
           f"{'build ms':>8} {'solve ms':>8} {'relinearized':>12}")
+    # Rounds interleave the controllers so that a slow phase of the machine (another process,
+    # a noisy neighbour) does not land on one controller only; each round is a full closed loop
+    # of --ticks ticks, and the figures pool the ticks of all rounds.
+    samples: dict[tuple[str, str], list] = {}
+    for _ in range(args.rounds):
+        for params in controllers:
+            for mode, tol in (("default", params.relinearize_speed_change), ("every_tick", 0.0)):
+                p = dataclasses.replace(params, relinearize_speed_change=tol)
+                trace = run_closed_loop(PathTrackingController(vehicle, p),
+                                        SingleTrackPlant(vehicle), path, speed,
+                                        max_time=(args.ticks - 0.5) * period)
+                if len(trace.time) < args.ticks:
+                    fail(PROG, f"{params.name}: the run ended after {len(trace.time)} ticks")
+                samples.setdefault((params.name, mode), []).append(trace)
     results: dict[str, dict] = {}
-    for params in controllers:
-        for mode, tol in (("default", params.relinearize_speed_change), ("every_tick", 0.0)):
-            p = dataclasses.replace(params, relinearize_speed_change=tol)
-            trace = run_closed_loop(PathTrackingController(vehicle, p), SingleTrackPlant(vehicle),
-                                    path, speed, max_time=(args.ticks - 0.5) * period)
-            if len(trace.time) < args.ticks:
-                fail(PROG, f"{params.name}: the run ended after {len(trace.time)} ticks")
-            fig = figures(trace.step_time, trace.build_time, trace.solve_time, trace.rebuilds)
-            if mode == "default":
-                results[params.name] = fig
-            else:
-                results[params.name]["every_tick"] = fig
-            print(f"{params.name:<10} {mode:<11} {1e3 * fig['median_s']:>9.3f} "
-                  f"{1e3 * fig['p99_s']:>8.3f} {1e3 * fig['max_s']:>8.3f} "
-                  f"{1e3 * fig['build_median_s']:>8.3f} {1e3 * fig['solve_median_s']:>8.3f} "
-                  f"{fig['relinearized_ticks']:>12d}")
+    for (name, mode), traces in samples.items():
+        fig = figures(np.concatenate([t.step_time for t in traces]),
+                      np.concatenate([t.build_time for t in traces]),
+                      np.concatenate([t.solve_time for t in traces]),
+                      sum(t.rebuilds for t in traces))
+        if mode == "default":
+            results[name] = fig
+        else:
+            results[name]["every_tick"] = fig
+        print(f"{name:<10} {mode:<11} {1e3 * fig['median_s']:>9.3f} "
+              f"{1e3 * fig['p99_s']:>8.3f} {1e3 * fig['max_s']:>8.3f} "
+              f"{1e3 * fig['build_median_s']:>8.3f} {1e3 * fig['solve_median_s']:>8.3f} "
+              f"{fig['relinearized_ticks']:>12d}")
     if "vmpc" in results and "mpc_long" in results:
         for key, label in (("median_s", "default"),):
             ratio = results["vmpc"][key] / results["mpc_long"][key]
