@@ -27,6 +27,11 @@ weights:
   heading_error: 100.0     # Q on e_phi, 1/rad^2
   steer_increment: 1000.0  # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
+  # per_point: eq. (23) as printed, every prediction point weighs the same (VMPC's 12 short
+  # points then dominate its 13 long ones); per_time: Q scaled by each step's length over the
+  # control period, the cost integrated over time, so that VMPC approximates MPC-long's cost
+  # (README, "Results": VMPC then tracks like MPC-long at half its solve time).
+  outputs: per_point
 
 # Output reference eta_ref of eq. (23): e_y = 0 always; the heading error either the
 # steady-state cornering value of the previewed curvature (steady_state: the yaw that a vehicle

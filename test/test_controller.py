@@ -290,3 +290,28 @@ def test_steady_cornering_on_the_model_itself_has_no_offset(sedan, controller_fi
     assert abs(x[0]) < 1e-5
     assert u == pytest.approx(L * kappa + kv * speed**2 * kappa, rel=1e-4)
     assert x[2] == pytest.approx(ctl.dynamics.steady_state_heading_error(speed) * kappa, rel=1e-4)
+
+
+def test_per_time_weighting_scales_q_by_step_length(sedan, controller_file):
+    # weights.outputs = per_time: Q of each point times dt_j / control_period (VMPC: 12 points
+    # x 1, 13 points x 5); per_point (eq. 23 as printed) leaves every point at Q
+    ctl = make(sedan, controller_file, output_weighting="per_time")
+    q = ctl.qp._q_out.reshape(-1, 2)
+    np.testing.assert_allclose(q[:12], [[100.0, 100.0]] * 12)
+    np.testing.assert_allclose(q[12:], [[500.0, 500.0]] * 13)
+    plain = make(sedan, controller_file).qp._q_out.reshape(-1, 2)
+    np.testing.assert_allclose(plain, [[100.0, 100.0]] * 25)
+
+
+@pytest.mark.parametrize("weighting", ["per_point", "per_time"])
+def test_moves_into_the_long_section_steer_into_a_curve_ahead(sedan, controller_file, weighting):
+    # A left curve ramping up over the horizon (kappa 0 -> 0.004 1/m over 1.54 s) at 15 m/s.
+    # With Table 2's N_c = 10 every move lies in the first 0.2 s and the last one is held for
+    # 1.34 s: the optimum then starts with a small right (negative) steer, measured -1.5 mrad,
+    # the late curve entry seen in the evaluation. With N_c = 16, moves reach four FOH steps
+    # into the long section and the first command already steers left.
+    ctl = make(sedan, controller_file, control_horizon=16, output_weighting=weighting)
+    kappa = np.interp(ctl.schedule.start_times, [0.0, 1.54], [0.0, 0.004])
+    assert ctl.step(ZERO, 15.0, kappa, 0.0).steer > 0.0
+    table_2 = make(sedan, controller_file, output_weighting=weighting)
+    assert table_2.step(ZERO, 15.0, kappa, 0.0).steer < 0.0

@@ -77,6 +77,8 @@ def test_missing_and_unknown_vehicle_keys():
     (("model", "min_speed"), 0.0, ["model.min_speed", "[0.1, 10]"]),
     (("solver", "polish"), "yes", ["solver.polish", "'yes'"]),
     (("schedule",), "fast", ["schedule = 'fast'", "vmpc, mpc, mpc_long"]),
+    (("weights", "outputs"), "per_hour", ["weights.outputs = 'per_hour'", "per_point, per_time"]),
+    (("reference", "heading_error"), "yaw", ["reference.heading_error = 'yaw'"]),
 ])
 def test_bad_controller_value_is_named(path, value, words):
     tree = controller_tree()

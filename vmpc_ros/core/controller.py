@@ -115,8 +115,11 @@ class PathTrackingController:
 
     def _weights(self) -> QpWeights:
         p = self.params
+        factors = None
+        if p.output_weighting == "per_time":
+            factors = self.schedule.dts / p.control_period
         return QpWeights(p.weight_lateral_error, p.weight_heading_error,
-                         p.weight_steer_increment, p.weight_slack)
+                         p.weight_steer_increment, p.weight_slack, factors)
 
     def _limits(self) -> QpLimits:
         p = self.params

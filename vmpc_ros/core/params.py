@@ -24,6 +24,7 @@ from vmpc_ros.core.schedule import HOLDS, Schedule, Step
 
 
 HEADING_REFERENCES = ("steady_state", "zero")
+OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 
 
 class ConfigError(ValueError):
@@ -166,6 +167,7 @@ class ControllerParams:
     max_speed: float
     relinearize_speed_change: float = 0.01
     heading_reference: str = "steady_state"
+    output_weighting: str = "per_point"
     solver_eps_abs: float = 1e-5
     solver_eps_rel: float = 1e-5
     solver_max_iter: int = 200
@@ -271,7 +273,8 @@ def schedule_from_list(items: Any, where: str) -> Schedule:
 def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None = None,
                             where: str = "controller") -> ControllerParams:
     known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish",
-                                              "reference", "reference.heading_error"}
+                                              "reference", "reference.heading_error",
+                                              "weights.outputs"}
     schedules = tree.get("schedules")
     if not isinstance(schedules, Mapping) or not schedules:
         raise ConfigError(f"{where}: missing key schedules (a mapping name -> list of segments)")
@@ -286,6 +289,10 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
     if heading_ref not in HEADING_REFERENCES:
         raise ConfigError(f"{where}: reference.heading_error = {heading_ref!r} is not one of "
                           f"{', '.join(HEADING_REFERENCES)}")
+    weighting = tree.get("weights", {}).get("outputs", "per_point")
+    if weighting not in OUTPUT_WEIGHTINGS:
+        raise ConfigError(f"{where}: weights.outputs = {weighting!r} is not one of "
+                          f"{', '.join(OUTPUT_WEIGHTINGS)}")
     polish = tree.get("solver", {}).get("polish", False)
     if not isinstance(polish, bool):
         raise ConfigError(f"{where}: solver.polish = {polish!r} is not true/false")
@@ -307,6 +314,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         max_speed=v["model.max_speed"],
         relinearize_speed_change=v["model.relinearize_speed_change"],
         heading_reference=heading_ref,
+        output_weighting=weighting,
         solver_eps_abs=v["solver.eps_abs"],
         solver_eps_rel=v["solver.eps_rel"],
         solver_max_iter=v["solver.max_iter"],

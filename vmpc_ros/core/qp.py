@@ -67,6 +67,9 @@ class QpWeights:
     heading_error: float
     steer_increment: float
     slack: float
+    # per prediction point: a factor on Q (1 everywhere = the paper's sum over points; the
+    # step length / control period = the cost integrated over time)
+    point_factors: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,8 @@ class TrackingQp:
     def set_weights(self, weights: QpWeights) -> None:
         self.weights = weights
         self._q_out = np.tile([weights.lateral_error, weights.heading_error], self.n_out // 2)
+        if weights.point_factors is not None:
+            self._q_out = self._q_out * np.repeat(weights.point_factors, 2)
         self._P[self.nc, self.nc] = 2.0 * weights.slack
 
     def set_limits(self, limits: QpLimits) -> None:
