@@ -1,6 +1,7 @@
 # VMPC / MPC path-tracking controller (paper Sections 3-4, Table 2). SI units.
 # `schedule` picks one of `schedules`; the other entries are the baselines of the comparison.
-# A schedule is a list of segments {count: steps, dt: step length in s, hold: zoh | foh}.
+# A schedule is a list of segments {count: steps, dt: step length in s, hold: zoh | foh}, or
+# {steps: [segments], control_horizon: N} to give it its own N_c.
 schedule: vmpc
 schedules:
   # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
@@ -14,6 +15,15 @@ schedules:
   # standard MPC over the VMPC's 1.54 s (77 points, three times the QP rows)
   mpc_long:
     - {count: 77, dt: 0.02, hold: zoh}
+  # VMPC whose free moves reach four FOH steps into the long section (N_c = 16 > N_s = 12, as
+  # the paper's eq. (22) U vector implies). With Table 2's N_c = 10 every move lies in the first
+  # 0.2 s and the last one is held for 1.34 s, which makes the controller enter curves late;
+  # this one tracks 2-7x closer at about the same solve time (README, "Results").
+  vmpc_nc16:
+    control_horizon: 16
+    steps:
+      - {count: 12, dt: 0.02, hold: zoh}
+      - {count: 13, dt: 0.10, hold: foh}
 
 control_period: 0.02    # s, T_s: one controller step per tick (50 Hz)
 control_horizon: 10     # N_c (Table 2): free steering increments

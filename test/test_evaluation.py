@@ -88,8 +88,8 @@ def test_report_relative_changes():
     rec = lambda c, f: {**{k: v * f for k, v in base.items()}, "scenario": "s",  # noqa: E731
                         "speed_kmh": 50.0, "controller": c, "completed": True}
     text = render([rec("vmpc", 0.5), rec("mpc", 1.0), rec("mpc_long", 0.25)], "t", [])
-    assert "| s | 50 km/h | mpc | -50.0 % | -50.0 % | -50.0 % | -50.0 % |" in text
-    assert "| s | 50 km/h | mpc_long | +100.0 % | +100.0 % | +100.0 % | +100.0 % |" in text
+    assert "| s | 50 km/h | vmpc | mpc | -50.0 % | -50.0 % | -50.0 % | -50.0 % |" in text
+    assert "| s | 50 km/h | vmpc | mpc_long | +100.0 % | +100.0 % | +100.0 % | +100.0 % |" in text
 
 
 def run(*args, timeout=300):

@@ -108,6 +108,18 @@ def test_bad_schedule_is_named(segments, words):
         assert w in str(exc.value)
 
 
+def test_a_schedule_may_carry_its_own_control_horizon(controller_file):
+    c = load_controller(controller_file, "vmpc_nc16")
+    assert c.control_horizon == 16 and c.schedule == load_controller(controller_file).schedule
+    tree = controller_tree()
+    tree["schedules"]["vmpc_nc16"]["control_horizon"] = 40
+    with pytest.raises(ConfigError, match="control_horizon = 40 exceeds the 25 prediction steps"):
+        controller_from_mapping(tree, "vmpc_nc16")
+    tree["schedules"]["vmpc_nc16"] = {"steps": [], "horizon": 3}
+    with pytest.raises(ConfigError, match="expected a list of segments or the keys steps"):
+        controller_from_mapping(tree, "vmpc_nc16")
+
+
 def test_first_step_must_be_the_control_period():
     tree = controller_tree()
     tree["schedules"]["vmpc"][0]["dt"] = 0.05

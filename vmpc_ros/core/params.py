@@ -135,9 +135,6 @@ RETUNABLE = {
     "heading_error_limit": "limits.heading_error",
     "slack_max": "limits.slack_max",
 }
-_SPEC_BY_KEY = {f.key: f for f in CONTROLLER_FIELDS}
-
-
 def check_retune(field: str, value: Any) -> float:
     """Validate one new value for a running controller (same ranges as the YAML)."""
     if field not in RETUNABLE:
@@ -249,6 +246,9 @@ def load_vehicle(path: str | Path) -> VehicleParams:
     return vehicle_from_mapping(tree, where)
 
 
+_SPEC_BY_KEY = {f.key: f for f in CONTROLLER_FIELDS}
+
+
 def schedule_from_list(items: Any, where: str) -> Schedule:
     """A schedule in YAML: a list of segments `{count: N, dt: seconds, hold: zoh|foh}`."""
     if not isinstance(items, list) or not items:
@@ -283,7 +283,15 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
     name = schedule_name if schedule_name is not None else tree.get("schedule")
     if name not in schedules:
         raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
-    schedule = schedule_from_list(schedules[name], f"{where}: schedules.{name}")
+    entry, here = schedules[name], f"{where}: schedules.{name}"
+    horizon_override = None
+    if isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c
+        if set(entry) != {"steps", "control_horizon"}:
+            raise ConfigError(f"{here}: expected a list of segments or the keys steps, "
+                              f"control_horizon; got {', '.join(map(str, entry))}")
+        horizon_override = _SPEC_BY_KEY["control_horizon"].check(entry["control_horizon"], here)
+        entry = entry["steps"]
+    schedule = schedule_from_list(entry, here)
     v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:
@@ -300,7 +308,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         name=str(name),
         schedule=schedule,
         control_period=v["control_period"],
-        control_horizon=v["control_horizon"],
+        control_horizon=v["control_horizon"] if horizon_override is None else horizon_override,
         weight_lateral_error=v["weights.lateral_error"],
         weight_heading_error=v["weights.heading_error"],
         weight_steer_increment=v["weights.steer_increment"],

@@ -1,8 +1,8 @@
 """report.md: the comparison table of the paper's kind, and VMPC's change against the baselines.
 
 Per scenario and speed, one row per controller with the metrics of `vmpc_ros.sim.metrics`, then
-the relative change of VMPC against each baseline, (vmpc - baseline) / baseline (negative =
-VMPC smaller), for the four quantities of the paper's abstract: max |e_y|, max |e_phi|, max
+the relative change of each VMPC variant (controllers named vmpc*) against each baseline,
+(vmpc - baseline) / baseline (negative = VMPC smaller), for the four quantities of the paper's abstract: max |e_y|, max |e_phi|, max
 |beta| and mean solve time.
 """
 
@@ -50,17 +50,17 @@ def render(records: list[dict], title: str, notes: list[str]) -> str:
             "Relative change (vmpc - baseline) / baseline; negative means VMPC is smaller. "
             "The paper's best-case claims against its MPC: " +
             ", ".join(f"{name} {claim:+.1f} %" for _, name, claim in CLAIMS) + ".", ""]
-    out.append("| scenario | speed | baseline | " + " | ".join(c[1] for c in CLAIMS) + " |")
-    out.append("|" + "---|" * (len(CLAIMS) + 3))
+    out.append("| scenario | speed | controller | baseline | " + " | ".join(c[1] for c in CLAIMS)
+               + " |")
+    out.append("|" + "---|" * (len(CLAIMS) + 4))
     for (scenario, _), rows in groups.items():
         by = {r["controller"]: r for r in rows}
-        if "vmpc" not in by:
-            continue
-        for base in (b for b in ("mpc", "mpc_long") if b in by):
-            cells = []
-            for key, _, _ in CLAIMS:
-                b, v = by[base][key], by["vmpc"][key]
-                cells.append(f"{100.0 * (v - b) / b:+.1f} %" if b else "n/a")
-            out.append(f"| {scenario} | {_speed(by['vmpc']['speed_kmh'])} | {base} | "
-                       + " | ".join(cells) + " |")
+        for name in (n for n in by if n.startswith("vmpc")):
+            for base in (b for b in ("mpc", "mpc_long") if b in by):
+                cells = []
+                for key, _, _ in CLAIMS:
+                    b, v = by[base][key], by[name][key]
+                    cells.append(f"{100.0 * (v - b) / b:+.1f} %" if b else "n/a")
+                out.append(f"| {scenario} | {_speed(by[name]['speed_kmh'])} | {name} | {base} | "
+                           + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"

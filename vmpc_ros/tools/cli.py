@@ -10,7 +10,7 @@ from typing import NoReturn
 from vmpc_ros.core.params import (ConfigError, ControllerParams, VehicleParams, config_dir,
                                   load_controller, load_vehicle, schedule_names)
 
-CONTROLLERS = ("vmpc", "mpc", "mpc_long")
+CONTROLLERS = ("vmpc", "mpc", "mpc_long")  # the default set; config/controller.yaml has more
 VEHICLES = ("sedan", "chassis")
 
 
