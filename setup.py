@@ -14,6 +14,13 @@ CONSOLE_SCRIPTS = [
     'vmpc-demo = vmpc_ros.tools.demo:main',
     'vmpc-bench = vmpc_ros.tools.bench:main',
     'vmpc-eval = vmpc_ros.tools.evaluate:main',
+    'vmpc-bringup = vmpc_ros.tools.bringup:main',
+    'vmpc-node-bench = vmpc_ros.tools.node_bench:main',
+    # ROS 2 nodes (ros2 run vmpc_ros <name>)
+    'localization_bridge = vmpc_ros.nodes.localization_bridge:main',
+    'path_server = vmpc_ros.nodes.path_server:main',
+    'vmpc_controller = vmpc_ros.nodes.vmpc_controller:main',
+    'chassis_sim = vmpc_ros.nodes.chassis_sim:main',
 ]
 
 _here = os.path.dirname(os.path.abspath(__file__))

@@ -1,0 +1,110 @@
+"""Helpers for tests that run real nodes in real processes over real DDS.
+
+`make test` runs pytest inside a network namespace with only loopback and local-only discovery
+(scripts/run-isolated); every test graph gets a ROS_DOMAIN_ID of its own on top of that, so
+tests never see each other's topics.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+
+BIN = Path(sys.executable).parent
+_ids = itertools.count()
+
+
+def new_domain_id() -> int:
+    """A domain id unique to this test (pytest process and call), in 1..100."""
+    return 1 + (os.getpid() * 7 + next(_ids)) % 100
+
+
+def graph_env(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class NodeProcess:
+    """One node (an installed executable) in its own process; output goes to a log file."""
+
+    def __init__(self, executable: str, domain_id: int, log_dir: Path, *ros_args: str,
+                 args: tuple[str, ...] = ()):
+        self.name = executable
+        self.log_path = log_dir / f"{executable}-{next(_ids)}.log"
+        cmd = [str(BIN / executable), *args]
+        if ros_args:
+            cmd += ["--ros-args", *ros_args]
+        self._log = self.log_path.open("w")
+        self.proc = subprocess.Popen(cmd, env=graph_env(domain_id), stdout=self._log,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait(5)
+
+
+@contextmanager
+def test_node(domain_id: int, name: str = "test_probe"):
+    """An rclpy node in the test process, spun in a background thread, on `domain_id`."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        stop.set()
+        thread.join(2.0)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
