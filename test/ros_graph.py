@@ -101,6 +101,9 @@ def test_node(domain_id: int, name: str = "test_probe"):
         rclpy.try_shutdown(context=context)
 
 
+test_node.__test__ = False  # a helper, not a test (pytest collects test_* names it imports)
+
+
 def wait_for(predicate, timeout: float, interval: float = 0.02) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -1,0 +1,29 @@
+# vmpc_controller node (ros2 run vmpc_ros vmpc_controller --ros-args --params-file <this file>).
+# Structural parameters are read-only; the weights, limits, speed and watchdog settings can be
+# changed on the running node (ros2 param set /vmpc_controller weight_steer_increment 800.0);
+# a value out of range is rejected with its reason. Units in the comments; SI otherwise.
+/**:
+  ros__parameters:
+    vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
+    controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
+    schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
+    # weights and limits of the QP; defaults are controller.yaml's, listed here to tune live
+    weight_lateral_error: 100.0             # Q on e_y, 1/m^2
+    weight_heading_error: 100.0             # Q on e_phi, 1/rad^2
+    weight_steer_increment: 1000.0          # R on each steering increment, 1/rad^2
+    weight_slack: 1000.0                    # rho on the relaxation factor
+    steer_angle_limit: 0.5236               # rad
+    steer_rate_limit: 0.6                   # rad/s
+    lateral_error_limit: 1.0                # m, soft output bound
+    heading_error_limit: 0.35               # rad, soft output bound
+    slack_max: 10.0                         # relaxation factor bound (fraction of the bounds)
+    # speed command
+    max_lateral_accel: 3.0                  # m/s^2: v <= sqrt(a / max|kappa| over the horizon)
+    max_accel: 1.5                          # m/s^2
+    max_decel: 3.0                          # m/s^2, also the safe-stop deceleration
+    # watchdogs
+    odom_timeout: 0.2                       # s: older odometry -> safe stop
+    max_lateral_error: 2.0                  # m: beyond -> latched stop, ERROR
+    max_heading_error: 0.8                  # rad: beyond -> latched stop, ERROR
+    max_qp_failures: 10                     # consecutive failed ticks -> latched stop, ERROR
+    diagnostics_every: 5                    # ticks between diagnostics / predicted path
