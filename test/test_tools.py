@@ -17,7 +17,8 @@ def run(tool, *args, timeout=120):
 
 def test_demo_prints_and_writes_figures(tmp_path):
     out = tmp_path / "demo.json"
-    proc = run("vmpc-demo", "--controller", "vmpc", "--speed-kmh", "50", "--json", str(out))
+    proc = run("vmpc-demo", "--core-only", "--controller", "vmpc", "--speed-kmh", "50",
+               "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "vmpc" in proc.stdout and "max|e_y| m" in proc.stdout
     (runs,) = json.loads(out.read_text())
@@ -35,7 +36,7 @@ def test_demo_prints_and_writes_figures(tmp_path):
     (["--lateral-offset", "9"], "--lateral-offset 9"),
 ])
 def test_demo_bad_arguments_exit_2_with_one_line(args, words):
-    proc = run("vmpc-demo", *args)
+    proc = run("vmpc-demo", "--core-only", *args)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and lines[0].startswith("vmpc-demo: error:")
@@ -45,7 +46,7 @@ def test_demo_rejects_an_invalid_vehicle_value(tmp_path):
     bad = tmp_path / "v.yaml"
     src = (Path(__file__).resolve().parents[1] / "config" / "vehicle_sedan.yaml").read_text()
     bad.write_text(src.replace("mass: 1903.0", "mass: -1903.0"))
-    proc = run("vmpc-demo", "--vehicle", str(bad))
+    proc = run("vmpc-demo", "--core-only", "--vehicle", str(bad))
     assert proc.returncode == 2 and "mass = -1903.0 is out of range" in proc.stderr
 
 

@@ -26,14 +26,13 @@ FIGURES = (
 )
 
 
-def plot_set(results, directory: Path, stem: str, title: str) -> list[Path]:
-    """`results`: RunResults of one scenario and speed (one per controller)."""
+def plot_set(runs, path, directory: Path, stem: str, title: str) -> list[Path]:
+    """`runs`: (label, Trace) pairs of one scenario and speed; `path`: the reference."""
     written = []
     fig, ax = plt.subplots(figsize=(7, 5))
-    path = results[0].spec.scenario.path
     ax.plot(path.x, path.y, "k--", lw=1.0, label="reference")
-    for r in results:
-        ax.plot(r.trace.x, r.trace.y, lw=1.2, label=r.spec.controller.name)
+    for label, trace in runs:
+        ax.plot(trace.x, trace.y, lw=1.2, label=label)
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -42,8 +41,8 @@ def plot_set(results, directory: Path, stem: str, title: str) -> list[Path]:
     written.append(_save(fig, directory / f"{stem}_trajectory.png"))
     for key, label, value in FIGURES:
         fig, ax = plt.subplots(figsize=(7, 3.5))
-        for r in results:
-            ax.plot(r.trace.time, value(r.trace), lw=1.0, label=r.spec.controller.name)
+        for label, trace in runs:
+            ax.plot(trace.time, value(trace), lw=1.0, label=label)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.set_title(f"{title}: {label.split(' [')[0]}")

@@ -136,8 +136,10 @@ class VmpcControllerNode(Node):
         self._last: StepResult | None = None
         self._last_err = None
         self._stop_reason = "no path"
-        self.tick_times: list[float] = []      # diagnostics: timer start -> publish (s)
-        self.odom_latencies: list[float] = []  # odom receipt -> publish of a command using it
+        # timing, reported in the diagnostics: timer callback start -> command published, and
+        # receipt of the odometry a command was computed from -> that command published
+        self.tick_times: list[float] = []
+        self.odom_latencies: list[float] = []
         self.create_timer(self.period, self._tick)
         self.get_logger().info(
             f"{params.name}: {params.schedule.num_steps} steps over {params.schedule.horizon:.2f} s, "
@@ -283,7 +285,10 @@ class VmpcControllerNode(Node):
     # -- outputs ----------------------------------------------------------------------------
 
     def _publish_tick_diag(self, reason, result: StepResult | None, err, odom_age: float) -> None:
-        values = [("speed_command_m_s", f"{self._speed_cmd or 0.0:.3f}"),
+        values = [("tick_time_s", f"{self.tick_times[-1]:.6f}"),
+                  ("odom_to_command_s",
+                   f"{self.odom_latencies[-1]:.6f}" if self.odom_latencies and result else "nan"),
+                  ("speed_command_m_s", f"{self._speed_cmd or 0.0:.3f}"),
                   ("steer_command_rad", f"{self._steer:.5f}"),
                   ("odom_age_s", f"{odom_age:.3f}"),
                   ("stop_reason", reason or "")]

@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         for speed, rs in groups.items():
             label = "profile" if speed is None else f"{speed:g}kmh"
             title = f"{scenario.name}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
-            plot_set(rs, staging, f"{scenario.name}_{label}", title)
+            plot_set([(r.spec.controller.name, r.trace) for r in rs], scenario.path, staging,
+                     f"{scenario.name}_{label}", title)
         notes = [f"Plant: {'CommonRoad multi-body' if args.plant == 'mb' else 'CommonRoad single-track'}"
                  f" ({vehicle.name}); road: {scenario.name} ({scenario.path.length:.0f} m); "
                  "metrics from the plant's ground truth; step time = controller build + solve "

@@ -1,0 +1,190 @@
+"""vmpc-bringup: start the vmpc_ros graph as separate processes (ros2 launch is not available).
+
+Nodes: path_server, localization_bridge, vmpc_controller and, unless --no-sim, chassis_sim
+(the simulated chassis; with --real-time-factor it is the time source: it publishes /clock and
+every node runs with use_sim_time). Each node gets its params file from config/ (or --params-dir)
+plus the overrides below. The graph stops cleanly on Ctrl-C / SIGTERM (exit 0), or as soon as
+one node exits (exit 1, naming it).
+
+Equivalent lines on a real install (one terminal each):
+
+    ros2 run vmpc_ros path_server --ros-args --params-file <share>/config/path_server.yaml -p road:=highway
+    ros2 run vmpc_ros localization_bridge --ros-args --params-file <share>/config/localization_bridge.yaml
+    ros2 run vmpc_ros vmpc_controller --ros-args --params-file <share>/config/vmpc_controller.yaml
+    ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml   # simulation only
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vmpc_ros.core.params import config_dir
+
+PROG = "vmpc-bringup"
+NODES = ("path_server", "localization_bridge", "vmpc_controller", "chassis_sim")
+
+
+def executable(name: str) -> str:
+    """The node's executable: next to this interpreter (a venv), else the colcon prefix's
+    lib/vmpc_ros (where `ros2 run` finds it), else on PATH."""
+    here = Path(sys.executable).parent / name
+    if here.exists():
+        return str(here)
+    prefix = Path(sys.prefix) / "lib" / "vmpc_ros" / name
+    return str(prefix) if prefix.exists() else name
+
+
+@dataclass
+class GraphSpec:
+    road: str = "highway"
+    speed: float = 100 / 3.6            # m/s
+    sim: bool = True
+    plant: str = "mb"
+    real_time_factor: float = 0.0       # 0: wall-clock time, no /clock
+    schedule: str | None = None
+    params_dir: Path | None = None
+    extra: dict[str, list[str]] = field(default_factory=dict)  # node -> more ros args
+
+
+class Graph:
+    """The running processes of one graph; `stop()` ends them all (SIGINT, then SIGKILL)."""
+
+    def __init__(self, spec: GraphSpec, env: dict[str, str] | None = None,
+                 log_dir: Path | None = None):
+        self.spec = spec
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.env = dict(os.environ if env is None else env)
+        self.log_dir = log_dir
+        self._logs = []
+
+    def ros_args(self, node: str) -> list[str]:
+        s = self.spec
+        pdir = s.params_dir or config_dir()
+        args = ["--ros-args", "--params-file", str(pdir / f"{node}.yaml")]
+        sim_time = s.sim and s.real_time_factor > 0.0
+        if sim_time:
+            args += ["-p", "use_sim_time:=true"]
+        if node == "path_server":
+            args += ["-p", f"road:={s.road}", "-p", f"speed:={s.speed}"]
+        if node == "vmpc_controller" and s.schedule:
+            args += ["-p", f"schedule:={s.schedule}"]
+        if node == "chassis_sim":
+            from vmpc_ros.sim.scenarios import built_in, from_csv
+            sc = built_in(s.road) if not s.road.endswith(".csv") else from_csv(s.road)
+            args += ["-p", f"plant:={s.plant}",
+                     "-p", f"initial_x:={float(sc.path.x[0])}",
+                     "-p", f"initial_y:={float(sc.path.y[0])}",
+                     "-p", f"initial_yaw:={float(sc.path.heading[0])}",
+                     "-p", f"initial_speed:={s.speed}",
+                     "-p", f"publish_clock:={'true' if sim_time else 'false'}"]
+            if sim_time:
+                args += ["-p", f"real_time_factor:={s.real_time_factor}"]
+        return args + s.extra.get(node, [])
+
+    def start(self) -> None:
+        nodes = [n for n in NODES if self.spec.sim or n != "chassis_sim"]
+        for node in nodes:
+            out = None
+            if self.log_dir is not None:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                out = (self.log_dir / f"{node}.log").open("w")
+                self._logs.append(out)
+            self.procs[node] = subprocess.Popen(
+                [executable(node), *self.ros_args(node)], env=self.env, stdin=subprocess.DEVNULL,
+                stdout=out, stderr=subprocess.STDOUT if out else None)
+
+    def dead(self) -> tuple[str, int] | None:
+        for name, p in self.procs.items():
+            if p.poll() is not None:
+                return name, p.returncode
+        return None
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        for f in self._logs:
+            f.close()
+
+
+def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--road", default="highway",
+                        help="built-in road (double_lane, highway) or a CSV file")
+    parser.add_argument("--speed-kmh", type=float, default=100.0, help="reference speed (km/h)")
+    parser.add_argument("--plant", default="mb", choices=("mb", "st"), help="chassis_sim plant")
+    parser.add_argument("--schedule", default=None,
+                        help="controller schedule (default: the params file's)")
+    parser.add_argument("--params-dir", type=Path, default=None,
+                        help="directory with <node>.yaml params files (default: config/)")
+
+
+def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
+    from vmpc_ros.sim.scenarios import BUILT_IN
+    if args.road not in BUILT_IN and not Path(args.road).is_file():
+        raise SystemExit(f"{PROG}: error: --road {args.road!r} is neither a built-in road "
+                         f"({', '.join(BUILT_IN)}) nor a file")
+    if not 1.0 <= args.speed_kmh <= 160.0:
+        raise SystemExit(f"{PROG}: error: --speed-kmh {args.speed_kmh:g} is out of range [1, 160]")
+    if args.params_dir is not None:
+        missing = [n for n in NODES if not (args.params_dir / f"{n}.yaml").is_file()]
+        if missing:
+            raise SystemExit(f"{PROG}: error: --params-dir {args.params_dir} lacks "
+                             f"{', '.join(m + '.yaml' for m in missing)}")
+    return GraphSpec(road=args.road, speed=args.speed_kmh / 3.6, sim=sim, plant=args.plant,
+                     real_time_factor=real_time_factor, schedule=args.schedule,
+                     params_dir=args.params_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_graph_arguments(parser)
+    parser.add_argument("--no-sim", action="store_true",
+                        help="the real vehicle: do not start chassis_sim")
+    parser.add_argument("--real-time-factor", type=float, default=0.0,
+                        help="simulation only: sim time this many times faster than wall "
+                             "time (chassis_sim publishes /clock); 0 = wall-clock time")
+    args = parser.parse_args(argv)
+    if args.no_sim and args.real_time_factor:
+        raise SystemExit(f"{PROG}: error: --real-time-factor needs the simulator (drop --no-sim)")
+    if not 0.0 <= args.real_time_factor <= 50.0:
+        raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} is out "
+                         "of range [0, 50]")
+    graph = Graph(spec_from_args(args, not args.no_sim, args.real_time_factor))
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append("SIGTERM"))
+    graph.start()
+    print(f"{PROG}: started {', '.join(f'{n} (pid {p.pid})' for n, p in graph.procs.items())}",
+          file=sys.stderr, flush=True)
+    try:
+        while not stopping:
+            dead = graph.dead()
+            if dead is not None:
+                name, code = dead
+                print(f"{PROG}: error: {name} exited with code {code}; stopping the graph",
+                      file=sys.stderr)
+                graph.stop()
+                return 1
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    graph.stop()
+    print(f"{PROG}: stopped", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

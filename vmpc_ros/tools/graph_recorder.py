@@ -1,0 +1,157 @@
+"""Record a running graph's ground truth, commands and diagnostics; compute the run's metrics.
+
+Used by vmpc-demo. The recorder is an rclpy node in this process; times are the messages'
+stamps (sim time when the graph runs on /clock).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vmpc_ros.core.path import ReferencePath, tracking_error
+from vmpc_ros.sim.closed_loop import Trace
+
+
+def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry, Path as PathMsg
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    from vmpc_ros.ros import interfaces as ifc
+
+    out.mkdir(parents=True, exist_ok=True)
+    graph = graph_class(spec, log_dir=out / "logs")
+    truth, commands, steps = [], [], []
+    path_holder: dict = {}
+    rclpy.init()
+    node = rclpy.create_node("vmpc_demo_recorder")
+
+    def on_truth(m: Odometry):
+        p, tw = m.pose.pose, m.twist.twist
+        truth.append((ifc.stamp_to_seconds(m.header.stamp), p.position.x, p.position.y,
+                      ifc.quaternion_to_yaw(p.orientation), tw.linear.x, tw.linear.y,
+                      tw.angular.z))
+
+    def on_command(m: JointState):
+        try:
+            c = ifc.command_from_msg(m)
+        except ifc.MessageError:
+            return
+        commands.append((ifc.stamp_to_seconds(m.header.stamp), c.steer, c.speed))
+
+    def on_diag(m: DiagnosticArray):
+        for st in m.status:
+            if st.name != "vmpc_controller":
+                continue
+            v = {kv.key: kv.value for kv in st.values}
+            if "build_time_s" in v:
+                steps.append((ifc.stamp_to_seconds(m.header.stamp), float(v["build_time_s"]),
+                              float(v["solve_time_s"]), int(v["iterations"]), v["status"]))
+
+    def on_path(m: PathMsg):
+        path_holder["path"] = m
+
+    def on_profile(m: PointCloud2):
+        path_holder["profile"] = m
+
+    node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, on_truth, ifc.QOS_DEFAULT)
+    node.create_subscription(JointState, ifc.TOPIC_COMMAND, on_command, ifc.QOS_DEFAULT)
+    node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
+    node.create_subscription(PathMsg, ifc.TOPIC_PATH, on_path, ifc.QOS_LATCHED)
+    node.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, on_profile, ifc.QOS_LATCHED)
+
+    graph.start()
+    t0 = time.monotonic()
+    outcome, ref = "timeout", None
+    last_report = t0
+    try:
+        while time.monotonic() - t0 < timeout:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            dead = graph.dead()
+            if dead is not None:
+                outcome = f"node_failure: {dead[0]} exited with code {dead[1]}"
+                break
+            if ref is None and "path" in path_holder:
+                x, y = ifc.path_points_from_msg(path_holder["path"])
+                ref = ReferencePath.from_points(x, y)
+            if ref is not None and truth:
+                err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7])
+                if time.monotonic() - last_report > 5.0:
+                    last_report = time.monotonic()
+                    print(f"{prog}: {truth[-1][0]:.1f} s simulated, {err.s:.0f} / "
+                          f"{ref.length:.0f} m", flush=True)
+                if err.s >= ref.length - 3.0:
+                    outcome = "completed"
+                    break
+                if abs(err.e_y) > 5.0:
+                    outcome = "diverged"
+                    break
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    wall = time.monotonic() - t0
+    if ref is None or len(truth) < 10:
+        print(f"{prog}: error: no path or no ground truth recorded ({outcome}); logs in "
+              f"{out / 'logs'}")
+        return 1
+    trace = build_trace(ref, truth, commands, steps, outcome)
+    metrics = trace.metrics()
+    controller = spec.schedule or "vmpc_controller"
+    record = {"scenario": spec.road, "speed_kmh": round(spec.speed * 3.6, 6),
+              "controller": controller, **metrics.as_dict(), "outcome": outcome,
+              "simulated_s": float(trace.time[-1] - trace.time[0]), "wall_s": wall}
+    (out / "metrics.json").write_text(json.dumps([record], indent=2) + "\n")
+    from vmpc_ros.evaluation.plots import plot_set
+    plot_set([(controller, trace)], ref, out, f"{spec.road}_{spec.speed * 3.6:g}kmh",
+             f"graph demo: {spec.road}, {spec.speed * 3.6:g} km/h")
+    m = metrics
+    print(f"{prog}: {outcome}: {record['simulated_s']:.1f} s simulated in {wall:.1f} s wall "
+          f"({record['simulated_s'] / wall:.1f}x real time)")
+    print(f"{prog}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, rms e_y {m.rms_lateral_error_m:.4f} m, "
+          f"max|e_phi| {m.max_abs_heading_error_rad:.4f} rad, max|beta| {m.max_abs_sideslip_rad:.4f} rad, "
+          f"steer {m.steer_min_rad:.4f}..{m.steer_max_rad:.4f} rad, "
+          f"rms steer rate {m.rms_steer_rate_rad_s:.4f} rad/s, "
+          f"step mean {1e3 * m.solve_time_mean_s:.3f} ms, p99 {1e3 * m.solve_time_p99_s:.3f} ms")
+    print(f"{prog}: wrote {out / 'metrics.json'} and 6 figures")
+    return 0 if outcome == "completed" else 1
+
+
+def build_trace(ref: ReferencePath, truth, commands, steps, outcome: str) -> Trace:
+    gt = np.array(truth)
+    gt = gt[np.argsort(gt[:, 0], kind="stable")]
+    t = gt[:, 0]
+    e_y, e_phi, s_hint = [], [], None
+    for row in gt:
+        err = tracking_error(ref, *row[1:4], *row[4:7], s_hint=s_hint,
+                             window=None if s_hint is None else 30.0)
+        s_hint = err.s
+        e_y.append(err.e_y)
+        e_phi.append(err.e_phi)
+    cmd = np.array(commands) if commands else np.zeros((1, 3))
+    steer = _hold(cmd[:, 0], cmd[:, 1], t)
+    st = np.array([s[:4] for s in steps], dtype=float) if steps else np.zeros((1, 4))
+    build, solve = _hold(st[:, 0], st[:, 1], t), _hold(st[:, 0], st[:, 2], t)
+    return Trace(time=t - t[0], x=gt[:, 1], y=gt[:, 2], speed=np.hypot(gt[:, 4], gt[:, 5]),
+                 lateral_error=np.array(e_y), heading_error=np.array(e_phi),
+                 sideslip=np.arctan2(gt[:, 5], gt[:, 4]), steer=steer, steer_command=steer,
+                 build_time=build, solve_time=solve,
+                 iterations=_hold(st[:, 0], st[:, 3], t).astype(int),
+                 statuses=tuple(s[4] for s in steps), completed=outcome == "completed",
+                 outcome=outcome, rebuilds=0)
+
+
+def _hold(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Zero-order hold of (t_src, values) at times t (the first value before the first sample)."""
+    order = np.argsort(t_src, kind="stable")
+    t_src, values = t_src[order], values[order]
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    return values[idx]

@@ -1,0 +1,92 @@
+"""vmpc-node-bench: the controller node's timing inside the running graph.
+
+Starts the simulated graph (vmpc-bringup's, single-track plant by default so that the plant
+does not starve the controller of CPU on a 2-core machine), asks the controller for diagnostics
+every tick, and reports for `--seconds` of driving:
+  tick: the controller's timer callback start -> command published (the end-to-end tick:
+        projection, preview, build, solve, speed command, publish);
+  odom_to_command: receipt of the odometry a command was computed from -> that command
+        published (with a 50 Hz timer this includes waiting for the next tick).
+Median, p99 and max of each; `--json FILE` writes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PROG = "vmpc-node-bench"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vmpc_ros.tools.bringup import Graph, add_graph_arguments, spec_from_args
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_graph_arguments(parser)
+    parser.set_defaults(plant="st", road="double_lane", speed_kmh=50.0)
+    parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if not 2.0 <= args.seconds <= 600.0:
+        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
+    spec = spec_from_args(args, True, 0.0)
+    spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1"]
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from vmpc_ros.ros import interfaces as ifc
+    ticks, latencies = [], []
+
+    def on_diag(m):
+        for st in m.status:
+            if st.name == "vmpc_controller":
+                v = {kv.key: kv.value for kv in st.values}
+                if v.get("status"):
+                    ticks.append(float(v["tick_time_s"]))
+                    if v.get("odom_to_command_s", "nan") != "nan":
+                        latencies.append(float(v["odom_to_command_s"]))
+
+    graph = Graph(spec, log_dir=Path("out/node_bench/logs"))
+    rclpy.init()
+    node = rclpy.create_node("vmpc_node_bench")
+    node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
+    graph.start()
+    try:
+        t0 = time.monotonic()
+        while len(ticks) < 10 and time.monotonic() - t0 < 30.0:  # the graph warming up
+            rclpy.spin_once(node, timeout_sec=0.05)
+        ticks.clear()
+        latencies.clear()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < args.seconds:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if graph.dead():
+                name, code = graph.dead()
+                raise SystemExit(f"{PROG}: error: {name} exited with code {code}")
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if len(ticks) < 10:
+        raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen (see out/node_bench/logs)")
+    result = {}
+    for name, values in (("tick", ticks), ("odom_to_command", latencies)):
+        a = np.array(values)
+        result[name] = {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+                        "max_s": float(np.max(a)), "samples": int(len(a))}
+        print(f"{PROG}: {name:<16} median {1e3 * result[name]['median_s']:.3f} ms  "
+              f"p99 {1e3 * result[name]['p99_s']:.3f} ms  max {1e3 * result[name]['max_s']:.3f} ms"
+              f"  ({len(a)} ticks)")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
