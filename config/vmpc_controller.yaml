@@ -26,4 +26,8 @@
     max_lateral_error: 2.0                  # m: beyond -> latched stop, ERROR
     max_heading_error: 0.8                  # rad: beyond -> latched stop, ERROR
     max_qp_failures: 10                     # consecutive failed ticks -> latched stop, ERROR
+    # delay compensation: predict the error state over the odometry's age plus this known
+    # actuation delay (one exact ZOH step of the model, steering held) before each step
+    delay_compensation: true
+    actuation_delay: 0.0                    # s
     diagnostics_every: 5                    # ticks between diagnostics / predicted path

@@ -315,3 +315,18 @@ def test_moves_into_the_long_section_steer_into_a_curve_ahead(sedan, controller_
     assert ctl.step(ZERO, 15.0, kappa, 0.0).steer > 0.0
     table_2 = make(sedan, controller_file, output_weighting=weighting)
     assert table_2.step(ZERO, 15.0, kappa, 0.0).steer < 0.0
+
+
+def test_predict_error_state_is_one_exact_zoh_step(sedan, controller_file):
+    # reference: solve_ivp of eq. (11) over the delay with the steering held
+    from scipy.integrate import solve_ivp
+    ctl = make(sedan, controller_file)
+    x0, speed, kappa, steer, delay = np.array([0.1, 0.2, 0.01, -0.02]), 12.0, 0.01, 0.03, 0.045
+    model = ctl.dynamics.at_speed(speed)
+    ref = solve_ivp(lambda t, x: model.A @ x + model.B * steer + model.w_per_curvature * kappa,
+                    (0.0, delay), x0, rtol=1e-12, atol=1e-14).y[:, -1]
+    np.testing.assert_allclose(ctl.predict_error_state(x0, speed, kappa, steer, delay), ref,
+                               rtol=1e-9, atol=1e-12)
+    for bad in (dict(delay=0.0), dict(delay=math.nan), dict(speed=math.nan), dict(steer=math.inf)):
+        args = dict(speed=speed, curvature=kappa, steer=steer, delay=delay) | bad
+        np.testing.assert_array_equal(ctl.predict_error_state(x0, **args), x0)

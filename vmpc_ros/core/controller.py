@@ -49,6 +49,7 @@ from vmpc_ros.core.model import NUM_STATES, ErrorDynamics
 from vmpc_ros.core.params import ControllerParams, VehicleParams, check_retune
 from vmpc_ros.core.prediction import PredictionMatrices, Predictor
 from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
+from vmpc_ros.core.schedule import ZOH, Step
 
 SOLVED_STATUSES = ("solved", "solved_inaccurate")
 # a previous steer beyond this many times the steering limit is taken as corrupt
@@ -167,6 +168,22 @@ class PathTrackingController:
     def preview_arc_lengths(self, s: float, speed: float) -> np.ndarray:
         """Arc lengths at which to sample the reference curvature for `step()`."""
         return s + max(speed, 0.0) * self._preview_times
+
+    def predict_error_state(self, error_state: np.ndarray, speed: float, curvature: float,
+                            steer: float, delay: float) -> np.ndarray:
+        """The error state `delay` seconds later: one exact ZOH step of eq. (18) of that length
+        with the steering held at `steer` and the path curvature at `curvature`. Compensates the
+        age of a measurement (and known actuation delays) before `step()`. Returns the state
+        unchanged for delay <= 0 or a non-finite input (step() then reports it)."""
+        x0 = np.asarray(error_state, dtype=float)
+        if not (delay > 0.0 and math.isfinite(delay) and math.isfinite(speed) and speed > 0.0
+                and math.isfinite(curvature) and math.isfinite(steer)
+                and x0.shape == (NUM_STATES,) and np.all(np.isfinite(x0))):
+            return x0
+        model = self.dynamics.at_speed(min(max(speed, self.params.min_model_speed),
+                                           self.params.max_speed))
+        d = discretize(model, Step(min(delay, 1.0), ZOH))
+        return d.A @ x0 + d.B1 * steer + d.W_per_curvature * curvature
 
     def reset(self, steer: float = 0.0) -> None:
         self._last_steer = float(steer) if math.isfinite(steer) else 0.0

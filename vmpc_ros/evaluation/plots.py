@@ -31,8 +31,8 @@ def plot_set(runs, path, directory: Path, stem: str, title: str) -> list[Path]:
     written = []
     fig, ax = plt.subplots(figsize=(7, 5))
     ax.plot(path.x, path.y, "k--", lw=1.0, label="reference")
-    for label, trace in runs:
-        ax.plot(trace.x, trace.y, lw=1.2, label=label)
+    for name, trace in runs:
+        ax.plot(trace.x, trace.y, lw=1.2, label=name)
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -41,8 +41,8 @@ def plot_set(runs, path, directory: Path, stem: str, title: str) -> list[Path]:
     written.append(_save(fig, directory / f"{stem}_trajectory.png"))
     for key, label, value in FIGURES:
         fig, ax = plt.subplots(figsize=(7, 3.5))
-        for label, trace in runs:
-            ax.plot(trace.time, value(trace), lw=1.0, label=label)
+        for name, trace in runs:
+            ax.plot(trace.time, value(trace), lw=1.0, label=name)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.set_title(f"{title}: {label.split(' [')[0]}")

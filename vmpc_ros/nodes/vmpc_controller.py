@@ -63,6 +63,10 @@ LIVE = (
     Param("max_heading_error", 0.8, "|e_phi| beyond this: latched stop, ERROR", "rad", 0.05, 3.14),
     Param("max_qp_failures", 10, "consecutive ticks without a QP solution before a latched stop",
           "ticks", 1, 1000),
+    Param("delay_compensation", True, "predict the error state over the odometry's age (and "
+          "actuation_delay) before each step"),
+    Param("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo dead "
+          "time), added to the odometry's age by the delay compensation", "s", 0.0, 0.5),
     Param("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
           "ticks", 1, 1000),
 )
@@ -240,9 +244,16 @@ class VmpcControllerNode(Node):
             elif err.s >= path.length - 0.5:
                 reason = "end of path"
             else:
-                kappa = path.curvature_at(self.controller.preview_arc_lengths(err.s, odom.v_x))
-                result = self.controller.step(err.state_vector(), max(odom.v_x, 1e-3), kappa,
-                                              self._steer)
+                x0, s_now = err.state_vector(), err.s
+                if cfg["delay_compensation"]:
+                    # the odometry is (now - stamp) old and the command acts `actuation_delay`
+                    # later: predict the error state to the moment the command takes effect
+                    delay = min(max(now - odom.stamp, 0.0), 0.2) + cfg["actuation_delay"]
+                    x0 = self.controller.predict_error_state(x0, odom.v_x, err.curvature,
+                                                             self._steer, delay)
+                    s_now = err.s + max(odom.v_x, 0.0) * delay
+                kappa = path.curvature_at(self.controller.preview_arc_lengths(s_now, odom.v_x))
+                result = self.controller.step(x0, max(odom.v_x, 1e-3), kappa, self._steer)
                 if result.used_solution:
                     self._failures = 0
                 else:
