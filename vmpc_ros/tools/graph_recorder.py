@@ -27,7 +27,7 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
 
     out.mkdir(parents=True, exist_ok=True)
     graph = graph_class(spec, log_dir=out / "logs")
-    truth, commands, steps = [], [], []
+    truth, commands, steps, failures = [], [], [], []
     path_holder: dict = {}
     rclpy.init()
     node = rclpy.create_node("vmpc_demo_recorder")
@@ -47,6 +47,8 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
 
     def on_diag(m: DiagnosticArray):
         for st in m.status:
+            if st.name.startswith("chassis_sim") and "plant failed" in st.message:
+                failures.append(st.message)
             if st.name != "vmpc_controller":
                 continue
             v = {kv.key: kv.value for kv in st.values}
@@ -69,7 +71,8 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     graph.start()
     t0 = time.monotonic()
     outcome, ref = "timeout", None
-    last_report = t0
+    last_report = last_truth = t0
+    n_truth = 0
     try:
         while time.monotonic() - t0 < timeout:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -80,6 +83,15 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
             if ref is None and "path" in path_holder:
                 x, y = ifc.path_points_from_msg(path_holder["path"])
                 ref = ReferencePath.from_points(x, y)
+            if failures:
+                outcome = f"plant_failure: {failures[0]}"
+                break
+            if truth and len(truth) == n_truth:
+                if time.monotonic() - last_truth > 5.0:
+                    outcome = "stalled: no new ground truth for 5 s (see logs/chassis_sim.log)"
+                    break
+            elif truth:
+                n_truth, last_truth = len(truth), time.monotonic()
             if ref is not None and truth:
                 err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7])
                 if time.monotonic() - last_report > 5.0:
