@@ -4,6 +4,7 @@
 #   make test    whole pytest suite (test/), DDS confined to loopback
 #   make demo    run .venv/bin/vmpc-demo  (extra arguments: ARGS="...")
 #   make bench   run .venv/bin/vmpc-bench (extra arguments: ARGS="...")
+#   make node-bench  the controller node's timing in the running graph (.venv/bin/vmpc-node-bench)
 #   make clean   remove build products (keeps .venv; `make distclean` removes it too)
 
 PYTHON ?= python3
@@ -29,7 +30,7 @@ sys.exit('error: console scripts missing from %s/bin: %s' % (sys.prefix, missing
 endef
 export CHECK_SCRIPTS
 
-.PHONY: venv test demo bench clean distclean
+.PHONY: venv test demo bench node-bench clean distclean
 
 venv: $(STAMP)
 
@@ -65,6 +66,9 @@ demo: venv
 
 bench: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-bench $(ARGS)
+
+node-bench: venv
+	$(ISOLATED) $(VENV)/bin/vmpc-node-bench $(ARGS)
 
 clean:
 	rm -rf build install log .pytest_cache *.egg-info

@@ -1,0 +1,447 @@
+"""chassis_sim: the simulated vehicle of the graph (plant, actuators, lidar pose, IMU, clock).
+
+A vehicle plant (`plant`: `st` = vmpc_ros.sim.plant.SingleTrackPlant, `mb` =
+vmpc_ros.sim.multibody.MultiBodyPlant, speed >= 0.5 m/s) with its actuators
+(vmpc_ros.sim.actuators) is advanced in fixed steps of `sim_step` seconds of simulated time (the
+plant sub-steps internally), starting from (`initial_x`, `initial_y`, `initial_yaw`,
+`initial_speed`) at simulated time 0 with the wheels straight.
+
+Command (`command`, sensor_msgs/JointState, the convention of vmpc_ros.ros.interfaces): the last
+valid command is applied from the next plant step on (its stamp is not used; the actuators' dead
+time and lag act from there). A command that `command_from_msg` refuses (missing joints,
+NaN/inf) or with a negative speed (the plants do not reverse) is counted, reported in the
+diagnostics and ignored: the last good command is held. No command is a timeout: the last one
+is held until the next. Until the first valid command the vehicle holds 0 rad steering and
+`initial_speed`.
+
+Time. The step loop is paced by a steady (monotonic) wall clock, so simulated time advances in
+exact `sim_step` increments however the wall timer jitters: each timer callback runs every step
+that is due (catching up when late) but at most `max_catchup_steps`; a larger backlog is dropped
+(the simulation then runs slower than asked, counted as `dropped_steps`, WARN diagnostic) rather
+than in bursts.
+- `publish_clock: true`: the node is the graph's time source. Simulated time starts at 0 and
+  runs at `real_time_factor` x wall time; after every step it publishes rosgraph_msgs/Clock on
+  `/clock`; every stamp is the simulated time (the other nodes run with use_sim_time:=true).
+- `publish_clock: false`: it runs at wall-clock rate (real_time_factor is not used) and stamps
+  with the node clock: stamp = the node clock's time at start-up + simulated time (+ any dropped
+  backlog, so that stamps stay with the node clock).
+
+Publications (stamps = the simulated time of the state they describe):
+- `ground_truth` (nav_msgs/Odometry) every 1 / `ground_truth_rate` s: pose of the centre of
+  mass (= `base_link`) in `map`, twist in `base_link` (linear.x = v_x, linear.y = v_y,
+  angular.z = yaw rate), covariances zero.
+- `lidar_pose` (geometry_msgs/PoseWithCovarianceStamped, frame `map`): vmpc_ros.sim.sensors'
+  lidar at `lidar_rate`, stamped at measurement time and published `lidar_latency` s later;
+  covariance diag(sigma_xy^2, sigma_xy^2, 0, 0, 0, sigma_yaw^2) (z, roll, pitch not measured,
+  0 as amcl does).
+- `imu` (sensor_msgs/Imu, frame `base_link`) at `imu_rate`: angular_velocity.z = yaw rate with
+  bias and noise, linear_acceleration x, y = body-frame acceleration of the centre of mass plus
+  noise, z = +9.81 m/s^2 (specific force on level ground, REP-145); no orientation
+  (orientation_covariance[0] = -1).
+- `diagnostics` (diagnostic_msgs/DiagnosticArray) every `diagnostics_period` s of simulated
+  time and at a plant failure: sim time, measured real-time factor, steps, dropped steps,
+  commands received / invalid (with the last reason), the command in use, plant state.
+- `/clock` (rosgraph_msgs/Clock) with `publish_clock: true`, after every step.
+Rates are rounded to a whole number of plant steps (a sensor samples at the first step at or
+after each point of its time grid).
+
+Plant failure: an exception from `advance` (the multi-body plant raises below 0.25 m/s or after
+a spin makes its wheel model divide by zero) or a non-finite state does not stop the node: the
+plant is no longer advanced, an ERROR diagnostic carries the reason, lidar and IMU stop, and
+`ground_truth` keeps being published with the last good state (pose and twist frozen, stamps
+advancing with the clock, which keeps running). Restart the node to start over.
+
+Invalid start-up parameters (unknown plant, unreadable vehicle file, an initial speed the plant
+refuses) end the node with the reason (exit code 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu, JointState
+
+from vmpc_ros.core.params import ConfigError, config_dir, load_vehicle
+from vmpc_ros.ros.interfaces import (BASE_FRAME, MAP_FRAME, QOS_DEFAULT, QOS_IMU, Command,
+                                     MessageError, TOPIC_COMMAND, TOPIC_DIAGNOSTICS,
+                                     TOPIC_GROUND_TRUTH, TOPIC_IMU, TOPIC_LIDAR_POSE,
+                                     command_from_msg, yaw_to_quaternion)
+from vmpc_ros.ros.main import run
+from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.sim.actuators import ActuatorParams
+from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
+from vmpc_ros.sim.sensors import (ImuConfig, Imu as ImuSensor, LidarConfig, LidarPoseSensor,
+                                  sensor_generators)
+
+TOPIC_CLOCK = "/clock"
+DEFAULT_VEHICLE = "vehicle_sedan.yaml"
+PLANTS = ("st", "mb")
+MIN_TIMER_PERIOD = 0.001  # s of wall time
+_NS = 1_000_000_000
+
+PARAMS = (
+    Param("plant", "st", "vehicle body model: st = CommonRoad single-track, mb = CommonRoad "
+          "multi-body (needs a speed >= 0.5 m/s, no standstill)", read_only=True),
+    Param("vehicle_file", DEFAULT_VEHICLE,
+          "vehicle parameter file; a bare file name is looked up in the package's config "
+          "directory (vehicle_sedan.yaml = Table 1, vehicle_chassis.yaml = the Section 5 "
+          "platform), anything else is a path", read_only=True),
+    Param("mu", 1.0, "tire-road friction coefficient", "1", 0.1, 2.0, read_only=True),
+    Param("steer_time_constant", 0.05, "first-order lag of the steering servo", "s",
+          0.001, 2.0, read_only=True),
+    Param("steer_dead_time", 0.0, "dead time before a steering command reaches the servo", "s",
+          0.0, 2.0, read_only=True),
+    Param("speed_gain", 1.0, "proportional speed loop: a = speed_gain (v_ref - v)", "1/s",
+          0.0, 100.0, read_only=True),
+    Param("max_accel", 3.0, "largest acceleration of the speed loop", "m/s^2", 0.0, 20.0,
+          read_only=True),
+    Param("max_decel", 6.0, "largest deceleration of the speed loop", "m/s^2", 0.0, 20.0,
+          read_only=True),
+    Param("initial_x", 0.0, "initial x of the centre of mass in map", "m", -1e7, 1e7,
+          read_only=True),
+    Param("initial_y", 0.0, "initial y of the centre of mass in map", "m", -1e7, 1e7,
+          read_only=True),
+    Param("initial_yaw", 0.0, "initial yaw in map (REP-103, counter-clockwise)", "rad",
+          -2 * math.pi, 2 * math.pi, read_only=True),
+    Param("initial_speed", 15.0 / 3.6, "initial speed, and the speed command until the first "
+          "command arrives", "m/s", 0.0, 100.0, read_only=True),
+    Param("sim_step", 0.01, "simulated time per plant step (the plant sub-steps internally)",
+          "s", 0.001, 0.1, read_only=True),
+    Param("publish_clock", False, "be the time source: publish /clock, stamp with simulated "
+          "time starting at 0, run at real_time_factor (the other nodes use_sim_time:=true)",
+          read_only=True),
+    Param("real_time_factor", 1.0, "simulated seconds per wall second (publish_clock only)",
+          "1", 0.01, 100.0),
+    Param("max_catchup_steps", 10, "most plant steps one timer callback runs to catch up; "
+          "a larger backlog is dropped", "steps", 1, 10000),
+    Param("ground_truth_rate", 100.0, "ground_truth publication rate", "Hz", 0.1, 1000.0,
+          read_only=True),
+    Param("lidar_rate", 10.0, "lidar pose rate", "Hz", 0.1, 1000.0, read_only=True),
+    Param("lidar_sigma_xy", 0.02, "standard deviation of the lidar x and y noise", "m",
+          0.0, 10.0, read_only=True),
+    Param("lidar_sigma_yaw", 0.005, "standard deviation of the lidar yaw noise", "rad",
+          0.0, 1.0, read_only=True),
+    Param("lidar_latency", 0.05, "delay from lidar measurement to publication", "s",
+          0.0, 2.0, read_only=True),
+    Param("imu_rate", 100.0, "IMU rate", "Hz", 0.1, 1000.0, read_only=True),
+    Param("imu_gyro_bias", 0.001, "constant yaw-rate bias", "rad/s", -1.0, 1.0,
+          read_only=True),
+    Param("imu_gyro_sigma", 0.005, "standard deviation of the yaw-rate noise", "rad/s",
+          0.0, 1.0, read_only=True),
+    Param("imu_accel_sigma", 0.05, "standard deviation of the acceleration noise", "m/s^2",
+          0.0, 10.0, read_only=True),
+    Param("seed", 0, "seed of the sensor noise (same seed, same noise sequence)", "",
+          0, 2**31 - 1, read_only=True),
+    Param("diagnostics_period", 1.0, "diagnostics period in simulated time", "s", 0.01, 60.0,
+          read_only=True),
+)
+
+
+class SetupError(RuntimeError):
+    """Start-up parameters the simulation cannot run with; the message says why."""
+
+
+def resolve_vehicle_file(value: str) -> Path:
+    value = value.strip() or DEFAULT_VEHICLE
+    return config_dir() / value if "/" not in value else Path(value).expanduser()
+
+
+def _time_msg(ns: int) -> Time:
+    return Time(sec=ns // _NS, nanosec=ns % _NS)
+
+
+def _every(rate: float, step: float) -> int:
+    """Plant steps per publication at `rate` Hz (at least 1)."""
+    return max(1, int(round(1.0 / (rate * step))))
+
+
+class ChassisSim(Node):
+    def __init__(self):
+        super().__init__("chassis_sim")
+        self._values: dict[str, Any] = declare_all(self, PARAMS)
+        v = self._values
+        try:
+            self._plant = self._make_plant(v)
+            state = self._plant.reset(v["initial_x"], v["initial_y"], v["initial_yaw"],
+                                      v["initial_speed"])
+            lidar_rng, imu_rng = sensor_generators(v["seed"])
+            self._lidar = LidarPoseSensor(
+                LidarConfig(v["lidar_rate"], v["lidar_sigma_xy"], v["lidar_sigma_yaw"],
+                            v["lidar_latency"]), lidar_rng)
+            self._imu = ImuSensor(
+                ImuConfig(v["imu_rate"], v["imu_gyro_bias"], v["imu_gyro_sigma"],
+                          v["imu_accel_sigma"]), imu_rng)
+        except (ConfigError, ValueError) as exc:
+            self.get_logger().fatal(str(exc))
+            raise SetupError(str(exc)) from None
+
+        self._step = v["sim_step"]
+        self._step_ns = int(round(self._step * _NS))
+        self._publish_clock = v["publish_clock"]
+        self._rtf = v["real_time_factor"] if self._publish_clock else 1.0
+        if not self._publish_clock and v["real_time_factor"] != 1.0:
+            self.get_logger().warning("real_time_factor is ignored without publish_clock: "
+                                      "the simulation runs at wall-clock rate")
+        self._max_catchup = v["max_catchup_steps"]
+        self._gt_every = _every(v["ground_truth_rate"], self._step)
+        self._diag_every = max(1, int(round(v["diagnostics_period"] / self._step)))
+
+        # simulation state
+        self._state: PlantState = state       # last good plant state
+        self._steps = 0                       # steps since start: sim time = steps * sim_step
+        self._failure = ""
+        self._failure_time = math.nan
+        self._command = Command(0.0, v["initial_speed"])
+        self._commands_received = 0
+        self._commands_invalid = 0
+        self._last_invalid = ""
+        self._dropped = 0
+        self._invalid_at_report = 0
+        self._dropped_at_report = 0
+
+        self._pub_clock = (self.create_publisher(ClockMsg, TOPIC_CLOCK, QOS_DEFAULT)
+                           if self._publish_clock else None)
+        self._pub_gt = self.create_publisher(Odometry, TOPIC_GROUND_TRUTH, QOS_DEFAULT)
+        self._pub_lidar = self.create_publisher(PoseWithCovarianceStamped, TOPIC_LIDAR_POSE,
+                                                QOS_DEFAULT)
+        self._pub_imu = self.create_publisher(Imu, TOPIC_IMU, QOS_IMU)
+        self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, QOS_DEFAULT)
+        self.create_subscription(JointState, TOPIC_COMMAND, self._on_command, QOS_DEFAULT)
+
+        # pacing: wall time at which `_anchor_steps` were done; stamps: sim ns + offset (0 with
+        # publish_clock; else the node clock at the same moment as the anchor)
+        self._wall = time.monotonic
+        self._anchor_wall = self._wall()
+        self._stamp_offset_ns = 0 if self._publish_clock else self.get_clock().now().nanoseconds
+        self._anchor_steps = 0
+        self._publish_step(initial=True)
+        self._report_wall, self._report_steps = self._anchor_wall, 0
+        self._measured_rtf = math.nan
+        self._timer = None
+        self._set_timer()
+        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        self.get_logger().info(
+            f"plant {v['plant']} ({self._plant.vehicle.name}), step {self._step:g} s, "
+            + (f"publishing /clock at {self._rtf:g} x real time" if self._publish_clock
+               else "wall-clock rate, node-clock stamps"))
+
+    # -- set-up --------------------------------------------------------------------------------
+
+    @staticmethod
+    def _make_plant(v: dict[str, Any]):
+        if v["plant"] not in PLANTS:
+            raise ValueError(f"plant = {v['plant']!r} is not one of {', '.join(PLANTS)}")
+        vehicle = load_vehicle(resolve_vehicle_file(v["vehicle_file"]))
+        actuators = ActuatorParams(v["steer_time_constant"], v["steer_dead_time"],
+                                   v["speed_gain"], v["max_accel"], v["max_decel"])
+        if v["plant"] == "st":
+            return SingleTrackPlant(vehicle, actuators, mu=v["mu"])
+        from vmpc_ros.sim.multibody import MultiBodyPlant  # slower import, only when used
+        return MultiBodyPlant(vehicle, actuators, mu=v["mu"])
+
+    def _set_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        period = max(MIN_TIMER_PERIOD, self._step / self._rtf)
+        # steady clock: the loop must run whatever use_sim_time says (it makes the time)
+        self._timer = self.create_timer(period, self._tick,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _apply(self, changes: dict[str, Any]) -> str | None:
+        if "real_time_factor" in changes and not self._publish_clock:
+            return "real_time_factor applies only with publish_clock: true"
+        self._values = {**self._values, **changes}
+        self._max_catchup = self._values["max_catchup_steps"]
+        if "real_time_factor" in changes:
+            self._rtf = self._values["real_time_factor"]
+            self._anchor_wall, self._anchor_steps = self._wall(), self._steps
+            self._report_wall, self._report_steps = self._anchor_wall, self._steps
+            self._set_timer()
+        return None
+
+    # -- command -------------------------------------------------------------------------------
+
+    def _on_command(self, msg: JointState) -> None:
+        self._commands_received += 1
+        try:
+            command = command_from_msg(msg)
+            if command.speed < 0.0:
+                raise MessageError(f"command speed {command.speed} m/s is negative "
+                                   "(the plant does not reverse)")
+        except MessageError as exc:
+            self._commands_invalid += 1
+            self._last_invalid = str(exc)
+            return
+        self._command = command
+
+    # -- loop ----------------------------------------------------------------------------------
+
+    def _tick(self) -> None:
+        now = self._wall()
+        target = int(math.floor((now - self._anchor_wall) * self._rtf / self._step + 1e-9))
+        due = self._anchor_steps + target - self._steps
+        if due <= 0:
+            return
+        if due > self._max_catchup:
+            dropped = due - self._max_catchup
+            self._dropped += dropped
+            self._anchor_wall += dropped * self._step / self._rtf
+            if not self._publish_clock:
+                self._stamp_offset_ns += dropped * self._step_ns
+            due = self._max_catchup
+        for _ in range(due):
+            self._advance()
+
+    def _advance(self) -> None:
+        self._steps += 1
+        sim_time = self._steps * self._step
+        if not self._failure:
+            c = self._command
+            try:
+                state = self._plant.advance(c.steer, c.speed, self._step)
+                values = (state.x, state.y, state.yaw, state.speed, state.yaw_rate,
+                          state.sideslip, state.steer)
+                if not all(math.isfinite(x) for x in values):
+                    raise FloatingPointError(f"plant state is not finite: {state}")
+                self._state = dataclasses.replace(state, time=sim_time)
+            except Exception as exc:  # noqa: BLE001 - any plant failure: report, freeze
+                self._failure = f"{type(exc).__name__}: {exc}"
+                self._failure_time = sim_time
+                self.get_logger().error(
+                    f"plant failed at t = {sim_time:.3f} s: {self._failure}; the simulation "
+                    "is frozen (ground truth keeps its last state)")
+                self._publish_diagnostics()
+        self._publish_step()
+
+    def _publish_step(self, initial: bool = False) -> None:
+        sim_ns = self._steps * self._step_ns
+        if self._pub_clock is not None:
+            self._pub_clock.publish(ClockMsg(clock=_time_msg(sim_ns)))
+        stamp = _time_msg(sim_ns + self._stamp_offset_ns)
+        if self._steps % self._gt_every == 0:
+            self._pub_gt.publish(self._ground_truth(stamp))
+        if not self._failure:
+            for m in self._lidar.update(self._state):
+                self._pub_lidar.publish(self._lidar_msg(m))
+            sample = self._imu.update(self._state)
+            if sample is not None:
+                self._pub_imu.publish(self._imu_msg(sample, stamp))
+        if not initial and self._steps % self._diag_every == 0:
+            self._publish_diagnostics()
+
+    # -- messages ------------------------------------------------------------------------------
+
+    def _stamp_of(self, t: float) -> Time:
+        return _time_msg(int(round(t * _NS)) + self._stamp_offset_ns)
+
+    def _ground_truth(self, stamp: Time) -> Odometry:
+        s = self._state
+        msg = Odometry()
+        msg.header.stamp = stamp
+        msg.header.frame_id = MAP_FRAME
+        msg.child_frame_id = BASE_FRAME
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(s.x), float(s.y)
+        msg.pose.pose.orientation = yaw_to_quaternion(float(s.yaw))
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(s.v_x), float(s.v_y)
+        msg.twist.twist.angular.z = float(s.yaw_rate)
+        return msg
+
+    def _lidar_msg(self, m) -> PoseWithCovarianceStamped:
+        msg = PoseWithCovarianceStamped()
+        msg.header.stamp = self._stamp_of(m.stamp)
+        msg.header.frame_id = MAP_FRAME
+        msg.pose.pose.position.x, msg.pose.pose.position.y = m.x, m.y
+        msg.pose.pose.orientation = yaw_to_quaternion(m.yaw)
+        cov = [0.0] * 36
+        cov[0] = cov[7] = m.sigma_xy ** 2
+        cov[35] = m.sigma_yaw ** 2
+        msg.pose.covariance = cov
+        return msg
+
+    def _imu_msg(self, sample, stamp: Time) -> Imu:
+        msg = Imu()
+        msg.header.stamp = stamp
+        msg.header.frame_id = BASE_FRAME
+        msg.orientation_covariance = [-1.0] + [0.0] * 8
+        msg.angular_velocity.z = sample.yaw_rate
+        g = sample.gyro_sigma ** 2
+        msg.angular_velocity_covariance = [g, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, g]
+        msg.linear_acceleration.x = sample.accel_x
+        msg.linear_acceleration.y = sample.accel_y
+        msg.linear_acceleration.z = GRAVITY
+        a = sample.accel_sigma ** 2
+        msg.linear_acceleration_covariance = [a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a]
+        return msg
+
+    def _publish_diagnostics(self) -> None:
+        now = self._wall()
+        if now > self._report_wall and self._steps > self._report_steps:
+            self._measured_rtf = ((self._steps - self._report_steps) * self._step
+                                  / (now - self._report_wall))
+        self._report_wall, self._report_steps = now, self._steps
+        new_invalid = self._commands_invalid - self._invalid_at_report
+        new_dropped = self._dropped - self._dropped_at_report
+        self._invalid_at_report, self._dropped_at_report = self._commands_invalid, self._dropped
+        s, c = self._state, self._command
+        status = DiagnosticStatus(name=f"{self.get_name()}: simulation",
+                                  hardware_id="chassis_sim")
+        if self._failure:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (f"plant failed at t = {self._failure_time:.3f} s: "
+                              f"{self._failure}")
+        elif new_invalid or new_dropped:
+            status.level = DiagnosticStatus.WARN
+            parts = []
+            if new_invalid:
+                parts.append(f"{new_invalid} invalid command(s) ignored: {self._last_invalid}")
+            if new_dropped:
+                parts.append(f"{new_dropped} step(s) dropped (cannot keep "
+                             f"{self._rtf:g} x real time)")
+            status.message = "; ".join(parts)
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = "running"
+        values = {
+            "sim_time": f"{self._steps * self._step:.3f}",
+            "real_time_factor": f"{self._measured_rtf:.3f}",
+            "real_time_factor_target": f"{self._rtf:g}",
+            "steps": str(self._steps),
+            "dropped_steps": str(self._dropped),
+            "commands_received": str(self._commands_received),
+            "commands_invalid": str(self._commands_invalid),
+            "last_invalid_command": self._last_invalid,
+            "steer_command": f"{c.steer:.6f}",
+            "speed_command": f"{c.speed:.4f}",
+            "plant": self._values["plant"],
+            "plant_failed": "true" if self._failure else "false",
+            "x": f"{s.x:.4f}", "y": f"{s.y:.4f}", "yaw": f"{s.yaw:.5f}",
+            "speed": f"{s.speed:.4f}", "steer": f"{s.steer:.6f}",
+        }
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = _time_msg(self._steps * self._step_ns + self._stamp_offset_ns)
+        self._pub_diag.publish(msg)
+
+
+def main(args=None) -> int:
+    try:
+        return run(ChassisSim, args)
+    except SetupError as exc:
+        print(f"chassis_sim: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
