@@ -10,7 +10,13 @@
     # weights and limits of the QP; defaults are controller.yaml's, listed here to tune live
     weight_lateral_error: 100.0             # Q on e_y, 1/m^2
     weight_heading_error: 100.0             # Q on e_phi, 1/rad^2
-    weight_steer_increment: 1000.0          # R on each steering increment, 1/rad^2
+    # R on each steering increment, 1/rad^2. controller.yaml's 1000 is tuned on noise-free
+    # ground truth; with localization in the loop (lidar pose noise 2 cm, 50 ms latency, a
+    # noisy gyro) the derivative states are noisy, and at 100 km/h on the multi-body plant
+    # R = 1000 let that noise drive the steering into its rate limit until the car spun.
+    # R = 5000 tracks the graph's highway demo within 5 cm and the double-lane road at 50 km/h
+    # within 3 cm (README, "The ROS 2 graph").
+    weight_steer_increment: 5000.0
     weight_slack: 1000.0                    # rho on the relaxation factor
     steer_angle_limit: 0.5236               # rad
     steer_rate_limit: 0.6                   # rad/s

@@ -6,6 +6,7 @@
     vehicle_file: vehicle_chassis.yaml
     controller_file: controller.yaml
     schedule: vmpc_nc16
+    weight_steer_increment: 5000.0          # 1/rad^2, as config/vmpc_controller.yaml
     steer_angle_limit: 0.45                 # rad
     steer_rate_limit: 0.8                   # rad/s
     max_lateral_accel: 2.0                  # m/s^2: a light platform on small tires
