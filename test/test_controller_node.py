@@ -107,6 +107,16 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     assert not res.successful and "out of range" in res.reason
     (res,) = h.set_params(weight_steer_increment=50.0)
     assert res.successful
+    # ... and changes behaviour: a tighter steering limit bounds the next commands
+    before = abs(h.commands[-1][1].steer)
+    assert before > 0.02
+    (res,) = h.set_params(steer_angle_limit=0.01)
+    assert res.successful
+    n_cmd = len(h.commands)
+    assert wait_for(lambda: len(h.commands) > n_cmd + 30, 5.0)
+    assert max(abs(c.steer) for _, c in h.commands[-10:]) <= 0.01 + 1e-12
+    (res,) = h.set_params(steer_angle_limit=0.5236)
+    assert res.successful
 
     # a bad path (two coincident points) is refused; the old one keeps being tracked
     n = len(h.diags)
