@@ -7,6 +7,7 @@
     vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
     controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
     schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
+    trigger: timer                          # timer (every 0.02 s) or odom (on each odometry)
     # weights and limits of the QP; defaults are controller.yaml's, listed here to tune live
     weight_lateral_error: 100.0             # Q on e_y, 1/m^2
     weight_heading_error: 100.0             # Q on e_phi, 1/rad^2

@@ -2,7 +2,8 @@
 
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces). A timer at the
-controller's period (0.02 s, from the controller YAML) runs one `PathTrackingController.step`
+controller's period (0.02 s, from the controller YAML; or, with trigger = odom, each odometry
+message) runs one `PathTrackingController.step`
 and publishes the command (`command`, sensor_msgs/JointState: front wheel angle and speed), the
 predicted trajectory (`predicted_path`) and `diagnostics` (status, build/solve time,
 iterations, e_y, e_phi, slack, stop reason) every `diagnostics_every` ticks.
@@ -51,6 +52,9 @@ STRUCTURAL = (
     Param("controller_file", "", "controller YAML (empty: config/controller.yaml)", read_only=True),
     Param("schedule", "vmpc", "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)",
           read_only=True),
+    Param("trigger", "timer", "timer: a tick every control period (the odometry waits up to a "
+          "period); odom: a tick on each odometry message, at most one per half period, with the "
+          "timer as a fallback when odometry is missing", read_only=True),
 )
 LIVE = (
     Param("max_lateral_accel", 3.0, "lateral acceleration bound of the speed command", "m/s^2",
@@ -107,6 +111,8 @@ class VmpcControllerNode(Node):
     def __init__(self):
         super().__init__("vmpc_controller")
         s = declare_all(self, STRUCTURAL)
+        if s["trigger"] not in ("timer", "odom"):
+            raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
         vehicle = load_vehicle(_resolve(s["vehicle_file"], "vehicle_sedan.yaml"))
         params = load_controller(_resolve(s["controller_file"], "controller.yaml"), s["schedule"])
         self.tuning = _tuning_params(params)
@@ -143,8 +149,11 @@ class VmpcControllerNode(Node):
         # timing, reported in the diagnostics: timer callback start -> command published, and
         # receipt of the odometry a command was computed from -> that command published
         self.tick_times: list[float] = []
+        self.tick_cpu_times: list[float] = []  # the tick's CPU time (excludes preemption)
         self.odom_latencies: list[float] = []
-        self.create_timer(self.period, self._tick)
+        self.trigger_on_odom = s["trigger"] == "odom"
+        self._last_tick = -math.inf
+        self.create_timer(self.period, self._on_timer)
         self.get_logger().info(
             f"{params.name}: {params.schedule.num_steps} steps over {params.schedule.horizon:.2f} s, "
             f"N_c = {params.control_horizon}, period {self.period} s, vehicle {vehicle.name}")
@@ -176,6 +185,8 @@ class VmpcControllerNode(Node):
         self._odom = _Odom(ifc.stamp_to_seconds(msg.header.stamp), time.perf_counter(),
                            p.position.x, p.position.y, ifc.quaternion_to_yaw(q),
                            tw.linear.x, tw.linear.y, tw.angular.z)
+        if self.trigger_on_odom and self._now() - self._last_tick >= 0.5 * self.period:
+            self._tick()
 
     def _on_path(self, msg: Path) -> None:
         self._path_msg = msg
@@ -212,9 +223,15 @@ class VmpcControllerNode(Node):
 
     # -- the tick ---------------------------------------------------------------------------
 
+    def _on_timer(self) -> None:
+        # trigger = odom: the timer only covers missing odometry (the watchdog still runs)
+        if not self.trigger_on_odom or self._now() - self._last_tick >= 1.5 * self.period:
+            self._tick()
+
     def _tick(self) -> None:
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         now = self._now()
+        self._last_tick = now
         odom, path = self._odom, self._path
         cfg = self.settings
         reason = None
@@ -275,9 +292,10 @@ class VmpcControllerNode(Node):
                                                 self.get_clock().now().to_msg()))
         t_end = time.perf_counter()
         self.tick_times.append(t_end - t_start)
+        self.tick_cpu_times.append(time.thread_time() - cpu_start)
         if odom is not None and result is not None:
             self.odom_latencies.append(t_end - odom.received)
-        del self.tick_times[:-5000], self.odom_latencies[:-5000]
+        del self.tick_times[:-5000], self.tick_cpu_times[:-5000], self.odom_latencies[:-5000]
         self._stop_reason = reason or ""
         self._last, self._last_err = result, err
         self._ticks += 1
@@ -297,6 +315,7 @@ class VmpcControllerNode(Node):
 
     def _publish_tick_diag(self, reason, result: StepResult | None, err, odom_age: float) -> None:
         values = [("tick_time_s", f"{self.tick_times[-1]:.6f}"),
+                  ("tick_cpu_time_s", f"{self.tick_cpu_times[-1]:.6f}"),
                   ("odom_to_command_s",
                    f"{self.odom_latencies[-1]:.6f}" if self.odom_latencies and result else "nan"),
                   ("speed_command_m_s", f"{self._speed_cmd or 0.0:.3f}"),

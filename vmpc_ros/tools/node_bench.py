@@ -4,7 +4,9 @@ Starts the simulated graph (vmpc-bringup's, single-track plant by default so tha
 does not starve the controller of CPU on a 2-core machine), asks the controller for diagnostics
 every tick, and reports for `--seconds` of driving:
   tick: the controller's timer callback start -> command published (the end-to-end tick:
-        projection, preview, build, solve, speed command, publish);
+        projection, preview, build, solve, speed command, publish), wall time;
+  tick_cpu: the same tick's CPU time (what is left once preemption by the other processes of
+        the graph on the same cores is taken out);
   odom_to_command: receipt of the odometry a command was computed from -> that command
         published (with a 50 Hz timer this includes waiting for the next tick).
 Median, p99 and max of each; `--json FILE` writes them.
@@ -29,18 +31,20 @@ def main(argv: list[str] | None = None) -> int:
     add_graph_arguments(parser)
     parser.set_defaults(plant="st", road="double_lane", speed_kmh=50.0)
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
+    parser.add_argument("--trigger", default="timer", choices=("timer", "odom"),
+                        help="the controller's trigger parameter")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if not 2.0 <= args.seconds <= 600.0:
         raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
     spec = spec_from_args(args, True, 0.0)
-    spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1"]
+    spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1", "-p", f"trigger:={args.trigger}"]
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
     from vmpc_ros.ros import interfaces as ifc
-    ticks, latencies = [], []
+    ticks, cpu, latencies = [], [], []
 
     def on_diag(m):
         for st in m.status:
@@ -48,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                 v = {kv.key: kv.value for kv in st.values}
                 if v.get("status"):
                     ticks.append(float(v["tick_time_s"]))
+                    cpu.append(float(v["tick_cpu_time_s"]))
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
 
@@ -61,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         while len(ticks) < 10 and time.monotonic() - t0 < 30.0:  # the graph warming up
             rclpy.spin_once(node, timeout_sec=0.05)
         ticks.clear()
+        cpu.clear()
         latencies.clear()
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
@@ -75,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(ticks) < 10:
         raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen (see out/node_bench/logs)")
     result = {}
-    for name, values in (("tick", ticks), ("odom_to_command", latencies)):
+    for name, values in (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies)):
         a = np.array(values)
         result[name] = {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
                         "max_s": float(np.max(a)), "samples": int(len(a))}

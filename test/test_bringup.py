@@ -1,0 +1,55 @@
+"""vmpc-bringup: the graph as processes; Ctrl-C stops all of them, a dying node stops the rest
+and the exit code says which."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ros_graph import graph_env, new_domain_id, wait_for
+
+BIN = Path(sys.executable).parent
+
+
+def start(tmp_path):
+    err = (tmp_path / "bringup.err").open("w")
+    proc = subprocess.Popen([str(BIN / "vmpc-bringup"), "--road", "double_lane", "--speed-kmh",
+                             "30", "--plant", "st", "--real-time-factor", "1.0"],
+                            env=graph_env(new_domain_id()), stdout=subprocess.DEVNULL,
+                            stderr=err, stdin=subprocess.DEVNULL)
+    text = lambda: (tmp_path / "bringup.err").read_text()  # noqa: E731
+    assert wait_for(lambda: "started" in text(), 20.0), text()
+    pids = {name: int(pid) for name, pid in re.findall(r"(\w+) \(pid (\d+)\)", text())}
+    assert set(pids) == {"path_server", "localization_bridge", "vmpc_controller", "chassis_sim"}
+    return proc, pids, text
+
+
+def alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie is not alive
+        return f.read().split()[2] != "Z"
+
+
+def test_ctrl_c_stops_the_whole_graph(tmp_path):
+    proc, pids, text = start(tmp_path)
+    time.sleep(3.0)
+    assert all(alive(p) for p in pids.values())
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(20) == 0, text()
+    assert "stopped" in text()
+    assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)
+
+
+def test_a_dying_node_stops_the_graph_and_is_named(tmp_path):
+    proc, pids, text = start(tmp_path)
+    time.sleep(2.0)
+    os.kill(pids["localization_bridge"], signal.SIGKILL)
+    assert proc.wait(20) == 1
+    assert "localization_bridge exited with code -9" in text()
+    assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)
