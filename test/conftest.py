@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from vmpc_ros.core.params import load_controller, load_vehicle
+from vmpc_ros.core.params import load_vehicle
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 

@@ -6,7 +6,6 @@ the odometry watchdog, live re-tuning and path refusal. Reference values: the no
 parameters (config/vmpc_controller.yaml) and the road's specification.
 """
 
-import math
 import time
 from pathlib import Path
 

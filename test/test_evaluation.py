@@ -5,7 +5,6 @@ relative changes computed by hand for the synthetic report records.
 """
 
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path

@@ -12,8 +12,6 @@ Bounds and their sources:
   the last odometry, at the deceleration limit (3 m/s^2), and reaches 0 after v / a = 4.6 s.
 """
 
-import math
-import time
 
 import numpy as np
 import pytest

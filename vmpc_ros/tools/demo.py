@@ -16,13 +16,9 @@ closed loop on a curved road, no ROS.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 
 PROG = "vmpc-demo"
 

@@ -7,7 +7,6 @@ stamps (sim time when the graph runs on /clock).
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
