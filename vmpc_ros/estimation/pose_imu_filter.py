@@ -109,6 +109,9 @@ def _sinc(u: float) -> float:
 
 # -- configuration, inputs, outputs -------------------------------------------------------------
 
+MAX_PREDICTION_GAP = 10.0  # s, see _predict
+
+
 @dataclass(frozen=True)
 class FilterConfig:
     gyro_noise_density: float = 0.001        # rad/s/sqrt(Hz), white noise of the yaw rate
@@ -519,7 +522,10 @@ class PoseImuFilter:
         if dt <= 0.0:
             return s, P
         c = self._config
-        steps = max(1, math.ceil(dt / c.max_step - 1e-9))
+        # a gap beyond MAX_PREDICTION_GAP is integrated in at most that many steps: the filter
+        # is lost by then (pose_lost_after) and re-initializes on the next pose; unbounded steps
+        # would let one far-future stamp block the node
+        steps = max(1, math.ceil(min(dt, MAX_PREDICTION_GAP) / c.max_step - 1e-9))
         h = dt / steps
         D = np.diag([0.0, 0.0, 0.0, c.accel_noise_density ** 2, c.accel_noise_density ** 2,
                      c.yaw_acceleration_density ** 2, c.gyro_bias_random_walk ** 2])

@@ -183,6 +183,11 @@ def _ros_covariance(block: np.ndarray) -> np.ndarray:
 
 # -- node ---------------------------------------------------------------------------------------
 
+# inputs stamped further ahead of this node's clock than this are refused (a sender on another
+# clock, e.g. wall-clock stamps under use_sim_time): the filter would integrate up to them
+FUTURE_TOLERANCE = 0.5  # s
+
+
 class LocalizationBridge(Node):
     def __init__(self):
         super().__init__("localization_bridge")
@@ -231,6 +236,11 @@ class LocalizationBridge(Node):
             self._invalid_poses += 1
             self._last_invalid = str(exc)
             return
+        if pose.time > self._now() + FUTURE_TOLERANCE:
+            self._invalid_poses += 1
+            self._last_invalid = (f"pose stamped {pose.time - self._now():.3f} s in the future "
+                                  "(another clock?)")
+            return
         outcome = self._filter.add_pose(pose)
         if outcome.accepted:
             self._pose_latency = self._now() - pose.time
@@ -242,6 +252,11 @@ class LocalizationBridge(Node):
         except (ifc.MessageError, ValueError) as exc:
             self._invalid_imu += 1
             self._last_invalid = str(exc)
+            return
+        if imu.time > now + FUTURE_TOLERANCE:
+            self._invalid_imu += 1
+            self._last_invalid = (f"IMU stamped {imu.time - now:.3f} s in the future "
+                                  "(another clock?)")
             return
         self._filter.add_imu(imu)
         if self._imu_received and now < self._imu_received[-1]:

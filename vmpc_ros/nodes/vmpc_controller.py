@@ -46,6 +46,7 @@ from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 
 _FIELD = {f.key: f for f in CONTROLLER_FIELDS}
+MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
 
 STRUCTURAL = (
     Param("vehicle_file", "", "vehicle YAML (empty: config/vehicle_sedan.yaml)", read_only=True),
@@ -136,6 +137,7 @@ class VmpcControllerNode(Node):
         self._path_msg: Path | None = None
         self._profile_msg: PointCloud2 | None = None
         self._path: ReferencePath | None = None
+        self._path_stamp = math.nan
         self._speed_profile: np.ndarray | None = None
         self._s_hint: float | None = None
         self._steer = 0.0
@@ -201,6 +203,9 @@ class VmpcControllerNode(Node):
         if path is None or prof is None or path.header.stamp != prof.header.stamp:
             return
         self._path_msg = self._profile_msg = None
+        stamp = ifc.stamp_to_seconds(path.header.stamp)
+        if self._path is not None and stamp == self._path_stamp:
+            return  # the same path again (a periodic republish): keep state and latches
         try:
             x, y = ifc.path_points_from_msg(path)
             fields = ifc.profile_from_msg(prof)
@@ -210,12 +215,20 @@ class VmpcControllerNode(Node):
             speed = fields["speed"]
             if not np.all(np.isfinite(speed)) or np.any(speed < 0.0):
                 raise ifc.MessageError("path profile speed must be finite and >= 0")
-            ref = ReferencePath.from_points(x, y, curvature=fields["curvature"], min_points=3)
+            if path.header.frame_id != ifc.MAP_FRAME:
+                raise ifc.MessageError(f"path frame is {path.header.frame_id!r}, not "
+                                       f"{ifc.MAP_FRAME!r}")
+            top = self.controller.params.max_speed
+            if np.any(speed > top):
+                raise ifc.MessageError(f"path profile speed up to {float(np.max(speed)):g} m/s "
+                                       f"is above the controller's max_speed {top:g} m/s")
+            ref = ReferencePath.from_points(x, y, curvature=fields["curvature"], min_points=3,
+                                            max_abs_curvature=MAX_PATH_CURVATURE)
         except (PathError, ifc.MessageError, ValueError) as exc:
             self.get_logger().error(f"path refused, keeping the previous one: {exc}")
             self._publish_diag(DiagnosticStatus.ERROR, f"path refused: {exc}", [])
             return
-        self._path, self._speed_profile = ref, speed
+        self._path, self._speed_profile, self._path_stamp = ref, speed, stamp
         self._s_hint = None
         self._latched = None
         self._failures = 0
@@ -225,7 +238,10 @@ class VmpcControllerNode(Node):
 
     def _on_timer(self) -> None:
         # trigger = odom: the timer only covers missing odometry (the watchdog still runs)
-        if not self.trigger_on_odom or self._now() - self._last_tick >= 1.5 * self.period:
+        now = self._now()
+        if now < self._last_tick:
+            self._last_tick = -math.inf  # the clock jumped back (sim time restarted)
+        if not self.trigger_on_odom or now - self._last_tick >= 1.5 * self.period:
             self._tick()
 
     def _tick(self) -> None:
@@ -241,6 +257,11 @@ class VmpcControllerNode(Node):
             reason = "no odometry"
         elif now - odom.stamp > cfg["odom_timeout"]:
             reason = f"odometry {now - odom.stamp:.3f} s old (timeout {cfg['odom_timeout']} s)"
+        elif odom.stamp > now + cfg["odom_timeout"]:
+            reason = f"odometry stamped {odom.stamp - now:.3f} s in the future (another clock?)"
+        elif t_start - odom.received > max(cfg["odom_timeout"], 5 * self.period):
+            # received long ago by the wall clock, whatever its stamp says
+            reason = f"no odometry received for {t_start - odom.received:.3f} s"
         elif self._latched is not None:
             reason = self._latched
         result, err = None, None

@@ -82,8 +82,8 @@ def stamp_to_seconds(stamp: Time) -> float:
 
 
 def seconds_to_stamp(t: float) -> Time:
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
@@ -162,6 +162,8 @@ def profile_from_msg(cloud: PointCloud2) -> dict[str, np.ndarray]:
     for n in ("curvature", "speed"):
         if n not in names:
             raise MessageError(f"path profile lacks the field {n!r} (has {names})")
+    if cloud.is_bigendian:
+        raise MessageError("path profile is big-endian; little-endian float64 expected")
     if any(f.datatype != PointField.FLOAT64 or f.count != 1 for f in cloud.fields):
         raise MessageError("path profile fields must be single float64 values")
     n_points = cloud.width * cloud.height

@@ -76,8 +76,7 @@ class Graph:
         if node == "vmpc_controller" and s.schedule:
             args += ["-p", f"schedule:={s.schedule}"]
         if node == "chassis_sim":
-            from vmpc_ros.sim.scenarios import built_in, from_csv
-            sc = built_in(s.road) if not s.road.endswith(".csv") else from_csv(s.road)
+            sc = load_road(s.road)
             args += ["-p", f"plant:={s.plant}",
                      "-p", f"initial_x:={float(sc.path.x[0])}",
                      "-p", f"initial_y:={float(sc.path.y[0])}",
@@ -89,16 +88,22 @@ class Graph:
         return args + s.extra.get(node, [])
 
     def start(self) -> None:
+        """Start every node; if any cannot be started, stop those already running and raise."""
         nodes = [n for n in NODES if self.spec.sim or n != "chassis_sim"]
-        for node in nodes:
-            out = None
-            if self.log_dir is not None:
-                self.log_dir.mkdir(parents=True, exist_ok=True)
-                out = (self.log_dir / f"{node}.log").open("w")
-                self._logs.append(out)
-            self.procs[node] = subprocess.Popen(
-                [executable(node), *self.ros_args(node)], env=self.env, stdin=subprocess.DEVNULL,
-                stdout=out, stderr=subprocess.STDOUT if out else None)
+        commands = {node: [executable(node), *self.ros_args(node)] for node in nodes}
+        try:
+            for node, cmd in commands.items():
+                out = None
+                if self.log_dir is not None:
+                    self.log_dir.mkdir(parents=True, exist_ok=True)
+                    out = (self.log_dir / f"{node}.log").open("w")
+                    self._logs.append(out)
+                self.procs[node] = subprocess.Popen(
+                    cmd, env=self.env, stdin=subprocess.DEVNULL, stdout=out,
+                    stderr=subprocess.STDOUT if out else None)
+        except BaseException:
+            self.stop()
+            raise
 
     def dead(self) -> tuple[str, int] | None:
         for name, p in self.procs.items():
@@ -121,6 +126,12 @@ class Graph:
             f.close()
 
 
+def load_road(road: str):
+    """A road as path_server reads it: an existing file is a CSV road, else a built-in name."""
+    from vmpc_ros.sim.scenarios import built_in, from_csv
+    return from_csv(road) if Path(road).is_file() else built_in(road)
+
+
 def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--road", default="highway",
                         help="built-in road (double_lane, highway) or a CSV file")
@@ -133,10 +144,11 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
-    from vmpc_ros.sim.scenarios import BUILT_IN
-    if args.road not in BUILT_IN and not Path(args.road).is_file():
-        raise SystemExit(f"{PROG}: error: --road {args.road!r} is neither a built-in road "
-                         f"({', '.join(BUILT_IN)}) nor a file")
+    from vmpc_ros.sim.scenarios import ScenarioError
+    try:
+        load_road(args.road)
+    except ScenarioError as exc:
+        raise SystemExit(f"{PROG}: error: --road: {exc}") from None
     if not 1.0 <= args.speed_kmh <= 160.0:
         raise SystemExit(f"{PROG}: error: --speed-kmh {args.speed_kmh:g} is out of range [1, 160]")
     if args.params_dir is not None:
@@ -160,9 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.no_sim and args.real_time_factor:
         raise SystemExit(f"{PROG}: error: --real-time-factor needs the simulator (drop --no-sim)")
-    if not 0.0 <= args.real_time_factor <= 50.0:
-        raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} is out "
-                         "of range [0, 50]")
+    if not (args.real_time_factor == 0.0 or 0.1 <= args.real_time_factor <= 50.0):
+        raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} must be "
+                         "0 (wall-clock time) or in [0.1, 50]")
     graph = Graph(spec_from_args(args, not args.no_sim, args.real_time_factor))
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append("SIGTERM"))

@@ -1,0 +1,82 @@
+"""vmpc_controller's callbacks in-process (the DDS behaviour is test_controller_node.py's):
+the review's edge cases. Reference values: the node's parameters (config/vmpc_controller.yaml).
+"""
+
+import math
+from pathlib import Path
+
+import pytest
+import rclpy
+from nav_msgs.msg import Odometry
+
+from ros_graph import new_domain_id
+from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
+from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.sim.scenarios import built_in
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
+
+
+@pytest.fixture
+def node():
+    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG)], domain_id=new_domain_id())
+    n = VmpcControllerNode()
+    sent = []
+    n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(m))
+    n.sent = sent
+    yield n
+    n.destroy_node()
+    rclpy.try_shutdown()
+
+
+def odom(n, path, offset=0.0, stamp=None):
+    o = Odometry()
+    o.header.stamp = n.get_clock().now().to_msg() if stamp is None else ifc.seconds_to_stamp(stamp)
+    o.pose.pose.position.x = float(path.x[10])
+    o.pose.pose.position.y = float(path.y[10]) + offset
+    o.pose.pose.orientation = ifc.yaw_to_quaternion(float(path.heading[10]))
+    o.twist.twist.linear.x = 5.0
+    return o
+
+
+def send_path(n, path, stamp, frame="map"):
+    m, c = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(stamp), frame)
+    n._on_path(m)
+    n._on_profile(c)
+
+
+def test_a_republished_path_does_not_clear_a_latched_stop(node):
+    path = built_in("double_lane").path
+    send_path(node, path, 100.0)
+    node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
+    node._tick()
+    assert node._latched is not None and "beyond the bound" in node._latched
+    send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
+    node._on_odom(odom(node, path, offset=0.0))
+    node._tick()
+    assert node._latched is not None
+    send_path(node, path, 101.0)  # a new path releases it
+    node._on_odom(odom(node, path, offset=0.0))
+    node._tick()
+    assert node._latched is None
+
+
+def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
+    path = built_in("double_lane").path
+    send_path(node, path, 100.0)
+    now = node.get_clock().now().nanoseconds * 1e-9
+    node._on_odom(odom(node, path, stamp=now + 100.0))
+    node._tick()
+    assert "in the future" in node._stop_reason
+
+
+def test_a_path_in_another_frame_or_too_fast_is_refused(node):
+    path = built_in("double_lane").path
+    send_path(node, path, 5.0, frame="odom")
+    assert node._path is None
+    m, c = ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0))
+    node._on_path(m)
+    node._on_profile(c)
+    assert node._path is None
+    send_path(node, path, 7.0)
+    assert node._path is not None and math.isclose(node._path_stamp, 7.0)
