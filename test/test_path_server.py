@@ -279,3 +279,27 @@ def test_publish_period_republishes_the_same_pair(server):
         assert len(path_sub.all()) == n  # 0: latched only
     finally:
         node.destroy_subscription(path_sub.sub)
+
+
+def test_a_republish_period_below_the_minimum_is_refused(tmp_path):
+    # path_server.MIN_PUBLISH_PERIOD = 0.1 s: a whole path per period; 0 = latched only
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    domain = new_domain_id()
+    server = start_server(domain, tmp_path)
+    try:
+        with test_node(domain) as node:
+            client = node.create_client(SetParameters, "/path_server/set_parameters")
+            assert client.wait_for_service(timeout_sec=20.0), server.log()
+            results = []
+            for value in (1e-6, 0.5):
+                req = SetParameters.Request(parameters=[Parameter(
+                    name="publish_period",
+                    value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+                fut = client.call_async(req)
+                assert wait_for(fut.done, 10.0)
+                results.append(fut.result().results[0])
+            assert not results[0].successful and "at least 0.1 s" in results[0].reason
+            assert results[1].successful
+    finally:
+        server.stop()

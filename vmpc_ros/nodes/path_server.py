@@ -72,6 +72,9 @@ PARAMS = (
 )
 
 
+MIN_PUBLISH_PERIOD = 0.1  # s: republishing a whole path faster only loads DDS
+
+
 @dataclass(frozen=True)
 class LoadedRoad:
     name: str
@@ -165,6 +168,10 @@ class PathServer(Node):
 
     def _apply(self, changes: dict[str, Any]) -> str | None:
         new = {**self._values, **changes}
+        period = new["publish_period"]
+        if 0.0 < period < MIN_PUBLISH_PERIOD:
+            return (f"publish_period = {period:g} s: 0 (latched only) or at least "
+                    f"{MIN_PUBLISH_PERIOD:g} s (a whole path is republished each period)")
         timers_changed = any(k in changes for k in ("publish_period", "diagnostics_period"))
         if any(k in changes for k in ("road", "speed", "max_abs_curvature", "min_points",
                                       "frame_id")):
@@ -188,6 +195,10 @@ class PathServer(Node):
             if timer is not None:
                 self.destroy_timer(timer)
         period = self._values["publish_period"]
+        if 0.0 < period < MIN_PUBLISH_PERIOD:  # from a params file (live changes are refused)
+            self.get_logger().warning(f"publish_period {period:g} s raised to "
+                                      f"{MIN_PUBLISH_PERIOD:g} s")
+            period = MIN_PUBLISH_PERIOD
         self._republish_timer = self.create_timer(period, self._publish) if period > 0 else None
         self._diag_timer = self.create_timer(self._values["diagnostics_period"],
                                              lambda: self._publish_diagnostics())
