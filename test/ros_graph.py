@@ -18,6 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import rclpy
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 
 BIN = Path(sys.executable).parent
@@ -111,3 +113,18 @@ def wait_for(predicate, timeout: float, interval: float = 0.02) -> bool:
             return True
         time.sleep(interval)
     return bool(predicate())
+
+
+def set_double_parameters(node, target: str, **values: float):
+    """Set float parameters of the node `target` through its SetParameters service; returns
+    the per-parameter results (successful, reason)."""
+    client = node.create_client(SetParameters, f"/{target}/set_parameters")
+    assert client.wait_for_service(timeout_sec=10.0), f"no /{target}/set_parameters service"
+    req = SetParameters.Request()
+    for k, v in values.items():
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v))
+        req.parameters.append(Parameter(name=k, value=pv))
+    future = client.call_async(req)
+    assert wait_for(future.done, 10.0)
+    node.destroy_client(client)
+    return future.result().results

@@ -13,11 +13,9 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path as PathMsg
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState, PointCloud2
 
-from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+from ros_graph import NodeProcess, new_domain_id, set_double_parameters, test_node, wait_for
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.sim.scenarios import built_in
 
@@ -61,15 +59,7 @@ class Harness:
         self.pub_odom.publish(msg)
 
     def set_params(self, **values):
-        client = self.node.create_client(SetParameters, "/vmpc_controller/set_parameters")
-        assert client.wait_for_service(timeout_sec=10.0)
-        req = SetParameters.Request()
-        for k, v in values.items():
-            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v))
-            req.parameters.append(Parameter(name=k, value=pv))
-        fut = client.call_async(req)
-        assert wait_for(fut.done, 10.0)
-        return fut.result().results
+        return set_double_parameters(self.node, "vmpc_controller", **values)
 
 
 @pytest.fixture

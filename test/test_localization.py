@@ -37,12 +37,10 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
-from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+from ros_graph import NodeProcess, new_domain_id, set_double_parameters, test_node, wait_for
 from vmpc_ros.estimation.pose_imu_filter import (FilterConfig, FilterStatus, ImuInput, ImuResult,
                                                  PoseImuFilter, PoseInput, PoseResult,
                                                  wrap_angle)
@@ -407,16 +405,7 @@ def _pose_msg(stamp, tr, rng):
 
 
 def _set_params(node, **values):
-    client = node.create_client(SetParameters, "/localization_bridge/set_parameters")
-    assert client.wait_for_service(timeout_sec=10.0)
-    req = SetParameters.Request()
-    for k, v in values.items():
-        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v))
-        req.parameters.append(Parameter(name=k, value=pv))
-    future = client.call_async(req)
-    assert wait_for(future.done, 10.0)
-    node.destroy_client(client)
-    return future.result().results
+    return set_double_parameters(node, "localization_bridge", **values)
 
 
 def test_node_fuses_late_poses_and_imu_over_dds(tmp_path):
