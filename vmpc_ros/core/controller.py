@@ -51,7 +51,6 @@ from vmpc_ros.core.prediction import PredictionMatrices, Predictor
 from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
 from vmpc_ros.core.schedule import ZOH, Step
 
-SOLVED_STATUSES = ("solved", "solved_inaccurate")
 # a previous steer beyond this many times the steering limit is taken as corrupt
 CORRUPT_STEER_FACTOR = 1.5
 
@@ -159,11 +158,6 @@ class PathTrackingController:
         self._max_tick_change = self._steer_rate * p.control_period
 
     # -- per tick ---------------------------------------------------------------------------
-
-    @property
-    def preview_offsets_time(self) -> np.ndarray:
-        """Time from now (s) at which each step's curvature is previewed."""
-        return self._preview_times
 
     def preview_arc_lengths(self, s: float, speed: float) -> np.ndarray:
         """Arc lengths at which to sample the reference curvature for `step()`."""

@@ -1,8 +1,9 @@
 """Prediction step schedules: the horizon as data (paper Section 3.1-3.3, Table 2).
 
 A schedule is a sequence of steps `(dt, hold)`; `hold` is how the input behaves over the step:
-`zoh` (eq. 14, constant) or `foh` (eq. 15, linear from u(k) to u(k+1)). The schedules of the paper
-and its baselines:
+`zoh` (eq. 14, constant) or `foh` (eq. 15, linear from u(k) to u(k+1)). The schedules live in
+config/controller.yaml (`params.schedule_from_list` reads them); those of the paper and its
+baselines:
 
 - VMPC: 12 x (0.02 s, zoh) + 13 x (0.1 s, foh): N_p = 25 points over 1.54 s (N_s = 12, T_s = 0.02 s,
   T_l = 0.1 s);
@@ -77,27 +78,3 @@ class Schedule:
         a = np.array([lookup[s] for s in self.steps], dtype=np.intp)
         a.flags.writeable = False
         return a
-
-    @classmethod
-    def uniform(cls, count: int, dt: float, hold: str = ZOH) -> "Schedule":
-        return cls((Step(dt, hold),) * count)
-
-    @classmethod
-    def two_part(cls, n_short: int, dt_short: float, n_long: int, dt_long: float,
-                 hold_long: str = FOH) -> "Schedule":
-        return cls((Step(dt_short, ZOH),) * n_short + (Step(dt_long, hold_long),) * n_long)
-
-
-def vmpc_schedule() -> Schedule:
-    """Paper Table 2: N_s = 12 short ZOH steps of 0.02 s, then 13 long FOH steps of 0.1 s."""
-    return Schedule.two_part(12, 0.02, 13, 0.1)
-
-
-def mpc_schedule() -> Schedule:
-    """Standard MPC baseline: 25 ZOH steps of 0.02 s (same QP size as VMPC)."""
-    return Schedule.uniform(25, 0.02)
-
-
-def mpc_long_schedule() -> Schedule:
-    """Long-horizon MPC baseline: 0.02 s ZOH steps over the VMPC's 1.54 s (77 steps)."""
-    return Schedule.uniform(77, 0.02)
