@@ -16,11 +16,20 @@ CONSOLE_SCRIPTS = [
     'vmpc-eval = vmpc_ros.tools.evaluate:main',
     'vmpc-bringup = vmpc_ros.tools.bringup:main',
     'vmpc-node-bench = vmpc_ros.tools.node_bench:main',
+    'vmpc-record = vmpc_ros.tools.record:main',
+    'vmpc-replay = vmpc_ros.tools.replay:main',
+    'vmpc-analyze = vmpc_ros.tools.analyze:main',
+    'vmpc-rerun = vmpc_ros.tools.rerun:main',
+    'vmpc-can-bench = vmpc_ros.tools.can_bench:main',
     # ROS 2 nodes (ros2 run vmpc_ros <name>)
     'localization_bridge = vmpc_ros.nodes.localization_bridge:main',
     'path_server = vmpc_ros.nodes.path_server:main',
     'vmpc_controller = vmpc_ros.nodes.vmpc_controller:main',
     'chassis_sim = vmpc_ros.nodes.chassis_sim:main',
+    # python-can already installs a console script named `can_bridge` (its bus-to-bus bridge)
+    # into the same bin/ directory of a venv: ours is vmpc_can_bridge (node name can_bridge).
+    'vmpc_can_bridge = vmpc_ros.nodes.can_bridge:main',
+    'mcu_emulator = vmpc_ros.nodes.mcu_emulator:main',
 ]
 
 _here = os.path.dirname(os.path.abspath(__file__))
