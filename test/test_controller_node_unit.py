@@ -2,7 +2,6 @@
 the review's edge cases. Reference values: the node's parameters (config/vmpc_controller.yaml).
 """
 
-import math
 from pathlib import Path
 
 import pytest
@@ -50,15 +49,15 @@ def test_a_republished_path_does_not_clear_a_latched_stop(node):
     send_path(node, path, 100.0)
     node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
     node._tick()
-    assert node._latched is not None and "beyond the bound" in node._latched
+    assert node.loop.latched is not None and "beyond the bound" in node.loop.latched
     send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
-    assert node._latched is not None
+    assert node.loop.latched is not None
     send_path(node, path, 101.0)  # a new path releases it
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
-    assert node._latched is None
+    assert node.loop.latched is None
 
 
 def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
@@ -67,16 +66,16 @@ def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
     now = node.get_clock().now().nanoseconds * 1e-9
     node._on_odom(odom(node, path, stamp=now + 100.0))
     node._tick()
-    assert "in the future" in node._stop_reason
+    assert "in the future" in node.last_tick.stop_reason
 
 
 def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     path = built_in("double_lane").path
     send_path(node, path, 5.0, frame="odom")
-    assert node._path is None
+    assert node.loop.path is None
     m, c = ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0))
     node._on_path(m)
     node._on_profile(c)
-    assert node._path is None
+    assert node.loop.path is None
     send_path(node, path, 7.0)
-    assert node._path is not None and math.isclose(node._path_stamp, 7.0)
+    assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000

@@ -1,0 +1,329 @@
+"""The controller node's per-tick logic without ROS: inputs -> one command (pure, no rclpy).
+
+`CommandLoop` is what `vmpc_controller` runs every tick, and what `vmpc-rerun` runs offline on
+a recorded drive, so that both compute the same commands from the same inputs, bit for bit.
+
+Inputs of a tick: the time `now_ns` (integer nanoseconds of the node's clock; the node stamps
+the command and its diagnostics with it), the latest odometry (`OdomSample`, its header stamp
+in integer nanoseconds), the wall-clock time since that odometry was received, and the path
+last accepted by `set_path` (validated: frame `map`, one profile point per pose, finite speeds
+in [0, max_speed], at least 3 points, |curvature| <= MAX_PATH_CURVATURE).
+
+One tick (in this order):
+1. Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
+   no path, no odometry, odometry older than `odom_timeout` by its stamp, stamped more than
+   `odom_timeout` in the future, received longer ago than max(odom_timeout, 5 periods) by the
+   wall clock, or a latched stop.
+2. The tracking error of eq. (3) (`core.path.tracking_error`), searched within a window of
+   max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
+   tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
+   latches a stop (ERROR) until a new path; within 0.5 m of the path's end: stop.
+3. Delay compensation: the error state is predicted over the odometry's age (clamped to
+   [0, 0.2] s) plus `actuation_delay` by one exact ZOH step with the steering held
+   (`PathTrackingController.predict_error_state`); the arc length advances by v_x times that.
+4. `PathTrackingController.step` with the curvature previewed from there; `max_qp_failures`
+   consecutive ticks without a QP solution latch a stop.
+5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
+   previewed curvature, v <= sqrt(a_lat,max / max|kappa|), and moved towards that target by at
+   most max_accel T up or max_decel T down per tick (T = the control period). The first tick
+   that has odometry takes over a moving vehicle at its speed.
+
+What an offline re-run from a bag cannot reproduce: the wall-clock watchdog (step 1, "no
+odometry received for ..."; the re-run passes the age 0 unless the recorded diagnostics say the
+watchdog fired), live parameter changes (`ros2 param set`) unless they are applied at the same
+tick, and anything before the first recorded tick (the QP's warm start and the latches carry
+state from tick to tick, so a recording must start with the controller).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vmpc_ros.core.controller import PathTrackingController, StepResult
+from vmpc_ros.core.params import ControllerParams, VehicleParams
+from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
+
+MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
+MAP_FRAME = "map"
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting of the loop: also a live parameter of the node (same name, range, unit)."""
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+
+    def check(self, value: Any) -> str | None:
+        """None if acceptable, else the reason."""
+        if isinstance(self.default, bool):
+            return None if isinstance(value, bool) else f"{self.name} must be true or false"
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"{self.name} = {value!r} is not a number"
+        if isinstance(self.default, int) and not isinstance(value, int):
+            return f"{self.name} = {value!r} is not an integer"
+        if not (math.isfinite(value) and self.low <= value <= self.high):
+            return (f"{self.name} = {value!r} is out of range [{self.low:g}, {self.high:g}]"
+                    f"{' ' + self.unit if self.unit else ''}")
+        return None
+
+
+SETTINGS = (
+    Setting("max_lateral_accel", 3.0, "lateral acceleration bound of the speed command", "m/s^2",
+            0.1, 10.0),
+    Setting("max_accel", 1.5, "acceleration limit of the speed command", "m/s^2", 0.05, 10.0),
+    Setting("max_decel", 3.0, "deceleration limit of the speed command (and of a safe stop)",
+            "m/s^2", 0.05, 10.0),
+    Setting("odom_timeout", 0.2, "odometry older than this stops the vehicle", "s", 0.02, 5.0),
+    Setting("max_lateral_error", 2.0, "|e_y| beyond this: latched stop, ERROR", "m", 0.05, 20.0),
+    Setting("max_heading_error", 0.8, "|e_phi| beyond this: latched stop, ERROR", "rad", 0.05,
+            3.14),
+    Setting("max_qp_failures", 10, "consecutive ticks without a QP solution before a latched "
+            "stop", "ticks", 1, 1000),
+    Setting("delay_compensation", True, "predict the error state over the odometry's age (and "
+            "actuation_delay) before each step"),
+    Setting("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo "
+            "dead time), added to the odometry's age by the delay compensation", "s", 0.0, 0.5),
+)
+_SETTING = {s.name: s for s in SETTINGS}
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    max_lateral_accel: float = 3.0   # m/s^2
+    max_accel: float = 1.5           # m/s^2
+    max_decel: float = 3.0           # m/s^2
+    odom_timeout: float = 0.2        # s
+    max_lateral_error: float = 2.0   # m
+    max_heading_error: float = 0.8   # rad
+    max_qp_failures: int = 10        # ticks
+    delay_compensation: bool = True
+    actuation_delay: float = 0.0     # s
+
+    def replace(self, **changes) -> "LoopSettings":
+        """A copy with `changes`; ValueError naming an unknown setting or a bad value."""
+        for name, value in changes.items():
+            spec = _SETTING.get(name)
+            if spec is None:
+                raise ValueError(f"unknown setting {name!r} (known: {', '.join(_SETTING)})")
+            reason = spec.check(value)
+            if reason:
+                raise ValueError(reason)
+        return dataclasses.replace(self, **changes)
+
+
+assert tuple(f.name for f in dataclasses.fields(LoopSettings)) == tuple(_SETTING), \
+    "LoopSettings and SETTINGS list the same settings"
+assert all(getattr(LoopSettings(), s.name) == s.default for s in SETTINGS)
+
+
+@dataclass(frozen=True)
+class OdomSample:
+    stamp_ns: int      # header stamp, ns of the node's clock
+    x: float           # m, map
+    y: float
+    yaw: float         # rad
+    v_x: float         # m/s, base_link
+    v_y: float
+    yaw_rate: float    # rad/s
+
+    @property
+    def stamp(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+def stamp_ns(sec: int, nanosec: int) -> int:
+    """A ROS time stamp (sec, nanosec) as integer nanoseconds."""
+    return int(sec) * NS + int(nanosec)
+
+
+def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Yaw (rotation about z) of a quaternion; roll and pitch are ignored (planar vehicle)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float, qw: float,
+                v_x: float, v_y: float, yaw_rate: float) -> OdomSample | None:
+    """The odometry the loop uses, from the fields of a nav_msgs/Odometry; None for a corrupt
+    one (non-finite value, zero quaternion): the node ignores it and the odom timeout stops."""
+    values = (x, y, v_x, v_y, yaw_rate, qx, qy, qz, qw)
+    if not all(math.isfinite(v) for v in values) or qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
+        return None
+    return OdomSample(int(stamp), x, y, yaw_of_quaternion(qx, qy, qz, qw), v_x, v_y, yaw_rate)
+
+
+class PathRefused(ValueError):
+    """A path the loop does not take (the reason names the problem); the previous one is kept."""
+
+
+@dataclass(frozen=True)
+class TickResult:
+    now_ns: int
+    steer: float                    # rad, the command
+    speed: float                    # m/s, the command
+    stop_reason: str                # "" while tracking
+    latched: str | None             # a latched stop (ERROR) or None
+    step: StepResult | None         # None when the controller did not run
+    error: TrackingError | None     # tracking error at the odometry (before delay compensation)
+    odom_stamp_ns: int | None       # the odometry this tick used
+    odom_age: float                 # s, now - odometry stamp (NaN without odometry)
+    path_stamp_ns: int | None       # the path this tick used
+    speed_command_set: bool         # False until the first odometry (speed 0, nothing known)
+
+
+class CommandLoop:
+    def __init__(self, vehicle: VehicleParams, params: ControllerParams,
+                 settings: LoopSettings = LoopSettings()):
+        self.controller = PathTrackingController(vehicle, params)
+        self.settings = settings
+        self.period = params.control_period
+        self.path: ReferencePath | None = None
+        self.path_stamp_ns: int | None = None
+        self._speed_profile: np.ndarray | None = None
+        self._s_hint: float | None = None
+        self.steer = 0.0
+        self.speed_command: float | None = None
+        self.failures = 0
+        self.latched: str | None = None
+
+    def update_settings(self, **changes) -> None:
+        self.settings = self.settings.replace(**changes)
+
+    # -- path -------------------------------------------------------------------------------
+
+    def set_path(self, stamp: int, frame_id: str, x, y, curvature, speed) -> bool:
+        """Take a new path (pose points, profile curvature and speed per point). Returns False
+        for the path already in use (same stamp: a periodic republish keeps the state and the
+        latches); raises PathRefused naming the problem (the previous path is kept)."""
+        if self.path is not None and stamp == self.path_stamp_ns:
+            return False
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        speed, curvature = np.asarray(speed, float), np.asarray(curvature, float)
+        if len(curvature) != len(x):
+            raise PathRefused(f"path has {len(x)} poses, its profile {len(curvature)} points")
+        if len(speed) != len(x):
+            raise PathRefused(f"path has {len(x)} poses, its profile {len(speed)} speeds")
+        if not np.all(np.isfinite(speed)) or np.any(speed < 0.0):
+            raise PathRefused("path profile speed must be finite and >= 0")
+        if frame_id != MAP_FRAME:
+            raise PathRefused(f"path frame is {frame_id!r}, not {MAP_FRAME!r}")
+        top = self.controller.params.max_speed
+        if np.any(speed > top):
+            raise PathRefused(f"path profile speed up to {float(np.max(speed)):g} m/s "
+                              f"is above the controller's max_speed {top:g} m/s")
+        try:
+            ref = ReferencePath.from_points(x, y, curvature=curvature, min_points=3,
+                                            max_abs_curvature=MAX_PATH_CURVATURE)
+        except (PathError, ValueError) as exc:
+            raise PathRefused(str(exc)) from None
+        self.path, self._speed_profile, self.path_stamp_ns = ref, speed, int(stamp)
+        self._s_hint = None
+        self.latched = None
+        self.failures = 0
+        return True
+
+    # -- the tick ---------------------------------------------------------------------------
+
+    def tick(self, now_ns: int, odom: OdomSample | None,
+             odom_received_age: float = 0.0) -> TickResult:
+        """One control tick at `now_ns` with the latest odometry, received
+        `odom_received_age` seconds ago by the wall clock (module docstring)."""
+        now = now_ns * 1e-9
+        path, cfg = self.path, self.settings
+        reason = None
+        if path is None:
+            reason = "no path"
+        elif odom is None:
+            reason = "no odometry"
+        elif now - odom.stamp > cfg.odom_timeout:
+            reason = f"odometry {now - odom.stamp:.3f} s old (timeout {cfg.odom_timeout} s)"
+        elif odom.stamp > now + cfg.odom_timeout:
+            reason = f"odometry stamped {odom.stamp - now:.3f} s in the future (another clock?)"
+        elif odom_received_age > max(cfg.odom_timeout, 5 * self.period):
+            # received long ago by the wall clock, whatever its stamp says
+            reason = f"no odometry received for {odom_received_age:.3f} s"
+        elif self.latched is not None:
+            reason = self.latched
+        result, err, kappa = None, None, None
+        if reason is None:
+            try:
+                window = max(10.0, 3.0 * abs(odom.v_x) * self.period + 5.0)
+                err = tracking_error(path, odom.x, odom.y, odom.yaw, odom.v_x, odom.v_y,
+                                     odom.yaw_rate, s_hint=self._s_hint,
+                                     window=None if self._s_hint is None else window)
+            except ValueError as exc:
+                reason = f"tracking error not computable: {exc}"
+        if err is not None:
+            self._s_hint = err.s
+            if abs(err.e_y) > cfg.max_lateral_error or abs(err.e_phi) > cfg.max_heading_error:
+                self.latched = (f"tracking error e_y {err.e_y:.2f} m, e_phi {err.e_phi:.2f} rad "
+                                "beyond the bound")
+                reason = self.latched
+            elif err.s >= path.length - 0.5:
+                reason = "end of path"
+            else:
+                result, kappa = self._step(now, odom, err)
+                if result.used_solution:
+                    self.failures = 0
+                else:
+                    self.failures += 1
+                    if self.failures >= cfg.max_qp_failures:
+                        self.latched = f"{self.failures} consecutive QP failures ({result.status})"
+                        reason = self.latched
+                self.steer = result.steer
+        if self.speed_command is None and odom is not None:
+            self.speed_command = max(odom.v_x, 0.0)  # take over a moving vehicle at its speed
+        if self.speed_command is None:
+            speed = 0.0  # nothing known yet: stand still
+        else:
+            target = self._speed_target(err.s, kappa) if reason is None else 0.0
+            up, down = cfg.max_accel * self.period, cfg.max_decel * self.period
+            self.speed_command = min(max(target, self.speed_command - down),
+                                     self.speed_command + up)
+            speed = self.speed_command
+        return TickResult(now_ns=now_ns, steer=self.steer, speed=speed, stop_reason=reason or "",
+                          latched=self.latched, step=result, error=err,
+                          odom_stamp_ns=None if odom is None else odom.stamp_ns,
+                          odom_age=math.nan if odom is None else now - odom.stamp,
+                          path_stamp_ns=self.path_stamp_ns,
+                          speed_command_set=self.speed_command is not None)
+
+    def _step(self, now: float, odom: OdomSample, err: TrackingError):
+        cfg, controller = self.settings, self.controller
+        x0, s_now = err.state_vector(), err.s
+        if cfg.delay_compensation:
+            # the odometry is (now - stamp) old and the command acts `actuation_delay` later:
+            # predict the error state to the moment the command takes effect
+            delay = min(max(now - odom.stamp, 0.0), 0.2) + cfg.actuation_delay
+            x0 = controller.predict_error_state(x0, odom.v_x, err.curvature, self.steer, delay)
+            s_now = err.s + max(odom.v_x, 0.0) * delay
+        kappa = self.path.curvature_at(controller.preview_arc_lengths(s_now, odom.v_x))
+        return controller.step(x0, max(odom.v_x, 1e-3), kappa, self.steer), kappa
+
+    def _speed_target(self, s: float, kappa: np.ndarray) -> float:
+        path = self.path
+        v_profile = float(np.interp(s, path.s, self._speed_profile))
+        k_max = float(np.max(np.abs(kappa)))
+        v_lat = math.sqrt(self.settings.max_lateral_accel / k_max) if k_max > 1e-9 else math.inf
+        return min(v_profile, v_lat)
+
+    def prediction_points(self, s: float, speed: float, result: StepResult) -> np.ndarray:
+        """(N, 3) map poses [x, y, yaw] of the predicted trajectory of `result` (the reference
+        points the vehicle reaches at `speed`, offset by the predicted e_y and e_phi)."""
+        path = self.path
+        schedule = self.controller.schedule
+        times = schedule.start_times + schedule.dts
+        s_pred = np.clip(s + speed * times, 0.0, path.length)
+        xr, yr = np.interp(s_pred, path.s, path.x), np.interp(s_pred, path.s, path.y)
+        hr = np.interp(s_pred, path.s, path.heading)
+        e_y, e_phi = result.predicted_outputs[:, 0], result.predicted_outputs[:, 1]
+        return np.column_stack((xr - e_y * np.sin(hr), yr + e_y * np.cos(hr), hr + e_phi))
