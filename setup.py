@@ -45,7 +45,7 @@ data_files = [
     ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
     ('share/' + package_name, ['package.xml']),
 ]
-_config = _rel_glob('config/*.yaml')
+_config = _rel_glob('config/*.yaml') + _rel_glob('config/*.dbc')
 if _config:  # config/ may be empty or absent
     data_files.append(('share/' + package_name + '/config', _config))
 

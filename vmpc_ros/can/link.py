@@ -1,0 +1,118 @@
+"""A python-can bus that survives bus faults: send and receive never raise; a failure closes the
+bus and it is reopened with exponential backoff (no rclpy).
+
+Interface `socketcan` on `can0` / `vcan0` on the chassis and in the vcan tests; `virtual` (the
+python-can in-process bus) only in unit tests. A failed send or receive (interface down:
+ENETDOWN, interface gone: ENODEV, tx queue full: ENOBUFS, ...) marks the link down; the next
+attempt to open it comes after `backoff_initial`, doubling up to `backoff_max`, and resets to
+`backoff_initial` once a frame was sent again. While down, `send` returns False and `recv`
+sleeps for its timeout and returns None. Safe to use from one sending and one receiving thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import can
+
+from vmpc_ros.can.codec import Frame
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    up: bool
+    interface: str
+    channel: str
+    opens: int           # successful (re)opens
+    failures: int        # failed sends/receives/opens
+    last_error: str
+    frames_sent: int
+
+
+class CanLink:
+    def __init__(self, interface: str, channel: str, backoff_initial: float = 0.1,
+                 backoff_max: float = 2.0, clock=time.monotonic, **bus_kwargs):
+        self.interface, self.channel = interface, channel
+        self.backoff_initial, self.backoff_max = backoff_initial, backoff_max
+        self._clock = clock
+        self._kwargs = bus_kwargs
+        self._lock = threading.Lock()
+        self._bus: can.BusABC | None = None
+        self._backoff = backoff_initial
+        self._next_open = -float("inf")
+        self.opens = self.failures = self.frames_sent = 0
+        self.last_error = ""
+
+    # -- connection -------------------------------------------------------------------------
+
+    def _ensure(self) -> can.BusABC | None:
+        with self._lock:
+            if self._bus is not None:
+                return self._bus
+            now = self._clock()
+            if now < self._next_open:
+                return None
+            try:
+                self._bus = can.Bus(interface=self.interface, channel=self.channel,
+                                    **self._kwargs)
+                self.opens += 1
+            except Exception as exc:  # python-can raises CanError, OSError, ValueError...
+                self._fail_locked(f"open {self.interface}:{self.channel}: {exc}")
+            return self._bus
+
+    def _fail_locked(self, message: str) -> None:
+        self.failures += 1
+        self.last_error = message
+        if self._bus is not None:
+            try:
+                self._bus.shutdown()
+            except Exception:
+                pass
+            self._bus = None
+        self._next_open = self._clock() + self._backoff
+        self._backoff = min(self._backoff * 2.0, self.backoff_max)
+
+    def _fail(self, bus: can.BusABC, message: str) -> None:
+        with self._lock:
+            if self._bus is bus:  # the other thread may have reopened it already
+                self._fail_locked(message)
+
+    # -- I/O --------------------------------------------------------------------------------
+
+    def send(self, frame: Frame) -> bool:
+        bus = self._ensure()
+        if bus is None:
+            return False
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                          is_extended_id=frame.arbitration_id > 0x7FF)
+        try:
+            bus.send(msg, timeout=0.01)
+        except Exception as exc:
+            self._fail(bus, f"send on {self.channel}: {exc}")
+            return False
+        self.frames_sent += 1
+        self._backoff = self.backoff_initial
+        return True
+
+    def recv(self, timeout: float) -> can.Message | None:
+        bus = self._ensure()
+        if bus is None:
+            time.sleep(timeout)
+            return None
+        try:
+            return bus.recv(timeout)
+        except Exception as exc:
+            self._fail(bus, f"receive on {self.channel}: {exc}")
+            return None
+
+    def status(self) -> LinkStatus:
+        return LinkStatus(self._bus is not None, self.interface, self.channel, self.opens,
+                          self.failures, self.last_error, self.frames_sent)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._bus is not None:
+                self._bus.shutdown()
+                self._bus = None

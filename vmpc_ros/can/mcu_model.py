@@ -1,0 +1,119 @@
+"""What the chassis MCU does with the command frames, for the emulator (pure, no rclpy, no I/O).
+
+Per command frame (already decoded by the codec; a frame the codec refuses, or whose
+AliveCounter repeats the previous one, is dropped and sets CommandChecksumError until the next
+good frame):
+- StopRequest, or no good command for `command_timeout` (CommandTimeout set): the speed target
+  is 0 and the steering target is held where it is; mode "stopping" (then "standby" at rest);
+- SteerEnable / DriveEnable 0: that actuator is not driven (steering stays where it is, the
+  drive coasts down at `coast_decel`); mode "standby" when neither is enabled;
+- otherwise mode "auto": the targets are taken.
+Actuators, advanced by `step(dt)`:
+- steering servo: first-order lag with time constant `steer_time_constant` towards the target,
+  its rate limited to `max_steer_rate`, the angle to +-`max_steer`;
+- drive: the speed moves towards its target within `max_accel` / `stop_decel`; when a plant
+  reports its real speed (`measured_speed`), the feedback carries that instead.
+Faults for tests: `inject_fault(name)` sets a fault bit (e.g. "SteerFault"); a set
+EmergencyStop stops like a StopRequest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from vmpc_ros.can.codec import ActuatorRequest, McuFeedback
+
+
+@dataclass(frozen=True)
+class McuModelParams:
+    max_steer: float = 0.45            # rad
+    max_steer_rate: float = 0.8        # rad/s
+    steer_time_constant: float = 0.05  # s
+    max_accel: float = 1.5             # m/s^2
+    stop_decel: float = 3.0            # m/s^2
+    coast_decel: float = 0.5           # m/s^2
+    command_timeout: float = 0.1       # s
+
+
+class McuModel:
+    def __init__(self, params: McuModelParams = McuModelParams(), counter_modulo: int = 16):
+        self.p = params
+        self._modulo = counter_modulo
+        self.steer = 0.0
+        self.speed = 0.0
+        self.measured_speed: float | None = None  # set by a coupled plant
+        self._request: ActuatorRequest | None = None
+        self._last_counter: int | None = None
+        self._since_command = math.inf
+        self._bad_command = False
+        self._faults: set[str] = set()
+        self.commands = self.dropped = 0
+
+    def on_command(self, request: ActuatorRequest, counter: int) -> None:
+        if counter == self._last_counter:
+            self.on_bad_command()
+            return
+        self._last_counter = counter
+        self._request = request
+        self._since_command = 0.0
+        self._bad_command = False
+        self.commands += 1
+
+    def on_bad_command(self) -> None:
+        self._bad_command = True
+        self.dropped += 1
+
+    def inject_fault(self, name: str, active: bool = True) -> None:
+        (self._faults.add if active else self._faults.discard)(name)
+
+    @property
+    def timed_out(self) -> bool:
+        return self._since_command > self.p.command_timeout
+
+    def targets(self) -> tuple[float | None, float, str]:
+        """(steering target or None = not driven, speed target, mode)."""
+        r = self._request
+        stopping = self.timed_out or r is None or r.stop_request or "EmergencyStop" in self._faults
+        if r is None or (not r.steer_enable and not r.drive_enable):
+            return None, 0.0, "fault" if self._faults - {"EmergencyStop"} else "standby"
+        steer = None if not r.steer_enable else (self.steer if stopping else r.steer)
+        speed = 0.0 if stopping or not r.drive_enable else r.speed
+        if self._faults - {"EmergencyStop"}:
+            mode = "fault"
+        elif stopping:
+            mode = "stopping" if abs(self.speed) > 1e-3 else "standby"
+        else:
+            mode = "auto"
+        return steer, speed, mode
+
+    def step(self, dt: float) -> None:
+        self._since_command += dt
+        steer_target, speed_target, _ = self.targets()
+        p = self.p
+        if steer_target is not None:
+            wanted = min(max(steer_target, -p.max_steer), p.max_steer)
+            rate = (wanted - self.steer) / max(p.steer_time_constant, dt)
+            rate = min(max(rate, -p.max_steer_rate), p.max_steer_rate)
+            self.steer += rate * dt
+        r = self._request
+        driven = r is not None and r.drive_enable
+        if driven:
+            up, down = p.max_accel * dt, p.stop_decel * dt
+        else:
+            speed_target, up, down = 0.0, 0.0, p.coast_decel * dt
+        self.speed = min(max(speed_target, self.speed - down), self.speed + up)
+
+    def feedback(self, counter: int) -> McuFeedback:
+        _, _, mode = self.targets()
+        r = self._request
+        faults = set(self._faults)
+        if self.timed_out and r is not None:
+            faults.add("CommandTimeout")
+        if self._bad_command:
+            faults.add("CommandChecksumError")
+        speed = self.speed if self.measured_speed is None else self.measured_speed
+        return McuFeedback(steer=self.steer, speed=speed, mode=mode,
+                           steer_enabled=bool(r and r.steer_enable),
+                           drive_enabled=bool(r and r.drive_enable),
+                           faults=tuple(sorted(faults)), counter=counter % self._modulo)
