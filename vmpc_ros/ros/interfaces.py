@@ -50,6 +50,10 @@ TOPIC_COMMAND = "command"
 TOPIC_PREDICTED_PATH = "predicted_path"
 TOPIC_DIAGNOSTICS = "diagnostics"
 TOPIC_GROUND_TRUTH = "ground_truth"
+# CAN side: the measured steering angle and speed from the MCU (can_bridge), and what the MCU
+# emulator drives the simulated chassis with (JointState, the command's convention)
+TOPIC_ACTUATOR_FEEDBACK = "actuator_feedback"
+TOPIC_ACTUATOR_COMMAND = "actuator_command"
 
 MAP_FRAME = "map"
 ODOM_FRAME = "odom"
