@@ -1,0 +1,472 @@
+"""Read rosbag2 bags (version <= 9, storage mcap or sqlite3), including bags cut short.
+
+A bag is a directory with `metadata.yaml` and its storage files, as `ros2 bag record` writes
+it (rosbag2_storage/yaml.hpp: `rosbag2_bagfile_information` with `version`,
+`storage_identifier`, `relative_file_paths`, `topics_with_message_count`, ...); a single `.mcap`
+or `.db3` file is read too. A cleanly closed bag is read with rosbags' reader.
+
+Recovery. rosbag2 (and vmpc-record) write `metadata.yaml` only when the bag is closed, and an
+mcap file gets its summary and footer only then. A recorder that was killed leaves a directory
+without `metadata.yaml` and an mcap file that ends after its last written record (vmpc-record
+writes a complete chunk every flush interval), or an sqlite3 file whose last transactions may
+be uncommitted. Such a bag is read from its storage file alone:
+
+- mcap: the records are scanned from the start (MCAP specification, foxglove/mcap
+  docs/specification: magic, Header, then Schema 0x03, Channel 0x04, Message 0x05 and Chunk
+  0x06 records, each `opcode u8, length u64, content`); schemas and channels (topic, type,
+  `offered_qos_profiles` and `topic_type_hash` in the channel's metadata, as
+  rosbag2_storage_mcap writes them) give the topic list; the scan stops at the first record
+  that does not fit in the file (or a chunk whose CRC fails), and every message before it is
+  read.
+- sqlite3: the file (with its `-journal` / `-wal` file) is copied to a temporary directory and
+  opened there, so that SQLite itself rolls back an uncommitted transaction and applies a
+  write-ahead log; the `topics` table gives the topic list, `messages` every committed message.
+
+`recovered` is then True and `lost` says in one line what could not be read.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sqlite3
+import struct
+import tempfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from vmpc_ros.bags.topics import absolute, absolute_all
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+STORAGES = ("mcap", "sqlite3")
+_SUFFIX = {".mcap": "mcap", ".db3": "sqlite3"}
+
+
+class BagError(Exception):
+    """One-line message naming the problem (path, topic, type...)."""
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    name: str                   # "/odom" (as stored in the bag, absolute)
+    msgtype: str                # "nav_msgs/msg/Odometry"
+    count: int                  # messages readable
+    offered_qos_profiles: str   # YAML list of QoS profiles (rosbag2 v9 form); "" if unknown
+    type_description_hash: str  # "RIHS01_..." or "" if unknown
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    msgtype: str
+    log_time: int               # ns, the recorder's receive time (rosbag2 "timestamp")
+    data: bytes                 # CDR-serialized, exactly as stored
+
+
+def qos_profiles_yaml(profiles) -> str:
+    """rosbags Qos objects as the YAML list rosbag2 v9 writes (rosbag2_storage/qos.cpp:
+    history/reliability/durability/liveliness as lower-case names, durations as sec/nsec)."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+    if not profiles:
+        return ""
+    return yaml.safe_dump(dump_qos_v9(list(profiles)), default_flow_style=False,
+                          sort_keys=False).strip()
+
+
+def _normalized_qos(text: str) -> str:
+    """Any stored QoS text (v8 integers or v9 names) in the v9 form; "" if unparsable."""
+    from rosbags.rosbag2.errors import ReaderError
+    from rosbags.rosbag2.metadata import parse_qos
+    if not text or not text.strip():
+        return ""
+    try:
+        return qos_profiles_yaml(parse_qos(text))
+    except (ReaderError, KeyError, TypeError, ValueError, AttributeError):
+        return ""
+
+
+class BagReader:
+    """A rosbag2 bag opened for reading; a context manager (closes on exit)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.storage = ""
+        self.topics: dict[str, TopicInfo] = {}
+        self.start_time = 0
+        self.end_time = 0
+        self.recovered = False
+        self.lost = ""
+        self._msgdefs: dict[str, str] = {}
+        self._rosbags = None          # a clean bag: rosbags' Reader
+        self._connections = []
+        self._recovered_messages: list[tuple[int, int, str, str, bytes]] | None = None
+        self._sqlite: sqlite3.Connection | None = None
+        self._sqlite_topics: dict[int, tuple[str, str]] = {}
+        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self._typestore = None
+        self._closed = False
+        if not self.path.exists():
+            raise BagError(f"bag not found: {self.path}")
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening ---------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        if self.path.is_file():
+            storage = _SUFFIX.get(self.path.suffix)
+            if storage is None:
+                raise BagError(f"not a rosbag2 bag: {self.path} (expected a bag directory, "
+                               "an .mcap or a .db3 file)")
+            self.storage = storage
+            self._open_storage_file(self.path, has_metadata=False)
+            return
+        meta_path = self.path / "metadata.yaml"
+        if meta_path.is_file():
+            info = self._read_metadata(meta_path)
+            self.storage = info["storage_identifier"]
+            files = [self.path / Path(str(f)).name for f in info["relative_file_paths"]]
+            missing = [str(f) for f in files if not f.exists()]
+            if missing:
+                raise BagError(f"{meta_path}: storage file missing: {missing[0]}")
+            try:
+                self._open_clean()
+                return
+            except BagError as exc:
+                # metadata.yaml is there but a storage file is damaged: read what is intact
+                if len(files) != 1:
+                    raise
+                self._open_storage_file(files[0], has_metadata=True, reason=str(exc))
+                return
+        candidates = sorted(p for p in self.path.iterdir() if p.suffix in _SUFFIX)
+        if not candidates:
+            raise BagError(f"not a rosbag2 bag: {self.path} has no metadata.yaml and no "
+                           ".mcap or .db3 file")
+        if len(candidates) > 1:
+            raise BagError(f"{self.path}: no metadata.yaml and {len(candidates)} storage files; "
+                           "cannot tell their order")
+        self.storage = _SUFFIX[candidates[0].suffix]
+        self._open_storage_file(candidates[0], has_metadata=False)
+
+    @staticmethod
+    def _read_metadata(meta_path: Path) -> dict:
+        try:
+            doc = yaml.safe_load(meta_path.read_text())
+        except (OSError, UnicodeDecodeError) as exc:
+            raise BagError(f"{meta_path}: cannot read: {exc}") from None
+        except yaml.YAMLError as exc:
+            where = getattr(exc, "problem_mark", None)
+            at = f" at line {where.line + 1}" if where is not None else ""
+            raise BagError(f"{meta_path}: corrupt metadata: not valid YAML{at}") from None
+        info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+        if not isinstance(info, dict):
+            raise BagError(f"{meta_path}: corrupt metadata: no rosbag2_bagfile_information")
+        for key in ("version", "storage_identifier", "relative_file_paths",
+                    "topics_with_message_count"):
+            if key not in info:
+                raise BagError(f"{meta_path}: corrupt metadata: {key} missing")
+        version = info["version"]
+        if not isinstance(version, int) or not 1 <= version <= 9:
+            raise BagError(f"{meta_path}: unsupported rosbag2 version {version!r} (1..9 read)")
+        if info["storage_identifier"] not in STORAGES:
+            raise BagError(f"{meta_path}: unknown storage id {info['storage_identifier']!r} "
+                           f"(known: {', '.join(STORAGES)})")
+        if not isinstance(info["relative_file_paths"], list) or not info["relative_file_paths"]:
+            raise BagError(f"{meta_path}: corrupt metadata: relative_file_paths is empty")
+        return info
+
+    def _open_clean(self) -> None:
+        from rosbags.rosbag2 import Reader
+        from rosbags.rosbag2.errors import ReaderError
+        try:
+            reader = Reader(self.path)
+            reader.open()
+        except (ReaderError, OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise BagError(f"{self.path}: unreadable storage: {_one_line(exc)}") from None
+        self._rosbags = reader
+        self._connections = list(reader.connections)
+        counts: dict[str, int] = {}
+        first: dict[str, object] = {}
+        for c in self._connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+            first.setdefault(c.topic, c)
+            if c.msgdef.data and c.msgtype not in self._msgdefs:
+                self._msgdefs[c.msgtype] = c.msgdef.data
+        for topic, c in first.items():
+            self.topics[topic] = TopicInfo(topic, c.msgtype, counts[topic],
+                                           qos_profiles_yaml(c.ext.offered_qos_profiles),
+                                           c.digest or "")
+        if reader.message_count:
+            self.start_time, self.end_time = reader.start_time, reader.end_time - 1
+
+    def _open_storage_file(self, file: Path, has_metadata: bool, reason: str = "") -> None:
+        self.recovered = True
+        why = (f"storage damaged ({reason})" if has_metadata
+               else "no metadata.yaml (the recorder did not close the bag)")
+        if self.storage == "mcap":
+            self._scan_mcap(file, why)
+        else:
+            self._open_sqlite_copy(file, why)
+
+    # -- mcap recovery -----------------------------------------------------------------------
+
+    def _scan_mcap(self, file: Path, why: str) -> None:
+        from rosbags.rosbag2.errors import ReaderError
+        from rosbags.rosbag2.storage_mcap import decompress
+        data = file.read_bytes()
+        size = len(data)
+        if size < 8 or data[:8] != _MCAP_MAGIC:
+            raise BagError(f"{file}: not an mcap file (bad magic)")
+        schemas: dict[int, tuple[str, str, str]] = {}   # id -> (name, encoding, definition)
+        channels: dict[int, tuple[str, str, dict[str, str]]] = {}  # id -> (topic, type, meta)
+        messages: list[tuple[int, int, int, bytes]] = []  # (log_time, order, channel, data)
+        stop_reason = ""
+        complete = False
+        last_chunk_end = 0
+
+        def records(buf: bytes, pos: int, end: int, top: bool):
+            """Yield (opcode, body start, body end); stops (sets stop_reason) at a record
+            that does not fit."""
+            nonlocal stop_reason
+            while pos < end:
+                if end - pos < 9:
+                    if top:
+                        stop_reason = f"truncated at byte {pos} of {size}"
+                    return
+                op = buf[pos]
+                (length,) = struct.unpack_from("<Q", buf, pos + 1)
+                body = pos + 9
+                if body + length > end:
+                    if top:
+                        stop_reason = f"truncated at byte {pos} of {size} (a record of {length} bytes does not fit)"
+                    return
+                yield op, body, body + length
+                pos = body + length
+
+        def handle(buf: bytes, op: int, b: int, e: int) -> None:
+            if op == 0x03:
+                sid, = struct.unpack_from("<H", buf, b)
+                name, p = _mcap_str(buf, b + 2)
+                enc, p = _mcap_str(buf, p)
+                n, = struct.unpack_from("<I", buf, p)
+                schemas[sid] = (name, enc, bytes(buf[p + 4:p + 4 + n]).decode(errors="replace"))
+            elif op == 0x04:
+                cid, sid = struct.unpack_from("<HH", buf, b)
+                topic, p = _mcap_str(buf, b + 4)
+                _enc, p = _mcap_str(buf, p)
+                n, = struct.unpack_from("<I", buf, p)
+                meta, q, stop = {}, p + 4, p + 4 + n
+                while q < stop:
+                    k, q = _mcap_str(buf, q)
+                    v, q = _mcap_str(buf, q)
+                    meta[k] = v
+                channels[cid] = (topic, schemas.get(sid, ("", "", ""))[0], meta)
+            elif op == 0x05:
+                cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", buf, b)
+                messages.append((log_time, len(messages), cid, bytes(buf[b + 22:e])))
+
+        try:
+            if size < 9 or data[8] != 0x01:
+                raise BagError(f"{file}: not an mcap file (no header record)")
+            for op, b, e in records(data, 8, size, True):
+                if op == 0x06:
+                    _t0, _t1, usize, crc = struct.unpack_from("<QQQI", data, b)
+                    comp, p = _mcap_str(data, b + 28)
+                    csize, = struct.unpack_from("<Q", data, p)
+                    try:
+                        inner = decompress(data[p + 8:p + 8 + csize], comp, usize, crc)
+                    except (ReaderError, Exception) as exc:  # noqa: BLE001 - any codec error
+                        stop_reason = f"chunk at byte {b - 9} unreadable ({_one_line(exc)})"
+                        break
+                    for iop, ib, ie in records(inner, 0, len(inner), False):
+                        handle(inner, iop, ib, ie)
+                    last_chunk_end = e
+                elif op in (0x0F, 0x02):      # data end / footer: the rest is the summary
+                    complete = True
+                    break
+                else:
+                    handle(data, op, b, e)
+        except (struct.error, UnicodeDecodeError, IndexError) as exc:
+            stop_reason = stop_reason or f"malformed record ({_one_line(exc)})"
+        if not channels:
+            raise BagError(f"{file}: no topics readable ({why}; {stop_reason or 'no channel records'})")
+        messages.sort()
+        counts: dict[int, int] = {}
+        for _t, _o, cid, _d in messages:
+            counts[cid] = counts.get(cid, 0) + 1
+        for cid, (topic, msgtype, meta) in channels.items():
+            if topic in self.topics:
+                old = self.topics[topic]
+                self.topics[topic] = TopicInfo(topic, old.msgtype, old.count + counts.get(cid, 0),
+                                               old.offered_qos_profiles, old.type_description_hash)
+                continue
+            self.topics[topic] = TopicInfo(topic, msgtype, counts.get(cid, 0),
+                                           _normalized_qos(meta.get("offered_qos_profiles", "")),
+                                           meta.get("topic_type_hash", ""))
+        for name, enc, text in schemas.values():
+            if enc == "ros2msg" and text:
+                self._msgdefs.setdefault(name, text)
+        self._recovered_messages = [(t, o, channels[c][0], channels[c][1], d)
+                                    for t, o, c, d in messages if c in channels]
+        if messages:
+            self.start_time, self.end_time = messages[0][0], messages[-1][0]
+        tail = (f"{stop_reason}, after the last complete chunk (ending at byte {last_chunk_end})"
+                if stop_reason and last_chunk_end else stop_reason)
+        if not tail:
+            tail = "file complete" if complete else "no summary or footer"
+        self.lost = f"{why}: {tail}; read {len(messages)} messages before it"
+
+    # -- sqlite3 recovery -----------------------------------------------------------------------
+
+    def _open_sqlite_copy(self, file: Path, why: str) -> None:
+        self._tmpdir = tempfile.TemporaryDirectory(prefix="vmpc_bag_")
+        copy = Path(self._tmpdir.name) / file.name
+        shutil.copyfile(file, copy)
+        side = [s for s in ("-journal", "-wal") if Path(str(file) + s).exists()]
+        for s in side:
+            shutil.copyfile(str(file) + s, str(copy) + s)
+        try:
+            conn = sqlite3.connect(str(copy))
+            rows = conn.execute("SELECT * FROM topics ORDER BY id").fetchall()
+            cols = [d[0] for d in conn.execute("SELECT * FROM topics LIMIT 0").description]
+            counts = dict(conn.execute(
+                "SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
+            t0, t1 = conn.execute("SELECT MIN(timestamp), MAX(timestamp) FROM messages").fetchone()
+            if "message_definitions" in {r[0] for r in conn.execute(
+                    "SELECT name FROM sqlite_master WHERE type='table'")}:
+                for name, enc, text in conn.execute(
+                        "SELECT topic_type, encoding, encoded_message_definition "
+                        "FROM message_definitions"):
+                    if enc == "ros2msg" and text:
+                        self._msgdefs.setdefault(name, text)
+        except sqlite3.Error as exc:
+            raise BagError(f"{file}: unreadable sqlite3 storage ({why}): {_one_line(exc)}") from None
+        self._sqlite = conn
+        for row in rows:
+            r = dict(zip(cols, row))
+            topic, msgtype = r["name"], r["type"]
+            self._sqlite_topics[r["id"]] = (topic, msgtype)
+            n = counts.get(r["id"], 0)
+            if topic in self.topics:
+                old = self.topics[topic]
+                self.topics[topic] = TopicInfo(topic, old.msgtype, old.count + n,
+                                               old.offered_qos_profiles, old.type_description_hash)
+            else:
+                self.topics[topic] = TopicInfo(
+                    topic, msgtype, n, _normalized_qos(r.get("offered_qos_profiles") or ""),
+                    r.get("type_description_hash") or "")
+        total = sum(counts.values())
+        if t0 is not None:
+            self.start_time, self.end_time = int(t0), int(t1)
+        journal = (f"; an unfinished transaction in {file.name}{side[0]} was rolled back"
+                   if "-journal" in side else "")
+        self.lost = (f"{why}: read the {total} committed messages of {file.name}; messages after "
+                     f"the last commit are lost{journal}")
+
+    # -- the contract ---------------------------------------------------------------------------
+
+    def require(self, topics: Iterable[str]) -> None:
+        missing = [t for t in absolute_all(topics) if t not in self.topics]
+        if missing:
+            raise BagError(f"{self.path}: topic{'s' if len(missing) > 1 else ''} not in the bag: "
+                           f"{', '.join(missing)} (it has {', '.join(sorted(self.topics)) or 'none'})")
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """The messages of `topics` (all if None) in log-time order."""
+        if self._closed:
+            raise BagError(f"{self.path}: bag is closed")
+        wanted = None if topics is None else set(absolute_all(topics))
+        if self._rosbags is not None:
+            conns = [c for c in self._connections if wanted is None or c.topic in wanted]
+            if not conns:
+                return
+            try:
+                for c, t, d in self._rosbags.messages(connections=conns):
+                    yield BagMessage(c.topic, c.msgtype, t, bytes(d))
+            except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds here
+                raise BagError(f"{self.path}: unreadable message: {_one_line(exc)}") from None
+        elif self._recovered_messages is not None:
+            for t, _o, topic, msgtype, d in self._recovered_messages:
+                if wanted is None or topic in wanted:
+                    yield BagMessage(topic, msgtype, t, d)
+        elif self._sqlite is not None:
+            ids = [i for i, (topic, _) in self._sqlite_topics.items()
+                   if wanted is None or topic in wanted]
+            if not ids:
+                return
+            marks = ",".join("?" * len(ids))
+            cur = self._sqlite.execute(
+                f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
+                "ORDER BY timestamp, id", ids)
+            for tid, t, d in cur:
+                topic, msgtype = self._sqlite_topics[tid]
+                yield BagMessage(topic, msgtype, int(t), bytes(d))
+
+    def deserialize(self, message: BagMessage):
+        """The message as a rosbags object (typestore ROS2_JAZZY; a type that store lacks is
+        taken from the definition stored in the bag)."""
+        store = self._store()
+        if message.msgtype not in store.fielddefs:
+            text = self._msgdefs.get(message.msgtype, "")
+            if not text:
+                raise BagError(f"unknown message type {message.msgtype!r} on {message.topic} "
+                               "(not in ROS 2 Jazzy's types and no definition in the bag)")
+            from rosbags.typesys import get_types_from_msg
+            try:
+                store.register(get_types_from_msg(text, message.msgtype))
+            except Exception as exc:  # noqa: BLE001 - a bad definition text
+                raise BagError(f"message type {message.msgtype!r}: bad definition in the bag: "
+                               f"{_one_line(exc)}") from None
+        try:
+            return store.deserialize_cdr(message.data, message.msgtype)
+        except Exception as exc:  # noqa: BLE001 - corrupt bytes raise various errors
+            raise BagError(f"cannot deserialize a {message.msgtype} on {message.topic} at "
+                           f"{message.log_time} ns: {_one_line(exc)}") from None
+
+    def _store(self):
+        if self._typestore is None:
+            from rosbags.typesys import Stores, get_typestore
+            self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        return self._typestore
+
+    def close(self) -> None:
+        self._closed = True
+        if self._rosbags is not None:
+            try:
+                self._rosbags.close()
+            except Exception:  # noqa: BLE001 - closing a half-open reader
+                pass
+            self._rosbags = None
+        if self._sqlite is not None:
+            self._sqlite.close()
+            self._sqlite = None
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _mcap_str(buf: bytes, pos: int) -> tuple[str, int]:
+    n, = struct.unpack_from("<I", buf, pos)
+    end = pos + 4 + n
+    if end > len(buf):
+        raise IndexError(f"string of {n} bytes past the record end")
+    return bytes(buf[pos + 4:end]).decode(), end
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo", "absolute", "qos_profiles_yaml"]
