@@ -106,6 +106,13 @@ class _Message:
         self.cycle_time = (self.message.cycle_time or 0) / 1000.0  # s; 0 = not in the DBC
         self.ranges = {s.name: (s.minimum, s.maximum) for s in self.message.signals}
 
+    def period(self, override: float) -> float:
+        """The send period: `override` if > 0, else the DBC's GenMsgCycleTime."""
+        period = override if override > 0.0 else self.cycle_time
+        if period <= 0.0:
+            raise DbcError(f"{self.name}: no period given and no GenMsgCycleTime in the DBC")
+        return period
+
     def clamp(self, signal: str, value: float) -> float:
         low, high = self.ranges[signal]
         if low is not None:

@@ -356,3 +356,10 @@ def config_dir() -> Path:
     except Exception:  # noqa: BLE001 - no ament index available: fall back to the prefix layout
         import sys
         return Path(sys.prefix) / "share" / "vmpc_ros" / "config"
+
+
+def config_file(name: str) -> Path:
+    """A config file named by a node parameter: absolute, or relative to the working directory
+    if it exists there, else in config_dir()."""
+    p = Path(name)
+    return p if p.is_absolute() or p.exists() else config_dir() / p

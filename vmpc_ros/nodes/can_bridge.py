@@ -1,0 +1,289 @@
+"""can_bridge: the controller's command to the chassis MCU over CAN, and the MCU's feedback back
+(thin adapter around vmpc_ros.can: codec, supervisor, monitor, link).
+
+Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridge`), node name
+`can_bridge`: `ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file config/can_bridge.yaml`.
+
+- Subscribes `command` (sensor_msgs/JointState, vmpc_ros.ros.interfaces convention: position of
+  `front_wheel_angle` [rad], velocity of `drive` [m/s]).
+- Sends the DBC's command frame every `command_period` (0 = the DBC's GenMsgCycleTime; 20 ms in
+  config/mcu_chassis.dbc) from a sending thread on the monotonic clock; with `send_on_command`
+  a fresh command goes out at once (no sooner than half a period after the previous frame)
+  and the period restarts from there, so the frame rate stays the command rate and the
+  command waits for no tick. The heartbeat frame goes every `heartbeat_period` (0 = DBC).
+  What each frame asks for is vmpc_ros.can.supervisor's decision: the command clamped to the
+  DBC range and the vehicle limits (max_steer_angle and max_steer_rate of `vehicle_file`,
+  `max_speed`), or a stop request (speed 0, steering held) when the command is older than
+  `command_timeout`, or the drive disabled when the MCU's feedback is older than
+  `feedback_timeout`.
+- A receiving thread decodes the feedback frame and publishes `actuator_feedback`
+  (sensor_msgs/JointState: position of `front_wheel_angle` = measured angle [rad], velocity of
+  `drive` = measured speed [m/s], stamped at receipt with the node clock).
+- `diagnostics` (diagnostic_msgs/DiagnosticArray, status `can_bridge`) every
+  `diagnostics_period` s of steady time: ERROR while the MCU is silent or reports a stopping
+  fault, or the bus is down; WARN while stopping; OK while tracking. Values: link state, opens
+  and failures (reconnects), frames sent, received / feedback / unknown / malformed frames,
+  counter errors, error frames, the last problem, MCU mode and fault bits, feedback and
+  command age, refused commands, command-to-frame latency (median and max since the last
+  report).
+- Bus faults never end the node: vmpc_ros.can.link reopens the bus with exponential backoff
+  (`reconnect_backoff_initial` .. `reconnect_backoff_max`).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from vmpc_ros.can.codec import DbcError, McuCodec
+from vmpc_ros.can.link import CanLink
+from vmpc_ros.can.monitor import ReceiveMonitor
+from vmpc_ros.can.supervisor import CommandSupervisor, SafetyLimits
+from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.ros.main import run
+from vmpc_ros.ros.parameters import Param, declare_all
+
+PARAMS = (
+    Param("interface", "socketcan", "python-can interface (socketcan on the chassis and in the "
+          "vcan tests; virtual for in-process tests only)", read_only=True),
+    Param("channel", "can0", "CAN channel (can0, vcan0)", read_only=True),
+    Param("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
+          read_only=True),
+    Param("command_message", "VMPC_COMMAND", "DBC message of the command frame", read_only=True),
+    Param("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat frame",
+          read_only=True),
+    Param("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
+          read_only=True),
+    Param("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML whose max_steer_angle and "
+          "max_steer_rate bound the steering target", read_only=True),
+    Param("max_speed", 10.0, "speed target bound (also bounded by the DBC range)", "m/s",
+          0.1, 100.0, read_only=True),
+    Param("command_period", 0.0, "command frame period; 0 = the DBC's GenMsgCycleTime", "s",
+          0.0, 1.0, read_only=True),
+    Param("heartbeat_period", 0.0, "heartbeat frame period; 0 = the DBC's GenMsgCycleTime", "s",
+          0.0, 10.0, read_only=True),
+    Param("send_on_command", True, "send a fresh command at once and restart the period",
+          read_only=True),
+    Param("command_timeout", 0.2, "a command older than this: stop request", "s", 0.01, 5.0,
+          read_only=True),
+    Param("feedback_timeout", 0.1, "MCU feedback older than this: drive disabled, ERROR", "s",
+          0.01, 5.0, read_only=True),
+    Param("reconnect_backoff_initial", 0.1, "first wait before reopening a failed bus", "s",
+          0.01, 10.0, read_only=True),
+    Param("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
+          read_only=True),
+    Param("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
+          0.05, 60.0, read_only=True),
+)
+
+
+class CanBridgeNode(Node):
+    def __init__(self):
+        super().__init__("can_bridge")
+        p = declare_all(self, PARAMS)
+        try:
+            self.codec = McuCodec(config_file(p["dbc_file"]), p["command_message"],
+                                  p["heartbeat_message"], p["feedback_message"])
+        except DbcError as exc:
+            raise ConfigError(str(exc)) from None
+        vehicle = load_vehicle(config_file(p["vehicle_file"]))
+        low, high = self.codec.steer_range
+        limits = SafetyLimits(
+            max_steer=min(vehicle.max_steer_angle, -low, high),
+            max_steer_rate=vehicle.max_steer_rate,
+            max_speed=min(p["max_speed"], self.codec.speed_range[1]),
+            command_timeout=p["command_timeout"], feedback_timeout=p["feedback_timeout"])
+        self.period = self.codec.command.period(p["command_period"])
+        self.heartbeat_period = self.codec.heartbeat.period(p["heartbeat_period"])
+        self.send_on_command = p["send_on_command"]
+        self.supervisor = CommandSupervisor(limits)
+        self.monitor = ReceiveMonitor(self.codec)
+        self.link = CanLink(p["interface"], p["channel"], p["reconnect_backoff_initial"],
+                            p["reconnect_backoff_max"], receive_own_messages=False)
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._fresh_since: float | None = None  # receipt time of a command not yet framed
+        self._latencies: list[float] = []
+        self._refused = 0
+        self._last_refusal = ""
+        self._decision = None
+        self._feedback = None
+        self._counter = self._hb_counter = 0
+
+        self.pub_feedback = self.create_publisher(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
+                                                  ifc.QOS_DEFAULT)
+        self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
+                                              ifc.QOS_DEFAULT)
+        self.create_subscription(JointState, ifc.TOPIC_COMMAND, self._on_command,
+                                 ifc.QOS_DEFAULT)
+        self.create_timer(p["diagnostics_period"], self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._threads = [threading.Thread(target=self._send_loop, name="can_send", daemon=True),
+                         threading.Thread(target=self._receive_loop, name="can_recv",
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+        self.get_logger().info(
+            f"{p['interface']}:{p['channel']}, {self.codec.path.name}: command 0x"
+            f"{self.codec.command.frame_id:X} every {self.period * 1e3:g} ms, feedback 0x"
+            f"{self.codec.feedback.frame_id:X}; |steer| <= {limits.max_steer:g} rad, "
+            f"speed <= {limits.max_speed:g} m/s")
+
+    # -- ROS side ---------------------------------------------------------------------------
+
+    def _on_command(self, msg: JointState) -> None:
+        now = time.monotonic()
+        try:
+            cmd = ifc.command_from_msg(msg)
+        except ifc.MessageError as exc:
+            with self._lock:
+                self._refused += 1
+                self._last_refusal = str(exc)
+            return
+        with self._lock:
+            self.supervisor.on_command(cmd.steer, cmd.speed, now)
+            if self._fresh_since is None:
+                self._fresh_since = now
+        if self.send_on_command:
+            self._wake.set()
+
+    # -- CAN side ---------------------------------------------------------------------------
+
+    def _send_frame(self, now: float) -> None:
+        with self._lock:
+            decision = self.supervisor.decide(now)
+            fresh, self._fresh_since = self._fresh_since, None
+            self._decision = decision
+        frame = self.codec.encode_command(decision.request, self._counter)
+        if self.link.send(frame):
+            self._counter += 1
+            if fresh is not None and decision.state == "tracking":
+                latency = time.monotonic() - fresh
+                with self._lock:
+                    self._latencies.append(latency)
+                    del self._latencies[:-10000]
+
+    def _send_loop(self) -> None:
+        clock = time.monotonic
+        next_frame = next_heartbeat = clock()
+        last_frame = -float("inf")
+        min_gap = 0.5 * self.period
+        while not self._stop.is_set():
+            woke = self._wake.wait(max(0.0, min(next_frame, next_heartbeat) - clock()))
+            now = clock()
+            if woke:
+                self._wake.clear()
+                if now - last_frame >= min_gap:
+                    next_frame = now  # send the fresh command now, restart the period
+                else:
+                    next_frame = min(next_frame, last_frame + min_gap)
+            if now >= next_frame:
+                self._send_frame(now)
+                last_frame = now
+                next_frame += self.period
+                if next_frame <= now:  # late by more than a period: do not burst
+                    next_frame = now + self.period
+            if now >= next_heartbeat:
+                with self._lock:
+                    state = self._decision.state if self._decision else "init"
+                self.link.send(self.codec.encode_heartbeat(state, self._hb_counter))
+                self._hb_counter += 1
+                next_heartbeat = max(next_heartbeat + self.heartbeat_period, now)
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            msg = self.link.recv(0.05)
+            if msg is None:
+                continue
+            now = time.monotonic()
+            with self._lock:
+                feedback = self.monitor.on_frame(msg.arbitration_id, bytes(msg.data),
+                                                 msg.is_extended_id, msg.is_error_frame)
+                if feedback is not None:
+                    self.supervisor.on_feedback(feedback, now)
+                    self._feedback = feedback
+            if feedback is not None:
+                out = JointState()
+                out.header.stamp = self.get_clock().now().to_msg()
+                out.header.frame_id = ifc.BASE_FRAME
+                out.name = [ifc.STEER_JOINT, ifc.DRIVE_JOINT]
+                out.position = [feedback.steer, 0.0]
+                out.velocity = [0.0, feedback.speed]
+                self.pub_feedback.publish(out)
+
+    # -- diagnostics ------------------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        link = self.link.status()
+        with self._lock:
+            decision, fb = self._decision, self._feedback
+            counters = self.monitor.counters()
+            latencies, self._latencies = self._latencies, []
+            command_age = self.supervisor.command_age(now)
+            feedback_age = self.supervisor.feedback_age(now)
+            refused, refusal = self._refused, self._last_refusal
+        state = decision.state if decision else "init"
+        reason = decision.reason if decision else "starting"
+        if not link.up:
+            level, message = DiagnosticStatus.ERROR, f"CAN bus down: {link.last_error}"
+        elif state == "error":
+            level, message = DiagnosticStatus.ERROR, reason
+        elif state == "tracking":
+            level, message = DiagnosticStatus.OK, "tracking"
+        else:
+            level, message = DiagnosticStatus.WARN, f"stopping: {reason}"
+        values = {
+            "bus": f"{link.interface}:{link.channel}", "link_up": str(link.up),
+            "link_opens": str(link.opens), "link_failures": str(link.failures),
+            "last_link_error": link.last_error, "frames_sent": str(link.frames_sent),
+            "state": state, "reason": reason,
+            "frames_received": str(counters.frames), "feedback_frames": str(counters.feedback),
+            "unknown_frames": str(counters.unknown), "malformed_frames": str(counters.malformed),
+            "counter_errors": str(counters.counter_errors),
+            "error_frames": str(counters.error_frames), "last_problem": counters.last_problem,
+            "mcu_mode": fb.mode if fb else "", "mcu_faults": ",".join(fb.faults) if fb else "",
+            "measured_steer_rad": f"{fb.steer:.4f}" if fb else "nan",
+            "measured_speed_m_s": f"{fb.speed:.2f}" if fb else "nan",
+            "feedback_age_s": f"{feedback_age:.3f}", "command_age_s": f"{command_age:.3f}",
+            "commands_refused": str(refused), "last_refusal": refusal,
+            "command_to_frame_median_s":
+                f"{statistics.median(latencies):.6f}" if latencies else "nan",
+            "command_to_frame_max_s": f"{max(latencies):.6f}" if latencies else "nan",
+        }
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(level=level, name="can_bridge", message=message,
+                                  hardware_id=f"{link.interface}:{link.channel}")
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr.status = [status]
+        self.pub_diag.publish(arr)
+
+    def destroy_node(self):
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        self.link.close()
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    try:
+        return run(CanBridgeNode, args)
+    except (ConfigError, DbcError) as exc:  # unreadable DBC or vehicle file, missing period
+        print(f"can_bridge: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
