@@ -39,13 +39,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController, StepResult
-from vmpc_ros.core.params import ControllerParams, VehicleParams
+from vmpc_ros.core.params import (RETUNABLE, ControllerParams, VehicleParams, config_dir,
+                                  load_controller, load_vehicle)
 from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
@@ -159,6 +162,44 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
     if not all(math.isfinite(v) for v in values) or qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
         return None
     return OdomSample(int(stamp), x, y, yaw_of_quaternion(qx, qy, qz, qw), v_x, v_y, yaw_rate)
+
+
+# the node's read-only parameters that choose the configuration, with their defaults
+STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc",
+                       "trigger": "timer"}
+
+
+def resolve_config(name: str, default: str) -> Path:
+    """A config file: absolute or relative to the working directory, else in the package's
+    config directory (source tree or share/vmpc_ros/config); empty: `default` there."""
+    if not name:
+        return config_dir() / default
+    p = Path(name)
+    return p if p.is_absolute() or p.exists() else config_dir() / p
+
+
+def load_configs(vehicle_file: str, controller_file: str,
+                 schedule: str) -> tuple[VehicleParams, ControllerParams]:
+    """The vehicle and controller parameters the node's structural parameters name (ConfigError
+    naming the file, key and value)."""
+    return (load_vehicle(resolve_config(vehicle_file, "vehicle_sedan.yaml")),
+            load_controller(resolve_config(controller_file, "controller.yaml"), schedule))
+
+
+def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
+    """A CommandLoop configured as the node is by these parameter values (structural, the
+    controller's re-tunable weights and limits, the loop's settings; any other name, e.g.
+    use_sim_time or diagnostics_every, is not the loop's and is ignored). ValueError (or
+    ConfigError) naming a bad value."""
+    structural = {k: values.get(k, v) for k, v in STRUCTURAL_DEFAULTS.items()}
+    vehicle, params = load_configs(structural["vehicle_file"], structural["controller_file"],
+                                   structural["schedule"])
+    settings = LoopSettings().replace(**{k: values[k] for k in _SETTING if k in values})
+    loop = CommandLoop(vehicle, params, settings)
+    tuning = {k: float(values[k]) for k in RETUNABLE if k in values}
+    if tuning:
+        loop.controller.retune(**tuning)
+    return loop
 
 
 class PathRefused(ValueError):

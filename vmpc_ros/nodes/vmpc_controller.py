@@ -37,40 +37,33 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
-from vmpc_ros.core.command_loop import (NS, SETTINGS, CommandLoop, LoopSettings, OdomSample,
-                                        PathRefused, TickResult, odom_sample, stamp_ns)
-from vmpc_ros.core.params import (CONTROLLER_FIELDS, RETUNABLE, ConfigError, config_dir,
-                                  load_controller, load_vehicle)
+from vmpc_ros.core.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
+                                        LoopSettings, OdomSample, PathRefused, TickResult,
+                                        load_configs, odom_sample, stamp_ns)
+from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 
 _FIELD = {f.key: f for f in CONTROLLER_FIELDS}
 
+_D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
-    Param("vehicle_file", "", "vehicle YAML (empty: config/vehicle_sedan.yaml)", read_only=True),
-    Param("controller_file", "", "controller YAML (empty: config/controller.yaml)", read_only=True),
-    Param("schedule", "vmpc", "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)",
+    Param("vehicle_file", _D["vehicle_file"], "vehicle YAML (empty: config/vehicle_sedan.yaml)",
           read_only=True),
-    Param("trigger", "timer", "timer: a tick every control period (the odometry waits up to a "
-          "period); odom: a tick on each odometry message, at most one per half period, with the "
-          "timer as a fallback when odometry is missing", read_only=True),
+    Param("controller_file", _D["controller_file"],
+          "controller YAML (empty: config/controller.yaml)", read_only=True),
+    Param("schedule", _D["schedule"],
+          "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
+    Param("trigger", _D["trigger"], "timer: a tick every control period (the odometry waits up "
+          "to a period); odom: a tick on each odometry message, at most one per half period, "
+          "with the timer as a fallback when odometry is missing", read_only=True),
 )
 LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for s in SETTINGS) + (
     Param("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
           "ticks", 1, 1000),
 )
 NODE_ONLY = ("diagnostics_every",)
-
-
-def resolve_config(name: str, default: str):
-    """A config file: absolute or relative to the working directory, else in the package's
-    config directory (source tree or share/vmpc_ros/config)."""
-    from pathlib import Path
-    if not name:
-        return config_dir() / default
-    p = Path(name)
-    return p if p.is_absolute() or p.exists() else config_dir() / p
 
 
 def tuning_params(defaults) -> tuple[Param, ...]:
@@ -98,9 +91,7 @@ class VmpcControllerNode(Node):
         s = declare_all(self, STRUCTURAL)
         if s["trigger"] not in ("timer", "odom"):
             raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
-        vehicle = load_vehicle(resolve_config(s["vehicle_file"], "vehicle_sedan.yaml"))
-        params = load_controller(resolve_config(s["controller_file"], "controller.yaml"),
-                                 s["schedule"])
+        vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"])
         self.tuning = tuning_params(params)
         t = declare_all(self, self.tuning)
         self.settings = declare_all(self, LIVE)

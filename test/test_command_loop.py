@@ -1,0 +1,186 @@
+"""CommandLoop, the controller node's per-tick logic, without ROS: watchdogs, latches, path
+refusal, speed ramps, the lateral acceleration cap and the delay compensation.
+
+Reference values: the loop's default settings (= config/vmpc_controller.yaml's): odom_timeout
+0.2 s, max_accel 1.5 m/s^2 and max_decel 3 m/s^2 per 0.02 s tick (0.03 / 0.06 m/s per tick),
+max_lateral_accel 3 m/s^2, max_lateral_error 2 m; config/controller.yaml: max_speed 45 m/s.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from vmpc_ros.core.command_loop import (CommandLoop, LoopSettings, OdomSample, PathRefused,
+                                        load_configs, loop_from_parameters, odom_sample)
+from vmpc_ros.core.path import ReferencePath
+
+MS = 1_000_000
+T0 = 100 * 1_000_000_000   # ns
+
+
+def straight(length=300.0):
+    x = np.linspace(0.0, length, int(length) + 1)
+    return ReferencePath.from_points(x, np.zeros_like(x))
+
+
+def circle(radius=20.0):
+    a = np.linspace(0.0, math.pi, 200)
+    return ReferencePath.from_points(radius * np.sin(a), radius * (1 - np.cos(a)))
+
+
+def make_loop(**settings):
+    vehicle, params = load_configs("", "", "vmpc")
+    return CommandLoop(vehicle, params, LoopSettings().replace(**settings))
+
+
+def give_path(loop, path, stamp=1, speed=10.0, frame="map"):
+    return loop.set_path(stamp, frame, path.x, path.y, path.curvature,
+                         np.full(len(path.x), speed))
+
+
+def odom_at(path, s, stamp_ns, offset=0.0, v=10.0):
+    x, y, h = (float(np.interp(s, path.s, a)) for a in (path.x, path.y, path.heading))
+    return OdomSample(stamp_ns, x - offset * math.sin(h), y + offset * math.cos(h), h, v, 0.0,
+                      v * float(np.interp(s, path.s, path.curvature)))
+
+
+def test_without_path_or_odometry_it_stands_still_then_stops_a_moving_vehicle():
+    loop = make_loop()
+    r = loop.tick(T0, None)
+    assert (r.speed, r.steer, r.stop_reason) == (0.0, 0.0, "no path")
+    # odometry of a vehicle at 10 m/s but no path: taken over at 10 m/s, ramped down
+    path = straight()
+    speeds = [loop.tick(T0 + k * 20 * MS, odom_at(path, 5.0, T0 + k * 20 * MS)).speed
+              for k in range(1, 4)]
+    assert np.diff([10.0] + speeds) == pytest.approx([-0.06] * 3, abs=1e-12)
+
+
+def test_stale_future_and_wall_clock_watchdogs_stop_with_the_steering_held():
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path)
+    r = loop.tick(T0, odom_at(path, 10.0, T0, offset=0.3))
+    assert r.stop_reason == "" and r.step.used_solution and r.steer < 0.0
+    steer = r.steer
+    old = odom_at(path, 10.0, T0)          # stamp T0, now 0.22 s later: beyond 0.2 s
+    r = loop.tick(T0 + 220 * MS, old)
+    assert r.stop_reason.startswith("odometry 0.220 s old") and r.steer == steer
+    assert r.speed == pytest.approx(10.0 - 0.06, abs=1e-12) and r.step is None
+    r = loop.tick(T0 + 240 * MS, odom_at(path, 10.0, T0 + 240 * MS + 300 * MS))
+    assert "in the future" in r.stop_reason
+    r = loop.tick(T0 + 260 * MS, odom_at(path, 10.0, T0 + 250 * MS), odom_received_age=0.21)
+    assert r.stop_reason.startswith("no odometry received for 0.210 s")
+    # fresh odometry again: tracking resumes
+    r = loop.tick(T0 + 280 * MS, odom_at(path, 10.0, T0 + 270 * MS), odom_received_age=0.01)
+    assert r.stop_reason == "" and r.step is not None
+
+
+def test_a_tracking_error_beyond_the_bound_latches_until_a_new_path():
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, stamp=5)
+    r = loop.tick(T0, odom_at(path, 10.0, T0, offset=2.5))   # beyond 2 m
+    assert r.latched and "beyond the bound" in r.latched and r.stop_reason == r.latched
+    assert give_path(loop, path, stamp=5) is False            # a republish: still latched
+    r = loop.tick(T0 + 20 * MS, odom_at(path, 10.0, T0 + 20 * MS))
+    assert r.latched is not None
+    assert give_path(loop, path, stamp=6) is True             # a new path releases it
+    r = loop.tick(T0 + 40 * MS, odom_at(path, 10.0, T0 + 40 * MS))
+    assert r.latched is None and r.stop_reason == ""
+
+
+def test_consecutive_qp_failures_latch_a_stop():
+    loop = make_loop(max_qp_failures=3)
+    path = straight()
+    give_path(loop, path)
+    results = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, v=50.0))
+               for k in range(3)]   # 50 m/s > max_speed 45: step() refuses
+    assert [r.step.status for r in results] == ["speed_out_of_range"] * 3
+    assert [r.latched for r in results[:2]] == [None, None]
+    assert results[2].latched == "3 consecutive QP failures (speed_out_of_range)"
+    r = loop.tick(T0 + 60 * MS, odom_at(path, 10.0, T0 + 60 * MS))
+    assert r.stop_reason == results[2].latched and r.step is None
+
+
+def test_speed_ramps_up_at_max_accel_and_respects_the_lateral_acceleration_cap():
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, speed=10.0)
+    speeds = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0 + 0.1 * k, T0 + k * 20 * MS,
+                                                  v=5.0)).speed for k in range(5)]
+    assert np.diff([5.0] + speeds) == pytest.approx([0.03] * 5, abs=1e-12)
+    # a 20 m circle: v <= sqrt(3 / 0.05) = 7.746 m/s although the profile says 10
+    loop = make_loop()
+    bend = circle(20.0)
+    give_path(loop, bend, speed=10.0)
+    v_cap = math.sqrt(3.0 / (1 / 20.0))
+    speeds = [loop.tick(T0 + k * 20 * MS, odom_at(bend, 5.0, T0 + k * 20 * MS, v=v_cap + 0.1))
+              .speed for k in range(4)]
+    assert speeds[0] == pytest.approx(v_cap + 0.1 - 0.06, abs=1e-12)
+    assert speeds[-1] == pytest.approx(v_cap, rel=2e-3)
+
+
+def test_delay_compensation_predicts_over_the_odometry_age_plus_the_actuation_delay():
+    loop = make_loop(actuation_delay=0.05)
+    path = straight()
+    give_path(loop, path)
+    # 0.3 m left, heading 0.05 rad to the left: e_y' = 10 sin(0.05) = 0.5 m/s
+    odom = OdomSample(T0, 10.0, 0.3, 0.05, 10.0, 0.0, 0.0)
+    r = loop.tick(T0 + 80 * MS, odom)                 # odometry 0.08 s old
+    # the same step by hand on a fresh controller: x0 predicted over 0.08 + 0.05 s
+    reference = make_loop()
+    delay = r.odom_age + 0.05
+    assert delay == pytest.approx(0.13, abs=1e-12)
+    x0 = reference.controller.predict_error_state(r.error.state_vector(), 10.0, 0.0, 0.0, delay)
+    # e_y moves on by about e_y' x 0.13 s = 0.065 m (the tires turn the car a little meanwhile)
+    assert x0[0] == pytest.approx(0.3 + 10.0 * math.sin(0.05) * 0.13, abs=0.01)
+    kappa = path.curvature_at(reference.controller.preview_arc_lengths(r.error.s + 10.0 * delay,
+                                                                        10.0))
+    expected = reference.controller.step(x0, 10.0, kappa, 0.0)
+    assert r.steer == expected.steer
+    off = make_loop(delay_compensation=False)
+    give_path(off, path)
+    assert off.tick(T0 + 80 * MS, odom).steer != r.steer
+
+
+def test_a_bad_path_is_refused_and_the_previous_one_kept():
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, stamp=1)
+    with pytest.raises(PathRefused, match="frame is 'odom'"):
+        give_path(loop, path, stamp=2, frame="odom")
+    with pytest.raises(PathRefused, match="above the controller's max_speed 45"):
+        give_path(loop, path, stamp=3, speed=50.0)
+    with pytest.raises(PathRefused, match="poses, its profile"):
+        loop.set_path(4, "map", path.x, path.y, path.curvature[:-1], np.full(len(path.x), 5.0))
+    assert loop.path is not None and loop.path_stamp_ns == 1
+
+
+def test_two_loops_fed_the_same_inputs_give_identical_commands():
+    """The basis of vmpc-rerun: the loop is deterministic (QP warm start included)."""
+    from vmpc_ros.sim.scenarios import built_in
+    road = built_in("double_lane").path
+    loops = [make_loop(), make_loop()]
+    out = []
+    for loop in loops:
+        give_path(loop, road, speed=12.0)
+        out.append([loop.tick(T0 + k * 20 * MS,
+                              odom_at(road, 12.0 * 0.02 * k, T0 + k * 20 * MS - 7 * MS,
+                                      offset=0.1 * math.sin(k / 10)))
+                    for k in range(150)])
+    assert [(r.steer, r.speed) for r in out[0]] == [(r.steer, r.speed) for r in out[1]]
+    assert max(abs(r.steer) for r in out[0]) > 0.01
+
+
+def test_parameters_and_corrupt_odometry():
+    loop = loop_from_parameters({"schedule": "mpc", "weight_steer_increment": 5000.0,
+                                 "max_decel": 2.0, "use_sim_time": True})
+    assert loop.controller.params.weight_steer_increment == 5000.0
+    assert loop.settings.max_decel == 2.0 and loop.controller.schedule.num_steps == 25
+    with pytest.raises(ValueError, match="max_decel = 20.0 is out of range"):
+        loop.update_settings(max_decel=20.0)
+    assert odom_sample(1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0) is None  # zero quaternion
+    assert odom_sample(1, math.nan, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0) is None
+    s = odom_sample(7, 1.0, 2.0, 0.0, 0.0, math.sin(0.25), math.cos(0.25), 3.0, 0.1, 0.2)
+    assert s.yaw == pytest.approx(0.5, abs=1e-15) and s.stamp_ns == 7

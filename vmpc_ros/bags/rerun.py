@@ -1,0 +1,307 @@
+"""Offline re-run of a recorded drive through the controller's per-tick logic (pure, no DDS).
+
+A regression check of a change against a real drive: the recorded inputs of every tick of
+`vmpc_controller` are fed to `CommandLoop` (the current code, with given parameters) in the
+recorded order, and its commands are compared with the recorded ones.
+
+The inputs of tick k come from the bag (the node records them in its diagnostics, which must
+be published every tick while recording: `diagnostics_every: 1`):
+- now: the header stamp of the k-th /command (the node stamps it with the tick's clock read;
+  the tick's /diagnostics status carries the same `tick_ns`, which pairs the two);
+- the odometry: the /odom message whose header stamp is the diagnostics' `odom_stamp_ns`
+  (empty: none yet);
+- the path: the /path + /path_profile pair whose stamp is `path_stamp_ns`, handed to
+  `CommandLoop.set_path` when it changes (a republished path is no new path, as in the node);
+- the wall-clock odometry watchdog: not recorded; taken as not fired unless the recorded stop
+  reason says it did;
+- parameters: from --params-file (a ROS params file of the node, `/**: ros__parameters:`
+  as config/vmpc_controller.yaml, plus NAME=VALUE overrides), else the controller's start-up
+  values recorded on /parameter_events (else the node's defaults); live changes recorded on
+  /parameter_events are applied before the first tick at or after their stamp.
+
+Per field (steer in rad, speed in m/s): max |re-run - recorded| and RMS over the ticks
+compared, and the first tick that differs by more than the tolerance. The controller's state
+(QP warm start, latches, speed ramp) carries over from tick to tick, so a recording that starts
+after the controller (first recorded tick > 1) cannot be reproduced exactly: the report says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict, deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vmpc_ros.bags import decode
+from vmpc_ros.core.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
+                                        loop_from_parameters)
+from vmpc_ros.core.params import RETUNABLE
+
+NODE = "/vmpc_controller"
+REQUIRED = ("/odom", "/path", "/path_profile", "/command", "/diagnostics")
+TYPES = {"/odom": "nav_msgs/msg/Odometry", "/path": "nav_msgs/msg/Path",
+         "/path_profile": "sensor_msgs/msg/PointCloud2", "/command": "sensor_msgs/msg/JointState",
+         "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+         "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
+WATCHDOG_REASON = "no odometry received for"
+_SETTING_NAMES = frozenset(s.name for s in SETTINGS)
+
+
+class RerunError(ValueError):
+    """The bag or the parameters cannot be re-run; one line naming the problem."""
+
+
+@dataclass(frozen=True)
+class FieldDifference:
+    max_abs: float
+    rms: float
+
+
+@dataclass(frozen=True)
+class FirstDifference:
+    index: int             # 0-based among the ticks compared
+    tick: int              # the node's tick number
+    time_s: float          # since the first compared tick
+    steer_recorded: float
+    steer_rerun: float
+    speed_recorded: float
+    speed_rerun: float
+
+
+@dataclass(frozen=True)
+class RerunReport:
+    ticks: int
+    steer: FieldDifference
+    speed: FieldDifference
+    tolerance: float
+    first_difference: FirstDifference | None
+    first_tick: int
+    parameters: str                  # where the parameters came from
+    live_changes: int                # recorded parameter changes applied
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def differs(self) -> bool:
+        return self.first_difference is not None
+
+    def as_dict(self) -> dict:
+        return asdict(self) | {"differs": self.differs}
+
+    def lines(self) -> list[str]:
+        out = [f"{self.ticks} ticks compared (first recorded tick {self.first_tick}); "
+               f"parameters: {self.parameters}; {self.live_changes} live changes applied",
+               f"steer: max |diff| {self.steer.max_abs:.3e} rad, rms {self.steer.rms:.3e} rad",
+               f"speed: max |diff| {self.speed.max_abs:.3e} m/s, rms {self.speed.rms:.3e} m/s"]
+        f = self.first_difference
+        if f is None:
+            out.append(f"no tick differs by more than {self.tolerance:g}")
+        else:
+            out.append(f"first tick beyond {self.tolerance:g}: tick {f.tick} (#{f.index}, "
+                       f"t = {f.time_s:.3f} s): steer {f.steer_recorded:.6f} recorded, "
+                       f"{f.steer_rerun:.6f} re-run; speed {f.speed_recorded:.4f} recorded, "
+                       f"{f.speed_rerun:.4f} re-run")
+        return out + [f"note: {n}" for n in self.notes]
+
+
+# -- parameters --------------------------------------------------------------------------------
+
+def read_params_file(path: Path) -> dict:
+    """The vmpc_controller values of a ROS params file (sections `/**`, `vmpc_controller`,
+    `/vmpc_controller`, in file order, each with `ros__parameters`)."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise RerunError(f"--params-file {path}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError:
+        raise RerunError(f"--params-file {path}: not valid YAML") from None
+    values: dict = {}
+    found = False
+    if isinstance(doc, dict):
+        for key, section in doc.items():
+            if key in ("/**", "vmpc_controller", NODE) and isinstance(section, dict) \
+                    and isinstance(section.get("ros__parameters"), dict):
+                values.update(section["ros__parameters"])
+                found = True
+    if not found:
+        raise RerunError(f"--params-file {path}: no '/**' or 'vmpc_controller' section with "
+                         "ros__parameters")
+    return values
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """NAME=VALUE (VALUE read as YAML: 5000.0, true, vmpc_nc16)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise RerunError(f"--param {text!r} is not NAME=VALUE")
+    try:
+        return name.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise RerunError(f"--param {text!r}: value is not valid YAML") from None
+
+
+def build_loop(values: dict, where: str) -> CommandLoop:
+    try:
+        return loop_from_parameters(values)
+    except ValueError as exc:  # ConfigError is a ValueError
+        raise RerunError(f"{where}: {exc}") from None
+
+
+def _apply_change(loop: CommandLoop, changed: dict, where: str) -> None:
+    tuning = {k: float(v) for k, v in changed.items() if k in RETUNABLE}
+    settings = {k: v for k, v in changed.items() if k in _SETTING_NAMES}
+    try:
+        if tuning:
+            loop.controller.retune(**tuning)
+        if settings:
+            loop.update_settings(**settings)
+    except ValueError as exc:
+        raise RerunError(f"{where}: {exc}") from None
+
+
+# -- the re-run --------------------------------------------------------------------------------
+
+@dataclass
+class _Recorded:
+    odoms: dict = field(default_factory=dict)          # stamp ns -> OdomSample | None
+    paths: dict = field(default_factory=dict)          # stamp ns -> Path message
+    profiles: dict = field(default_factory=dict)       # stamp ns -> PointCloud2 message
+    commands: list = field(default_factory=list)       # decode.Command, in recorded order
+    ticks: dict = field(default_factory=lambda: defaultdict(deque))  # tick ns -> statuses
+    startup: dict | None = None
+    changes: list = field(default_factory=list)        # decode.ParameterChange (changed only)
+
+
+def read_recording(reader) -> _Recorded:
+    """The re-run's inputs from a BagReader (BagError / RerunError naming the problem)."""
+    reader.require(REQUIRED)
+    topics = list(REQUIRED) + (["/parameter_events"] if "/parameter_events" in reader.topics
+                               else [])
+    for t in topics:
+        have = reader.topics[t].msgtype
+        if have != TYPES[t]:
+            raise RerunError(f"{reader.path}: {t} has type {have}, expected {TYPES[t]}")
+    rec = _Recorded()
+    for m in reader.messages(topics):
+        msg = reader.deserialize(m)
+        try:
+            if m.topic == "/odom":
+                rec.odoms[decode.header_ns(msg)] = decode.odometry(msg)
+            elif m.topic == "/path":
+                rec.paths[decode.header_ns(msg)] = msg
+            elif m.topic == "/path_profile":
+                rec.profiles[decode.header_ns(msg)] = msg
+            elif m.topic == "/command":
+                rec.commands.append(decode.command(msg))
+            elif m.topic == "/diagnostics":
+                for st in decode.diagnostics(msg):
+                    if st.name == "vmpc_controller" and "tick_ns" in st.values:
+                        rec.ticks[int(st.values["tick_ns"])].append(st)
+            else:
+                ev = decode.parameter_event(msg)
+                if ev.node == NODE:
+                    if ev.new:  # one event per declared parameter at start-up
+                        rec.startup = (rec.startup or {}) | ev.new
+                    if ev.changed:
+                        rec.changes.append(ev)
+        except decode.DecodeError as exc:
+            raise RerunError(f"{reader.path}: {m.topic} at log time {m.log_time} ns: {exc}") \
+                from None
+    if not rec.commands:
+        raise RerunError(f"{reader.path}: no readable /command message")
+    return rec
+
+
+def rerun(reader, params_values: dict | None = None, params_source: str = "",
+          overrides: dict | None = None, tolerance: float = 1e-9) -> RerunReport:
+    """Re-run the recorded ticks of `reader` (a BagReader). `params_values`: the node's
+    parameters (a params file's values; None: the recorded start-up values, else defaults);
+    `overrides` on top."""
+    rec = read_recording(reader)
+    notes = []
+    if params_values is None:
+        if rec.startup is not None:
+            params_values, params_source = dict(rec.startup), "recorded at the controller's start"
+        else:
+            params_values, params_source = {}, "the node's defaults (none recorded)"
+            notes.append("no start-up parameters of /vmpc_controller on /parameter_events: "
+                         "the node's defaults are used")
+    values = dict(STRUCTURAL_DEFAULTS) | dict(params_values) | dict(overrides or {})
+    if overrides:
+        params_source += " + " + ", ".join(f"{k}={v}" for k, v in overrides.items())
+    loop = build_loop(values, params_source or "parameters")
+
+    pairs = []
+    missing = 0
+    for c in rec.commands:
+        queue = rec.ticks.get(c.stamp_ns)
+        if queue:
+            pairs.append((c, queue.popleft()))
+        else:
+            missing += 1
+    if missing:
+        raise RerunError(f"{reader.path}: {missing} of {len(rec.commands)} commands have no "
+                         "diagnostics with the tick's inputs (record with the controller's "
+                         "diagnostics_every:=1)")
+    first_tick = int(pairs[0][1].values.get("tick", "0"))
+    if first_tick != 1:
+        notes.append(f"the recording starts at the controller's tick {first_tick}, not 1: its "
+                     "state before (warm start, latches, speed ramp) is unknown")
+    changes = sorted(rec.changes, key=lambda e: e.stamp_ns)
+    applied = 0
+    recorded, rerun_cmds, tick_numbers, times = [], [], [], []
+    refused = []
+    for command, status in pairs:
+        v = status.values
+        while applied < len(changes) and changes[applied].stamp_ns <= command.stamp_ns:
+            _apply_change(loop, changes[applied].changed,
+                          f"/parameter_events at {changes[applied].stamp_ns} ns")
+            applied += 1
+        path_ns = int(v["path_stamp_ns"]) if v.get("path_stamp_ns") else None
+        if path_ns is not None and path_ns != loop.path_stamp_ns and path_ns not in refused:
+            if path_ns not in rec.paths or path_ns not in rec.profiles:
+                raise RerunError(f"{reader.path}: the path stamped {path_ns} ns that tick "
+                                 f"{v.get('tick')} used is not in the bag (/path and "
+                                 "/path_profile)")
+            x, y = decode.path_points(rec.paths[path_ns])
+            try:
+                prof = decode.profile(rec.profiles[path_ns])
+                loop.set_path(path_ns, rec.paths[path_ns].header.frame_id, x, y,
+                              prof["curvature"], prof["speed"])
+            except (PathRefused, decode.DecodeError) as exc:
+                refused.append(path_ns)
+                notes.append(f"the path stamped {path_ns} ns, taken by the recorded node, is "
+                             f"refused now: {exc}")
+        odom = None
+        if v.get("odom_stamp_ns"):
+            stamp = int(v["odom_stamp_ns"])
+            if stamp not in rec.odoms:
+                raise RerunError(f"{reader.path}: the odometry stamped {stamp} ns that tick "
+                                 f"{v.get('tick')} used is not in the bag (/odom)")
+            odom = rec.odoms[stamp]
+        age = math.inf if v.get("stop_reason", "").startswith(WATCHDOG_REASON) else 0.0
+        result = loop.tick(command.stamp_ns, odom, age)
+        recorded.append((command.steer, command.speed))
+        rerun_cmds.append((result.steer, result.speed))
+        tick_numbers.append(int(v.get("tick", "0")))
+        times.append(command.stamp_ns)
+    if applied < len(changes):
+        notes.append(f"{len(changes) - applied} parameter changes after the last tick ignored")
+    a, b = np.array(recorded), np.array(rerun_cmds)
+    diff = b - a
+    beyond = np.flatnonzero(np.any(np.abs(diff) > tolerance, axis=1))
+    first = None
+    if beyond.size:
+        i = int(beyond[0])
+        first = FirstDifference(i, tick_numbers[i], (times[i] - times[0]) * 1e-9,
+                                float(a[i, 0]), float(b[i, 0]), float(a[i, 1]), float(b[i, 1]))
+
+    def stats(col: int) -> FieldDifference:
+        d = diff[:, col]
+        return FieldDifference(float(np.max(np.abs(d))), float(np.sqrt(np.mean(d * d))))
+
+    return RerunReport(ticks=len(pairs), steer=stats(0), speed=stats(1), tolerance=tolerance,
+                       first_difference=first, first_tick=first_tick,
+                       parameters=params_source, live_changes=applied, notes=tuple(notes))
