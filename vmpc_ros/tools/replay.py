@@ -1,0 +1,192 @@
+"""vmpc-replay: publish the topics of a rosbag2 bag with their recorded timing (ros2 bag play).
+
+Reads bags of vmpc-record and of `ros2 bag record` (rosbag2 version <= 9, mcap or sqlite3), and
+bags whose recorder was killed (what is intact is played; what was lost is said on stderr).
+Each message is published as the serialized bytes stored in the bag, at
+`start + (log_time - first_log_time - start_offset) / rate` of wall time. Each topic's publisher
+offers the QoS the original publishers offered (from the bag; rosbag2's
+adapt_offer_to_recorded_offers): a latched /path stays TRANSIENT_LOCAL, so a node started
+later still gets it. With --clock, rosgraph_msgs/Clock is published on /clock at the given rate
+from the bag's time, for nodes run with use_sim_time (record with use_sim_time for bag times in
+sim time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+from vmpc_ros.bags.topics import absolute
+from vmpc_ros.tools.cli import fail
+from vmpc_ros.tools.record import message_class, split_ros_args
+
+PROG = "vmpc-replay"
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0],
+                                     epilog="ROS arguments go after --ros-args")
+    parser.add_argument("bag", type=Path, help="bag directory (or its .mcap / .db3 file)")
+    parser.add_argument("--rate", "-r", type=float, default=1.0,
+                        help="playback speed factor (default 1)")
+    parser.add_argument("--start-offset", type=float, default=0.0,
+                        help="skip this many seconds of bag time from its start (default 0)")
+    parser.add_argument("--loop", "-l", action="store_true", help="play again when done")
+    parser.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                        help="play only these topics (default: all in the bag)")
+    parser.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW",
+                        help="publish topic OLD as NEW, e.g. /odom:=/odom_recorded")
+    parser.add_argument("--clock", nargs="?", type=float, const=100.0, default=0.0,
+                        metavar="HZ", help="publish /clock from the bag time at HZ "
+                                           "(default 100 when given)")
+    parser.add_argument("--delay", type=float, default=1.0,
+                        help="wall seconds between creating the publishers and the first "
+                             "message, for discovery (default 1)")
+    args = parser.parse_args(argv)
+    if not 0.01 <= args.rate <= 100.0:
+        fail(PROG, f"--rate {args.rate:g} is out of range [0.01, 100]")
+    if args.start_offset < 0.0:
+        fail(PROG, f"--start-offset {args.start_offset:g} must be >= 0 s")
+    if args.clock and not 1.0 <= args.clock <= 1000.0:
+        fail(PROG, f"--clock {args.clock:g} is out of range [1, 1000] Hz")
+    if not 0.0 <= args.delay <= 60.0:
+        fail(PROG, f"--delay {args.delay:g} is out of range [0, 60] s")
+    remaps = {}
+    for r in args.remap:
+        old, sep, new = r.partition(":=")
+        if not sep or not old.strip() or not new.strip():
+            fail(PROG, f"--remap {r!r}: expected OLD:=NEW")
+        remaps[absolute(old)] = absolute(new)
+    args.remaps = remaps
+    return args
+
+
+def offered_qos(profiles_yaml: str):
+    """The publisher QoS for a topic from its recorded offers: the first profile when all
+    agree on reliability and durability, with a keep-last history of its depth (>= 1;
+    rosbag2_storage/qos.cpp adapt_offer_to_recorded_offers), else rosbag2's default (reliable,
+    volatile, depth 10)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rosbags.interfaces import QosDurability, QosReliability
+    from rosbags.rosbag2.metadata import parse_qos
+    try:
+        offers = parse_qos(profiles_yaml) if profiles_yaml else []
+    except Exception:  # noqa: BLE001 - unparsable QoS text: fall back to the default
+        offers = []
+    default = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+    if not offers or len({(o.reliability, o.durability) for o in offers}) != 1:
+        return default
+    o = offers[0]
+    latched = o.durability == QosDurability.TRANSIENT_LOCAL
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=o.depth if o.depth > 0 else (1 if latched else 10),
+        reliability=ReliabilityPolicy.BEST_EFFORT if o.reliability == QosReliability.BEST_EFFORT
+        else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    own, ros_args = split_ros_args(argv)
+    args = parse_args(own)
+
+    from vmpc_ros.bags.reader import BagError, BagReader
+    try:
+        reader = BagReader(args.bag)
+        topics = sorted(reader.topics) if args.topics is None else [absolute(t) for t in args.topics]
+        reader.require(topics)
+    except BagError as exc:
+        fail(PROG, str(exc))
+    if reader.recovered:
+        print(f"{PROG}: warning: {args.bag} was not closed cleanly: {reader.lost}",
+              file=sys.stderr, flush=True)
+    classes = {}
+    for t in topics:
+        cls = message_class(reader.topics[t].msgtype)
+        if cls is None:
+            reader.close()
+            fail(PROG, f"unknown message type {reader.topics[t].msgtype!r} on {t} (no Python "
+                       "module for it; source the workspace that defines it, or leave the "
+                       "topic out with --topics)")
+        classes[t] = cls
+    playable = [t for t in topics if reader.topics[t].count > 0]
+    if not playable:
+        reader.close()
+        fail(PROG, f"{args.bag}: no messages on {', '.join(topics)}")
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    stop: list[str] = []
+    rclpy.init(args=["vmpc_replay", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, lambda *_: stop.append("SIGINT"))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append("SIGTERM"))
+    node = rclpy.create_node("vmpc_replay")
+    publishers = {t: node.create_publisher(classes[t], args.remaps.get(t, t),
+                                           offered_qos(reader.topics[t].offered_qos_profiles))
+                  for t in playable}
+    clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
+    counts = dict.fromkeys(playable, 0)
+    first = reader.start_time + int(round(args.start_offset * 1e9))
+    rate = args.rate
+
+    def publish_clock(bag_ns: int) -> None:
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(max(0, bag_ns), 1_000_000_000)
+        clock_pub.publish(msg)
+
+    def wait_until(wall: float, wall0: float) -> None:
+        """Sleep until the wall time `wall`, publishing /clock on the way."""
+        nonlocal next_clock
+        while not stop:
+            now = time.monotonic()
+            if clock_pub is not None and now >= next_clock:
+                publish_clock(first + int((now - wall0) * rate * 1e9))
+                next_clock = max(next_clock + 1.0 / args.clock, now)
+                continue
+            target = min(wall, next_clock) if clock_pub is not None else wall
+            if now >= wall:
+                return
+            time.sleep(min(max(target - now, 0.0), 0.05))
+
+    print(f"{PROG}: playing {args.bag}: {', '.join(args.remaps.get(t, t) for t in playable)} "
+          f"at {rate:g}x", file=sys.stderr, flush=True)
+    time.sleep(args.delay)
+    t_begin = time.monotonic()
+    try:
+        while not stop:
+            wall0 = time.monotonic()
+            next_clock = wall0
+            for m in reader.messages(playable):
+                if m.log_time < first:
+                    continue
+                wait_until(wall0 + (m.log_time - first) / rate * 1e-9, wall0)
+                if stop:
+                    break
+                publishers[m.topic].publish(m.data)
+                counts[m.topic] += 1
+            if not args.loop:
+                break
+    except BagError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        reader.close()
+        time.sleep(0.2)   # let reliable deliveries of the last messages finish
+        node.destroy_node()
+        rclpy.try_shutdown()
+    wall = time.monotonic() - t_begin
+    print(f"{PROG}: published {sum(counts.values())} messages in {wall:.1f} s ("
+          + ", ".join(f"{t} {n}" for t, n in counts.items()) + ")", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
