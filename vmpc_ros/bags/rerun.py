@@ -165,7 +165,8 @@ def _apply_change(loop: CommandLoop, changed: dict, where: str) -> None:
 
 @dataclass
 class _Recorded:
-    odoms: dict = field(default_factory=dict)          # stamp ns -> OdomSample | None
+    odoms: list = field(default_factory=list)          # OdomSample | None, in recorded order
+    odom_positions: dict = field(default_factory=lambda: defaultdict(list))  # stamp -> indices
     paths: dict = field(default_factory=dict)          # stamp ns -> Path message
     profiles: dict = field(default_factory=dict)       # stamp ns -> PointCloud2 message
     commands: list = field(default_factory=list)       # decode.Command, in recorded order
@@ -188,7 +189,8 @@ def read_recording(reader) -> _Recorded:
         msg = reader.deserialize(m)
         try:
             if m.topic == "/odom":
-                rec.odoms[decode.header_ns(msg)] = decode.odometry(msg)
+                rec.odom_positions[decode.header_ns(msg)].append(len(rec.odoms))
+                rec.odoms.append(decode.odometry(msg))
             elif m.topic == "/path":
                 rec.paths[decode.header_ns(msg)] = msg
             elif m.topic == "/path_profile":
@@ -214,6 +216,25 @@ def read_recording(reader) -> _Recorded:
     return rec
 
 
+def _odometry_of(rec: _Recorded, values: dict, offset: int | None, where):
+    """The recorded odometry a tick used: by its stamp, and where the bag holds that stamp
+    several times by the node's receipt number `odom_index` (its offset to the bag's order is
+    learnt from the ticks whose stamp is unique). -> (sample, offset, unambiguous)."""
+    stamp = int(values["odom_stamp_ns"])
+    positions = rec.odom_positions.get(stamp)
+    if not positions:
+        raise RerunError(f"{where}: the odometry stamped {stamp} ns that tick "
+                         f"{values.get('tick')} used is not in the bag (/odom)")
+    index = int(values["odom_index"]) if values.get("odom_index") else None
+    if len(positions) == 1:
+        if index is not None:
+            offset = positions[0] - index
+        return rec.odoms[positions[0]], offset, True
+    if index is not None and offset is not None and index + offset in positions:
+        return rec.odoms[index + offset], offset, True
+    return rec.odoms[positions[-1]], offset, False
+
+
 def rerun(reader, params_values: dict | None = None, params_source: str = "",
           overrides: dict | None = None, tolerance: float = 1e-9) -> RerunReport:
     """Re-run the recorded ticks of `reader` (a BagReader). `params_values`: the node's
@@ -233,18 +254,38 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
         params_source += " + " + ", ".join(f"{k}={v}" for k, v in overrides.items())
     loop = build_loop(values, params_source or "parameters")
 
-    pairs = []
-    missing = 0
+    paired = []
     for c in rec.commands:
         queue = rec.ticks.get(c.stamp_ns)
-        if queue:
-            pairs.append((c, queue.popleft()))
-        else:
-            missing += 1
+        paired.append((c, queue.popleft()) if queue else (c, None))
+    have = [i for i, (_, st) in enumerate(paired) if st is not None]
+    if not have:
+        raise RerunError(f"{reader.path}: no /command has the tick's diagnostics (record with "
+                         "the controller's diagnostics_every:=1)")
+    # the recorder may have subscribed to /diagnostics a little after /command, or stopped
+    # between the two: unpaired commands at the edges are left out, inside they are an error
+    head, tail = have[0], len(paired) - 1 - have[-1]
+    pairs = paired[have[0]:have[-1] + 1]
+    missing = sum(st is None for _, st in pairs)
     if missing:
-        raise RerunError(f"{reader.path}: {missing} of {len(rec.commands)} commands have no "
+        raise RerunError(f"{reader.path}: {missing} of {len(pairs)} commands have no "
                          "diagnostics with the tick's inputs (record with the controller's "
                          "diagnostics_every:=1)")
+    if head or tail:
+        notes.append(f"{head} commands at the start and {tail} at the end without the tick's "
+                     "diagnostics left out")
+    def inputs_recorded(status) -> bool:
+        v = status.values
+        return ((not v.get("odom_stamp_ns") or int(v["odom_stamp_ns"]) in rec.odom_positions) and
+                (not v.get("path_stamp_ns") or (int(v["path_stamp_ns"]) in rec.paths and
+                                                int(v["path_stamp_ns"]) in rec.profiles)))
+    start = next((i for i, (_, st) in enumerate(pairs) if inputs_recorded(st)), len(pairs))
+    if start == len(pairs):
+        raise RerunError(f"{reader.path}: no tick whose odometry and path are in the bag")
+    if start:
+        notes.append(f"{start} ticks at the start whose odometry or path the recorder missed "
+                     "left out")
+        pairs = pairs[start:]
     first_tick = int(pairs[0][1].values.get("tick", "0"))
     if first_tick != 1:
         notes.append(f"the recording starts at the controller's tick {first_tick}, not 1: its "
@@ -253,6 +294,7 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     applied = 0
     recorded, rerun_cmds, tick_numbers, times = [], [], [], []
     refused = []
+    offset, ambiguous = None, 0
     for command, status in pairs:
         v = status.values
         while applied < len(changes) and changes[applied].stamp_ns <= command.stamp_ns:
@@ -276,17 +318,17 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
                              f"refused now: {exc}")
         odom = None
         if v.get("odom_stamp_ns"):
-            stamp = int(v["odom_stamp_ns"])
-            if stamp not in rec.odoms:
-                raise RerunError(f"{reader.path}: the odometry stamped {stamp} ns that tick "
-                                 f"{v.get('tick')} used is not in the bag (/odom)")
-            odom = rec.odoms[stamp]
+            odom, offset, exact = _odometry_of(rec, v, offset, reader.path)
+            ambiguous += not exact
         age = math.inf if v.get("stop_reason", "").startswith(WATCHDOG_REASON) else 0.0
         result = loop.tick(command.stamp_ns, odom, age)
         recorded.append((command.steer, command.speed))
         rerun_cmds.append((result.steer, result.speed))
         tick_numbers.append(int(v.get("tick", "0")))
         times.append(command.stamp_ns)
+    if ambiguous:
+        notes.append(f"{ambiguous} ticks used an odometry stamp the bag holds several times and "
+                     "the receipt number could not tell which: the last one was taken")
     if applied < len(changes):
         notes.append(f"{len(changes) - applied} parameter changes after the last tick ignored")
     a, b = np.array(recorded), np.array(rerun_cmds)

@@ -79,6 +79,7 @@ def tuning_params(defaults) -> tuple[Param, ...]:
 class _Odom:
     sample: OdomSample
     received: float      # perf_counter at receipt
+    index: int           # 1-based receipt number among all odometry messages (corrupt included)
 
 
 def _to_stamp(ns: int) -> Time:
@@ -112,6 +113,7 @@ class VmpcControllerNode(Node):
         self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, self._on_profile,
                                  ifc.QOS_LATCHED)
         self._odom: _Odom | None = None
+        self._odom_count = 0
         self._path_msg: Path | None = None
         self._profile_msg: PointCloud2 | None = None
         self._ticks = 0
@@ -152,13 +154,14 @@ class VmpcControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_odom(self, msg: Odometry) -> None:
+        self._odom_count += 1
         p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
         sample = odom_sample(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
                              p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
                              tw.angular.z)
         if sample is None:
             return  # a corrupt odometry is ignored: the odom timeout stops the vehicle
-        self._odom = _Odom(sample, time.perf_counter())
+        self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
         if self.trigger_on_odom and self._now() - self._last_tick >= 0.5 * self.period:
             self._tick()
 
@@ -236,6 +239,7 @@ class VmpcControllerNode(Node):
                   ("tick", str(self._ticks)),
                   ("tick_ns", str(tick.now_ns)),
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
+                  ("odom_index", "" if self._odom is None else str(self._odom.index)),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),

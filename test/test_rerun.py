@@ -1,0 +1,118 @@
+"""vmpc-rerun on a real recorded drive: the whole graph (chassis_sim with the single-track plant
+at 2x real time, localization_bridge, path_server, vmpc_controller with diagnostics every tick)
+on the double-lane road at 50 km/h, recorded by vmpc-record over real DDS into a real rosbag2
+bag, then re-run offline through CommandLoop.
+
+Reference values: with the same code and params file the re-run must reproduce every recorded
+command bit for bit (max |diff| exactly 0); with R (weight_steer_increment) x 4 the steering
+must differ (the R = 1000 vs 5000 comparison of config/vmpc_controller.yaml moves the steering
+by milliradians on this road) and vmpc-rerun must exit 1.
+"""
+
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rosgraph_msgs.msg import Clock
+
+from ros_graph import NodeProcess, graph_env, new_domain_id, test_node, wait_for
+from vmpc_ros.bags.reader import BagReader
+from vmpc_ros.bags.rerun import read_params_file, rerun
+from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.tools import rerun as rerun_cli
+from vmpc_ros.tools.bringup import Graph, GraphSpec
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
+SIM_SECONDS = 20.0
+
+
+NEEDED = ("/command", "/diagnostics", "/odom", "/path", "/path_profile")
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    """A bag of ~20 s of simulated driving that starts with the controller's first tick: the
+    recorder runs first, then the three nodes (on sim time, so they wait for /clock), and only
+    once it records their topics the simulator, which starts the clock."""
+    tmp = tmp_path_factory.mktemp("drive")
+    bag = tmp / "bag"
+    domain = new_domain_id()
+    recorder = NodeProcess("vmpc-record", domain, tmp, args=("--out", str(bag)))
+    assert wait_for(lambda: "writing" in recorder.log(), 20.0), recorder.log()
+    sim_time = ["-p", "use_sim_time:=true"]
+    # the car starts at rest: until the controller hears the new /clock (DDS discovery of the
+    # simulator's process takes a few wall seconds here) it stands instead of drifting off
+    spec = GraphSpec(road="double_lane", speed=50 / 3.6, plant="st", real_time_factor=2.0,
+                     extra={"chassis_sim": ["-p", "initial_speed:=0.0"]})
+    nodes = Graph(GraphSpec(road=spec.road, speed=spec.speed, sim=False, extra={
+        "path_server": sim_time, "localization_bridge": sim_time,
+        "vmpc_controller": sim_time + ["-p", "diagnostics_every:=1"]}),
+        env=graph_env(domain), log_dir=tmp / "logs")
+    sim = None
+    clock = [0.0]
+    try:
+        nodes.start()
+        assert wait_for(lambda: all(f"recording {t} " in recorder.log() for t in NEEDED), 30.0), \
+            recorder.log()
+        time.sleep(1.0)  # let every subscription match its publisher
+        sim = NodeProcess("chassis_sim", domain, tmp, *Graph(spec).ros_args("chassis_sim")[1:])
+        with test_node(domain) as node:
+            node.create_subscription(
+                Clock, "/clock", lambda m: clock.__setitem__(0, ifc.stamp_to_seconds(m.clock)),
+                ifc.QOS_DEFAULT)
+            assert wait_for(lambda: nodes.dead() is None and sim.alive()
+                            and clock[0] >= SIM_SECONDS, 90.0, interval=0.1), \
+                (nodes.dead(), clock[0], sim.log())
+    finally:
+        nodes.stop()
+        if sim is not None:
+            sim.stop()
+        code = recorder.stop()
+    assert code == 0, recorder.log()
+    return bag
+
+
+def test_the_same_code_and_params_reproduce_every_recorded_command_exactly(drive):
+    with BagReader(drive) as reader:
+        assert not reader.recovered
+        report = rerun(reader, read_params_file(CONFIG), str(CONFIG), tolerance=0.0)
+    print("\n".join(report.lines()))
+    # every tick from the first (the recorder was up before the controller ticked); the
+    # controller starts ticking a few seconds into the run, and skips ticks when its process
+    # lags behind the 2x clock
+    assert report.first_tick == 1
+    assert report.ticks >= 250
+    assert report.notes == ()
+    assert report.steer.max_abs == 0.0 and report.speed.max_abs == 0.0
+    assert report.first_difference is None
+    assert rerun_cli.main([str(drive), "--params-file", str(CONFIG), "--tolerance", "0"]) == 0
+
+
+def test_the_drive_moved_and_steered(drive):
+    """The drive is no standstill: the car accelerates along the road under control."""
+    with BagReader(drive) as reader:
+        speeds = [reader.deserialize(m).velocity[1] for m in reader.messages(["/command"])]
+        steers = [reader.deserialize(m).position[0] for m in reader.messages(["/command"])]
+    assert max(speeds) > 5.0 and max(abs(s) for s in steers) > 1e-3
+
+
+def test_a_weight_change_is_reported_as_a_difference(drive, tmp_path, capsys):
+    doc = yaml.safe_load(CONFIG.read_text())
+    doc["/**"]["ros__parameters"]["weight_steer_increment"] *= 4.0
+    changed = tmp_path / "vmpc_controller_r4.yaml"
+    changed.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "report.json"
+    code = rerun_cli.main([str(drive), "--params-file", str(changed), "--tolerance", "1e-6",
+                           "--json", str(out)])
+    text = capsys.readouterr().out
+    print(text)
+    assert code == 1
+    assert "first tick beyond 1e-06" in text
+    report = yaml.safe_load(out.read_text())   # JSON is YAML
+    assert report["differs"] is True
+    assert report["steer"]["max_abs"] > 1e-4       # rad
+    assert report["first_difference"]["tick"] >= 1
+    # the same with an override instead of a file
+    assert rerun_cli.main([str(drive), "--params-file", str(CONFIG), "--param",
+                           "weight_steer_increment=20000.0", "--tolerance", "1e-6"]) == 1
