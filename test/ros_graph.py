@@ -128,3 +128,23 @@ def set_double_parameters(node, target: str, **values: float):
     assert wait_for(future.done, 10.0)
     node.destroy_client(client)
     return future.result().results
+
+
+def set_parameters(node, target: str, **values):
+    """Set parameters of any of the types bool, int, float, str on the node `target`; returns
+    the per-parameter results (successful, reason)."""
+    kinds = ((bool, ParameterType.PARAMETER_BOOL, "bool_value"),
+             (int, ParameterType.PARAMETER_INTEGER, "integer_value"),
+             (float, ParameterType.PARAMETER_DOUBLE, "double_value"),
+             (str, ParameterType.PARAMETER_STRING, "string_value"))
+    client = node.create_client(SetParameters, f"/{target}/set_parameters")
+    assert client.wait_for_service(timeout_sec=10.0), f"no /{target}/set_parameters service"
+    req = SetParameters.Request()
+    for k, v in values.items():
+        kind, field = next((t, f) for py, t, f in kinds if isinstance(v, py))
+        pv = ParameterValue(type=kind, **{field: v})
+        req.parameters.append(Parameter(name=k, value=pv))
+    future = client.call_async(req)
+    assert wait_for(future.done, 10.0)
+    node.destroy_client(client)
+    return future.result().results

@@ -1,31 +1,16 @@
 """The MCU frame codec (vmpc_ros.can.codec) against bytes packed by hand from the DBC's layout
 (config/mcu_chassis.dbc: Intel byte order, scale 0.0001 rad and 0.01 m/s) and a CRC written
-here from the CRC-8/SAE-J1850 definition, independent of crccheck."""
+here from the CRC-8/SAE-J1850 definition, independent of crccheck (test/can_frames.py)."""
 
 import math
-import struct
 
 import pytest
+from can_frames import command_bytes, crc8_j1850, feedback_bytes, heartbeat_bytes
 
 from vmpc_ros.can.codec import ActuatorRequest, DbcError, FrameError, McuCodec, McuFeedback
 from vmpc_ros.core.params import config_dir
 
 DBC = config_dir() / "mcu_chassis.dbc"
-
-
-def crc8_j1850(data: bytes) -> int:
-    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
-
-
-def command_bytes(steer_raw: int, speed_raw: int, bits: int, counter: int) -> bytes:
-    body = struct.pack("<hHBBB", steer_raw, speed_raw, bits, 0, counter)
-    return body + bytes([crc8_j1850(body)])
 
 
 @pytest.fixture(scope="module")
@@ -65,14 +50,8 @@ def test_command_never_from_nan(codec, steer, speed):
 
 def test_heartbeat_bytes(codec):
     frame = codec.encode_heartbeat("stopping", 5)
-    body = bytes([2, 0, 5])
     assert frame.arbitration_id == 0x111
-    assert frame.data == body + bytes([crc8_j1850(body)])
-
-
-def feedback_bytes(steer_raw, speed_raw, mode, enables, faults, counter):
-    body = struct.pack("<hhBBB", steer_raw, speed_raw, mode | enables << 3, faults, counter)
-    return body + bytes([crc8_j1850(body)])
+    assert frame.data == heartbeat_bytes(2, 5)
 
 
 def test_feedback_decoded(codec):

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -39,7 +40,8 @@ from nav_msgs.msg import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 
-from vmpc_ros.core.path import ReferencePath
+if TYPE_CHECKING:  # only a type here; importing it pulls scipy into every node's start-up
+    from vmpc_ros.core.path import ReferencePath
 
 TOPIC_LIDAR_POSE = "lidar_pose"
 TOPIC_IMU = "imu"

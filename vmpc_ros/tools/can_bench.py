@@ -1,0 +1,228 @@
+"""vmpc-can-bench: command-to-frame latency of the can_bridge node on a real SocketCAN bus.
+
+Starts `vmpc_can_bridge` as its own process on CHANNEL (default vcan0), plays the MCU (feedback
+frames at 50 Hz, so the bridge tracks), publishes commands at 50 Hz from this process with a
+unique speed each (1.00, 1.01, ... m/s), and timestamps (CLOCK_MONOTONIC, shared by all
+processes) the publish and the first command frame on the bus that carries that speed. Two
+phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id
+0x6F0). Prints median, p99 and max per phase, and JSON with --json.
+
+Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
+a VM where the kernel has none). Without it: exit 2 with the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+PROG = "vmpc-can-bench"
+
+
+@dataclass(frozen=True)
+class Phase:
+    name: str
+    foreign_rate: float      # frames/s
+    commands: int
+    matched: int
+    median: float            # s
+    p99: float               # s
+    max: float               # s
+    foreign_frames: int
+
+
+def _p99(values: list[float]) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, int(0.99 * len(s)))]
+
+
+class _Bus:
+    """The bench's own python-can socketcan bus: the MCU's feedback and the foreign traffic
+    out, the bridge's command frames in (timestamped at receipt)."""
+
+    def __init__(self, channel: str, codec):
+        import can
+        self.can = can
+        self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
+        self.codec = codec
+        self.frames: list[tuple[float, int]] = []   # (monotonic, SpeedTarget raw)
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=f, daemon=True)
+                         for f in (self._mcu, self._listen)]
+        for t in self._threads:
+            t.start()
+
+    def _mcu(self):
+        from vmpc_ros.can.codec import McuFeedback
+        n = 0
+        while not self._stop.wait(0.02):
+            frame = self.codec.encode_feedback(McuFeedback(0.0, 1.0, "auto", True, True, (), n), n)
+            self._send(frame.arbitration_id, frame.data)
+            n += 1
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(self.can.Message(arbitration_id=can_id, data=data,
+                                           is_extended_id=False))
+        except self.can.CanError:
+            pass
+
+    def _listen(self):
+        command_id = self.codec.command.frame_id
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == command_id:
+                self.frames.append((time.monotonic(), int.from_bytes(msg.data[2:4], "little")))
+
+    def foreign(self, rate: float, stop: threading.Event) -> int:
+        n, t_next = 0, time.monotonic()
+        while not stop.is_set():
+            t_next += 1.0 / rate
+            time.sleep(max(0.0, t_next - time.monotonic()))
+            self._send(0x6F0, n.to_bytes(8, "little"))
+            n += 1
+        return n
+
+    def close(self):
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+        self.bus.shutdown()
+
+
+def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
+              startup_timeout: float = 120.0) -> list[Phase]:
+    """Both phases against a freshly started bridge; raises RuntimeError if it cannot run."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from vmpc_ros.can.codec import McuCodec
+    from vmpc_ros.core.params import config_dir
+    from vmpc_ros.ros import interfaces as ifc
+
+    codec = McuCodec(config_dir() / "mcu_chassis.dbc")
+    bus = _Bus(channel, codec)
+    log = (log_dir / "vmpc_can_bridge.log").open("w")
+    exe = Path(sys.executable).parent / "vmpc_can_bridge"
+    bridge = subprocess.Popen([str(exe), "--ros-args", "-p", f"channel:={channel}",
+                               "-p", "max_speed:=40.0"], stdout=log, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("can_bench", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
+    sent: list[tuple[float, int]] = []
+    try:
+        deadline = time.monotonic() + startup_timeout
+        while pub.get_subscription_count() == 0:
+            if bridge.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the bridge did not come up (see {log.name})")
+            executor.spin_once(timeout_sec=0.1)
+        k = 0
+
+        def publish_for(duration: float) -> tuple[float, float]:
+            nonlocal k
+            t0 = time.monotonic()
+            t_next = t0
+            while time.monotonic() < t0 + duration:
+                t_next += 0.02
+                time.sleep(max(0.0, t_next - time.monotonic()))
+                raw = 100 + k % 3900          # 1.00 .. 39.99 m/s in 0.01 steps
+                k += 1
+                msg = ifc.command_to_msg(ifc.Command(0.0, raw / 100.0),
+                                         node.get_clock().now().to_msg())
+                sent.append((time.monotonic(), raw))
+                pub.publish(msg)
+            return t0, time.monotonic()
+
+        publish_for(1.0)  # warm-up: the bridge starts tracking
+        phases = []
+        for name, rate in (("quiet", 0.0), ("foreign", foreign_rate)):
+            stop, result = threading.Event(), [0]
+            thread = None
+            if rate > 0:
+                thread = threading.Thread(target=lambda: result.__setitem__(
+                    0, bus.foreign(rate, stop)), daemon=True)
+                thread.start()
+            t0, t1 = publish_for(seconds)
+            stop.set()
+            if thread:
+                thread.join(2.0)
+            time.sleep(0.1)
+            frames = list(bus.frames)
+            latencies = []
+            window = [(t, raw) for t, raw in sent if t0 <= t <= t1 - 0.05]
+            for t, raw in window:
+                t_frame = next((tf for tf, r in frames if r == raw and tf >= t), None)
+                if t_frame is not None:
+                    latencies.append(t_frame - t)
+            if not latencies:
+                raise RuntimeError(f"no command frame matched in phase {name}")
+            phases.append(Phase(name, rate, len(window), len(latencies),
+                                statistics.median(latencies), _p99(latencies), max(latencies),
+                                result[0]))
+        return phases
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        bus.close()
+        bridge.send_signal(signal.SIGINT)
+        try:
+            bridge.wait(10)
+        except subprocess.TimeoutExpired:
+            bridge.kill()
+        log.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--channel", default=os.environ.get("VCAN_IFACE", "vcan0"),
+                        help="SocketCAN interface (default vcan0 or $VCAN_IFACE)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="length of each phase")
+    parser.add_argument("--foreign-rate", type=float, default=1000.0,
+                        help="foreign frames per second in the second phase")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    parser.add_argument("--log-dir", type=Path, default=Path("/tmp"),
+                        help="where the bridge's log goes")
+    args = parser.parse_args(argv)
+    if not 1.0 <= args.seconds <= 600.0:
+        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 600]")
+    if not 1.0 <= args.foreign_rate <= 5000.0:
+        raise SystemExit(f"{PROG}: error: --foreign-rate {args.foreign_rate:g} is out of range "
+                         "[1, 5000]")
+    try:
+        socket.if_nametoindex(args.channel)
+    except OSError:
+        print(f"{PROG}: error: no CAN interface {args.channel!r} here (`make can-bench` runs "
+              "this on a vcan, in a VM where the kernel has none)", file=sys.stderr)
+        return 2
+    try:
+        phases = run_bench(args.channel, args.seconds, args.foreign_rate, args.log_dir)
+    except (RuntimeError, OSError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    for p in phases:
+        print(f"{p.name:8s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
+              f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
+              f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames)")
+    if args.json:
+        args.json.write_text(json.dumps([asdict(p) for p in phases], indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
