@@ -116,3 +116,17 @@ def test_a_weight_change_is_reported_as_a_difference(drive, tmp_path, capsys):
     # the same with an override instead of a file
     assert rerun_cli.main([str(drive), "--params-file", str(CONFIG), "--param",
                            "weight_steer_increment=20000.0", "--tolerance", "1e-6"]) == 1
+
+
+def test_vmpc_analyze_of_the_drive_uses_the_ground_truth(drive, tmp_path):
+    """The whole-graph bound of test_graph.py (max |e_y| < 0.10 m, measured 25-30 mm at
+    50 km/h); here the car accelerates from rest over the first ~150 m of the road."""
+    from vmpc_ros.bags.analysis import analyze
+    from vmpc_ros.tools import analyze as analyze_cli
+    with BagReader(drive) as reader:
+        rec, trace, record = analyze(reader, "drive")
+    assert rec.source == "/ground_truth"
+    assert record["max_abs_lateral_error_m"] < 0.10
+    assert record["simulated_s"] > 0.8 * SIM_SECONDS
+    assert analyze_cli.main([str(drive), "--out", str(tmp_path / "out")]) == 0
+    assert len(list((tmp_path / "out").glob("*.png"))) == 6

@@ -1,7 +1,8 @@
 """Record a running graph's ground truth, commands and diagnostics; compute the run's metrics.
 
 Used by vmpc-demo. The recorder is an rclpy node in this process; times are the messages'
-stamps (sim time when the graph runs on /clock).
+stamps (sim time when the graph runs on /clock). The trace, metrics.json record and figures
+are vmpc_ros.bags.analysis's, the same as vmpc-analyze computes from a bag.
 """
 
 from __future__ import annotations
@@ -10,10 +11,8 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
+from vmpc_ros.bags.analysis import build_trace, run_record, write_figures
 from vmpc_ros.core.path import ReferencePath, tracking_error
-from vmpc_ros.sim.closed_loop import Trace
 
 
 def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
@@ -117,13 +116,10 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     trace = build_trace(ref, truth, commands, steps, outcome)
     metrics = trace.metrics()
     controller = spec.schedule or "vmpc_controller"
-    record = {"scenario": spec.road, "speed_kmh": round(spec.speed * 3.6, 6),
-              "controller": controller, **metrics.as_dict(), "outcome": outcome,
-              "simulated_s": float(trace.time[-1] - trace.time[0]), "wall_s": wall}
+    record = run_record(trace, spec.road, round(spec.speed * 3.6, 6), controller, wall)
     (out / "metrics.json").write_text(json.dumps([record], indent=2) + "\n")
-    from vmpc_ros.evaluation.plots import plot_set
-    plot_set([(controller, trace)], ref, out, f"{spec.road}_{spec.speed * 3.6:g}kmh",
-             f"graph demo: {spec.road}, {spec.speed * 3.6:g} km/h")
+    write_figures(trace, ref, out, f"{spec.road}_{spec.speed * 3.6:g}kmh",
+                  f"graph demo: {spec.road}, {spec.speed * 3.6:g} km/h", controller)
     m = metrics
     print(f"{prog}: {outcome}: {record['simulated_s']:.1f} s simulated in {wall:.1f} s wall "
           f"({record['simulated_s'] / wall:.1f}x real time)")
@@ -134,35 +130,3 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
           f"step mean {1e3 * m.solve_time_mean_s:.3f} ms, p99 {1e3 * m.solve_time_p99_s:.3f} ms")
     print(f"{prog}: wrote {out / 'metrics.json'} and 6 figures")
     return 0 if outcome == "completed" else 1
-
-
-def build_trace(ref: ReferencePath, truth, commands, steps, outcome: str) -> Trace:
-    gt = np.array(truth)
-    gt = gt[np.argsort(gt[:, 0], kind="stable")]
-    t = gt[:, 0]
-    e_y, e_phi, s_hint = [], [], None
-    for row in gt:
-        err = tracking_error(ref, *row[1:4], *row[4:7], s_hint=s_hint,
-                             window=None if s_hint is None else 30.0)
-        s_hint = err.s
-        e_y.append(err.e_y)
-        e_phi.append(err.e_phi)
-    cmd = np.array(commands) if commands else np.zeros((1, 3))
-    steer = _hold(cmd[:, 0], cmd[:, 1], t)
-    st = np.array([s[:4] for s in steps], dtype=float) if steps else np.zeros((1, 4))
-    build, solve = _hold(st[:, 0], st[:, 1], t), _hold(st[:, 0], st[:, 2], t)
-    return Trace(time=t - t[0], x=gt[:, 1], y=gt[:, 2], speed=np.hypot(gt[:, 4], gt[:, 5]),
-                 lateral_error=np.array(e_y), heading_error=np.array(e_phi),
-                 sideslip=np.arctan2(gt[:, 5], gt[:, 4]), steer=steer, steer_command=steer,
-                 build_time=build, solve_time=solve,
-                 iterations=_hold(st[:, 0], st[:, 3], t).astype(int),
-                 statuses=tuple(s[4] for s in steps), completed=outcome == "completed",
-                 outcome=outcome, rebuilds=0)
-
-
-def _hold(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Zero-order hold of (t_src, values) at times t (the first value before the first sample)."""
-    order = np.argsort(t_src, kind="stable")
-    t_src, values = t_src[order], values[order]
-    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
-    return values[idx]
