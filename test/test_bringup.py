@@ -53,3 +53,23 @@ def test_a_dying_node_stops_the_graph_and_is_named(tmp_path):
     assert proc.wait(20) == 1
     assert "localization_bridge exited with code -9" in text()
     assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)
+
+
+def test_can_graph_arguments():
+    """--can: the command goes controller -> can_bridge -> CAN -> mcu_emulator -> chassis_sim
+    (whose command topic is remapped to the emulator's actuator_command)."""
+    from vmpc_ros.tools.bringup import EXECUTABLES, Graph, GraphSpec
+    spec = GraphSpec(road="double_lane", speed=15 / 3.6, plant="st", can_channel="vcan0")
+    assert spec.nodes() == ["path_server", "localization_bridge", "vmpc_controller",
+                            "chassis_sim", "can_bridge", "mcu_emulator"]
+    graph = Graph(spec)
+    sim = graph.ros_args("chassis_sim")
+    assert sim[sim.index("-r") + 1] == "command:=actuator_command"
+    bridge = graph.ros_args("can_bridge")
+    assert "channel:=vcan0" in bridge and "vehicle_file:=vehicle_sedan.yaml" in bridge
+    assert "plant:=chassis_sim" in graph.ros_args("mcu_emulator")
+    assert EXECUTABLES["can_bridge"] == "vmpc_can_bridge"
+    on_chassis = GraphSpec(sim=False, can_channel="can0")
+    assert on_chassis.nodes() == ["path_server", "localization_bridge", "vmpc_controller",
+                                  "can_bridge"]
+    assert "-r" not in Graph(GraphSpec()).ros_args("chassis_sim")

@@ -2,7 +2,10 @@
 
 Nodes: path_server, localization_bridge, vmpc_controller and, unless --no-sim, chassis_sim
 (the simulated chassis; with --real-time-factor it is the time source: it publishes /clock and
-every node runs with use_sim_time). Each node gets its params file from config/ (or --params-dir)
+every node runs with use_sim_time). With --can CHANNEL the command goes through CAN:
+vmpc_controller -> can_bridge (executable vmpc_can_bridge) -> CHANNEL -> mcu_emulator ->
+`actuator_command` -> chassis_sim (its `command` remapped), the MCU's feedback back through the
+bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added. Each node gets its params file from config/ (or --params-dir)
 plus the overrides below. The graph stops cleanly on Ctrl-C / SIGTERM (exit 0), or as soon as
 one node exits (exit 1, naming it).
 
@@ -12,6 +15,7 @@ Equivalent lines on a real install (one terminal each):
     ros2 run vmpc_ros localization_bridge --ros-args --params-file <share>/config/localization_bridge.yaml
     ros2 run vmpc_ros vmpc_controller --ros-args --params-file <share>/config/vmpc_controller.yaml
     ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml   # simulation only
+    ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file <share>/config/can_bridge.yaml   # --can
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from vmpc_ros.core.params import config_dir
 
 PROG = "vmpc-bringup"
 NODES = ("path_server", "localization_bridge", "vmpc_controller", "chassis_sim")
+CAN_NODES = ("can_bridge", "mcu_emulator")  # with GraphSpec.can_channel
+EXECUTABLES = {"can_bridge": "vmpc_can_bridge"}  # python-can owns the name can_bridge
 
 
 def executable(name: str) -> str:
@@ -51,6 +57,14 @@ class GraphSpec:
     schedule: str | None = None
     params_dir: Path | None = None
     extra: dict[str, list[str]] = field(default_factory=dict)  # node -> more ros args
+    can_channel: str | None = None      # the command through CAN on this SocketCAN channel
+    vehicle_file: str = "vehicle_sedan.yaml"  # the CAN nodes' steering limits (as the controller)
+
+    def nodes(self) -> list[str]:
+        nodes = [n for n in NODES if self.sim or n != "chassis_sim"]
+        if self.can_channel:
+            nodes += [n for n in CAN_NODES if self.sim or n != "mcu_emulator"]
+        return nodes
 
 
 class Graph:
@@ -75,6 +89,15 @@ class Graph:
             args += ["-p", f"road:={s.road}", "-p", f"speed:={s.speed}"]
         if node == "vmpc_controller" and s.schedule:
             args += ["-p", f"schedule:={s.schedule}"]
+        if node in CAN_NODES:
+            args += ["-p", f"channel:={s.can_channel}", "-p", f"vehicle_file:={s.vehicle_file}"]
+            if node == "can_bridge":
+                args += ["-p", f"max_speed:={max(s.speed * 1.2, 1.0)}"]
+            else:
+                args += ["-p", "plant:=chassis_sim"]
+        if node == "chassis_sim" and s.can_channel:
+            # the emulated MCU's servo is the steering lag now; the plant's own is near zero
+            args += ["-r", "command:=actuator_command", "-p", "steer_time_constant:=0.005"]
         if node == "chassis_sim":
             sc = load_road(s.road)
             args += ["-p", f"plant:={s.plant}",
@@ -89,8 +112,8 @@ class Graph:
 
     def start(self) -> None:
         """Start every node; if any cannot be started, stop those already running and raise."""
-        nodes = [n for n in NODES if self.spec.sim or n != "chassis_sim"]
-        commands = {node: [executable(node), *self.ros_args(node)] for node in nodes}
+        commands = {node: [executable(EXECUTABLES.get(node, node)), *self.ros_args(node)]
+                    for node in self.spec.nodes()}
         try:
             for node, cmd in commands.items():
                 out = None
@@ -141,6 +164,9 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
                         help="controller schedule (default: the params file's)")
     parser.add_argument("--params-dir", type=Path, default=None,
                         help="directory with <node>.yaml params files (default: config/)")
+    parser.add_argument("--can", metavar="CHANNEL", default=None,
+                        help="send the command through CAN on this SocketCAN channel (e.g. "
+                             "vcan0): can_bridge, plus mcu_emulator in simulation")
 
 
 def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
@@ -152,13 +178,14 @@ def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
     if not 1.0 <= args.speed_kmh <= 160.0:
         raise SystemExit(f"{PROG}: error: --speed-kmh {args.speed_kmh:g} is out of range [1, 160]")
     if args.params_dir is not None:
-        missing = [n for n in NODES if not (args.params_dir / f"{n}.yaml").is_file()]
+        needed = NODES + (CAN_NODES if args.can else ())
+        missing = [n for n in needed if not (args.params_dir / f"{n}.yaml").is_file()]
         if missing:
             raise SystemExit(f"{PROG}: error: --params-dir {args.params_dir} lacks "
                              f"{', '.join(m + '.yaml' for m in missing)}")
     return GraphSpec(road=args.road, speed=args.speed_kmh / 3.6, sim=sim, plant=args.plant,
                      real_time_factor=real_time_factor, schedule=args.schedule,
-                     params_dir=args.params_dir)
+                     params_dir=args.params_dir, can_channel=args.can)
 
 
 def main(argv: list[str] | None = None) -> int:
