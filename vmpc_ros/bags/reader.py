@@ -319,7 +319,10 @@ class BagReader:
         tail = (f"{stop_reason}, after the last complete chunk (ending at byte {last_chunk_end})"
                 if stop_reason and last_chunk_end else stop_reason)
         if not tail:
-            tail = "file complete" if complete else "no summary or footer"
+            tail = ("file complete" if complete else
+                    f"no summary or footer, the file ends after its last complete chunk "
+                    f"(byte {last_chunk_end} of {size})" if last_chunk_end
+                    else "no summary or footer")
         self.lost = f"{why}: {tail}; read {len(messages)} messages before it"
 
     # -- sqlite3 recovery -----------------------------------------------------------------------
