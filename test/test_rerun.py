@@ -65,9 +65,9 @@ def drive(tmp_path_factory):
                             and clock[0] >= SIM_SECONDS, 90.0, interval=0.1), \
                 (nodes.dead(), clock[0], sim.log())
     finally:
-        nodes.stop()
         if sim is not None:
             sim.stop()
+        nodes.stop()
         code = recorder.stop()
     assert code == 0, recorder.log()
     return bag
@@ -83,7 +83,7 @@ def test_the_same_code_and_params_reproduce_every_recorded_command_exactly(drive
     # lags behind the 2x clock
     assert report.first_tick == 1
     assert report.ticks >= 250
-    assert report.notes == ()
+    assert all("at the end without" in n for n in report.notes), report.notes
     assert report.steer.max_abs == 0.0 and report.speed.max_abs == 0.0
     assert report.first_difference is None
     assert rerun_cli.main([str(drive), "--params-file", str(CONFIG), "--tolerance", "0"]) == 0

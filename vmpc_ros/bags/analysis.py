@@ -13,13 +13,16 @@ PNG figures (vmpc_ros/evaluation/plots.py) follow, exactly as for vmpc-eval's ru
 `read_run` collects those samples from a bag (BagReader): /ground_truth where recorded, else
 /odom; /path with /path_profile (the last pair with equal stamps; the reference is the path's
 poses with the curvature from their geometry, as the demo does; the profile gives the speed);
-/command; /diagnostics of vmpc_controller (steps) and chassis_sim (a plant failure).
+/command; /diagnostics of vmpc_controller (steps) and chassis_sim (a plant failure). The
+run analysed is the controlled one: the poses from the first to the last command (before the
+controller starts or after it stops the vehicle is not its doing).
 Outcome: "plant_failure: ..." when the simulator reported one, "diverged" when |e_y| exceeded
 5 m, "completed" when the vehicle came within 3 m of the path's end, else "incomplete".
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,6 +183,12 @@ def read_run(reader) -> Recording:
 def analyze(reader, scenario: str, controller: str = "vmpc_controller"):
     """-> (Recording, Trace, metrics.json record) of a bag."""
     rec = read_run(reader)
+    t_cmd = rec.commands[:, 0]
+    inside = (rec.truth[:, 0] >= t_cmd.min()) & (rec.truth[:, 0] <= t_cmd.max())
+    if np.count_nonzero(inside) < 2:
+        raise AnalysisError(f"{reader.path}: fewer than 2 {rec.source} messages between the "
+                            "first and the last /command")
+    rec = dataclasses.replace(rec, truth=rec.truth[inside])
     try:
         outcome = run_outcome(rec.reference, rec.truth, rec.failure)
         trace = build_trace(rec.reference, rec.truth, rec.commands, rec.steps, outcome)

@@ -271,9 +271,11 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
         raise RerunError(f"{reader.path}: {missing} of {len(pairs)} commands have no "
                          "diagnostics with the tick's inputs (record with the controller's "
                          "diagnostics_every:=1)")
-    if head or tail:
-        notes.append(f"{head} commands at the start and {tail} at the end without the tick's "
-                     "diagnostics left out")
+    if head:
+        notes.append(f"{head} commands at the start without the tick's diagnostics left out")
+    if tail:
+        notes.append(f"{tail} commands at the end without the tick's diagnostics left out (the "
+                     "recorder stopped between the two)")
     def inputs_recorded(status) -> bool:
         v = status.values
         return ((not v.get("odom_stamp_ns") or int(v["odom_stamp_ns"]) in rec.odom_positions) and
