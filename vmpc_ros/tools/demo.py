@@ -9,6 +9,11 @@ controller's `diagnostics` and computes the metrics of vmpc-eval's metrics.json:
 the true pose against the path (eq. 3), the true sideslip, the commanded front wheel angle and
 the controller's step time (build + solve, from its diagnostics).
 
+The run is also recorded as a rosbag2 bag, `out/demo/bag/` (mcap, with metadata.yaml), by
+vmpc-record running as one more process of the graph with use_sim_time (log times in sim time)
+and stopped with SIGINT with the graph: `vmpc-replay out/demo/bag --clock` plays it back, and
+`ros2 bag play` on a real install reads it too.
+
 `vmpc-demo --core-only` runs the earlier demo instead: the controller core in an in-process
 closed loop on a curved road, no ROS.
 """
@@ -16,11 +21,39 @@ closed loop on a curved road, no ROS.
 from __future__ import annotations
 
 import argparse
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
 
 PROG = "vmpc-demo"
+BAG_DIR = "bag"
+
+
+def recording_graph_class(graph_class):
+    """graph_class whose graph also runs vmpc-record into <out>/bag (out = log_dir's parent):
+    started before the nodes so that it has the latched path and the first messages, stopped
+    (SIGINT, the bag closed) with them."""
+
+    class RecordingGraph(graph_class):
+        def start(self) -> None:
+            from vmpc_ros.tools.bringup import executable
+            out = self.log_dir.parent
+            bag = out / BAG_DIR
+            if bag.exists() and ((bag / "metadata.yaml").exists() or any(bag.glob("*.mcap"))):
+                shutil.rmtree(bag)   # the previous run's bag
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            log = (self.log_dir / "vmpc_record.log").open("w")
+            self._logs.append(log)
+            cmd = [executable("vmpc-record"), "--out", str(bag)]
+            if self.spec.sim and self.spec.real_time_factor > 0.0:
+                cmd += ["--ros-args", "-p", "use_sim_time:=true"]
+            self.procs["vmpc_record"] = subprocess.Popen(
+                cmd, env=self.env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+            super().start()
+
+    return RecordingGraph
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +78,14 @@ def main(argv: list[str] | None = None) -> int:
                          "range [0.5, 20]")
     spec = spec_from_args(args, True, args.real_time_factor)
     from vmpc_ros.tools.graph_recorder import record_run
-    return record_run(PROG, spec, args.out, args.timeout, Graph)
+    code = record_run(PROG, spec, args.out, args.timeout, recording_graph_class(Graph))
+    bag = args.out / BAG_DIR
+    if (bag / "metadata.yaml").is_file():
+        print(f"{PROG}: recorded the run in {bag} (replay: vmpc-replay {bag} --clock; "
+              f"recorder log: {args.out / 'logs' / 'vmpc_record.log'})")
+    else:
+        print(f"{PROG}: warning: no bag in {bag}; see {args.out / 'logs' / 'vmpc_record.log'}")
+    return code
 
 
 if __name__ == "__main__":

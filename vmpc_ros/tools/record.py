@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"{PROG}: writing {args.out} ({args.storage}, flush every {args.flush_interval:g} s)",
           file=sys.stderr, flush=True)
-    t_start = time.monotonic()
+    t_start, cpu_start = time.monotonic(), time.process_time()
     next_discovery = next_flush = t_start
     try:
         while not stop:
@@ -208,7 +208,9 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     total = sum(writer.counts.values())
     per_topic = ", ".join(f"{t} {n}" for t, n in writer.counts.items())
-    print(f"{PROG}: closed {args.out}: {total} messages ({per_topic or 'no topics'})",
+    wall, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
+    print(f"{PROG}: closed {args.out}: {total} messages ({per_topic or 'no topics'}); "
+          f"CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core)",
           file=sys.stderr, flush=True)
     if wanted is not None:
         never = [t for t in wanted if t not in subscriptions and t not in OPTIONAL_TOPICS]
