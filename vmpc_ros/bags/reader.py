@@ -320,8 +320,8 @@ class BagReader:
                 if stop_reason and last_chunk_end else stop_reason)
         if not tail:
             tail = ("file complete" if complete else
-                    f"no summary or footer, the file ends after its last complete chunk "
-                    f"(byte {last_chunk_end} of {size})" if last_chunk_end
+                    f"no summary or footer; the last complete chunk ends at byte "
+                    f"{last_chunk_end} of {size}" if last_chunk_end
                     else "no summary or footer")
         self.lost = f"{why}: {tail}; read {len(messages)} messages before it"
 

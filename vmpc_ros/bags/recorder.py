@@ -60,7 +60,6 @@ class QosFields:
 
 
 def _mcap_writer_class():
-    from rosbags.interfaces import ConnectionExtRosbag2  # noqa: F401 (type of connection.ext)
     from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
 
     class McapWriterWithTypeHash(McapWriter):
