@@ -31,10 +31,14 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- osqp (PyPI "osqp") and commonroad-vehicle-models (PyPI, pulls omegaconf)
-       have no rosdep key in rosdistro (neither python3-osqp nor a -pip key), so
-       they cannot be listed here without breaking `rosdep install`. Install them
-       with pip; see README.md "Deployment on the chassis computer". -->
+  <!-- cantools: a pip key in rosdistro rosdep/python.yaml (python3-cantools-pip -> pip
+       cantools; Ubuntu 24.04 has no python3-cantools package). crccheck comes with it. -->
+  <exec_depend>python3-cantools-pip</exec_depend>
+  <!-- osqp (PyPI "osqp"), commonroad-vehicle-models (PyPI, pulls omegaconf) and
+       rosbags (PyPI; Ubuntu 24.04 has no python3-rosbags) have no rosdep key in
+       rosdistro (neither python3-<name> nor a -pip key), so they cannot be listed
+       here without breaking `rosdep install`. Install them with pip; see README.md
+       "Deployment on the chassis computer". -->
 
   <test_depend>python3-pytest</test_depend>
 
