@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Runs inside the vcan test VM, started by scripts/vcan/run-tests (VM route) through
+# `vng --exec`. The guest sees the host's root file system read-only (the repository and its
+# .venv at the same paths), a writable /tmp (an overlay kept in guest RAM), no network device
+# but lo, and RESULTS, a host directory shared read-write.
+#
+#   guest-init.sh RESULTS
+#
+# RESULTS/args holds the pytest arguments (NUL-separated) and RESULTS/env the settings to pass
+# on (VCAN_IFACE, VCAN_PYTHON). This loads the CAN modules and runs the direct route of
+# run-tests (pytest on test/vcan under scripts/run-isolated, vcan created in that namespace);
+# pytest's output goes to the host's terminal, its exit code to RESULTS/rc.
+set -uo pipefail
+results=$1
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+
+# shellcheck source=/dev/null
+. "$results/env"
+mapfile -d '' -t args < "$results/args"
+
+# The host's HOME is read-only here; ROS writes its logs under $HOME/.ros.
+export HOME=/tmp/vcan-home
+mkdir -p "$HOME"
+export PYTHONDONTWRITEBYTECODE=1
+
+echo "vcan: guest up $(cut -d' ' -f1 /proc/uptime) s after kernel start" >&2
+rc=0
+if ! modprobe -a can can-raw vcan; then
+    echo "vcan: error: modprobe can can-raw vcan failed in the guest" >&2
+    rc=1
+else
+    start=$(date +%s.%N)
+    VCAN_ROUTE=direct "$here/run-tests" -p no:cacheprovider "${args[@]}" || rc=$?
+    echo "vcan: tests took $(echo "$(date +%s.%N) $start" | awk '{printf "%.1f", $1 - $2}') s in the guest (exit code $rc)" >&2
+fi
+echo "$rc" > "$results/rc"
+exit "$rc"
