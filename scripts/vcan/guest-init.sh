@@ -6,8 +6,10 @@
 #
 #   guest-init.sh RESULTS
 #
-# RESULTS/args holds the pytest arguments (NUL-separated) and RESULTS/env the settings to pass
-# on (VCAN_IFACE, VCAN_PYTHON). This loads the CAN modules and runs the direct route of
+# RESULTS/args holds the pytest arguments (NUL-separated), RESULTS/env the settings to pass on
+# (VCAN_IFACE, VCAN_PYTHON) and RESULTS/mounts "TAG DIR" lines: extra 9p shares of directories
+# that stay unchanged during the run, mounted here over DIR with cache=loose (much faster than
+# the uncached root share). This loads the CAN modules and runs the direct route of
 # run-tests (pytest on test/vcan under scripts/run-isolated, vcan created in that namespace);
 # pytest's output goes to the host's terminal, its exit code to RESULTS/rc.
 set -uo pipefail
@@ -17,6 +19,12 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 # shellcheck source=/dev/null
 . "$results/env"
 mapfile -d '' -t args < "$results/args"
+
+exec 2>&1   # one stream: the host shows stdout and stderr through separate ports, interleaved
+while read -r tag dir; do
+    mount -t 9p -o ro,trans=virtio,version=9p2000.L,cache=loose,msize=512000 "$tag" "$dir" \
+        || echo "vcan: note: $dir stays on the uncached root share (mount of $tag failed)"
+done < "$results/mounts"
 
 # The host's HOME is read-only here; ROS writes its logs under $HOME/.ros.
 export HOME=/tmp/vcan-home
