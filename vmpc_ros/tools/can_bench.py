@@ -2,8 +2,10 @@
 
 Starts `vmpc_can_bridge` as its own process on CHANNEL (default vcan0), plays the MCU (feedback
 frames at 50 Hz, so the bridge tracks), publishes commands at 50 Hz from this process with a
-unique speed each (1.00, 1.01, ... m/s), and timestamps (CLOCK_MONOTONIC, shared by all
-processes) the publish and the first command frame on the bus that carries that speed. Two
+unique, increasing speed each (1.00, 1.01, ... m/s), and timestamps (CLOCK_MONOTONIC, shared
+by all processes) the publish and the first command frame on the bus that carries that speed
+or a newer one (the bridge frames the latest command; one overtaken before the next frame is
+not sent itself). Two
 phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id
 0x6F0). Prints median, p99 and max per phase, and JSON with --json.
 
@@ -140,7 +142,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
             while time.monotonic() < t0 + duration:
                 t_next += 0.02
                 time.sleep(max(0.0, t_next - time.monotonic()))
-                raw = 100 + k % 3900          # 1.00 .. 39.99 m/s in 0.01 steps
+                raw = 100 + k                 # 1.00, 1.01, ... m/s: increasing, unique
                 k += 1
                 msg = ifc.command_to_msg(ifc.Command(0.0, raw / 100.0),
                                          node.get_clock().now().to_msg())
@@ -148,7 +150,14 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
                 pub.publish(msg)
             return t0, time.monotonic()
 
-        publish_for(1.0)  # warm-up: the bridge starts tracking
+        # warm-up: until the bridge frames the commands (it tracks once it has both the MCU's
+        # feedback and a command)
+        first = 100 + k
+        while not any(r >= first for _, r in bus.frames):
+            if bridge.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
+            publish_for(0.5)
+        publish_for(0.5)
         phases = []
         for name, rate in (("quiet", 0.0), ("foreign", foreign_rate)):
             stop, result = threading.Event(), [0]
@@ -166,7 +175,9 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
             latencies = []
             window = [(t, raw) for t, raw in sent if t0 <= t <= t1 - 0.05]
             for t, raw in window:
-                t_frame = next((tf for tf, r in frames if r == raw and tf >= t), None)
+                # the first frame that carries this command or a newer one (a command that a
+                # newer one overtook before the next frame is never framed itself)
+                t_frame = next((tf for tf, r in frames if r >= raw and tf >= t), None)
                 if t_frame is not None:
                     latencies.append(t_frame - t)
             if not latencies:
@@ -199,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-dir", type=Path, default=Path("/tmp"),
                         help="where the bridge's log goes")
     args = parser.parse_args(argv)
-    if not 1.0 <= args.seconds <= 600.0:
-        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 600]")
+    if not 1.0 <= args.seconds <= 30.0:  # 50 Hz x (1 + 2 x 30) s of speeds up to 40 m/s
+        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 30]")
     if not 1.0 <= args.foreign_rate <= 5000.0:
         raise SystemExit(f"{PROG}: error: --foreign-rate {args.foreign_rate:g} is out of range "
                          "[1, 5000]")
