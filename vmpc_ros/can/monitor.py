@@ -4,7 +4,9 @@ are broken. Pure (no rclpy, no I/O).
 Every received frame is exactly one of:
 - an error frame (the CAN controller's CAN_ERR_FLAG frames; SocketCAN delivers them because
   python-can enables the error filter): counted in `error_frames`;
-- unknown: an id other than the feedback frame's, or an extended-id frame: `unknown`;
+- unknown: an id other than the feedback frame's, or an extended-id frame: `unknown` (on
+  socketcan the bridge's kernel filter keeps these away and vmpc_ros/can/foreign.py counts
+  them; they arrive here on other interfaces, e.g. python-can's virtual bus);
 - malformed: the feedback id with a wrong length, a bad checksum or a value outside the DBC
   range: `malformed` (the reason of the last one kept);
 - a repeated AliveCounter (the MCU sent stale data): `counter_errors`, discarded;

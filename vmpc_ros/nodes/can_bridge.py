@@ -26,6 +26,9 @@ Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridg
   counter errors, error frames, the last problem, MCU mode and fault bits, feedback and
   command age, refused commands, command-to-frame latency (median and max since the last
   report).
+- Foreign traffic: on socketcan the bus has a kernel filter, so only the feedback id reaches
+  the receiving thread, and a raw socket drained every 50 ms counts the other frames
+  (vmpc_ros/can/foreign.py): 1 kHz of foreign frames cost it no per-frame work in Python.
 - Bus faults never end the node: vmpc_ros.can.link reopens the bus with exponential backoff
   (`reconnect_backoff_initial` .. `reconnect_backoff_max`).
 """
@@ -43,6 +46,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from vmpc_ros.can.codec import DbcError, McuCodec
+from vmpc_ros.can.foreign import ForeignFrameCounter
 from vmpc_ros.can.link import CanLink
 from vmpc_ros.can.monitor import ReceiveMonitor
 from vmpc_ros.can.supervisor import CommandSupervisor, SafetyLimits
@@ -106,8 +110,18 @@ class CanBridgeNode(Node):
         self.send_on_command = p["send_on_command"]
         self.supervisor = CommandSupervisor(limits)
         self.monitor = ReceiveMonitor(self.codec)
+        bus_options = {"receive_own_messages": False}
+        self.foreign = None
+        if p["interface"] == "socketcan":
+            # only the feedback frame reaches the bus in Python; the rest of the traffic is
+            # counted in batches by a raw socket of its own (vmpc_ros/can/foreign.py)
+            bus_options["can_filters"] = [{"can_id": self.codec.feedback.frame_id,
+                                           "can_mask": 0x7FF, "extended": False}]
+            self.foreign = ForeignFrameCounter(p["channel"], {
+                self.codec.command.frame_id, self.codec.heartbeat.frame_id,
+                self.codec.feedback.frame_id})
         self.link = CanLink(p["interface"], p["channel"], p["reconnect_backoff_initial"],
-                            p["reconnect_backoff_max"], receive_own_messages=False)
+                            p["reconnect_backoff_max"], **bus_options)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -200,11 +214,15 @@ class CanBridgeNode(Node):
                 next_heartbeat = max(next_heartbeat + self.heartbeat_period, now)
 
     def _receive_loop(self) -> None:
+        next_drain = 0.0
         while not self._stop.is_set():
             msg = self.link.recv(0.05)
+            now = time.monotonic()
+            if self.foreign is not None and now >= next_drain:
+                self.foreign.drain()
+                next_drain = now + 0.05
             if msg is None:
                 continue
-            now = time.monotonic()
             with self._lock:
                 feedback = self.monitor.on_frame(msg.arbitration_id, bytes(msg.data),
                                                  msg.is_extended_id, msg.is_error_frame)
@@ -248,7 +266,8 @@ class CanBridgeNode(Node):
             "last_link_error": link.last_error, "frames_sent": str(link.frames_sent),
             "state": state, "reason": reason,
             "frames_received": str(counters.frames), "feedback_frames": str(counters.feedback),
-            "unknown_frames": str(counters.unknown), "malformed_frames": str(counters.malformed),
+            "unknown_frames": str(counters.unknown + (self.foreign.count if self.foreign else 0)),
+            "malformed_frames": str(counters.malformed),
             "counter_errors": str(counters.counter_errors),
             "error_frames": str(counters.error_frames), "last_problem": counters.last_problem,
             "mcu_mode": fb.mode if fb else "", "mcu_faults": ",".join(fb.faults) if fb else "",

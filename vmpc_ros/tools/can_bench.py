@@ -7,7 +7,9 @@ by all processes) the publish and the first command frame on the bus that carrie
 or a newer one (the bridge frames the latest command; one overtaken before the next frame is
 not sent itself). Two
 phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id
-0x6F0). Prints median, p99 and max per phase, and JSON with --json.
+0x6F0; from can-utils' `cangen` where installed, else from a thread of this process, which
+costs this process CPU). The foreign frames reported are the ones counted on the bus.
+Prints median, p99 and max per phase, and JSON with --json.
 
 Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
 a VM where the kernel has none). Without it: exit 2 with the reason.
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import socket
 import statistics
@@ -28,7 +31,10 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from vmpc_ros.can.foreign import ForeignFrameCounter
+
 PROG = "vmpc-can-bench"
+FOREIGN_ID = 0x6F0
 
 
 @dataclass(frozen=True)
@@ -55,7 +61,14 @@ class _Bus:
     def __init__(self, channel: str, codec):
         import can
         self.can = can
-        self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
+        # kernel filter: only the command frames reach this process in Python; the foreign
+        # frames on the bus are counted by a raw socket in batches
+        self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False,
+                           can_filters=[{"can_id": codec.command.frame_id, "can_mask": 0x7FF,
+                                         "extended": False}])
+        self.counter = ForeignFrameCounter(channel, {codec.command.frame_id,
+                                                     codec.heartbeat.frame_id,
+                                                     codec.feedback.frame_id})
         self.codec = codec
         self.frames: list[tuple[float, int]] = []   # (monotonic, SpeedTarget raw)
         self._stop = threading.Event()
@@ -82,24 +95,29 @@ class _Bus:
     def _listen(self):
         command_id = self.codec.command.frame_id
         while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
+            msg = self.bus.recv(0.02)
+            self.counter.drain()
             if msg is not None and msg.arbitration_id == command_id:
                 self.frames.append((time.monotonic(), int.from_bytes(msg.data[2:4], "little")))
 
-    def foreign(self, rate: float, stop: threading.Event) -> int:
+    @property
+    def foreign_seen(self) -> int:
+        return self.counter.count
+
+    def foreign(self, rate: float, stop: threading.Event) -> None:
         n, t_next = 0, time.monotonic()
         while not stop.is_set():
             t_next += 1.0 / rate
             time.sleep(max(0.0, t_next - time.monotonic()))
-            self._send(0x6F0, n.to_bytes(8, "little"))
+            self._send(FOREIGN_ID, n.to_bytes(8, "little"))
             n += 1
-        return n
 
     def close(self):
         self._stop.set()
         for t in self._threads:
             t.join(2.0)
         self.bus.shutdown()
+        self.counter.close()
 
 
 def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
@@ -160,17 +178,29 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         publish_for(0.5)
         phases = []
         for name, rate in (("quiet", 0.0), ("foreign", foreign_rate)):
-            stop, result = threading.Event(), [0]
-            thread = None
-            if rate > 0:
-                thread = threading.Thread(target=lambda: result.__setitem__(
-                    0, bus.foreign(rate, stop)), daemon=True)
+            stop, result = threading.Event(), [0]  # result: foreign frames seen
+            thread = generator = None
+            if rate > 0 and shutil.which("cangen"):
+                # can-utils' generator at little CPU cost: a burst of rate/50 frames every
+                # 20 ms (-c, -g; a 1 ms gap is stretched by timer slack), counting up (-D i)
+                burst = max(1, round(rate / 50.0))
+                generator = subprocess.Popen(
+                    ["cangen", channel, "-g", f"{1e3 * burst / rate:g}", "-c", str(burst),
+                     "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "i"],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            elif rate > 0:
+                thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
                 thread.start()
+            n_before = bus.foreign_seen
             t0, t1 = publish_for(seconds)
             stop.set()
             if thread:
                 thread.join(2.0)
+            if generator:
+                generator.kill()
+                generator.wait(5)
             time.sleep(0.1)
+            result[0] = bus.foreign_seen - n_before
             frames = list(bus.frames)
             latencies = []
             window = [(t, raw) for t, raw in sent if t0 <= t <= t1 - 0.05]
