@@ -51,3 +51,5 @@
     imu_timeout: 0.2                # s (0.01..10) without an IMU message (node clock): ERROR,
                                     # odom stops
     min_imu_rate: 50.0              # Hz (0..10000): a lower IMU receive rate is a WARN
+    max_velocity_std: 0.5           # m/s (0.01..100): odom withheld until the v_x std is below
+                                    # (after a (re-)initialization v starts at 0)

@@ -497,6 +497,11 @@ def test_node_fuses_late_poses_and_imu_over_dds(tmp_path):
     assert rate >= 48.0, rate
     assert np.max(np.diff(recv[tracking])) < 0.1
 
+    # the first odometry comes once the speed has converged (max_velocity_std 0.5 m/s in the
+    # config): within 3 sigma of the true 10 m/s, not the filter's initial 0
+    first_v = odoms[0][1].twist.twist.linear.x
+    assert abs(first_v - circle(stamps[0])["v_x"]) < 3 * 0.5, (stamps[0], first_v)
+
     # frames and accuracy (from 1.5 s on: converged)
     for _, m in odoms:
         assert m.header.frame_id == ifc.MAP_FRAME and m.child_frame_id == ifc.BASE_FRAME

@@ -29,7 +29,11 @@ still published from IMU prediction with its growing covariance; for `pose_lost_
 ERROR and odom is no longer published (a consumer that ignores covariances must not drive on
 dead reckoning; the controller stops on stale odom). The next valid pose re-initializes the
 filter and publishing resumes. No IMU message for `imu_timeout` s (node clock) -> ERROR and no
-odom either (the filter cannot predict). Before the first pose: WARN, no odom.
+odom either (the filter cannot predict). Before the first pose: WARN, no odom. After a
+(re-)initialization the velocity starts at 0 with `initial_velocity_std`: odom is withheld
+until the v_x standard deviation is below `max_velocity_std` (about two poses), so that no
+consumer takes a moving vehicle's speed for 0 (the controller takes over at the first
+odometry's speed).
 
 Bad messages (non-finite numbers, a zero or non-finite quaternion, a pose in another frame) are
 counted as invalid and skipped; the reason of the last one is in the diagnostics. Nothing is
@@ -53,7 +57,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from vmpc_ros.estimation.pose_imu_filter import (CHI2_3DOF_999, Estimate, FilterConfig,
+from vmpc_ros.estimation.pose_imu_filter import (CHI2_3DOF_999, IVX, Estimate, FilterConfig,
                                                  FilterStatus, ImuInput, PoseImuFilter,
                                                  PoseInput)
 from vmpc_ros.ros import interfaces as ifc
@@ -107,6 +111,8 @@ PARAMS = (
     Param("imu_timeout", 0.2, "no IMU message for this long (node clock): ERROR, odom stops",
           "s", 0.01, 10.0),
     Param("min_imu_rate", 50.0, "IMU receive rate below this: WARN", "Hz", 0.0, 10000.0),
+    Param("max_velocity_std", 0.5, "odom is withheld until the std of v_x is below this (after "
+          "a (re-)initialization)", "m/s", 0.01, 100.0),
 )
 
 
@@ -286,6 +292,9 @@ class LocalizationBridge(Node):
             self._odom_withheld = f"lost: no pose for {estimate.time_since_pose:.2f} s"
         elif self._imu_age(now) > self._values["imu_timeout"]:
             self._odom_withheld = f"no IMU for {self._imu_age(now):.2f} s"
+        elif math.sqrt(estimate.covariance[IVX, IVX]) > self._values["max_velocity_std"]:
+            self._odom_withheld = (f"speed not converged: std "
+                                   f"{math.sqrt(estimate.covariance[IVX, IVX]):.2f} m/s")
         else:
             self._odom_withheld = ""
             self._pub_odom.publish(odom_from_estimate(estimate, self._map_frame,

@@ -77,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} is out of "
                          "range [0.5, 20]")
     spec = spec_from_args(args, True, args.real_time_factor)
+    # the controller's diagnostics every tick carry each tick's inputs, so that the bag can be
+    # re-run offline (vmpc-rerun out/demo/bag --params-file config/vmpc_controller.yaml)
+    spec.extra.setdefault("vmpc_controller", []).extend(["-p", "diagnostics_every:=1"])
     from vmpc_ros.tools.graph_recorder import record_run
     code = record_run(PROG, spec, args.out, args.timeout, recording_graph_class(Graph))
     bag = args.out / BAG_DIR
