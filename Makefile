@@ -8,6 +8,8 @@
 #   make demo    run .venv/bin/vmpc-demo  (extra arguments: ARGS="...")
 #   make bench   run .venv/bin/vmpc-bench (extra arguments: ARGS="...")
 #   make node-bench  the controller node's timing in the running graph (.venv/bin/vmpc-node-bench)
+#   make can-bench   can_bridge's command-to-frame latency on a real vcan (.venv/bin/vmpc-can-bench,
+#                in the VM of test-vcan where the kernel has no CAN; ARGS="--seconds 10")
 #   make clean   remove build products (keeps .venv; `make distclean` removes it too)
 
 PYTHON ?= python3
@@ -33,7 +35,7 @@ sys.exit('error: console scripts missing from %s/bin: %s' % (sys.prefix, missing
 endef
 export CHECK_SCRIPTS
 
-.PHONY: venv test test-vcan demo bench node-bench clean distclean
+.PHONY: venv test test-vcan demo bench node-bench can-bench clean distclean
 
 venv: $(STAMP)
 
@@ -82,6 +84,9 @@ bench: venv
 
 node-bench: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-node-bench $(ARGS)
+
+can-bench: venv
+	VCAN_COMMAND="$(VENV)/bin/vmpc-can-bench $(ARGS)" scripts/vcan/run-tests
 
 clean:
 	rm -rf build install log .pytest_cache *.egg-info

@@ -18,6 +18,7 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 
 # shellcheck source=/dev/null
 . "$results/env"
+export VCAN_IFACE VCAN_PYTHON VCAN_COMMAND
 mapfile -d '' -t args < "$results/args"
 
 exec 2>&1   # one stream: the host shows stdout and stderr through separate ports, interleaved
