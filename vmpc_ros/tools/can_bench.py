@@ -259,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     for p in phases:
         print(f"{p.name:8s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
               f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
-              f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames)")
+              f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames "
+              f"counted = {p.foreign_frames / args.seconds:.0f}/s)")
     if args.json:
         args.json.write_text(json.dumps([asdict(p) for p in phases], indent=2) + "\n")
     return 0
