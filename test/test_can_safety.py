@@ -176,3 +176,13 @@ def test_link_virtual_round_trip_and_reopen():
     assert not bad.send(Frame(1, b"")) and bad.failures == 2
     assert "open no-such-interface:x" in bad.status().last_error
     a.close(), b.close()
+
+
+def test_mcu_model_takes_over_a_rolling_vehicle():
+    m = McuModel()
+    m.measure_speed(4.0)
+    m.on_command(ActuatorRequest(0.0, 4.2, True, True, False), 0)
+    m.step(0.02)
+    assert m.speed == pytest.approx(4.0 + 1.5 * 0.02)  # from the measured speed, not from 0
+    m.measure_speed(3.0)                                 # later measurements: feedback only
+    assert m.speed == pytest.approx(4.03) and m.feedback(1).speed == 3.0

@@ -11,8 +11,9 @@ good frame):
 Actuators, advanced by `step(dt)`:
 - steering servo: first-order lag with time constant `steer_time_constant` towards the target,
   its rate limited to `max_steer_rate`, the angle to +-`max_steer`;
-- drive: the speed moves towards its target within `max_accel` / `stop_decel`; when a plant
-  reports its real speed (`measured_speed`), the feedback carries that instead.
+- drive: the speed setpoint moves towards its target within `max_accel` / `stop_decel`; when
+  a plant reports its real speed (`measure_speed`), the feedback carries that instead, and the
+  setpoint starts from the first one.
 Faults for tests: `inject_fault(name)` sets a fault bit (e.g. "SteerFault"); a set
 EmergencyStop stops like a StopRequest.
 """
@@ -63,6 +64,13 @@ class McuModel:
     def on_bad_command(self) -> None:
         self._bad_command = True
         self.dropped += 1
+
+    def measure_speed(self, speed: float) -> None:
+        """The coupled plant's speed; the first one also starts the drive's setpoint there
+        (the MCU takes over a rolling vehicle at its speed)."""
+        if self.measured_speed is None:
+            self.speed = speed
+        self.measured_speed = speed
 
     def inject_fault(self, name: str, active: bool = True) -> None:
         (self._faults.add if active else self._faults.discard)(name)

@@ -121,7 +121,7 @@ class McuEmulatorNode(Node):
 
     def _on_ground_truth(self, msg: Odometry) -> None:
         with self._lock:
-            self.model.measured_speed = float(msg.twist.twist.linear.x)
+            self.model.measure_speed(float(msg.twist.twist.linear.x))
 
     def _receive_loop(self) -> None:
         command_id = self.codec.command.frame_id
