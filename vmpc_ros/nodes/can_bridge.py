@@ -36,7 +36,6 @@ Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridg
 from __future__ import annotations
 
 import statistics
-import sys
 import threading
 import time
 
@@ -297,11 +296,8 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run(CanBridgeNode, args)
-    except (ConfigError, DbcError) as exc:  # unreadable DBC or vehicle file, missing period
-        print(f"can_bridge: {exc}", file=sys.stderr)
-        return 1
+    # an unreadable DBC or vehicle file, a message missing, no period: one line, exit code 1
+    return run(CanBridgeNode, args, (ConfigError, DbcError), "can_bridge")
 
 
 if __name__ == "__main__":

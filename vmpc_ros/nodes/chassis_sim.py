@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -436,11 +435,7 @@ class ChassisSim(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run(ChassisSim, args)
-    except SetupError as exc:
-        print(f"chassis_sim: {exc}", file=sys.stderr)
-        return 1
+    return run(ChassisSim, args, (SetupError,), "chassis_sim")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ vmpc_controller -> can_bridge -> CAN -> mcu_emulator -> chassis_sim.
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 
@@ -164,11 +163,8 @@ class McuEmulatorNode(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run(McuEmulatorNode, args)
-    except (ConfigError, DbcError) as exc:
-        print(f"mcu_emulator: {exc}", file=sys.stderr)
-        return 1
+    # an unreadable DBC or vehicle file, a message missing, no period: one line, exit code 1
+    return run(McuEmulatorNode, args, (ConfigError, DbcError), "mcu_emulator")
 
 
 if __name__ == "__main__":
