@@ -101,6 +101,24 @@ def test_dbc_errors(tmp_path):
         McuCodec(no_crc)
 
 
+@pytest.mark.parametrize("old, new, match", [
+    ("SpeedTarget : 16|16@1+ (0.01,0) [0|40]", "SpeedTarget : 16|16@1+ (0.01,0) [0|1000]",
+     r"VMPC_COMMAND.SpeedTarget range \[0, 1000\] does not fit its 16 bits \(\[0, 655.35\]\)"),
+    ("SteerAngleTarget : 0|16@1- (0.0001,0) [-0.6|0.6]",
+     "SteerAngleTarget : 0|16@1- (0.0001,0) [0|0]",
+     "VMPC_COMMAND.SteerAngleTarget has no physical range"),
+])
+def test_dbc_ranges_must_be_encodable(tmp_path, old, new, match):
+    """A clamped value must always encode: cantools would raise (OverflowError) in the
+    sending thread for a range wider than the raw bits (16 bits x 0.01 m/s = 655.35 m/s)."""
+    text = DBC.read_text()
+    assert old in text
+    bad = tmp_path / "range.dbc"
+    bad.write_text(text.replace(old, new))
+    with pytest.raises(DbcError, match=match):
+        McuCodec(bad)
+
+
 def test_cycle_times_from_dbc(codec):
     assert (codec.command.cycle_time, codec.heartbeat.cycle_time, codec.feedback.cycle_time) \
         == (0.02, 0.1, 0.02)

@@ -27,12 +27,19 @@ def sup():
     return s
 
 
-def test_no_feedback_disables_drive():
+def test_no_feedback_enables_nothing_then_holds_the_measured_angle():
     s = CommandSupervisor(LIMITS)
     s.on_command(0.1, 5.0, 0.0)
     d = s.decide(0.0)
     assert (d.state, d.reason) == ("error", "no MCU feedback yet")
-    assert d.request == ActuatorRequest(0.0, 0.0, True, False, True)
+    # the wheel's angle is unknown: no steering target is enabled (not 0 rad)
+    assert d.request == ActuatorRequest(0.0, 0.0, False, False, True)
+    # the first feedback says the wheel is at 0.3 rad: the target starts there, not at 0
+    s.on_feedback(McuFeedback(0.3, 0.0, "standby", False, False, (), 0), 0.01)
+    s.on_command(0.1, 5.0, 0.01)
+    d = s.decide(0.02)
+    assert d.state == "tracking"
+    assert d.request.steer == pytest.approx(0.3 - 0.8 * 0.02, abs=1e-12)
 
 
 def test_tracking_then_rate_limited(sup):

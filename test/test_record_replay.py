@@ -240,6 +240,9 @@ def test_replay_bad_input_exits_2_with_one_line(tmp_path):
     one_line_error(run_tool("vmpc-replay", str(bag)), "corrupt metadata")
     meta.write_text(good)
     one_line_error(run_tool("vmpc-replay", str(bag), "--rate", "0"), "--rate 0 is out of range")
+    # one message: the bag is 0 s long (with --loop this used to spin forever, publishing nothing)
+    one_line_error(run_tool("vmpc-replay", str(bag), "--start-offset", "1", "--loop"),
+                   "--start-offset 1 s is past the end")
     other = small_bag(tmp_path / "other", "my_pkg/msg/Thing")
     one_line_error(run_tool("vmpc-replay", str(other)), "unknown message type 'my_pkg/msg/Thing'")
     (tmp_path / "not_a_bag").mkdir()

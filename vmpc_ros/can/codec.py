@@ -105,6 +105,18 @@ class _Message:
         self.counter_modulo = 1 << self.message.get_signal_by_name("AliveCounter").length
         self.cycle_time = (self.message.cycle_time or 0) / 1000.0  # s; 0 = not in the DBC
         self.ranges = {s.name: (s.minimum, s.maximum) for s in self.message.signals}
+        for sig in self.message.signals:  # every value clamped to its range must be encodable
+            if sig.name in ("AliveCounter", "Checksum"):
+                continue
+            low, high = sig.minimum, sig.maximum
+            raw_low, raw_high = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) \
+                if sig.is_signed else (0, (1 << sig.length) - 1)
+            phys = sorted((raw_low * sig.scale + sig.offset, raw_high * sig.scale + sig.offset))
+            if low is None or high is None or low >= high:
+                raise DbcError(f"{path}: {name}.{sig.name} has no physical range [min|max]")
+            if low < phys[0] - 1e-9 or high > phys[1] + 1e-9:
+                raise DbcError(f"{path}: {name}.{sig.name} range [{low:g}, {high:g}] does not "
+                               f"fit its {sig.length} bits ([{phys[0]:g}, {phys[1]:g}])")
 
     def period(self, override: float) -> float:
         """The send period: `override` if > 0, else the DBC's GenMsgCycleTime."""

@@ -3,15 +3,18 @@ request that goes into the next command frame. Pure (no rclpy, no CAN I/O).
 
 Every frame carries one ActuatorRequest, chosen in this order (times are the bridge's monotonic
 clock at receipt, not message stamps, so that a stopped sim clock cannot keep a command fresh):
-1. feedback silent (none yet, or the last one older than `feedback_timeout`): state "error",
-   drive disabled, stop requested, speed 0, steering held;
+1. no feedback yet: state "error", neither steering nor drive enabled, stop requested, speed
+   0 (the wheel's angle is unknown, so no angle can be held);
+   feedback silent (the last one older than `feedback_timeout`): state "error", drive
+   disabled, stop requested, speed 0, steering held;
 2. a stopping fault bit set by the MCU (`stop_faults`, e.g. SteerFault, DriveFault,
    EmergencyStop): state "error", stop requested, speed 0, steering held, drive enabled (the
    MCU brakes);
 3. no command yet, or the last one older than `command_timeout`: state "stopping", stop
    requested, speed 0, steering held, both enabled;
 4. otherwise state "tracking": the command, clamped.
-"Steering held" is the last steering target sent (the measured angle before any was sent).
+"Steering held" is the last steering target sent (the measured angle before any was sent,
+so the first frames after the MCU answers hold the wheel where it is).
 Clamping, always: |steer| <= min(vehicle max_steer_angle, the DBC range), steering target moved
 at most max_steer_rate * (time since the last frame) per frame, speed within
 [0, min(max_speed, the DBC range)]. A command with NaN or inf is refused at receipt (the
@@ -90,10 +93,13 @@ class CommandSupervisor:
         stop_faults = [f for f in (fb.faults if fb else ()) if f in lim.stop_faults]
         command_fresh = self._command is not None and \
             self.command_age(now) <= lim.command_timeout
-        if fb is None or self.feedback_age(now) > lim.feedback_timeout:
-            reason = "no MCU feedback yet" if fb is None else \
-                f"MCU feedback silent for {self.feedback_age(now):.3f} s"
-            return self._hold(held, "error", reason, drive_enable=False)
+        if fb is None:
+            return Decision(ActuatorRequest(0.0, 0.0, False, False, True), "error",
+                            "no MCU feedback yet")
+        if self.feedback_age(now) > lim.feedback_timeout:
+            return self._hold(held, "error",
+                              f"MCU feedback silent for {self.feedback_age(now):.3f} s",
+                              drive_enable=False)
         if stop_faults:
             return self._hold(held, "error", f"MCU fault: {', '.join(stop_faults)}")
         if not command_fresh:
@@ -107,6 +113,14 @@ class CommandSupervisor:
         self._target = target
         return Decision(ActuatorRequest(target, min(max(speed, 0.0), lim.max_speed),
                                         True, True, False), "tracking", "")
+
+    def stop_request(self) -> ActuatorRequest:
+        """The request of a leaving bridge: stop, steering held (nothing enabled if the wheel's
+        angle was never known)."""
+        if self._target is None and self._feedback is None:
+            return ActuatorRequest(0.0, 0.0, False, False, True)
+        held = self._target if self._target is not None else self._feedback.steer
+        return ActuatorRequest(_clip(held, self.limits.max_steer), 0.0, True, True, True)
 
     def _hold(self, held: float, state: str, reason: str, drive_enable: bool = True) -> Decision:
         self._target = held

@@ -131,6 +131,9 @@ class CanBridgeNode(Node):
         self._decision = None
         self._feedback = None
         self._counter = self._hb_counter = 0
+        self._thread_errors = 0
+        self._last_thread_error = ""
+        self._last_frame_sent = -float("inf")
 
         self.pub_feedback = self.create_publisher(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
                                                   ifc.QOS_DEFAULT)
@@ -179,63 +182,83 @@ class CanBridgeNode(Node):
         frame = self.codec.encode_command(decision.request, self._counter)
         if self.link.send(frame):
             self._counter += 1
+            self._last_frame_sent = time.monotonic()
             if fresh is not None and decision.state == "tracking":
                 latency = time.monotonic() - fresh
                 with self._lock:
                     self._latencies.append(latency)
                     del self._latencies[:-10000]
 
+    def _guarded(self, loop_name: str, iteration) -> None:
+        """Run `iteration` until stopped; an unexpected exception is counted and reported in
+        the diagnostics (the loop goes on after a short pause) instead of ending the thread."""
+        while not self._stop.is_set():
+            try:
+                iteration()
+            except Exception as exc:  # noqa: BLE001 - a thread must not die silently
+                with self._lock:
+                    self._thread_errors += 1
+                    self._last_thread_error = f"{loop_name}: {type(exc).__name__}: {exc}"
+                time.sleep(0.05)
+
     def _send_loop(self) -> None:
         clock = time.monotonic
-        next_frame = next_heartbeat = clock()
-        last_frame = -float("inf")
+        state = {"next_frame": clock(), "next_heartbeat": clock(), "last_frame": -float("inf")}
+        self._guarded("send", lambda: self._send_iteration(state))
+
+    def _send_iteration(self, st: dict) -> None:
+        clock = time.monotonic
+        next_frame, next_heartbeat, last_frame = st["next_frame"], st["next_heartbeat"], \
+            st["last_frame"]
         min_gap = 0.5 * self.period
-        while not self._stop.is_set():
-            woke = self._wake.wait(max(0.0, min(next_frame, next_heartbeat) - clock()))
-            now = clock()
-            if woke:
-                self._wake.clear()
-                if now - last_frame >= min_gap:
-                    next_frame = now  # send the fresh command now, restart the period
-                else:
-                    next_frame = min(next_frame, last_frame + min_gap)
-            if now >= next_frame:
-                self._send_frame(now)
-                last_frame = now
-                next_frame += self.period
-                if next_frame <= now:  # late by more than a period: do not burst
-                    next_frame = now + self.period
-            if now >= next_heartbeat:
-                with self._lock:
-                    state = self._decision.state if self._decision else "init"
-                self.link.send(self.codec.encode_heartbeat(state, self._hb_counter))
+        woke = self._wake.wait(max(0.0, min(next_frame, next_heartbeat) - clock()))
+        now = clock()
+        if woke:
+            self._wake.clear()
+            if now - last_frame >= min_gap:
+                next_frame = now  # send the fresh command now, restart the period
+            else:
+                next_frame = min(next_frame, last_frame + min_gap)
+        if now >= next_frame:
+            self._send_frame(now)
+            last_frame = now
+            next_frame += self.period
+            if next_frame <= now:  # late by more than a period: do not burst
+                next_frame = now + self.period
+        if now >= next_heartbeat:
+            with self._lock:
+                state = self._decision.state if self._decision else "init"
+            if self.link.send(self.codec.encode_heartbeat(state, self._hb_counter)):
                 self._hb_counter += 1
-                next_heartbeat = max(next_heartbeat + self.heartbeat_period, now)
+            next_heartbeat = max(next_heartbeat + self.heartbeat_period, now)
+        st.update(next_frame=next_frame, next_heartbeat=next_heartbeat, last_frame=last_frame)
 
     def _receive_loop(self) -> None:
-        next_drain = 0.0
-        while not self._stop.is_set():
-            msg = self.link.recv(0.05)
-            now = time.monotonic()
-            if self.foreign is not None and now >= next_drain:
-                self.foreign.drain()
-                next_drain = now + 0.05
-            if msg is None:
-                continue
-            with self._lock:
-                feedback = self.monitor.on_frame(msg.arbitration_id, bytes(msg.data),
-                                                 msg.is_extended_id, msg.is_error_frame)
-                if feedback is not None:
-                    self.supervisor.on_feedback(feedback, now)
-                    self._feedback = feedback
+        state = {"next_drain": 0.0}
+        self._guarded("receive", lambda: self._receive_iteration(state))
+
+    def _receive_iteration(self, st: dict) -> None:
+        msg = self.link.recv(0.05)
+        now = time.monotonic()
+        if self.foreign is not None and now >= st["next_drain"]:
+            self.foreign.drain()
+            st["next_drain"] = now + 0.05
+        if msg is None:
+            return
+        with self._lock:
+            feedback = self.monitor.on_frame(msg.arbitration_id, bytes(msg.data),
+                                             msg.is_extended_id, msg.is_error_frame)
             if feedback is not None:
-                out = JointState()
-                out.header.stamp = self.get_clock().now().to_msg()
-                out.header.frame_id = ifc.BASE_FRAME
-                out.name = [ifc.STEER_JOINT, ifc.DRIVE_JOINT]
-                out.position = [feedback.steer, 0.0]
-                out.velocity = [0.0, feedback.speed]
-                self.pub_feedback.publish(out)
+                self.supervisor.on_feedback(feedback, now)
+                self._feedback = feedback
+        if feedback is not None:
+            out = JointState()
+            out.header.stamp = self.get_clock().now().to_msg()
+            out.header.frame_id = ifc.BASE_FRAME
+            out.name = [ifc.STEER_JOINT, ifc.DRIVE_JOINT]
+            out.position = [feedback.steer, 0.0]
+            out.velocity = [0.0, feedback.speed]
+            self.pub_feedback.publish(out)
 
     # -- diagnostics ------------------------------------------------------------------------
 
@@ -251,8 +274,15 @@ class CanBridgeNode(Node):
             refused, refusal = self._refused, self._last_refusal
         state = decision.state if decision else "init"
         reason = decision.reason if decision else "starting"
-        if not link.up:
+        frame_age = now - self._last_frame_sent
+        threads_alive = all(t.is_alive() for t in self._threads)
+        if not threads_alive:
+            level, message = DiagnosticStatus.ERROR, "a CAN thread has ended"
+        elif not link.up:
             level, message = DiagnosticStatus.ERROR, f"CAN bus down: {link.last_error}"
+        elif frame_age > 3.0 * self.period + 0.1 and decision is not None:
+            level, message = DiagnosticStatus.ERROR, \
+                f"no command frame sent for {frame_age:.3f} s ({self._last_thread_error})"
         elif state == "error":
             level, message = DiagnosticStatus.ERROR, reason
         elif state == "tracking":
@@ -274,6 +304,8 @@ class CanBridgeNode(Node):
             "measured_speed_m_s": f"{fb.speed:.2f}" if fb else "nan",
             "feedback_age_s": f"{feedback_age:.3f}", "command_age_s": f"{command_age:.3f}",
             "commands_refused": str(refused), "last_refusal": refusal,
+            "thread_errors": str(self._thread_errors), "last_thread_error": self._last_thread_error,
+            "foreign_counter_failures": str(self.foreign.failures if self.foreign else 0),
             "command_to_frame_median_s":
                 f"{statistics.median(latencies):.6f}" if latencies else "nan",
             "command_to_frame_max_s": f"{max(latencies):.6f}" if latencies else "nan",
@@ -291,7 +323,15 @@ class CanBridgeNode(Node):
         self._wake.set()
         for t in self._threads:
             t.join(timeout=1.0)
+        # leaving: a last stop request (steering held) rather than the MCU's own timeout
+        with self._lock:
+            held = self.supervisor.stop_request()
+        for _ in range(2):
+            if self.link.send(self.codec.encode_command(held, self._counter)):
+                self._counter += 1
         self.link.close()
+        if self.foreign is not None:
+            self.foreign.close()
         return super().destroy_node()
 
 

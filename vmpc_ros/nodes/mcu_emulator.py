@@ -16,6 +16,7 @@ vmpc_controller -> can_bridge -> CAN -> mcu_emulator -> chassis_sim.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -119,14 +120,17 @@ class McuEmulatorNode(Node):
         return None
 
     def _on_ground_truth(self, msg: Odometry) -> None:
-        with self._lock:
-            self.model.measure_speed(float(msg.twist.twist.linear.x))
+        speed = float(msg.twist.twist.linear.x)
+        if math.isfinite(speed):  # a broken plant state must not reach the feedback frame
+            with self._lock:
+                self.model.measure_speed(speed)
 
     def _receive_loop(self) -> None:
         command_id = self.codec.command.frame_id
         while not self._stop.is_set():
             msg = self.link.recv(0.05)
-            if msg is None or msg.is_error_frame or msg.arbitration_id != command_id:
+            if msg is None or msg.is_error_frame or msg.is_extended_id \
+                    or msg.arbitration_id != command_id:
                 continue
             try:
                 request, counter = self.codec.decode_command(bytes(msg.data))

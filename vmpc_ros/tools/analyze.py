@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
             lost = reader.lost
     except (BagError, AnalysisError) as exc:
         fail(PROG, str(exc))
+    except (ValueError, TypeError, KeyError) as exc:  # a malformed message in the bag
+        fail(PROG, f"{args.bag}: cannot analyse it ({type(exc).__name__}: {exc})")
     if lost:
         print(f"{PROG}: warning: {lost}", file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)

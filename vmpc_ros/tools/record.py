@@ -178,7 +178,13 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             offers = [i.qos_profile for i in infos]
             type_hash = next((h for h in (type_hash_text(i.topic_type_hash) for i in infos) if h), "")
-            writer.add_topic(topic, msgtype, type_hash, [qos_fields(o) for o in offers])
+            try:
+                writer.add_topic(topic, msgtype, type_hash, [qos_fields(o) for o in offers])
+            except BagError as exc:  # e.g. a type without a known hash: the rest goes on
+                print(f"{PROG}: warning: {topic}: {exc}; not recorded", file=sys.stderr,
+                      flush=True)
+                skipped.add(topic)
+                continue
             subscriptions[topic] = node.create_subscription(
                 cls, topic, on_message(topic), request_qos(offers), raw=True)
             print(f"{PROG}: recording {topic} ({msgtype}, {len(infos)} publisher"

@@ -119,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     if not playable:
         reader.close()
         fail(PROG, f"{args.bag}: no messages on {', '.join(topics)}")
+    duration = (reader.end_time - reader.start_time) * 1e-9
+    if args.start_offset > duration:
+        reader.close()
+        fail(PROG, f"--start-offset {args.start_offset:g} s is past the end of {args.bag} "
+                   f"({duration:.3f} s long)")
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions

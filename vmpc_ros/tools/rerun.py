@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
                 report = replace(report, notes=report.notes + (reader.lost,))
     except (BagError, RerunError) as exc:
         fail(PROG, str(exc))
+    except (ValueError, TypeError, KeyError) as exc:  # a malformed value in the bag or params
+        fail(PROG, f"{args.bag}: cannot re-run it ({type(exc).__name__}: {exc})")
     for line in report.lines():
         print(f"{PROG}: {line}")
     if args.json is not None:
