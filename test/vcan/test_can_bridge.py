@@ -153,7 +153,7 @@ def domain():
 def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
     """Known command -> exact bytes; commands stop -> stop frames after command_timeout;
     the MCU falls silent -> drive disabled after feedback_timeout."""
-    frames, mcu = Frames(can_interface), FakeMcu(can_interface)
+    frames, mcu = Frames(can_interface), FakeMcu(can_interface, steer_raw=-1000)
     bridge = start_bridge(can_interface, domain, tmp_path)
     try:
         with test_node(domain) as node:
@@ -161,7 +161,7 @@ def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
             assert wait_for(lambda: diag.latest is not None, STARTUP), bridge.log()
             cmds = Commands(node, STEER, SPEED)
             # the bridge needs the command: the steering target then ramps from the measured
-            # 0 rad at 0.8 rad/s (vehicle_chassis.yaml) and reaches 0.1234 rad in 0.154 s
+            # -0.1 rad at 0.8 rad/s (vehicle_chassis.yaml) and reaches 0.1234 rad in 0.28 s
             assert wait_for(lambda: diag.value("state") == "tracking", 20.0), bridge.log()
             time.sleep(1.5)
             t_last = cmds.stop()
@@ -170,6 +170,12 @@ def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
             t_silent = mcu.last_sent
             time.sleep(0.4)
         frames.stop()
+        # before the command: the wheel stands at -0.1 rad (the fake MCU's feedback); no frame
+        # may drive it elsewhere: steering disabled, or held at exactly -0.1 rad
+        first_track = next(t for t, f in command_frames(frames) if not f.data[4] & 0b100)
+        for t, f in command_frames(frames):
+            if t < first_track and f.data[4] & 0b001:
+                assert int.from_bytes(f.data[0:2], "little", signed=True) == -1000, f.data
         tracking = [f.data for t, f in command_frames(frames) if t <= t_last][-25:]
         assert len(tracking) == 25
         for data in tracking:
@@ -308,7 +314,13 @@ def test_foreign_traffic_does_not_delay_commands(can_interface, tmp_path):
     print(f"command-to-frame latency: {quiet}\n{busy}")
     assert quiet.matched >= 0.9 * quiet.commands and busy.matched >= 0.9 * busy.commands
     assert busy.foreign_frames >= 0.8 * 4000  # 1 kHz for 4 s, less the generator's timer slack
-    # no growth: the median within 1 ms, the p99 within 5 ms of the quiet bus's (the VM's
-    # scheduling noise; the figures themselves are what vmpc-can-bench prints)
-    assert busy.median <= quiet.median + 0.001
-    assert busy.p99 <= quiet.p99 + 0.005
+    # no growth. The VM emulates its CPUs, so the figures are noisy: over runs the quiet
+    # median was 10-13 ms and the busy one 11.6-12.4 ms, the p99s 24-34 ms with one busy p99 of
+    # 91 ms. What the bounds must catch is the bridge handling every foreign frame in Python
+    # (before its kernel filter): median 130 ms to 0.9 s with 1 kHz of traffic.
+    assert busy.median <= 1.5 * quiet.median + 0.002
+    assert busy.p99 <= quiet.p99 + 0.1
+    # With two vCPUs even a bridge that reads every foreign frame in Python keeps these bounds
+    # (measured: median 11.8 ms); what its kernel filter saves shows in its CPU time, which the
+    # foreign traffic must not raise by more than 30 % (+0.2 s for the /proc tick resolution)
+    assert busy.bridge_cpu <= 1.3 * quiet.bridge_cpu + 0.2

@@ -8,7 +8,8 @@ or a newer one (the bridge frames the latest command; one overtaken before the n
 not sent itself). Two
 phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id
 0x6F0; from can-utils' `cangen` where installed, else from a thread of this process, which
-costs this process CPU). The foreign frames reported are the ones counted on the bus.
+costs this process CPU). The foreign frames reported are the ones counted on the bus, and the
+bridge's CPU time per phase is read from /proc.
 Prints median, p99 and max per phase, and JSON with --json.
 
 Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
@@ -47,6 +48,14 @@ class Phase:
     p99: float               # s
     max: float               # s
     foreign_frames: int
+    bridge_cpu: float        # s of CPU time the bridge process used during the phase
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (/proc/<pid>/stat fields 14 and 15)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _p99(values: list[float]) -> float:
@@ -192,7 +201,9 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
                 thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
                 thread.start()
             n_before = bus.foreign_seen
+            cpu0 = _cpu_seconds(bridge.pid)
             t0, t1 = publish_for(seconds)
+            cpu = _cpu_seconds(bridge.pid) - cpu0
             stop.set()
             if thread:
                 thread.join(2.0)
@@ -214,7 +225,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
                 raise RuntimeError(f"no command frame matched in phase {name}")
             phases.append(Phase(name, rate, len(window), len(latencies),
                                 statistics.median(latencies), _p99(latencies), max(latencies),
-                                result[0]))
+                                result[0], cpu))
         return phases
     finally:
         executor.shutdown()
@@ -260,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{p.name:8s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
               f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
               f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames "
-              f"counted = {p.foreign_frames / args.seconds:.0f}/s)")
+              f"counted = {p.foreign_frames / args.seconds:.0f}/s); bridge CPU "
+              f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core")
     if args.json:
         args.json.write_text(json.dumps([asdict(p) for p in phases], indent=2) + "\n")
     return 0
