@@ -20,6 +20,7 @@ record` on Jazzy writes. Sources of that layout (ros2/rosbag2 repository):
 
 from __future__ import annotations
 
+import os
 import sqlite3
 from pathlib import Path
 
@@ -134,6 +135,11 @@ def test_bag_writer_stores_hash_and_qos_as_rosbag2_does(tmp_path, storage):
                 if t["topic_metadata"]["name"] == "/odom")
     assert odom["type_description_hash"] == ODOM_HASH
     assert odom["offered_qos_profiles"][0]["reliability"] == "reliable"
+    # rosbags itself writes "rosbags" there
+    assert info["ros_distro"] == os.environ.get("ROS_DISTRO", "jazzy")
+    # a closed sqlite3 bag is a single .db3, as rosbag2 leaves it (no WAL files next to it)
+    assert sorted(p.name for p in (tmp_path / "bag").iterdir()) == \
+        sorted(["metadata.yaml", f"bag.{'mcap' if storage == 'mcap' else 'db3'}"])
     if storage == "mcap":  # the channel metadata key rosbag2_storage_mcap reads
         raw = (tmp_path / "bag" / "bag.mcap").read_bytes()
         assert b"topic_type_hash" in raw and ODOM_HASH.encode() in raw

@@ -153,7 +153,18 @@ class BagWriter:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            if self.storage == "sqlite3":
+                # leave the file as rosbag2 does: no -wal / -shm files next to it
+                conn = self._writer.storage.conn
+                conn.commit()
+                conn.execute("PRAGMA journal_mode=DELETE")
             self._writer.close()
+            # rosbags names itself as the distribution; rosbag2 writes the ROS one
+            meta = self.path / "metadata.yaml"
+            if meta.is_file():
+                text = meta.read_text()
+                meta.write_text(text.replace("ros_distro: rosbags",
+                                             f"ros_distro: {os.environ.get('ROS_DISTRO', 'jazzy')}"))
 
     def __enter__(self) -> BagWriter:
         return self
