@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
 
 from ros_graph import BIN, graph_env, new_domain_id, test_node, wait_for
 from vmpc_ros.bags.reader import BagReader
@@ -253,3 +254,35 @@ def test_record_bad_input_exits_2_with_one_line(tmp_path):
     one_line_error(run_tool("vmpc-record", "--out", str(tmp_path)), "exists already")
     one_line_error(run_tool("vmpc-record", "--out", str(tmp_path / "b"), "--flush-interval", "0"),
                    "--flush-interval 0 is out of range")
+
+
+def test_replay_from_an_offset_keeps_the_latched_path(tmp_path):
+    """--start-offset 0.5 on a bag with /path (latched, at 0 s) and /x every 0.1 s: /x from
+    0.5 s on only, and /path published at the start, also to a subscriber that joins late."""
+    bag = tmp_path / "bag"
+    with BagWriter(bag, "mcap") as w:
+        w.add_topic("/path", "nav_msgs/msg/Path", "RIHS01_" + "22" * 32,
+                    [QosFields(depth=1, durability="transient_local")])
+        w.add_topic("/x", "std_msgs/msg/String", "RIHS01_" + "11" * 32, [QosFields()])
+        w.write("/path", 10**9, serialize_message(latched_path()))
+        for i in range(10):
+            w.write("/x", 10**9 + (i + 1) * 10**8, serialize_message(String(data=str(i))))
+    domain = new_domain_id()
+    got, paths = [], []
+    with test_node(domain) as node:
+        node.create_subscription(String, "/x", lambda m: got.append(m.data), RELIABLE)
+        # rate 0.2: the 0.5 s of the bag after the offset last 2.5 s, time for a late joiner
+        replay = subprocess.Popen([str(BIN / "vmpc-replay"), str(bag), "--start-offset", "0.5",
+                                   "--delay", "2.0", "--rate", "0.2"], env=graph_env(domain),
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            assert wait_for(lambda: got, 20.0)
+            node.create_subscription(Path, "/path", lambda m: paths.append(m), LATCHED)
+            assert wait_for(lambda: paths, 2.0), "no latched /path after the start offset"
+            assert replay.wait(30) == 0, replay.stderr.read()
+        finally:
+            if replay.poll() is None:
+                replay.kill()
+    # bag times 1.1 ... 2.0 s; the offset 0.5 s from the first message (1.0 s) keeps >= 1.5 s
+    assert got == ["4", "5", "6", "7", "8", "9"]
+    assert paths == [latched_path()]

@@ -6,7 +6,9 @@ Each message is published as the serialized bytes stored in the bag, at
 `start + (log_time - first_log_time - start_offset) / rate` of wall time. Each topic's publisher
 offers the QoS the original publishers offered (from the bag; rosbag2's
 adapt_offer_to_recorded_offers): a latched /path stays TRANSIENT_LOCAL, so a node started
-later still gets it. With --clock, rosgraph_msgs/Clock is published on /clock at the given rate
+later still gets it. With --start-offset, each latched topic's last message before the offset
+is published at the start (a graph replayed from the middle still gets its path; `ros2 bag
+play` skips it). With --clock, rosgraph_msgs/Clock is published on /clock at the given rate
 from the bag's time, for nodes run with use_sim_time (record with use_sim_time for bag times in
 sim time).
 """
@@ -139,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
                   for t in playable}
     clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
     counts = dict.fromkeys(playable, 0)
+    from rclpy.qos import DurabilityPolicy
+    latched = {t for t, p in publishers.items()
+               if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL}
     first = reader.start_time + int(round(args.start_offset * 1e9))
     rate = args.rate
 
@@ -169,9 +174,16 @@ def main(argv: list[str] | None = None) -> int:
         while not stop:
             wall0 = time.monotonic()
             next_clock = wall0
+            held = {}  # latched topics: their last message before the start offset
             for m in reader.messages(playable):
                 if m.log_time < first:
+                    if m.topic in latched:
+                        held[m.topic] = m
                     continue
+                for h in held.values():  # the latched state at the offset, at once
+                    publishers[h.topic].publish(h.data)
+                    counts[h.topic] += 1
+                held = {}
                 wait_until(wall0 + (m.log_time - first) / rate * 1e-9, wall0)
                 if stop:
                     break
