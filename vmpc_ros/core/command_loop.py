@@ -41,13 +41,12 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController, StepResult
-from vmpc_ros.core.params import (RETUNABLE, ControllerParams, VehicleParams, config_dir,
+from vmpc_ros.core.params import (RETUNABLE, ControllerParams, VehicleParams, config_file,
                                   load_controller, load_vehicle)
 from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
 
@@ -169,21 +168,12 @@ STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "v
                        "trigger": "timer"}
 
 
-def resolve_config(name: str, default: str) -> Path:
-    """A config file: absolute or relative to the working directory, else in the package's
-    config directory (source tree or share/vmpc_ros/config); empty: `default` there."""
-    if not name:
-        return config_dir() / default
-    p = Path(name)
-    return p if p.is_absolute() or p.exists() else config_dir() / p
-
-
 def load_configs(vehicle_file: str, controller_file: str,
                  schedule: str) -> tuple[VehicleParams, ControllerParams]:
     """The vehicle and controller parameters the node's structural parameters name (ConfigError
     naming the file, key and value)."""
-    return (load_vehicle(resolve_config(vehicle_file, "vehicle_sedan.yaml")),
-            load_controller(resolve_config(controller_file, "controller.yaml"), schedule))
+    return (load_vehicle(config_file(vehicle_file, "vehicle_sedan.yaml")),
+            load_controller(config_file(controller_file, "controller.yaml"), schedule))
 
 
 def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":

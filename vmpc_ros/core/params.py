@@ -358,8 +358,10 @@ def config_dir() -> Path:
         return Path(sys.prefix) / "share" / "vmpc_ros" / "config"
 
 
-def config_file(name: str) -> Path:
+def config_file(name: str, default: str = "") -> Path:
     """A config file named by a node parameter: absolute, or relative to the working directory
-    if it exists there, else in config_dir()."""
+    if it exists there, else in config_dir(); an empty name: `default` in config_dir()."""
+    if not name:
+        return config_dir() / default
     p = Path(name)
     return p if p.is_absolute() or p.exists() else config_dir() / p
