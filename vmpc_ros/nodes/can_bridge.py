@@ -202,47 +202,43 @@ class CanBridgeNode(Node):
                 time.sleep(0.05)
 
     def _send_loop(self) -> None:
-        clock = time.monotonic
-        state = {"next_frame": clock(), "next_heartbeat": clock(), "last_frame": -float("inf")}
-        self._guarded("send", lambda: self._send_iteration(state))
+        self._next_frame = self._next_heartbeat = time.monotonic()
+        self._last_frame = -float("inf")
+        self._guarded("send", self._send_iteration)
 
-    def _send_iteration(self, st: dict) -> None:
+    def _send_iteration(self) -> None:
         clock = time.monotonic
-        next_frame, next_heartbeat, last_frame = st["next_frame"], st["next_heartbeat"], \
-            st["last_frame"]
-        min_gap = 0.5 * self.period
-        woke = self._wake.wait(max(0.0, min(next_frame, next_heartbeat) - clock()))
+        woke = self._wake.wait(max(0.0, min(self._next_frame, self._next_heartbeat) - clock()))
         now = clock()
         if woke:
             self._wake.clear()
-            if now - last_frame >= min_gap:
-                next_frame = now  # send the fresh command now, restart the period
-            else:
-                next_frame = min(next_frame, last_frame + min_gap)
-        if now >= next_frame:
+            if now - self._last_frame >= 0.5 * self.period:
+                self._next_frame = now  # send the fresh command now, restart the period
+            else:  # no two frames closer than half a period
+                self._next_frame = min(self._next_frame, self._last_frame + 0.5 * self.period)
+        if now >= self._next_frame:
             self._send_frame(now)
-            last_frame = now
-            next_frame += self.period
-            if next_frame <= now:  # late by more than a period: do not burst
-                next_frame = now + self.period
-        if now >= next_heartbeat:
+            self._last_frame = now
+            self._next_frame += self.period
+            if self._next_frame <= now:  # late by more than a period: do not burst
+                self._next_frame = now + self.period
+        if now >= self._next_heartbeat:
             with self._lock:
                 state = self._decision.state if self._decision else "init"
             if self.link.send(self.codec.encode_heartbeat(state, self._hb_counter)):
                 self._hb_counter += 1
-            next_heartbeat = max(next_heartbeat + self.heartbeat_period, now)
-        st.update(next_frame=next_frame, next_heartbeat=next_heartbeat, last_frame=last_frame)
+            self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_period, now)
 
     def _receive_loop(self) -> None:
-        state = {"next_drain": 0.0}
-        self._guarded("receive", lambda: self._receive_iteration(state))
+        self._next_drain = 0.0
+        self._guarded("receive", self._receive_iteration)
 
-    def _receive_iteration(self, st: dict) -> None:
+    def _receive_iteration(self) -> None:
         msg = self.link.recv(0.05)
         now = time.monotonic()
-        if self.foreign is not None and now >= st["next_drain"]:
+        if self.foreign is not None and now >= self._next_drain:
             self.foreign.drain()
-            st["next_drain"] = now + 0.05
+            self._next_drain = now + 0.05
         if msg is None:
             return
         with self._lock:
