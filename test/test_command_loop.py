@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from vmpc_ros.core.command_loop import (CommandLoop, LoopSettings, OdomSample, PathRefused,
+from vmpc_ros.loop.command_loop import (CommandLoop, LoopSettings, OdomSample, PathRefused,
                                         load_configs, loop_from_parameters, odom_sample)
 from vmpc_ros.core.path import ReferencePath
 

@@ -1,8 +1,11 @@
 """Variable-step MPC path-tracking controller (VMPC) for ROS 2.
 
 Sub-packages: `core` (model, discretization, prediction, QP, controller, path geometry,
-parameters), `sim` (plants, roads, closed loop, metrics), `evaluation` (run matrix, report,
-figures), `tools` (command-line programs).
+parameters), `loop` (the controller node's tick without ROS), `sim` (plants, actuators, sensors,
+roads, closed loop, metrics), `estimation` (the pose + IMU filter), `evaluation` (run matrix,
+report, figures), `can` (the CAN side: frame codec, safety rules, MCU model), `bags` (rosbag2
+reading, writing, analysis, re-run), `ros` (message conventions and node helpers; imports
+rclpy), `nodes` (the ROS 2 nodes), `tools` (command-line programs).
 """
 
 import os

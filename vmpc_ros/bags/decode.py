@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vmpc_ros.core.command_loop import OdomSample, odom_sample, stamp_ns
+from vmpc_ros.loop.command_loop import OdomSample, odom_sample, stamp_ns
 
 STEER_JOINT = "front_wheel_angle"
 DRIVE_JOINT = "drive"

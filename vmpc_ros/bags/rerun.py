@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 
 from vmpc_ros.bags import decode
-from vmpc_ros.core.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
+from vmpc_ros.loop.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
                                         loop_from_parameters)
 from vmpc_ros.core.params import RETUNABLE
 

@@ -3,7 +3,7 @@
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces). A timer at the
 controller's period (0.02 s, from the controller YAML; or, with trigger = odom, each odometry
-message) runs one tick of `vmpc_ros.core.command_loop.CommandLoop` (watchdogs, tracking error,
+message) runs one tick of `vmpc_ros.loop.command_loop.CommandLoop` (watchdogs, tracking error,
 delay compensation, `PathTrackingController.step`, speed command: see that module) and
 publishes the command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped
 with the tick's time), and every `diagnostics_every` ticks the predicted trajectory
@@ -37,7 +37,7 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
-from vmpc_ros.core.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
+from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
                                         LoopSettings, OdomSample, PathRefused, TickResult,
                                         load_configs, odom_sample, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
