@@ -24,6 +24,9 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- launch/vmpc_chassis.launch.py: `ros2 launch` and the Node action -->
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <!-- rosdep keys from ros/rosdistro rosdep/python.yaml -->
   <exec_depend>python3-numpy</exec_depend>

@@ -48,6 +48,9 @@ data_files = [
 _config = _rel_glob('config/*.yaml') + _rel_glob('config/*.dbc')
 if _config:  # config/ may be empty or absent
     data_files.append(('share/' + package_name + '/config', _config))
+_launch = _rel_glob('launch/*.launch.py')
+if _launch:
+    data_files.append(('share/' + package_name + '/launch', _launch))
 
 setup(
     name=package_name,

@@ -139,3 +139,112 @@ def test_installed_executable_runs_from_install_prefix(built, tmp_path):
         'vmpc_ros imported from %s, not from the install prefix %s' % (module_file, prefix))
     assert REPO not in module_file.parents
     assert share_dir == prefix / 'share' / PKG
+
+
+# `ros2 launch` (launch, launch_ros) has no PyPI wheel: the installed launch file is executed
+# with stand-ins for those two packages that record what it declares, and everything it names
+# is checked against the install prefix.
+_LAUNCH_PROBE = r'''
+import json, runpy, sys, types
+
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+class LaunchConfiguration(_Recorded):
+    pass
+
+class ParameterValue(_Recorded):
+    pass
+
+def _module(name, **attrs):
+    m = types.ModuleType(name)
+    m.__dict__.update(attrs)
+    sys.modules[name] = m
+    return m
+
+class Node(_Recorded):
+    pass
+
+class DeclareLaunchArgument(_Recorded):
+    pass
+
+class LaunchDescription(_Recorded):
+    pass
+
+_module('launch', LaunchDescription=LaunchDescription)
+_module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument)
+_module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
+_module('launch_ros')
+_module('launch_ros.actions', Node=Node)
+_module('launch_ros.parameter_descriptions', ParameterValue=ParameterValue)
+
+def _value(v):
+    if isinstance(v, LaunchConfiguration):
+        return {'launch_argument': v.args[0]}
+    if isinstance(v, ParameterValue):
+        return {'launch_argument': v.args[0].args[0], 'type': v.kwargs['value_type'].__name__}
+    return v
+
+description = runpy.run_path(sys.argv[1])['generate_launch_description']()
+out = {'arguments': {}, 'nodes': []}
+for entity in description.args[0]:
+    if isinstance(entity, DeclareLaunchArgument):
+        out['arguments'][entity.args[0]] = entity.kwargs.get('default_value')
+    elif isinstance(entity, Node):
+        k = entity.kwargs
+        files = [p for p in k.get('parameters', []) if isinstance(p, str)]
+        overrides = {}
+        for p in k.get('parameters', []):
+            if isinstance(p, dict):
+                overrides.update({name: _value(v) for name, v in p.items()})
+        out['nodes'].append({'package': k['package'], 'executable': k['executable'],
+                             'name': k.get('name'), 'files': files, 'overrides': overrides})
+print(json.dumps(out))
+'''
+
+
+def _declared_parameters(node_name):
+    """The parameter names a node declares (its PARAMS table), None if it has no such table."""
+    import importlib
+    module = importlib.import_module(f'vmpc_ros.nodes.{node_name}')
+    table = getattr(module, 'PARAMS', None)
+    return None if table is None else {p.name for p in table}
+
+
+def test_launch_file_names_only_what_the_install_has(built, tmp_path):
+    import json
+
+    import yaml
+    _, install, env = built
+    launch_file = install / PKG / 'share' / PKG / 'launch' / 'vmpc_chassis.launch.py'
+    assert launch_file.is_file(), 'launch/ not installed (setup.py data_files)'
+    outside = tmp_path / 'elsewhere'
+    outside.mkdir()
+    proc = subprocess.run(_sourced(install, [sys.executable, '-c', _LAUNCH_PROBE,
+                                             str(launch_file)]),
+                          cwd=outside, env=env, stdin=subprocess.DEVNULL, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    described = json.loads(proc.stdout.strip().splitlines()[-1])
+    names = {n['name'] for n in described['nodes']}
+    assert names == {'path_server', 'localization_bridge', 'vmpc_controller', 'can_bridge'}
+    share = (install / PKG / 'share' / PKG).resolve()
+    for node in described['nodes']:
+        assert node['package'] == PKG
+        exe = install / PKG / 'lib' / PKG / node['executable']
+        assert exe.is_file() and os.access(exe, os.X_OK), f'{node["name"]}: no {exe}'
+        assert node['files'], f'{node["name"]} gets no params file'
+        for f in node['files']:
+            path = Path(f).resolve()
+            assert share in path.parents and path.is_file(), f'{node["name"]}: {f} not installed'
+            doc = yaml.safe_load(path.read_text())
+            key = next(iter(doc))
+            assert key in ('/**', node['name']), f'{f}: top-level key {key!r}'
+            assert 'ros__parameters' in doc[key], f'{f}: no ros__parameters'
+        declared = _declared_parameters(node['name'])
+        for name, value in node['overrides'].items():
+            assert declared is None or name in declared, f'{node["name"]} has no parameter {name}'
+            if isinstance(value, dict) and 'launch_argument' in value:
+                assert value['launch_argument'] in described['arguments'], value
+    assert float(described['arguments']['speed']) == pytest.approx(15.0 / 3.6)  # Section 5
