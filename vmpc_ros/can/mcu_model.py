@@ -9,8 +9,11 @@ good frame):
   drive coasts down at `coast_decel`); mode "standby" when neither is enabled;
 - otherwise mode "auto": the targets are taken.
 Actuators, advanced by `step(dt)`:
-- steering servo: first-order lag with time constant `steer_time_constant` towards the target,
-  its rate limited to `max_steer_rate`, the angle to +-`max_steer`;
+- steering servo: the target reaches the servo `steer_dead_time` after the step that took it
+  (a delay line of the steps' targets, released at the step nearest to that time), then a first-order lag with time constant
+  `steer_time_constant` towards it, integrated exactly over a step
+  (delta += (target - delta)(1 - exp(-dt / tau))), its rate limited to `max_steer_rate`, the
+  angle to +-`max_steer`;
 - drive: the speed setpoint moves towards its target within `max_accel` / `stop_decel`; when
   a plant reports its real speed (`measure_speed`), the feedback carries that instead, and the
   setpoint starts from the first one.
@@ -21,6 +24,7 @@ EmergencyStop stops like a StopRequest.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from vmpc_ros.can.codec import ActuatorRequest, McuFeedback
@@ -31,6 +35,7 @@ class McuModelParams:
     max_steer: float = 0.45            # rad
     max_steer_rate: float = 0.8        # rad/s
     steer_time_constant: float = 0.05  # s
+    steer_dead_time: float = 0.0       # s
     max_accel: float = 1.5             # m/s^2
     stop_decel: float = 3.0            # m/s^2
     coast_decel: float = 0.5           # m/s^2
@@ -50,6 +55,9 @@ class McuModel:
         self._bad_command = False
         self._faults: set[str] = set()
         self.commands = self.dropped = 0
+        self._time = 0.0                                       # s, sum of the steps
+        self._steer_line: deque[tuple[float, float]] = deque()  # (release time, target)
+        self._delayed_steer: float | None = None
 
     def on_command(self, request: ActuatorRequest, counter: int) -> None:
         if counter == self._last_counter:
@@ -97,11 +105,22 @@ class McuModel:
 
     def step(self, dt: float) -> None:
         self._since_command += dt
+        self._time += dt
         steer_target, speed_target, _ = self.targets()
         p = self.p
-        if steer_target is not None:
+        if steer_target is not None and p.steer_dead_time > 0.0:
+            self._steer_line.append((self._time + p.steer_dead_time, steer_target))
+            while self._steer_line and self._steer_line[0][0] <= self._time + 0.5 * dt:
+                self._delayed_steer = self._steer_line.popleft()[1]
+            steer_target = self.steer if self._delayed_steer is None else self._delayed_steer
+        elif steer_target is None:
+            self._steer_line.clear()
+            self._delayed_steer = None
+        if steer_target is not None and dt > 0.0:
             wanted = min(max(steer_target, -p.max_steer), p.max_steer)
-            rate = (wanted - self.steer) / max(p.steer_time_constant, dt)
+            gain = 1.0 if p.steer_time_constant <= 0.0 else \
+                -math.expm1(-dt / p.steer_time_constant)
+            rate = (wanted - self.steer) * gain / dt
             rate = min(max(rate, -p.max_steer_rate), p.max_steer_rate)
             self.steer += rate * dt
         r = self._request

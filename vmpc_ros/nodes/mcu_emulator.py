@@ -48,6 +48,8 @@ PARAMS = (
           "limits", read_only=True),
     Param("steer_time_constant", _D.steer_time_constant, "steering servo lag", "s", 0.0, 2.0,
           read_only=True),
+    Param("steer_dead_time", _D.steer_dead_time, "dead time from a steering target to the servo",
+          "s", 0.0, 2.0, read_only=True),
     Param("max_accel", _D.max_accel, "drive acceleration limit", "m/s^2", 0.01, 20.0,
           read_only=True),
     Param("stop_decel", _D.stop_decel, "deceleration of a stop", "m/s^2", 0.01, 20.0,
@@ -77,7 +79,8 @@ class McuEmulatorNode(Node):
         vehicle = load_vehicle(config_file(p["vehicle_file"]))
         self.model = McuModel(McuModelParams(
             max_steer=vehicle.max_steer_angle, max_steer_rate=vehicle.max_steer_rate,
-            steer_time_constant=p["steer_time_constant"], max_accel=p["max_accel"],
+            steer_time_constant=p["steer_time_constant"],
+            steer_dead_time=p["steer_dead_time"], max_accel=p["max_accel"],
             stop_decel=p["stop_decel"], coast_decel=p["coast_decel"],
             command_timeout=p["command_timeout"]), self.codec.feedback.counter_modulo)
         self.period = self.codec.feedback.period(p["feedback_period"])

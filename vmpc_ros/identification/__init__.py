@@ -1,0 +1,1 @@
+"""System identification from recorded drives (pure, no rclpy): actuator lag and dead time."""
