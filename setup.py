@@ -21,6 +21,9 @@ CONSOLE_SCRIPTS = [
     'vmpc-analyze = vmpc_ros.tools.analyze:main',
     'vmpc-rerun = vmpc_ros.tools.rerun:main',
     'vmpc-can-bench = vmpc_ros.tools.can_bench:main',
+    'vmpc-identify = vmpc_ros.tools.identify:main',
+    'vmpc-excite = vmpc_ros.tools.excite:main',
+    'vmpc-identify-bench = vmpc_ros.tools.identify_bench:main',
     # ROS 2 nodes (ros2 run vmpc_ros <name>)
     'localization_bridge = vmpc_ros.nodes.localization_bridge:main',
     'path_server = vmpc_ros.nodes.path_server:main',
