@@ -23,7 +23,7 @@ Fit (`fit_first_order`):
    the delay with the least residual and its a give (tau, d) to start from;
 2. scipy.optimize.least_squares (trust-region reflective, bounds tau in [1 ms, 5 s],
    d in [0, max_dead_time]) of y_model(t_k) - y_k over every output sample in the commanded
-   span;
+   span (`commanded_span`: from the last command before its first change to the last one);
 3. uncertainty, two ways: the Jacobian at the optimum, cov = s^2 (J^T J)^-1 with
    s^2 = RSS / (n - 2), inflated by n / n_eff for the residuals' autocorrelation
    (n_eff = n / (1 + 2 sum_k rho_k), the sum over lags up to the first non-positive rho_k);
@@ -34,8 +34,8 @@ Fit (`fit_first_order`):
 
 Excitation (`check_excitation`): a drive identifies nothing when the command hardly moves.
 It is refused (ExcitationError, one line) unless the commanded span has at least
-`min_samples` output samples, at least `min_moves` moves (a move: the command departs by at
-least `min_move` from where the previous move ended) and an output that moves too (standard
+`min_samples` output samples, at least `min_moves` moves of the command (`count_moves`:
+monotone excursions of at least `min_move`, each the other way from the last) and an output that moves too (standard
 deviation at least min_move / 4).
 """
 
@@ -170,10 +170,14 @@ def simulate(command: Series, t_out: np.ndarray, time_constant: float, dead_time
 # -- excitation -----------------------------------------------------------------------------
 
 def commanded_span(command: Series, output: Series) -> Series:
-    """The output samples from the first to the last command (what the commands explain)."""
+    """The output samples the commands explain: from the last command before the command's
+    first change (a constant command before it tells nothing, and whatever the system did
+    before it, e.g. settling from its start-up, is no response to it) to the last command."""
     if len(command.t) < 2:
         raise ExcitationError(f"{len(command.t)} command(s): nothing to identify")
-    keep = (output.t >= command.t[0]) & (output.t <= command.t[-1])
+    changed = np.flatnonzero(command.value != command.value[0])
+    start = command.t[max(0, int(changed[0]) - 1)] if len(changed) else command.t[0]
+    keep = (output.t >= start) & (output.t <= command.t[-1])
     return Series(output.t[keep], output.value[keep])
 
 

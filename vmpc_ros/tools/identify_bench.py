@@ -46,6 +46,10 @@ MULTICAST_GROUP = "239.74.163.2"   # python-can's udp_multicast default IPv4 gro
 # the bridge would then ask for a stop (steering held, speed 0) and the recorded command
 # would no longer be what the MCU followed.
 COMMAND_TIMEOUT = 1.0
+# s of constant command before the profile: until the excitation's first command the bridge
+# asks for a stop and the emulated MCU brakes the rolling chassis; the lead-in lets the speed
+# loop settle back (5 time constants at the default speed gain) before the profile starts.
+LEAD_IN = 3.0
 
 
 def prepare_loopback_multicast() -> str | None:
@@ -154,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             start(name, cmd)
         excite = start("excite", [executable("vmpc-excite"), "--seconds", str(args.seconds),
                                   "--seed", str(args.seed), "--speed", str(args.speed),
-                                  "--lead-in", "2.0", "--wait-subscribers", "2",
+                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2",
                                   "--wait-timeout", "60"])
         limit = time.monotonic() + args.seconds + 120.0
         while excite.poll() is None and time.monotonic() < limit:

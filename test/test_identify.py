@@ -1,0 +1,264 @@
+"""Actuator identification (vmpc_ros/identification, vmpc-identify) on synthetic signals with
+known values, and the MCU emulator's dead time (pure: no rclpy, no DDS).
+
+Reference values: closed-form first-order step responses (y = A (1 - exp(-(t - d) / tau)));
+a rate-limited step solved independently with scipy's solve_ivp; fits on signals simulated
+with known (tau, d), noise-free (recovered to 1e-3) and with white noise (within 4 sigma of the
+reported uncertainty, and the reported sigma within a factor 3 of the spread over noise seeds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from scipy.integrate import solve_ivp
+
+from vmpc_ros.can.codec import ActuatorRequest
+from vmpc_ros.can.mcu_model import McuModel, McuModelParams
+from vmpc_ros.core.params import config_dir, load_vehicle, vehicle_from_mapping
+from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
+                                              Series, count_moves, fit_first_order, simulate)
+from vmpc_ros.identification.excitation import ExcitationSpec, make_profile
+from vmpc_ros.identification.vehicle_yaml import KeyValue, with_actuator_keys
+from vmpc_ros.tools import identify as identify_cli
+
+LIMITS = ExcitationLimits(min_move=0.02)
+TS = get_typestore(Stores.ROS2_JAZZY)
+NS = 1_000_000_000
+
+
+def profile_signals(seconds=40.0, seed=3, period=0.02):
+    """Commands of the excitation profile every `period` s (as vmpc-excite publishes them)."""
+    p = make_profile(ExcitationSpec(seconds=seconds, seed=seed))
+    t = np.arange(0.0, p.end, period)
+    steer, speed = np.array([p.at(k * period) for k in range(len(t))]).T
+    return t, steer, speed
+
+
+def jittered_times(end, period=0.02, jitter=0.004, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.011, end, period) + rng.uniform(-jitter, jitter, int(np.ceil((end - 0.011)
+                                                                               / period)))
+    return np.sort(t)
+
+
+# -- the model ------------------------------------------------------------------------------
+
+def test_step_response_is_the_closed_form_with_any_dead_time():
+    tau, d, a, t0 = 0.137, 0.0371, 0.3, 0.013   # d is no multiple of any period here
+    cmd = Series.of([0.0, t0, 5.0], [0.0, a, a], "step")
+    t = np.linspace(0.0, 1.5, 301)
+    y = simulate(cmd, t, tau, d, 0.0)
+    expected = np.where(t >= t0 + d, a * (1.0 - np.exp(-(t - t0 - d) / tau)), 0.0)
+    assert np.max(np.abs(y - expected)) < 1e-12
+
+
+def test_rate_limited_step_matches_numerical_integration():
+    tau, d, rate, a = 0.2, 0.05, 0.8, 0.5
+    cmd = Series.of([0.0, 3.0], [a, a], "step")
+    t = np.linspace(0.0, 2.0, 201)
+    y = simulate(cmd, t, tau, d, 0.0, rate_limit=rate)
+
+    def rhs(tt, x):
+        u = a if tt >= d else 0.0
+        return [min(max((u - x[0]) / tau, -rate), rate)]
+    ref = solve_ivp(rhs, (0.0, 2.0), [0.0], t_eval=t, max_step=1e-3, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(y - ref.y[0])) < 2e-4
+    # closed form too: a ramp at the rate until |u - y| = rate tau, then the exponential
+    ramp_end = d + (a - rate * tau) / rate
+    i = np.searchsorted(t, ramp_end) - 1
+    assert y[i] == pytest.approx(rate * (t[i] - d), abs=1e-12)
+    assert y[-1] == pytest.approx(a - rate * tau * math.exp(-(2.0 - ramp_end) / tau), abs=1e-12)
+
+
+def test_count_moves_ignores_noise_below_the_move_size():
+    rng = np.random.default_rng(0)
+    assert count_moves(rng.normal(0.0, 0.003, 2000), 0.02) == 0
+    zigzag = np.repeat([0.0, 0.1, -0.1, 0.1, 0.05, 0.2], 50) + rng.normal(0.0, 0.003, 300)
+    assert count_moves(zigzag, 0.02) == 5
+
+
+# -- the fit --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("tau, d", [(0.2, 0.1), (0.08, 0.03), (0.35, 0.25)])
+def test_fit_recovers_known_values_without_noise(tau, d):
+    t, steer, _ = profile_signals()
+    cmd = Series.of(t, steer, "command")
+    to = jittered_times(t[-1])
+    y = Series.of(to, simulate(cmd, to, tau, d, 0.0, 0.8, 0.45), "measured")
+    fit = fit_first_order(cmd, y, FitOptions(rate_limit=0.8, output_limit=0.45), LIMITS)
+    assert fit.time_constant == pytest.approx(tau, rel=1e-3)
+    assert fit.dead_time == pytest.approx(d, rel=1e-3)
+    assert fit.fit_percent > 99.9
+
+
+def test_fit_with_noise_is_within_its_uncertainty():
+    tau, d, sigma = 0.2, 0.1, 0.005        # rad of white noise (50 x the DBC's resolution)
+    t, steer, _ = profile_signals(seconds=30.0)
+    cmd = Series.of(t, steer, "command")
+    to = jittered_times(t[-1])
+    clean = simulate(cmd, to, tau, d, 0.0, 0.8, 0.45)
+    fits = []
+    for seed in range(6):
+        noisy = clean + np.random.default_rng(100 + seed).normal(0.0, sigma, len(to))
+        fits.append(fit_first_order(cmd, Series.of(to, noisy, "measured"),
+                                    FitOptions(rate_limit=0.8, output_limit=0.45), LIMITS))
+    for f in fits:
+        assert abs(f.time_constant - tau) < 4 * f.time_constant_std
+        assert abs(f.dead_time - d) < 4 * f.dead_time_std
+        assert f.rms_residual == pytest.approx(sigma, rel=0.1)
+    spread_tau = np.std([f.time_constant for f in fits], ddof=1)
+    spread_d = np.std([f.dead_time for f in fits], ddof=1)
+    mean_std_tau = np.mean([f.time_constant_std for f in fits])
+    mean_std_d = np.mean([f.dead_time_std for f in fits])
+    assert spread_tau / 3 < mean_std_tau < 3 * spread_tau
+    assert spread_d / 3 < mean_std_d < 3 * spread_d
+    assert np.mean([abs(f.time_constant - tau) for f in fits]) < 0.02 * tau
+
+
+def test_speed_loop_fit_without_rate_limit():
+    tau, d = 0.5, 0.03
+    t, _, speed = profile_signals(seconds=60.0)
+    cmd = Series.of(t, speed, "speed command")
+    to = jittered_times(t[-1])
+    y = simulate(cmd, to, tau, d, 3.0) + np.random.default_rng(1).normal(0.0, 0.005, len(to))
+    fit = fit_first_order(cmd, Series.of(to, y, "speed"), FitOptions(),
+                          ExcitationLimits(min_move=0.1))
+    assert fit.time_constant == pytest.approx(tau, rel=0.05)
+    assert fit.dead_time == pytest.approx(d, abs=0.01)
+
+
+def test_too_little_excitation_is_refused():
+    t = np.arange(0.0, 60.0, 0.02)
+    to = jittered_times(60.0)
+    straight = Series.of(t, np.zeros_like(t), "command")
+    with pytest.raises(ExcitationError, match="too little excitation.*0 command move"):
+        fit_first_order(straight, Series.of(to, np.zeros_like(to), "m"), FitOptions(), LIMITS)
+    # two small moves of 0.03 rad in a minute: below the 4 moves needed
+    two = Series.of(t, np.where((t > 10) & (t < 20), 0.03, 0.0), "command")
+    y = Series.of(to, simulate(two, to, 0.2, 0.1, 0.0), "m")
+    with pytest.raises(ExcitationError, match="2 command move"):
+        fit_first_order(two, y, FitOptions(), LIMITS)
+    # the command moves, the "measurement" does not: the wrong signal
+    _, steer, _ = profile_signals(seconds=20.0)
+    moving = Series.of(np.arange(len(steer)) * 0.02, steer, "command")
+    with pytest.raises(ExcitationError, match="hardly moves"):
+        fit_first_order(moving, Series.of(to[to < 20.0], np.zeros(np.sum(to < 20.0)), "m"),
+                        FitOptions(), LIMITS)
+
+
+# -- MCU emulator's dead time ---------------------------------------------------------------
+
+def test_mcu_model_dead_time_and_exact_lag():
+    tau, d, dt, a = 0.2, 0.1, 0.02, 0.1
+    m = McuModel(McuModelParams(steer_time_constant=tau, steer_dead_time=d, max_steer_rate=5.0))
+    angles = []
+    for i in range(60):
+        m.on_command(ActuatorRequest(a, 0.0, True, True, False), i)
+        m.step(dt)
+        angles.append(m.steer)
+    # the target taken at the first step (t = dt) is released at the step t = dt + d, which
+    # integrates the lag over the step before it (from t = d): from then on the servo is the
+    # exact first-order step response from t = d (the lag integrated exactly per step)
+    t = dt * np.arange(1, 61)
+    expected = np.where(t > dt + d - 1e-9, a * (1.0 - np.exp(-(t - d) / tau)), 0.0)
+    assert np.max(np.abs(np.array(angles) - expected)) < 1e-12
+
+
+# -- the vehicle YAML -----------------------------------------------------------------------
+
+def test_vehicle_yaml_keeps_the_file_and_replaces_an_earlier_section():
+    src = (config_dir() / "vehicle_chassis.yaml").read_text()
+    values = [KeyValue("steer_time_constant", 0.20123, 0.004, "s"),
+              KeyValue("steer_dead_time", 0.0987, 0.003, "s")]
+    once = with_actuator_keys(src, values, "vmpc-identify: first run")
+    assert once.startswith(src.rstrip("\n"))            # every line and comment kept
+    tree = yaml.safe_load(once)
+    assert tree["actuator"] == {"steer_time_constant": 0.2012, "steer_dead_time": 0.0987}
+    rest = vehicle_from_mapping({k: v for k, v in tree.items() if k != "actuator"})
+    assert rest == load_vehicle(config_dir() / "vehicle_chassis.yaml")
+    twice = with_actuator_keys(once, values[:1], "vmpc-identify: second run")
+    assert "first run" not in twice and twice.count("actuator:") == 1
+    assert yaml.safe_load(twice)["actuator"] == {"steer_time_constant": 0.2012}
+
+
+# -- the command line -----------------------------------------------------------------------
+
+def joint_state(t_ns: int, steer: float, speed: float):
+    return TS.types["sensor_msgs/msg/JointState"](
+        header=TS.types["std_msgs/msg/Header"](
+            stamp=TS.types["builtin_interfaces/msg/Time"](sec=t_ns // NS, nanosec=t_ns % NS),
+            frame_id="base_link"),
+        name=["front_wheel_angle", "drive"], position=np.array([steer, 0.0]),
+        velocity=np.array([0.0, speed]), effort=np.zeros(0))
+
+
+def write_drive(path, steer_cmd, speed_cmd, t_cmd, t_fb, steer_fb, speed_fb,
+                storage=StoragePlugin.MCAP, feedback=True):
+    with Writer(path, version=9, storage_plugin=storage) as w:
+        c = w.add_connection("/command", "sensor_msgs/msg/JointState", typestore=TS)
+        f = w.add_connection("/actuator_feedback", "sensor_msgs/msg/JointState",
+                             typestore=TS) if feedback else None
+        rows = [(t, c, s, v) for t, s, v in zip(t_cmd, steer_cmd, speed_cmd)]
+        if feedback:
+            rows += [(t, f, s, v) for t, s, v in zip(t_fb, steer_fb, speed_fb)]
+        t0 = 1_700_000_000 * NS
+        for t, conn, s, v in sorted(rows, key=lambda r: r[0]):
+            t_ns = t0 + int(round(t * 1e9))
+            w.write(conn, t_ns, TS.serialize_cdr(joint_state(t_ns, float(s), float(v)),
+                                                 "sensor_msgs/msg/JointState"))
+    return path
+
+
+@pytest.mark.parametrize("storage", [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+def test_cli_identifies_a_recorded_drive_into_the_vehicle_yaml(tmp_path, storage, capsys):
+    t, steer, speed = profile_signals(seconds=40.0)
+    to = jittered_times(t[-1])
+    steer_fb = simulate(Series.of(t, steer, "c"), to, 0.2, 0.1, 0.0, 0.8, 0.45)
+    speed_fb = simulate(Series.of(t, speed, "c"), to, 0.5, 0.02, 3.0)
+    bag = write_drive(tmp_path / "drive", steer, speed, t, to, steer_fb, speed_fb, storage)
+    out = tmp_path / "identified" / "vehicle.yaml"
+    assert identify_cli.main([str(bag), "--vehicle", "chassis", "--out", str(out),
+                              "--json", str(tmp_path / "id.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "steering: time constant 0.2000 +- " in printed
+    act = yaml.safe_load(out.read_text())["actuator"]
+    assert act["steer_time_constant"] == pytest.approx(0.2, rel=1e-3)
+    assert act["steer_dead_time"] == pytest.approx(0.1, rel=1e-3)
+    assert act["speed_time_constant"] == pytest.approx(0.5, rel=1e-3)
+    assert act["speed_dead_time"] == pytest.approx(0.02, rel=1e-2)
+    # identifying again from its own output replaces the section
+    assert identify_cli.main([str(bag), "--vehicle", str(out), "--out", str(out),
+                              "--no-speed"]) == 0
+    assert set(yaml.safe_load(out.read_text())["actuator"]) == {"steer_time_constant",
+                                                                 "steer_dead_time"}
+
+
+def error_line(capsys, argv) -> str:
+    with pytest.raises(SystemExit) as exc:
+        identify_cli.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("vmpc-identify: error: ")
+    return err
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    out = str(tmp_path / "v.yaml")
+    assert "bag not found" in error_line(capsys, [str(tmp_path / "nope"), "--out", out])
+    t = np.arange(0.0, 30.0, 0.02)
+    flat = write_drive(tmp_path / "flat", 0 * t, 0 * t + 3.0, t, t + 0.011, 0 * t, 0 * t + 3.0)
+    assert "too little excitation" in error_line(capsys, [str(flat), "--out", out])
+    no_fb = write_drive(tmp_path / "nofb", 0 * t, 0 * t, t, t, 0 * t, 0 * t, feedback=False)
+    assert "/actuator_feedback" in error_line(capsys, [str(no_fb), "--out", out])
+    bad_vehicle = tmp_path / "bad.yaml"
+    bad_vehicle.write_text("name: x\nmass: -1\n")
+    assert "mass" in error_line(capsys, [str(flat), "--vehicle", str(bad_vehicle), "--out", out])
+    assert "--max-dead-time" in error_line(capsys, [str(flat), "--out", out,
+                                                    "--max-dead-time", "nan"])
+    assert not (tmp_path / "v.yaml").exists()
