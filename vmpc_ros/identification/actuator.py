@@ -22,10 +22,16 @@ Fit (`fit_first_order`):
    y[k+1] - u[k-m] = a (y[k] - u[k-m]) is fitted by linear least squares (a = exp(-h / tau));
    the delay with the least residual and its a give (tau, d) to start from;
 2. scipy.optimize.least_squares (trust-region reflective, bounds tau in [1 ms, 5 s],
-   d in [0, max_dead_time]) of y_model(t_k) - y_k over every output sample in the commanded
-   span (`commanded_span`: from the last command before its first change to the last one);
-3. uncertainty, two ways: the Jacobian at the optimum, cov = s^2 (J^T J)^-1 with
-   s^2 = RSS / (n - 2), inflated by n / n_eff for the residuals' autocorrelation
+   d in [0, max_dead_time]) of r_k = y_model(t_k) - y_k over every output sample in the
+   commanded span (`commanded_span`: from the last command before its first change to the
+   last one), first with the squared loss, then again from there with the Cauchy loss
+   rho(r) = s^2 ln(1 + (r / s)^2), s = 1.4826 MAD of the first fit's residuals: a host that
+   stalls now and then (a late command, a late feedback stamp) makes a few large residuals
+   that would otherwise pull the lag (measured on a loaded 2-core machine: tau 0.218 s with
+   the squared loss, 0.2015 s with the Cauchy loss, true 0.2 s);
+3. uncertainty, two ways: the Jacobian J at the optimum (one-sided differences) with the
+   Cauchy weights w_k = 1 / (1 + (r_k / s)^2), cov = s_w^2 (J^T W J)^-1,
+   s_w^2 = sum w r^2 / (sum w - 2), inflated by n / n_eff for the residuals' autocorrelation
    (n_eff = n / (1 + 2 sum_k rho_k), the sum over lags up to the first non-positive rho_k);
    and a delete-one-block jackknife: the drive cut into `jackknife_blocks` contiguous blocks,
    each fit repeated without one block's residuals, se^2 = (K - 1) / K sum (theta_i - mean)^2.
@@ -117,6 +123,7 @@ class FirstOrderFit:
     dead_time_std_jackknife: float
     rms_residual: float               # the signal's unit
     fit_percent: float                # 100 (1 - |residual| / |y - mean y|)
+    robust_scale: float               # the signal's unit: the Cauchy loss's scale
     samples: int
     excitation: Excitation
 
@@ -258,6 +265,19 @@ def _autocorrelation_factor(r: np.ndarray) -> float:
     return total
 
 
+def _jacobian(residuals, theta: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """d residuals / d theta by one-sided differences (backward at an upper bound)."""
+    r0 = residuals(theta)
+    jac = np.empty((len(r0), len(theta)))
+    for j in range(len(theta)):
+        h = 1e-5 * max(1.0, abs(theta[j]))
+        step = -h if theta[j] + h > upper[j] else h
+        shifted = theta.copy()
+        shifted[j] += step
+        jac[:, j] = (residuals(shifted) - r0) / step
+    return jac
+
+
 def fit_first_order(command: Series, output: Series, options: FitOptions,
                     limits: ExcitationLimits, what: str = "actuator") -> FirstOrderFit:
     """Fit (tau, d) of the first-order lag plus dead time; ExcitationError when the drive
@@ -276,14 +296,24 @@ def fit_first_order(command: Series, output: Series, options: FitOptions,
     upper = np.array([MAX_TIME_CONSTANT, max(max_dead, 1e-6)])
     x0 = np.clip(np.array(_start(command, span, max_dead)), lower + 1e-9, upper - 1e-9)
     scale = np.array([0.1, 0.05])
-    sol = least_squares(residuals, x0, bounds=(lower, upper), x_scale=scale, method="trf")
+    first = least_squares(residuals, x0, bounds=(lower, upper), x_scale=scale, method="trf")
+    r = first.fun
+    # robust scale of the residuals (1.4826 MAD = sigma for Gaussian noise); floor: a
+    # noise-free signal still has rounding
+    sigma = max(1.4826 * float(np.median(np.abs(r - np.median(r)))),
+                1e-9 * max(1.0, float(np.max(np.abs(span.value)))))
+    robust = {"loss": "cauchy", "f_scale": sigma, "x_scale": scale, "method": "trf",
+              "bounds": (lower, upper)}
+    sol = least_squares(residuals, np.clip(first.x, lower + 1e-9, upper - 1e-9), **robust)
     theta = sol.x
     r = sol.fun
     n = len(r)
-    s2 = float(r @ r) / max(1, n - 2)
-    jtj = sol.jac.T @ sol.jac
+    w = 1.0 / (1.0 + (r / sigma) ** 2)          # the Cauchy loss's weights at the optimum
+    jac = _jacobian(residuals, theta, upper)
+    s2 = float((w * r * r).sum()) / max(1.0, float(w.sum()) - 2.0)
     try:
-        cov = np.linalg.inv(jtj) * s2 * _autocorrelation_factor(r)
+        cov = np.linalg.inv(jac.T @ (w[:, None] * jac)) * s2 \
+            * _autocorrelation_factor(r * np.sqrt(w))
         std_jac = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
         std_jac = np.array([math.inf, math.inf])
@@ -293,9 +323,9 @@ def fit_first_order(command: Series, output: Series, options: FitOptions,
     block = np.clip(np.searchsorted(edges, span.t, side="right") - 1, 0, k - 1)
     estimates = []
     for i in range(k):
-        w = (block != i).astype(float)
+        keep = (block != i).astype(float)
         sub = least_squares(residuals, np.clip(theta, lower + 1e-9, upper - 1e-9),
-                            bounds=(lower, upper), x_scale=scale, method="trf", args=(w,))
+                            args=(keep,), **robust)
         estimates.append(sub.x)
     est = np.array(estimates)
     std_jk = np.sqrt((k - 1) / k * ((est - est.mean(axis=0)) ** 2).sum(axis=0))
@@ -309,4 +339,5 @@ def fit_first_order(command: Series, output: Series, options: FitOptions,
         time_constant_std=float(std[0]), dead_time_std=float(std[1]),
         time_constant_std_jacobian=float(std_jac[0]), dead_time_std_jacobian=float(std_jac[1]),
         time_constant_std_jackknife=float(std_jk[0]), dead_time_std_jackknife=float(std_jk[1]),
-        rms_residual=rms, fit_percent=fit, samples=n, excitation=excitation)
+        rms_residual=rms, fit_percent=fit, robust_scale=sigma, samples=n,
+        excitation=excitation)

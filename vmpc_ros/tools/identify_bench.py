@@ -18,8 +18,11 @@ kernel with CAN).
 True values: the steering's are the emulator's parameters. The speed loop's time constant is
 1 / speed_gain (a = k (v_ref - v)); its dead time is only the loop's sampling (the MCU's 20 ms
 feedback cycle, the plant's 10 ms step), reported as measured. The emulator's acceleration
-limits are set to 20 m/s^2 so that its ramp does not hide the speed loop, and both command
-timeouts to COMMAND_TIMEOUT. Exit 0 when the
+limits are set to 20 m/s^2 so that its ramp does not hide the speed loop, both command
+timeouts to COMMAND_TIMEOUT, and chassis_sim catches up every step it is late (on a busy
+machine it would otherwise drop steps, and the plant's time, hence its speed loop, would run
+slower than the wall clock the MCU's servo runs on); the last diagnostics of chassis_sim
+(dropped steps, real-time factor) are printed. Exit 0 when the
 drive was recorded and identified (whatever the errors; the figures say how close), 1 when a
 process failed, 2 on bad arguments or when the namespace cannot be prepared.
 """
@@ -74,6 +77,22 @@ def prepare_loopback_multicast() -> str | None:
     return None
 
 
+def last_status(bag: Path, name: str) -> dict[str, str]:
+    """The values of the last diagnostics status `name` recorded in the bag ({} if none)."""
+    from vmpc_ros.bags import decode
+    from vmpc_ros.bags.reader import BagError, BagReader
+    values: dict[str, str] = {}
+    try:
+        with BagReader(bag) as reader:
+            for m in reader.messages(["/diagnostics"]):
+                for st in decode.diagnostics(reader.deserialize(m)):
+                    if st.name == name:
+                        values = st.values
+    except BagError:
+        return {}
+    return values
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output directory")
@@ -118,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
                         "command:=actuator_command", "-p", "plant:=st",
                         "-p", f"vehicle_file:={vehicle}", "-p", "steer_time_constant:=0.005",
                         "-p", f"speed_gain:={args.speed_gain}",
-                        "-p", f"initial_speed:={args.speed}"],
+                        "-p", f"initial_speed:={args.speed}",
+                        "-p", "max_catchup_steps:=10000"],
         "mcu_emulator": [executable("mcu_emulator"), "--ros-args", *can,
                          "-p", "plant:=chassis_sim",
                          "-p", f"steer_time_constant:={args.steer_time_constant}",
@@ -128,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         "can_bridge": [executable("vmpc_can_bridge"), "--ros-args", *can,
                        "-p", "max_speed:=10.0", "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
         "record": [executable("vmpc-record"), "--out", str(bag), "--storage", args.storage,
-                   "--topics", "/command", "/actuator_feedback"],
+                   "--topics", "/command", "/actuator_feedback", "/diagnostics"],
     }
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs: dict[str, subprocess.Popen] = {}
@@ -187,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     if code != 0:
         return code
     found = json.loads((out / "identify.json").read_text())
+    sim = last_status(bag, "chassis_sim: simulation")
     true = {"steer_time_constant_s": args.steer_time_constant,
             "steer_dead_time_s": args.steer_dead_time,
             "speed_time_constant_s": 1.0 / args.speed_gain}
@@ -212,7 +233,11 @@ def main(argv: list[str] | None = None) -> int:
     (out / "bench.json").write_text(json.dumps(
         {"seconds": args.seconds, "seed": args.seed, "wall_s": wall,
          "can_interface": args.can_interface, "true": true, "identify": found,
+         "chassis_sim": sim,
          "rows": table}, indent=2) + "\n")
+    print(f"{PROG}: chassis_sim: {sim.get('steps', '?')} steps, "
+          f"{sim.get('dropped_steps', '?')} dropped, real-time factor "
+          f"{sim.get('real_time_factor', '?')}")
     print(f"{PROG}: wrote {out / 'bench.json'}")
     return 0
 
