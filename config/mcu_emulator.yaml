@@ -8,6 +8,7 @@
     feedback_period: 0.0              # s, 0 = DBC GenMsgCycleTime (20 ms)
     vehicle_file: vehicle_chassis.yaml  # servo angle and rate limits
     steer_time_constant: 0.05         # s, servo lag
+    steer_dead_time: 0.0              # s, from a steering target to the servo
     max_accel: 1.5                    # m/s^2
     stop_decel: 3.0                   # m/s^2
     coast_decel: 0.5                  # m/s^2, drive disabled

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-PURE = ("core", "loop", "sim", "estimation", "evaluation", "can", "bags")
+PURE = ("core", "loop", "sim", "estimation", "evaluation", "can", "bags", "identification")
 
 _PROBE = r"""
 import importlib, json, pkgutil, sys

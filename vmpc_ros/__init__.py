@@ -4,7 +4,8 @@ Sub-packages: `core` (model, discretization, prediction, QP, controller, path ge
 parameters), `loop` (the controller node's tick without ROS), `sim` (plants, actuators, sensors,
 roads, closed loop, metrics), `estimation` (the pose + IMU filter), `evaluation` (run matrix,
 report, figures), `can` (the CAN side: frame codec, safety rules, MCU model), `bags` (rosbag2
-reading, writing, analysis, re-run), `ros` (message conventions and node helpers; imports
+reading, writing, analysis, re-run), `identification` (actuator lag and dead time from a
+recorded drive), `ros` (message conventions and node helpers; imports
 rclpy), `nodes` (the ROS 2 nodes), `tools` (command-line programs).
 """
 
