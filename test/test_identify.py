@@ -152,6 +152,33 @@ def test_too_little_excitation_is_refused():
                         FitOptions(), LIMITS)
 
 
+def test_excitation_profile_stays_within_the_rate_and_amplitude():
+    spec = ExcitationSpec(seconds=60.0, seed=5)
+    p = make_profile(spec)
+    t = np.arange(0.0, p.end, 0.001)
+    steer = np.interp(t, p.steer_knots_t, p.steer_knots)
+    assert np.max(np.abs(np.diff(steer))) / 0.001 <= spec.ramp_rate * (1 + 1e-9)
+    assert np.max(np.abs(steer)) <= spec.amplitude
+    assert np.all(steer[t < spec.lead_in] == 0.0)
+    assert count_moves(steer, 0.02) >= 30       # about one move per 1.9 s (ramp + hold)
+    speeds = np.array([p.at(x)[1] for x in np.arange(0.0, p.end, 0.1)])
+    assert np.all(np.abs(speeds - spec.speed) <= spec.speed_step)
+    again = make_profile(spec)
+    assert np.array_equal(again.steer_knots, p.steer_knots)
+
+
+@pytest.mark.parametrize("argv, word", [(["--seconds", "0"], "--seconds"),
+                                        (["--speed-step", "5", "--speed", "3"], "--speed-step"),
+                                        (["--ramp-rate", "nan"], "--ramp-rate")])
+def test_excite_bad_arguments_exit_2(argv, word, capsys):
+    from vmpc_ros.tools import excite
+    with pytest.raises(SystemExit) as exc:
+        excite.parse(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and word in err
+
+
 # -- MCU emulator's dead time ---------------------------------------------------------------
 
 def test_mcu_model_dead_time_and_exact_lag():

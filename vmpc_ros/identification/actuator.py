@@ -211,7 +211,7 @@ def check_excitation(command: Series, output: Series, limits: ExcitationLimits,
                      duration=float(command.t[-1] - command.t[0]))
     if exc.samples < limits.min_samples:
         raise ExcitationError(f"{what}: {exc.samples} measured samples while commanded "
-                              f"(at least {limits.min_samples} needed)")
+                              f"(at least {limits.min_samples} needed; are both stamped by the same clock?)")
     if exc.moves < limits.min_moves:
         raise ExcitationError(
             f"{what}: too little excitation to identify: {exc.moves} command move(s) of at "
