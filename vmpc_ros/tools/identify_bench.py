@@ -93,6 +93,103 @@ def last_status(bag: Path, name: str) -> dict[str, str]:
     return values
 
 
+def node_commands(args, channel: str, bag: Path) -> dict[str, list[str]]:
+    """The graph's processes but the excitation: name -> command line."""
+    vehicle = "vehicle_chassis.yaml"
+    can = ["-p", f"interface:={args.can_interface}", "-p", f"channel:={channel}",
+           "-p", f"vehicle_file:={vehicle}"]
+    return {
+        "chassis_sim": [executable("chassis_sim"), "--ros-args", "-r",
+                        "command:=actuator_command", "-p", "plant:=st",
+                        "-p", f"vehicle_file:={vehicle}", "-p", "steer_time_constant:=0.005",
+                        "-p", f"speed_gain:={args.speed_gain}",
+                        "-p", f"initial_speed:={args.speed}",
+                        "-p", "max_catchup_steps:=10000"],
+        "mcu_emulator": [executable("mcu_emulator"), "--ros-args", *can,
+                         "-p", "plant:=chassis_sim",
+                         "-p", f"steer_time_constant:={args.steer_time_constant}",
+                         "-p", f"steer_dead_time:={args.steer_dead_time}",
+                         "-p", "max_accel:=20.0", "-p", "stop_decel:=20.0",
+                         "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
+        "can_bridge": [executable("vmpc_can_bridge"), "--ros-args", *can,
+                       "-p", "max_speed:=10.0", "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
+        "record": [executable("vmpc-record"), "--out", str(bag), "--storage", args.storage,
+                   "--topics", "/command", "/actuator_feedback", "/diagnostics"],
+    }
+
+
+def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
+    """Start the graph, run vmpc-excite to its end, close the bag, stop everything; "" or what
+    failed."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: dict[str, subprocess.Popen] = {}
+    files = []
+
+    def start(name: str, cmd: list[str]) -> subprocess.Popen:
+        f = (logs / f"{name}.log").open("w")
+        files.append(f)
+        procs[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=f,
+                                       stderr=subprocess.STDOUT)
+        return procs[name]
+
+    def stop(name: str, timeout: float = 15.0) -> None:
+        p = procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+    failed = ""
+    try:
+        for name, cmd in nodes.items():
+            start(name, cmd)
+        excite = start("excite", [executable("vmpc-excite"), "--seconds", str(args.seconds),
+                                  "--seed", str(args.seed), "--speed", str(args.speed),
+                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2",
+                                  "--wait-timeout", "60"])
+        limit = time.monotonic() + args.seconds + 120.0
+        while excite.poll() is None and time.monotonic() < limit:
+            dead = [n for n, p in procs.items() if n != "excite" and p.poll() is not None]
+            if dead:
+                failed = f"{dead[0]} exited with code {procs[dead[0]].returncode}"
+                break
+            time.sleep(0.2)
+        if not failed and excite.poll() != 0:
+            failed = f"vmpc-excite ended with {excite.poll()} (log {logs / 'excite.log'})"
+        stop("record")
+    finally:
+        for name in reversed(list(procs)):
+            stop(name)
+        for f in files:
+            f.close()
+    return failed
+
+
+def compare(args, found: dict) -> list[dict]:
+    """Rows of true vs identified values, printed as a table."""
+    rows = [("steering time constant", args.steer_time_constant,
+             found["steer"]["time_constant_s"], found["steer"]["time_constant_std_s"]),
+            ("steering dead time", args.steer_dead_time, found["steer"]["dead_time_s"],
+             found["steer"]["dead_time_std_s"])]
+    if found["speed"]:
+        rows += [("speed time constant (1/k)", 1.0 / args.speed_gain,
+                  found["speed"]["time_constant_s"], found["speed"]["time_constant_std_s"]),
+                 ("speed dead time (sampling)", None, found["speed"]["dead_time_s"],
+                  found["speed"]["dead_time_std_s"])]
+    print(f"{'':28s} {'true':>8s} {'identified':>11s} {'1 sigma':>8s} {'error':>8s}")
+    table = []
+    for name, t, v, s in rows:
+        err = None if not t else 100.0 * (v - t) / t
+        print(f"{name:28s} {('%.4f' % t) if t is not None else '-':>8s} {v:11.4f} {s:8.4f} "
+              f"{('%+.1f %%' % err) if err is not None else '-':>8s}")
+        table.append({"name": name, "true": t, "identified": v, "std": s,
+                      "error_percent": err})
+    return table
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output directory")
@@ -118,89 +215,24 @@ def main(argv: list[str] | None = None) -> int:
             fail(PROG, f"{name} {value:g} is out of range [{low:g}, {high:g}]")
     channel = args.can_channel or (MULTICAST_GROUP if args.can_interface == "udp_multicast"
                                    else "vcan0")
+    bag, logs = args.out / "bag", args.out / "logs"
+    if bag.exists():
+        fail(PROG, f"{bag} exists (choose a new --out)")
     if args.can_interface == "udp_multicast":
         reason = prepare_loopback_multicast()
         if reason:
             fail(PROG, reason)
-    out = args.out
-    bag = out / "bag"
-    if bag.exists():
-        fail(PROG, f"{bag} exists (choose a new --out)")
-    logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
 
-    vehicle = "vehicle_chassis.yaml"
-    can = ["-p", f"interface:={args.can_interface}", "-p", f"channel:={channel}",
-           "-p", f"vehicle_file:={vehicle}"]
-    nodes = {
-        "chassis_sim": [executable("chassis_sim"), "--ros-args", "-r",
-                        "command:=actuator_command", "-p", "plant:=st",
-                        "-p", f"vehicle_file:={vehicle}", "-p", "steer_time_constant:=0.005",
-                        "-p", f"speed_gain:={args.speed_gain}",
-                        "-p", f"initial_speed:={args.speed}",
-                        "-p", "max_catchup_steps:=10000"],
-        "mcu_emulator": [executable("mcu_emulator"), "--ros-args", *can,
-                         "-p", "plant:=chassis_sim",
-                         "-p", f"steer_time_constant:={args.steer_time_constant}",
-                         "-p", f"steer_dead_time:={args.steer_dead_time}",
-                         "-p", "max_accel:=20.0", "-p", "stop_decel:=20.0",
-                         "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
-        "can_bridge": [executable("vmpc_can_bridge"), "--ros-args", *can,
-                       "-p", "max_speed:=10.0", "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
-        "record": [executable("vmpc-record"), "--out", str(bag), "--storage", args.storage,
-                   "--topics", "/command", "/actuator_feedback", "/diagnostics"],
-    }
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    procs: dict[str, subprocess.Popen] = {}
-    files = []
-
-    def start(name: str, cmd: list[str]) -> subprocess.Popen:
-        f = (logs / f"{name}.log").open("w")
-        files.append(f)
-        procs[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=f,
-                                       stderr=subprocess.STDOUT)
-        return procs[name]
-
-    def stop(name: str, timeout: float = 15.0) -> None:
-        p = procs[name]
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-
-    failed = ""
     started = time.monotonic()
-    try:
-        for name, cmd in nodes.items():
-            start(name, cmd)
-        excite = start("excite", [executable("vmpc-excite"), "--seconds", str(args.seconds),
-                                  "--seed", str(args.seed), "--speed", str(args.speed),
-                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2",
-                                  "--wait-timeout", "60"])
-        limit = time.monotonic() + args.seconds + 120.0
-        while excite.poll() is None and time.monotonic() < limit:
-            dead = [n for n, p in procs.items() if n != "excite" and p.poll() is not None]
-            if dead:
-                failed = f"{dead[0]} exited with code {procs[dead[0]].returncode}"
-                break
-            time.sleep(0.2)
-        if not failed and excite.poll() != 0:
-            failed = f"vmpc-excite ended with {excite.poll()} (log {logs / 'excite.log'})"
-        stop("record")
-    finally:
-        for name in reversed(list(procs)):
-            stop(name)
-        for f in files:
-            f.close()
+    failed = record_drive(args, node_commands(args, channel, bag), logs)
     wall = time.monotonic() - started
     if failed:
         print(f"{PROG}: error: {failed}; logs in {logs}", file=sys.stderr)
         return 1
 
     from vmpc_ros.tools import identify
+    out = args.out
     code = identify.main([str(bag), "--vehicle", "chassis", "--out",
                           str(out / "vehicle_identified.yaml"), "--json",
                           str(out / "identify.json")])
@@ -208,33 +240,16 @@ def main(argv: list[str] | None = None) -> int:
         return code
     found = json.loads((out / "identify.json").read_text())
     sim = last_status(bag, "chassis_sim: simulation")
+    print(f"{PROG}: {args.seconds:g} s drive through CAN ({args.can_interface} {channel}), "
+          f"{wall:.0f} s wall")
+    table = compare(args, found)
     true = {"steer_time_constant_s": args.steer_time_constant,
             "steer_dead_time_s": args.steer_dead_time,
             "speed_time_constant_s": 1.0 / args.speed_gain}
-    rows = [("steering time constant", true["steer_time_constant_s"],
-             found["steer"]["time_constant_s"], found["steer"]["time_constant_std_s"]),
-            ("steering dead time", true["steer_dead_time_s"], found["steer"]["dead_time_s"],
-             found["steer"]["dead_time_std_s"])]
-    if found["speed"]:
-        rows += [("speed time constant (1/k)", true["speed_time_constant_s"],
-                  found["speed"]["time_constant_s"], found["speed"]["time_constant_std_s"]),
-                 ("speed dead time (sampling)", None, found["speed"]["dead_time_s"],
-                  found["speed"]["dead_time_std_s"])]
-    print(f"{PROG}: {args.seconds:g} s drive through CAN ({args.can_interface} {channel}), "
-          f"{wall:.0f} s wall")
-    print(f"{'':28s} {'true':>8s} {'identified':>11s} {'1 sigma':>8s} {'error':>8s}")
-    table = []
-    for name, t, v, s in rows:
-        err = None if not t else 100.0 * (v - t) / t
-        print(f"{name:28s} {('%.4f' % t) if t is not None else '-':>8s} {v:11.4f} {s:8.4f} "
-              f"{('%+.1f %%' % err) if err is not None else '-':>8s}")
-        table.append({"name": name, "true": t, "identified": v, "std": s,
-                      "error_percent": err})
     (out / "bench.json").write_text(json.dumps(
         {"seconds": args.seconds, "seed": args.seed, "wall_s": wall,
          "can_interface": args.can_interface, "true": true, "identify": found,
-         "chassis_sim": sim,
-         "rows": table}, indent=2) + "\n")
+         "chassis_sim": sim, "rows": table}, indent=2) + "\n")
     print(f"{PROG}: chassis_sim: {sim.get('steps', '?')} steps, "
           f"{sim.get('dropped_steps', '?')} dropped, real-time factor "
           f"{sim.get('real_time_factor', '?')}")
