@@ -150,7 +150,7 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
                                   "--seed", str(args.seed), "--speed", str(args.speed),
                                   "--lead-in", str(LEAD_IN), "--wait-subscribers", "2",
                                   "--wait-timeout", "60"])
-        limit = time.monotonic() + args.seconds + 120.0
+        limit = time.monotonic() + 2.0 * args.seconds + 180.0  # a slow VM starts nodes slowly
         while excite.poll() is None and time.monotonic() < limit:
             dead = [n for n, p in procs.items() if n != "excite" and p.poll() is not None]
             if dead:
@@ -228,6 +228,9 @@ def main(argv: list[str] | None = None) -> int:
     failed = record_drive(args, node_commands(args, channel, bag), logs)
     wall = time.monotonic() - started
     if failed:
+        for log in sorted(logs.glob("*.log")):  # the logs may not outlive a VM: show their ends
+            tail = log.read_text(errors="replace").splitlines()[-5:]
+            print(f"--- {log.name}:\n" + "\n".join(tail), file=sys.stderr)
         print(f"{PROG}: error: {failed}; logs in {logs}", file=sys.stderr)
         return 1
 
