@@ -22,7 +22,8 @@ from vmpc_ros.can.codec import ActuatorRequest
 from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.params import config_dir, load_vehicle, vehicle_from_mapping
 from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
-                                              Series, count_moves, fit_first_order, simulate)
+                                              IdentificationError, Series, count_moves,
+                                              fit_first_order, simulate)
 from vmpc_ros.identification.excitation import ExcitationSpec, make_profile
 from vmpc_ros.identification.vehicle_yaml import KeyValue, with_actuator_keys
 from vmpc_ros.tools import identify as identify_cli
@@ -177,6 +178,16 @@ def test_excite_bad_arguments_exit_2(argv, word, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and word in err
+
+
+def test_a_dead_time_beyond_the_search_is_refused():
+    t, steer, _ = profile_signals(seconds=30.0)
+    cmd = Series.of(t, steer, "command")
+    to = jittered_times(t[-1])
+    y = Series.of(to, simulate(cmd, to, 0.2, 0.8, 0.0, 0.8, 0.45), "measured")
+    with pytest.raises(IdentificationError, match="dead time 0.3 s is at the search bound"):
+        fit_first_order(cmd, y, FitOptions(rate_limit=0.8, output_limit=0.45,
+                                           max_dead_time=0.3), LIMITS)
 
 
 # -- MCU emulator's dead time ---------------------------------------------------------------

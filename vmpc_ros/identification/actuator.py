@@ -38,11 +38,14 @@ Fit (`fit_first_order`):
    `*_std` is the larger of the two (the jackknife also sees model mismatch, which the
    Jacobian does not).
 
+A fit whose time constant or dead time ends at a bound of the search is refused
+(IdentificationError): the model does not describe the data there.
+
 Excitation (`check_excitation`): a drive identifies nothing when the command hardly moves.
 It is refused (ExcitationError, one line) unless the commanded span has at least
 `min_samples` output samples, at least `min_moves` moves of the command (`count_moves`:
-monotone excursions of at least `min_move`, each the other way from the last) and an output that moves too (standard
-deviation at least min_move / 4).
+monotone excursions of at least `min_move`, each the other way from the last) and an output
+that moves too (standard deviation at least min_move / 4).
 """
 
 from __future__ import annotations
@@ -211,7 +214,8 @@ def check_excitation(command: Series, output: Series, limits: ExcitationLimits,
                      duration=float(command.t[-1] - command.t[0]))
     if exc.samples < limits.min_samples:
         raise ExcitationError(f"{what}: {exc.samples} measured samples while commanded "
-                              f"(at least {limits.min_samples} needed; are both stamped by the same clock?)")
+                              f"(at least {limits.min_samples} needed; are both stamped by "
+                              "the same clock?)")
     if exc.moves < limits.min_moves:
         raise ExcitationError(
             f"{what}: too little excitation to identify: {exc.moves} command move(s) of at "
@@ -306,6 +310,15 @@ def fit_first_order(command: Series, output: Series, options: FitOptions,
               "bounds": (lower, upper)}
     sol = least_squares(residuals, np.clip(first.x, lower + 1e-9, upper - 1e-9), **robust)
     theta = sol.x
+    at_bound = [f"{name} {value:g} s is at the search bound {bound:g} s"
+                for name, value, bound in (("time constant", theta[0], lower[0]),
+                                           ("time constant", theta[0], upper[0]),
+                                           ("dead time", theta[1], upper[1]))
+                if abs(value - bound) <= 1e-4 * max(1.0, bound)]
+    if at_bound:
+        raise IdentificationError(f"{what}: no first-order lag plus dead time fits: "
+                                  f"{at_bound[0]} (is it the right signal, or the dead time "
+                                  "longer than the largest searched?)")
     r = sol.fun
     n = len(r)
     w = 1.0 / (1.0 + (r / sigma) ** 2)          # the Cauchy loss's weights at the optimum

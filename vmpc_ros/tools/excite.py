@@ -51,10 +51,14 @@ def parse(argv: list[str] | None):
         i = argv.index("--ros-args")
         argv, ros_args = argv[:i], argv[i:]
     args = parser.parse_args(argv)
-    checks = {"--seconds": (args.seconds, 1.0, 3600.0), "--amplitude": (args.amplitude, 0.01, 1.0),
-              "--ramp-rate": (args.ramp_rate, 0.01, 10.0), "--speed": (args.speed, 0.1, 40.0),
-              "--speed-step": (args.speed_step, 0.0, 10.0), "--lead-in": (args.lead_in, 0.0, 60.0),
-              "--period": (args.period, 0.005, 1.0), "--wait-timeout": (args.wait_timeout, 0.0, 600.0)}
+    checks = {"--seconds": (args.seconds, 1.0, 3600.0),
+              "--amplitude": (args.amplitude, 0.01, 1.0),
+              "--ramp-rate": (args.ramp_rate, 0.01, 10.0),
+              "--speed": (args.speed, 0.1, 40.0),
+              "--speed-step": (args.speed_step, 0.0, 10.0),
+              "--lead-in": (args.lead_in, 0.0, 60.0),
+              "--period": (args.period, 0.005, 1.0),
+              "--wait-timeout": (args.wait_timeout, 0.0, 600.0)}
     for name, (value, low, high) in checks.items():
         if not (math.isfinite(value) and low <= value <= high):
             fail(PROG, f"{name} {value:g} is out of range [{low:g}, {high:g}]")

@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     if rec.skipped:
         print(f"{PROG}: warning: {rec.skipped} message(s) could not be decoded and were skipped",
               file=sys.stderr)
-    print(f"{PROG}: wrote {args.out} ({', '.join(v.key for v in values)} under {SECTION}:)")
+    where = f"under {SECTION}:" if SECTION else "at the top level"
+    print(f"{PROG}: wrote {args.out} ({', '.join(v.key for v in values)} {where})")
     return 0
 
 
