@@ -140,7 +140,10 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
                 p.wait(timeout)
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.wait(5)
+                try:
+                    p.wait(30)
+                except subprocess.TimeoutExpired:  # a very slow VM: left to the OS
+                    pass
 
     failed = ""
     try:
@@ -159,7 +162,7 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
             time.sleep(0.2)
         if not failed and excite.poll() != 0:
             failed = f"vmpc-excite ended with {excite.poll()} (log {logs / 'excite.log'})"
-        stop("record")
+        stop("record", 60.0)  # closing writes the bag's summary (a killed one is recovered)
     finally:
         for name in reversed(list(procs)):
             stop(name)
