@@ -2,7 +2,7 @@
 # [x, y, yaw, v_x, v_y, yaw_rate, gyro_bias] (equations: vmpc_ros/estimation/pose_imu_filter.py).
 # SI units.
 #   ros2 run vmpc_ros localization_bridge --ros-args --params-file config/localization_bridge.yaml
-# odom_rate, the frames and diagnostics_period are read-only; every other parameter can be
+# odom_trigger, odom_rate, the frames and diagnostics_period are read-only; every other parameter can be
 # changed on the running node (it applies to new inputs; an inconsistent set is rejected).
 # The noise values are matched to the chassis_sim sensors (config/chassis_sim.yaml: gyro
 # 0.005 rad/s and accelerometer 0.05 m/s^2 white noise per 100 Hz sample, lidar 0.02 m /
@@ -10,6 +10,12 @@
 /**:
   ros__parameters:
     # -- outputs (read-only) ----------------------------------------------------------------
+    odom_trigger: timer             # timer: odom at odom_rate, withheld while the estimate is
+                                    # unusable (the real vehicle); imu: one odom after every
+                                    # IMU message, stamped with it, always, an unusable one
+                                    # marked by its covariance (1e6 variances without an
+                                    # estimate or when lost; the filter's v_x variance before
+                                    # the speed converged): the lockstep simulation
     odom_rate: 50.0                 # Hz, nav_msgs/Odometry on odom (50..200), timer on the
                                     # node clock; stamp = the newest fused input's stamp
     map_frame: map                  # frame of the lidar poses (others are refused) and of odom

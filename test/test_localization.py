@@ -470,7 +470,7 @@ def test_node_fuses_late_poses_and_imu_over_dds(tmp_path):
                     pub_imu.publish(bad)
                 k += 1
             t_end = time.monotonic()
-            assert wait_for(lambda: diags[-1][0] > t_end, 2.0)
+            assert wait_for(lambda: diags[-1][0] > t_end, 2.0), proc.log()
             # live re-tuning: an inconsistent set is rejected with its reason, a good one taken
             (res,) = _set_params(node, pose_lost_after=0.1)  # below pose_warn_after (0.3 s)
             assert not res.successful and "lost_after" in res.reason, res.reason

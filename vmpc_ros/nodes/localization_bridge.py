@@ -1,4 +1,8 @@
-"""localization_bridge: lidar pose + IMU -> odometry (thin adapter around PoseImuFilter).
+"""localization_bridge: lidar pose + IMU -> odometry (thin adapter around the Localizer).
+
+The filter, its dropout rules, the odometry output and its covariance encoding, and the
+diagnostics are vmpc_ros.estimation.localizer's (`Localizer` around `PoseImuFilter`), shared with
+the in-process closed loop of `vmpc-eval --sensing realistic`; this node converts messages.
 
 Subscriptions (vmpc_ros.ros.interfaces):
 - `lidar_pose` (geometry_msgs/PoseWithCovarianceStamped, QOS_DEFAULT): the localizer's pose in
@@ -10,13 +14,26 @@ Subscriptions (vmpc_ros.ros.interfaces):
   ignored). The IMU's frame_id and covariances are not used (see the noise densities below).
 
 Publications:
-- `odom` (nav_msgs/Odometry, QOS_DEFAULT) at `odom_rate` from a timer on the node clock (sim
-  time with use_sim_time:=true): header.stamp = the filter's time (stamp of the newest input
-  fused; no extrapolation to "now"), header.frame_id = `map_frame`, child_frame_id =
+- `odom` (nav_msgs/Odometry, QOS_DEFAULT): header.frame_id = `map_frame`, child_frame_id =
   `base_frame`; pose = (x, y, 0) and the yaw quaternion; twist in `base_frame`: linear.x = v_x,
   linear.y = v_y, angular.z = yaw rate. Covariances (row-major 6x6 over x, y, z, rot x, rot y,
   rot z) hold the filter's (x, y, yaw) and (v_x, v_y, yaw rate) blocks; the axes a planar filter
-  does not estimate (z, roll, pitch and their rates) get UNESTIMATED_VARIANCE.
+  does not estimate (z, roll, pitch and their rates) get UNESTIMATED_VARIANCE (1e6).
+  When, by `odom_trigger`:
+  - `timer` (the real vehicle): at `odom_rate` from a timer on the node clock (sim time with
+    use_sim_time:=true), stamped with the filter's time (stamp of the newest input fused; no
+    extrapolation to "now"), withheld while the estimate is unusable (dropouts below).
+  - `imu` (the lockstep simulation): one odom after every IMU message, stamped with that
+    message's stamp, always: before the first pose (pose and twist 0, every variance
+    UNESTIMATED_VARIANCE), while the speed has not converged (the filter's own v_x variance,
+    above max_velocity_std^2) and when lost (the pose block's variances UNESTIMATED_VARIANCE):
+    the consumer decides (the controller's max_odom_position_std / max_odom_velocity_std).
+    Order within a simulation step: the simulator publishes the poses released at t_n, then
+    the IMU sample of t_n; the odom of that sample must include those poses. The executor
+    takes ready subscriptions in creation order and a pose may still be waiting in its queue
+    when the IMU callback runs, so the IMU callback first takes every pose already delivered
+    to the pose subscription and fuses it: the result does not depend on which subscription
+    the executor serves first (test/test_localization.py forces the IMU first).
 - `diagnostics` (diagnostic_msgs/DiagnosticArray) every `diagnostics_period`: one status
   `localization_bridge: filter` with the filter status, the pose counts (received, fused,
   late, out of order, rejected, re-initializations, dropped, invalid), IMU counts and rate,
@@ -24,30 +41,29 @@ Publications:
   and the number of resets (the filter starts over when its input stamps jump back in time,
   e.g. a restarted simulator clock).
 
-Dropouts (chosen policy): no fused pose for `pose_warn_after` s (filter time) -> WARN, odom
-still published from IMU prediction with its growing covariance; for `pose_lost_after` s ->
-ERROR and odom is no longer published (a consumer that ignores covariances must not drive on
-dead reckoning; the controller stops on stale odom). The next valid pose re-initializes the
-filter and publishing resumes. No IMU message for `imu_timeout` s (node clock) -> ERROR and no
-odom either (the filter cannot predict). Before the first pose: WARN, no odom. After a
-(re-)initialization the velocity starts at 0 with `initial_velocity_std`: odom is withheld
-until the v_x standard deviation is below `max_velocity_std` (about two poses), so that no
-consumer takes a moving vehicle's speed for 0 (the controller takes over at the first
-odometry's speed).
+Dropouts (chosen policy, `odom_trigger: timer`): no fused pose for `pose_warn_after` s (filter
+time) -> WARN, odom still published from IMU prediction with its growing covariance; for
+`pose_lost_after` s -> ERROR and odom is no longer published (a consumer that ignores
+covariances must not drive on dead reckoning; the controller stops on stale odom). The next
+valid pose re-initializes the filter and publishing resumes. No IMU message for `imu_timeout` s
+(node clock) -> ERROR and no odom either (the filter cannot predict). Before the first pose:
+WARN, no odom. After a (re-)initialization the velocity starts at 0 with
+`initial_velocity_std`: odom is withheld until the v_x standard deviation is below
+`max_velocity_std` (about two poses), so that no consumer takes a moving vehicle's speed for 0
+(the controller takes over at the first odometry's speed).
 
 Bad messages (non-finite numbers, a zero or non-finite quaternion, a pose in another frame) are
 counted as invalid and skipped; the reason of the last one is in the diagnostics. Nothing is
 logged per message.
 
 Parameters: `PARAMS` below (units and ranges; config/localization_bridge.yaml documents them).
-Rates, frames and the diagnostics period are read-only; noise, gating and timeouts can be
+The trigger, rates, frames and the diagnostics period are read-only; noise, gating and timeouts can be
 re-tuned on the running node (they apply to new inputs; an inconsistent set is rejected).
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -57,20 +73,23 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from vmpc_ros.estimation.pose_imu_filter import (CHI2_3DOF_999, IVX, Estimate, FilterConfig,
-                                                 FilterStatus, ImuInput, PoseImuFilter,
-                                                 PoseInput)
+from vmpc_ros.estimation.localizer import POSE_AXES, GatingConfig, Localizer
+from vmpc_ros.estimation.localizer import Odometry as LocalizerOdometry
+from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, FilterConfig, ImuInput, PoseInput
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 
-UNESTIMATED_VARIANCE = 1e6  # covariance diagonal of the axes a planar filter does not estimate
-_POSE_AXES = (0, 1, 5)      # x, y, rot z in a 6x6 ROS covariance
+ODOM_TRIGGERS = ("timer", "imu")
 
 PARAMS = (
     # -- read-only ----------------------------------------------------------------------------
-    Param("odom_rate", 50.0, "rate of odom (timer on the node clock)", "Hz", 50.0, 200.0,
-          read_only=True),
+    Param("odom_trigger", "timer", "when odom is published: timer = at odom_rate, withheld "
+          "while the estimate is unusable (the real vehicle); imu = one odom after every IMU "
+          "message, stamped with it, always (an unusable one marked by its covariance: the "
+          "lockstep simulation)", read_only=True),
+    Param("odom_rate", 50.0, "rate of odom (timer on the node clock; odom_trigger timer)", "Hz",
+          50.0, 200.0, read_only=True),
     Param("map_frame", ifc.MAP_FRAME, "frame of the poses in and out (header.frame_id)",
           read_only=True),
     Param("base_frame", ifc.BASE_FRAME, "body frame of the twist (child_frame_id)",
@@ -116,6 +135,13 @@ PARAMS = (
 )
 
 
+def gating_config(values: dict[str, Any]) -> GatingConfig:
+    """The Localizer's output rules from the parameters."""
+    return GatingConfig(imu_timeout=float(values["imu_timeout"]),
+                        max_velocity_std=float(values["max_velocity_std"]),
+                        min_imu_rate=float(values["min_imu_rate"]))
+
+
 def filter_config(values: dict[str, Any]) -> FilterConfig:
     """FilterConfig from the parameters (ValueError with the reason if inconsistent)."""
     return FilterConfig(
@@ -155,7 +181,7 @@ def pose_input_from_msg(msg: PoseWithCovarianceStamped, map_frame: str,
     cov = None
     if use_covariance:
         c = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
-        cov = c[np.ix_(_POSE_AXES, _POSE_AXES)]
+        cov = c[np.ix_(POSE_AXES, POSE_AXES)]
     return PoseInput(ifc.stamp_to_seconds(msg.header.stamp), float(p.x), float(p.y), yaw, cov)
 
 
@@ -167,55 +193,43 @@ def imu_input_from_msg(msg: Imu) -> ImuInput:
     return ImuInput(ifc.stamp_to_seconds(msg.header.stamp), float(w), float(a.x), float(a.y))
 
 
-def odom_from_estimate(e: Estimate, map_frame: str, base_frame: str) -> Odometry:
+def odom_msg(odom: LocalizerOdometry, map_frame: str, base_frame: str) -> Odometry:
+    """nav_msgs/Odometry of a Localizer output (its covariance encoding: localizer.py)."""
     msg = Odometry()
-    msg.header.stamp = ifc.seconds_to_stamp(e.time)
+    msg.header.stamp = ifc.seconds_to_stamp(odom.stamp)
     msg.header.frame_id = map_frame
     msg.child_frame_id = base_frame
-    msg.pose.pose.position.x, msg.pose.pose.position.y = e.x, e.y
-    msg.pose.pose.orientation = ifc.yaw_to_quaternion(e.yaw)
-    msg.twist.twist.linear.x, msg.twist.twist.linear.y = e.v_x, e.v_y
-    msg.twist.twist.angular.z = e.yaw_rate
-    msg.pose.covariance = _ros_covariance(e.covariance[:3, :3])
-    msg.twist.covariance = _ros_covariance(e.covariance[3:6, 3:6])
+    msg.pose.pose.position.x, msg.pose.pose.position.y = odom.x, odom.y
+    msg.pose.pose.orientation = ifc.yaw_to_quaternion(odom.yaw)
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = odom.v_x, odom.v_y
+    msg.twist.twist.angular.z = odom.yaw_rate
+    msg.pose.covariance = odom.pose_covariance.reshape(36)
+    msg.twist.covariance = odom.twist_covariance.reshape(36)
     return msg
 
 
-def _ros_covariance(block: np.ndarray) -> np.ndarray:
-    c = np.diag(np.full(6, UNESTIMATED_VARIANCE))
-    c[np.ix_(_POSE_AXES, _POSE_AXES)] = block
-    return c.reshape(36)
-
-
 # -- node ---------------------------------------------------------------------------------------
-
-# inputs stamped further ahead of this node's clock than this are refused (a sender on another
-# clock, e.g. wall-clock stamps under use_sim_time): the filter would integrate up to them
-FUTURE_TOLERANCE = 0.5  # s
-
 
 class LocalizationBridge(Node):
     def __init__(self):
         super().__init__("localization_bridge")
         self._values: dict[str, Any] = declare_all(self, PARAMS)
-        self._filter = PoseImuFilter(filter_config(self._values))
+        trigger = self._values["odom_trigger"]
+        if trigger not in ODOM_TRIGGERS:
+            raise ValueError(f"odom_trigger = {trigger!r} is not one of {', '.join(ODOM_TRIGGERS)}")
+        self._on_imu_trigger = trigger == "imu"
+        self._localizer = Localizer(filter_config(self._values), gating_config(self._values))
         self._map_frame = str(self._values["map_frame"])
         self._base_frame = str(self._values["base_frame"])
         self._pub_odom = self.create_publisher(Odometry, ifc.TOPIC_ODOM, ifc.QOS_DEFAULT)
         self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                                ifc.QOS_DEFAULT)
-        self.create_subscription(PoseWithCovarianceStamped, ifc.TOPIC_LIDAR_POSE, self._on_pose,
-                                 ifc.QOS_DEFAULT)
+        self._sub_pose = self.create_subscription(PoseWithCovarianceStamped,
+                                                  ifc.TOPIC_LIDAR_POSE, self._on_pose,
+                                                  ifc.QOS_DEFAULT)
         self.create_subscription(Imu, ifc.TOPIC_IMU, self._on_imu, ifc.QOS_IMU)
-        self._invalid_poses = 0
-        self._invalid_imu = 0
-        self._last_invalid = ""
-        self._imu_received: deque[float] = deque()  # node-clock receipt times, last 1 s
-        self._last_imu_receipt: float | None = None
-        self._pose_latency = math.nan
-        self._odom_published = 0
-        self._odom_withheld = ""
-        self.create_timer(1.0 / float(self._values["odom_rate"]), self._on_odom_timer)
+        if not self._on_imu_trigger:
+            self.create_timer(1.0 / float(self._values["odom_rate"]), self._on_odom_timer)
         self.create_timer(float(self._values["diagnostics_period"]), self._on_diag_timer)
         self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
 
@@ -229,7 +243,7 @@ class LocalizationBridge(Node):
         except ValueError as exc:
             return str(exc)
         self._values = merged
-        self._filter.reconfigure(config)
+        self._localizer.reconfigure(config, gating_config(merged))
         return None
 
     # -- inputs ----------------------------------------------------------------------------------
@@ -239,133 +253,49 @@ class LocalizationBridge(Node):
             pose = pose_input_from_msg(msg, self._map_frame,
                                        bool(self._values["use_pose_covariance"]))
         except (ifc.MessageError, ValueError) as exc:
-            self._invalid_poses += 1
-            self._last_invalid = str(exc)
+            self._localizer.invalid_pose(str(exc))
             return
-        if pose.time > self._now() + FUTURE_TOLERANCE:
-            self._invalid_poses += 1
-            self._last_invalid = (f"pose stamped {pose.time - self._now():.3f} s in the future "
-                                  "(another clock?)")
-            return
-        outcome = self._filter.add_pose(pose)
-        if outcome.accepted:
-            self._pose_latency = self._now() - pose.time
+        self._localizer.add_pose(pose, self._now())
+
+    def _take_waiting_poses(self) -> None:
+        """Fuse every pose already delivered to the subscription (oldest first), whatever
+        order the executor would take the two subscriptions in."""
+        handle = self._sub_pose.handle
+        while True:
+            with handle:
+                taken = handle.take_message(self._sub_pose.msg_type, self._sub_pose.raw)
+            if taken is None:
+                return
+            self._on_pose(taken[0])
 
     def _on_imu(self, msg: Imu) -> None:
+        if self._on_imu_trigger:
+            self._take_waiting_poses()
         now = self._now()
         try:
             imu = imu_input_from_msg(msg)
         except (ifc.MessageError, ValueError) as exc:
-            self._invalid_imu += 1
-            self._last_invalid = str(exc)
+            self._localizer.invalid_imu(str(exc))
             return
-        if imu.time > now + FUTURE_TOLERANCE:
-            self._invalid_imu += 1
-            self._last_invalid = (f"IMU stamped {imu.time - now:.3f} s in the future "
-                                  "(another clock?)")
+        if self._localizer.add_imu(imu, now) is None or not self._on_imu_trigger:
             return
-        self._filter.add_imu(imu)
-        if self._imu_received and now < self._imu_received[-1]:
-            self._imu_received.clear()  # the node clock jumped back (sim time restarted)
-        self._last_imu_receipt = now
-        self._imu_received.append(now)
-        while self._imu_received and self._imu_received[0] < now - 1.0:
-            self._imu_received.popleft()
+        odom = self._localizer.odometry(imu.time)
+        out = odom_msg(odom, self._map_frame, self._base_frame)
+        out.header.stamp = msg.header.stamp  # exactly the IMU's stamp (no float round trip)
+        self._pub_odom.publish(out)
 
     # -- outputs ---------------------------------------------------------------------------------
 
-    def _imu_age(self, now: float) -> float:
-        return math.inf if self._last_imu_receipt is None else now - self._last_imu_receipt
-
-    def _imu_rate(self, now: float) -> float:
-        times = [t for t in self._imu_received if t >= now - 1.0]
-        if len(times) < 2 or times[-1] <= times[0]:
-            return 0.0
-        return (len(times) - 1) / (times[-1] - times[0])
-
     def _on_odom_timer(self) -> None:
-        estimate = self._filter.estimate()
-        now = self._now()
-        if estimate is None:
-            self._odom_withheld = "no pose yet"
-        elif estimate.status is FilterStatus.LOST:
-            self._odom_withheld = f"lost: no pose for {estimate.time_since_pose:.2f} s"
-        elif self._imu_age(now) > self._values["imu_timeout"]:
-            self._odom_withheld = f"no IMU for {self._imu_age(now):.2f} s"
-        elif math.sqrt(estimate.covariance[IVX, IVX]) > self._values["max_velocity_std"]:
-            self._odom_withheld = (f"speed not converged: std "
-                                   f"{math.sqrt(estimate.covariance[IVX, IVX]):.2f} m/s")
-        else:
-            self._odom_withheld = ""
-            self._pub_odom.publish(odom_from_estimate(estimate, self._map_frame,
-                                                      self._base_frame))
-            self._odom_published += 1
+        odom = self._localizer.timer_odometry(self._now())
+        if odom is not None:
+            self._pub_odom.publish(odom_msg(odom, self._map_frame, self._base_frame))
 
     def _on_diag_timer(self) -> None:
-        now = self._now()
-        estimate = self._filter.estimate()
-        status = FilterStatus.UNINITIALIZED if estimate is None else estimate.status
-        imu_age, imu_rate = self._imu_age(now), self._imu_rate(now)
-        c = self._filter.counters
-        problems_error, problems_warn = [], []
-        if imu_age > self._values["imu_timeout"]:
-            problems_error.append("no IMU" if math.isinf(imu_age) else
-                                  f"no IMU for {imu_age:.2f} s")
-        if status is FilterStatus.LOST:
-            problems_error.append(f"lost: no pose for {estimate.time_since_pose:.2f} s, "
-                                  "odom stopped")
-        elif status is FilterStatus.DEAD_RECKONING:
-            problems_warn.append(f"dead reckoning: no pose for {estimate.time_since_pose:.2f} s")
-        elif status is FilterStatus.UNINITIALIZED:
-            problems_warn.append("waiting for the first pose")
-        if math.isfinite(imu_age) and imu_rate < self._values["min_imu_rate"]:
-            problems_warn.append(f"IMU rate {imu_rate:.1f} Hz")
-        if self._filter.consecutive_rejections:
-            problems_warn.append(f"{self._filter.consecutive_rejections} poses rejected in a row")
-        if problems_error:
-            level, message = DiagnosticStatus.ERROR, "; ".join(problems_error + problems_warn)
-        elif problems_warn:
-            level, message = DiagnosticStatus.WARN, "; ".join(problems_warn)
-        else:
-            level, message = DiagnosticStatus.OK, "tracking"
-
-        def f(v: float, digits: int = 4) -> str:
-            return f"{v:.{digits}f}" if math.isfinite(v) else str(v)
-
-        values = [
-            ("filter_status", status.value),
-            ("odom_published", str(self._odom_published)),
-            ("odom_withheld", self._odom_withheld),
-            ("poses_received", str(c.poses_received + self._invalid_poses)),
-            ("poses_fused", str(c.poses_fused)),
-            ("poses_late", str(c.poses_late)),
-            ("poses_out_of_order", str(c.poses_out_of_order)),
-            ("poses_rejected", str(c.poses_rejected)),
-            ("consecutive_rejections", str(self._filter.consecutive_rejections)),
-            ("reinitializations", str(c.reinitializations)),
-            ("poses_dropped", str(c.poses_dropped)),
-            ("poses_invalid", str(c.poses_invalid + self._invalid_poses)),
-            ("pose_covariance_defaults", str(c.pose_covariance_defaults)),
-            ("imu_received", str(c.imu_received + self._invalid_imu)),
-            ("imu_dropped", str(c.imu_dropped)),
-            ("imu_invalid", str(c.imu_invalid + self._invalid_imu)),
-            ("imu_rate_hz", f(imu_rate, 1)),
-            ("imu_age_s", f(imu_age)),
-            ("time_since_pose_s", f(estimate.time_since_pose) if estimate else "nan"),
-            ("pose_latency_s", f(self._pose_latency)),
-            ("replayed_events", str(c.replayed_events)),
-            ("resets", str(c.resets)),
-            ("last_invalid", self._last_invalid),
-        ]
-        if estimate is not None:
-            values += [("std_x_m", f(estimate.std("x"))), ("std_y_m", f(estimate.std("y"))),
-                       ("std_yaw_rad", f(estimate.std("yaw"), 5)),
-                       ("std_v_x_m_s", f(estimate.std("v_x"))),
-                       ("std_v_y_m_s", f(estimate.std("v_y"))),
-                       ("gyro_bias_rad_s", f(estimate.gyro_bias, 5))]
-        st = DiagnosticStatus(level=level, name=f"{self.get_name()}: filter", message=message,
-                              hardware_id="")
-        st.values = [KeyValue(key=k, value=v) for k, v in values]
+        d = self._localizer.diagnostics(self._now())
+        st = DiagnosticStatus(level=bytes([d.level]), name=f"{self.get_name()}: filter",
+                              message=d.message, hardware_id="")
+        st.values = [KeyValue(key=k, value=v) for k, v in d.values]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]
@@ -373,7 +303,7 @@ class LocalizationBridge(Node):
 
 
 def main(args=None):
-    return run(LocalizationBridge, args)
+    return run(LocalizationBridge, args, setup_errors=(ValueError,), name="localization_bridge")
 
 
 if __name__ == "__main__":
