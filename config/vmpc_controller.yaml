@@ -33,6 +33,12 @@
     max_lateral_error: 2.0                  # m: beyond -> latched stop, ERROR
     max_heading_error: 0.8                  # rad: beyond -> latched stop, ERROR
     max_qp_failures: 10                     # consecutive failed ticks -> latched stop, ERROR
+    # odometry whose standard deviations (from its covariance) exceed these is refused: stop
+    # (a stand-still before the first usable odometry); localization_bridge marks an estimate
+    # it has not converged (v_x std above its max_velocity_std 0.5 m/s) or has lost (1e6
+    # variances) this way with odom_trigger: imu
+    max_odom_position_std: 0.5              # m, the larger of the x and y stds
+    max_odom_velocity_std: 0.5              # m/s, the std of v_x
     # delay compensation: predict the error state over the odometry's age plus this known
     # actuation delay (one exact ZOH step of the model, steering held) before each step
     delay_compensation: true

@@ -184,3 +184,57 @@ def test_parameters_and_corrupt_odometry():
     assert odom_sample(1, math.nan, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0) is None
     s = odom_sample(7, 1.0, 2.0, 0.0, 0.0, math.sin(0.25), math.cos(0.25), 3.0, 0.1, 0.2)
     assert s.yaw == pytest.approx(0.5, abs=1e-15) and s.stamp_ns == 7
+
+
+def test_odometry_beyond_the_standard_deviation_limits_is_refused_like_no_odometry():
+    """max_odom_position_std / max_odom_velocity_std (defaults 0.5 m, 0.5 m/s): odometry whose
+    covariance says it is not usable (localization_bridge's encoding with odom_trigger imu: 1e6
+    variances without an estimate, the filter's own v_x variance before it converged) gives the
+    command of no odometry: a stand-still until the first usable one, then a take-over at its
+    speed, and a controlled stop (speed ramped down at max_decel, steering held) when it becomes
+    unusable again."""
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path)
+    cov_unknown = np.diag(np.full(6, 1e6)).reshape(36)
+    unestimated = odom_sample(T0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+                              cov_unknown, cov_unknown)
+    assert unestimated.position_std == pytest.approx(1000.0)
+    r = loop.tick(T0, unestimated)
+    assert (r.speed, r.steer, r.step) == (0.0, 0.0, None) and not r.speed_command_set
+    assert r.stop_reason.startswith("odometry not usable: position std 1e+03 m")
+    # converging speed: the filter's v_x std 0.6 m/s > 0.5: still a stand-still
+    pose_cov = np.diag([1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-5]).reshape(36)
+    twist = np.diag([0.6 ** 2, 0.6 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
+    o = odom_at(path, 10.0, T0 + 20 * MS, offset=0.2)
+    slow = odom_sample(o.stamp_ns, o.x, o.y, 0.0, 0.0, 0.0, 1.0, 10.0, 0.0, 0.0, pose_cov, twist)
+    assert slow.velocity_std == pytest.approx(0.6)
+    r = loop.tick(T0 + 20 * MS, slow)
+    assert r.speed == 0.0 and "speed std 0.6 m/s" in r.stop_reason and not r.speed_command_set
+    # within the limits: taken over at its speed, tracking (steers towards the path)
+    twist_ok = np.diag([0.4 ** 2, 0.4 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
+    ok = odom_sample(o.stamp_ns + 20 * MS, o.x, o.y, 0.0, 0.0, 0.0, 1.0, 10.0, 0.0, 0.0, pose_cov,
+                     twist_ok)
+    r = loop.tick(T0 + 40 * MS, ok)
+    assert r.stop_reason == "" and r.step is not None and r.steer < 0.0
+    assert r.speed == pytest.approx(10.0, abs=0.03 + 1e-12)
+    steer, speed = r.steer, r.speed
+    # lost (pose variances 1e6): a controlled stop, steering held
+    lost = odom_sample(o.stamp_ns + 40 * MS, o.x, o.y, 0.0, 0.0, 0.0, 1.0, 10.0, 0.0, 0.0,
+                       cov_unknown, twist_ok)
+    r = loop.tick(T0 + 60 * MS, lost)
+    assert "position std" in r.stop_reason and r.steer == steer and r.step is None
+    assert r.speed == pytest.approx(speed - 0.06, abs=1e-12)
+    # a non-finite or negative variance is unknown: refused
+    nan_cov = np.array(pose_cov)
+    nan_cov[7] = math.nan
+    bad = odom_sample(T0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, nan_cov, twist_ok)
+    assert bad.position_std == math.inf
+    neg = np.array(twist_ok)
+    neg[0] = -1.0
+    assert odom_sample(T0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, pose_cov,
+                       neg).velocity_std == math.inf
+    # without covariances (ground truth, older callers): standard deviations 0, always usable
+    assert odom_sample(T0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0).position_std == 0.0
+    with pytest.raises(ValueError, match="max_odom_velocity_std"):
+        LoopSettings().replace(max_odom_velocity_std=0.0)

@@ -35,7 +35,7 @@ def odometry(msg) -> OdomSample | None:
     ignores too)."""
     p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
     return odom_sample(header_ns(msg), p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
-                       tw.angular.z)
+                       tw.angular.z, msg.pose.covariance, msg.twist.covariance)
 
 
 def path_points(msg) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,9 @@ One tick (in this order):
 1. Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
    no path, no odometry, odometry older than `odom_timeout` by its stamp, stamped more than
    `odom_timeout` in the future, received longer ago than max(odom_timeout, 5 periods) by the
-   wall clock, or a latched stop.
+   wall clock, odometry whose position or v_x standard deviation (from its covariance) is
+   above `max_odom_position_std` / `max_odom_velocity_std` (e.g. a localization that has not
+   converged or is lost), or a latched stop.
 2. The tracking error of eq. (3) (`core.path.tracking_error`), searched within a window of
    max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
    tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
@@ -26,7 +28,8 @@ One tick (in this order):
 5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
    previewed curvature, v <= sqrt(a_lat,max / max|kappa|), and moved towards that target by at
    most max_accel T up or max_decel T down per tick (T = the control period). The first tick
-   that has odometry takes over a moving vehicle at its speed.
+   that has odometry within the standard-deviation limits takes over a moving vehicle at its
+   speed (until then the command is a stand-still).
 
 What an offline re-run from a bag cannot reproduce: the wall-clock watchdog (step 1, "no
 odometry received for ..."; the re-run passes the age 0 unless the recorded diagnostics say the
@@ -95,6 +98,12 @@ SETTINGS = (
             "actuation_delay) before each step"),
     Setting("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo "
             "dead time), added to the odometry's age by the delay compensation", "s", 0.0, 0.5),
+    Setting("max_odom_position_std", 0.5, "odometry whose position standard deviation (the "
+            "larger of x and y, from its covariance) is above this is refused: stop", "m",
+            0.001, 100.0),
+    Setting("max_odom_velocity_std", 0.5, "odometry whose v_x standard deviation (from its "
+            "covariance) is above this is refused: stop; a moving vehicle is taken over only "
+            "with odometry within both limits", "m/s", 0.001, 100.0),
 )
 _SETTING = {s.name: s for s in SETTINGS}
 
@@ -110,6 +119,8 @@ class LoopSettings:
     max_qp_failures: int = 10        # ticks
     delay_compensation: bool = True
     actuation_delay: float = 0.0     # s
+    max_odom_position_std: float = 0.5  # m
+    max_odom_velocity_std: float = 0.5  # m/s
 
     def replace(self, **changes) -> "LoopSettings":
         """A copy with `changes`; ValueError naming an unknown setting or a bad value."""
@@ -137,6 +148,8 @@ class OdomSample:
     v_x: float         # m/s, base_link
     v_y: float
     yaw_rate: float    # rad/s
+    position_std: float = 0.0  # m, the larger of the x and y standard deviations (inf: unknown)
+    velocity_std: float = 0.0  # m/s, standard deviation of v_x (inf: unknown)
 
     @property
     def stamp(self) -> float:
@@ -153,14 +166,39 @@ def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def _std(variance: float) -> float:
+    """Standard deviation of a covariance entry; inf for a negative or non-finite one."""
+    v = float(variance)
+    return math.sqrt(v) if math.isfinite(v) and v >= 0.0 else math.inf
+
+
 def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float, qw: float,
-                v_x: float, v_y: float, yaw_rate: float) -> OdomSample | None:
+                v_x: float, v_y: float, yaw_rate: float, pose_covariance=None,
+                twist_covariance=None) -> OdomSample | None:
     """The odometry the loop uses, from the fields of a nav_msgs/Odometry; None for a corrupt
-    one (non-finite value, zero quaternion): the node ignores it and the odom timeout stops."""
+    one (non-finite value, zero quaternion): the node ignores it and the odom timeout stops.
+    The covariances (36 values each, row-major 6x6 over x, y, z, rot x, rot y, rot z) give the
+    standard deviations of x, y and v_x (entries 0 and 7 of the pose, 0 of the twist); without
+    them the standard deviations are 0 (always within the limits)."""
     values = (x, y, v_x, v_y, yaw_rate, qx, qy, qz, qw)
     if not all(math.isfinite(v) for v in values) or qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
         return None
-    return OdomSample(int(stamp), x, y, yaw_of_quaternion(qx, qy, qz, qw), v_x, v_y, yaw_rate)
+    position_std = 0.0 if pose_covariance is None else \
+        max(_std(pose_covariance[0]), _std(pose_covariance[7]))
+    velocity_std = 0.0 if twist_covariance is None else _std(twist_covariance[0])
+    return OdomSample(int(stamp), x, y, yaw_of_quaternion(qx, qy, qz, qw), v_x, v_y, yaw_rate,
+                      position_std, velocity_std)
+
+
+def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
+    """Why the loop refuses this odometry by its standard deviations ("" if it does not)."""
+    if not odom.position_std <= settings.max_odom_position_std:
+        return (f"odometry not usable: position std {odom.position_std:.3g} m "
+                f"(max_odom_position_std {settings.max_odom_position_std:g} m)")
+    if not odom.velocity_std <= settings.max_odom_velocity_std:
+        return (f"odometry not usable: speed std {odom.velocity_std:.3g} m/s "
+                f"(max_odom_velocity_std {settings.max_odom_velocity_std:g} m/s)")
+    return ""
 
 
 # the node's read-only parameters that choose the configuration, with their defaults
@@ -282,6 +320,8 @@ class CommandLoop:
         elif odom_received_age > max(cfg.odom_timeout, 5 * self.period):
             # received long ago by the wall clock, whatever its stamp says
             reason = f"no odometry received for {odom_received_age:.3f} s"
+        elif odom_refusal(odom, cfg):
+            reason = odom_refusal(odom, cfg)
         elif self.latched is not None:
             reason = self.latched
         result, err, kappa = None, None, None
@@ -311,7 +351,7 @@ class CommandLoop:
                         self.latched = f"{self.failures} consecutive QP failures ({result.status})"
                         reason = self.latched
                 self.steer = result.steer
-        if self.speed_command is None and odom is not None:
+        if self.speed_command is None and odom is not None and not odom_refusal(odom, cfg):
             self.speed_command = max(odom.v_x, 0.0)  # take over a moving vehicle at its speed
         if self.speed_command is None:
             speed = 0.0  # nothing known yet: stand still

@@ -158,7 +158,7 @@ class VmpcControllerNode(Node):
         p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
         sample = odom_sample(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
                              p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
-                             tw.angular.z)
+                             tw.angular.z, msg.pose.covariance, msg.twist.covariance)
         if sample is None:
             return  # a corrupt odometry is ignored: the odom timeout stops the vehicle
         self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
