@@ -38,8 +38,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -119,6 +121,34 @@ def ros_covariance(block: np.ndarray | None) -> np.ndarray:
 
 
 _UNESTIMATED = ros_covariance(None)
+
+
+def gating_config(values: Mapping[str, Any]) -> GatingConfig:
+    """The Localizer's output rules from localization_bridge's parameter values."""
+    return GatingConfig(imu_timeout=float(values["imu_timeout"]),
+                        max_velocity_std=float(values["max_velocity_std"]),
+                        min_imu_rate=float(values["min_imu_rate"]))
+
+
+def filter_config(values: Mapping[str, Any]) -> FilterConfig:
+    """FilterConfig from localization_bridge's parameter values (ValueError with the reason if
+    inconsistent)."""
+    return FilterConfig(
+        gyro_noise_density=float(values["gyro_noise_density"]),
+        gyro_bias_random_walk=float(values["gyro_bias_random_walk"]),
+        accel_noise_density=float(values["accel_noise_density"]),
+        yaw_acceleration_density=float(values["yaw_acceleration_density"]),
+        pose_position_std=float(values["pose_position_std"]),
+        pose_yaw_std=float(values["pose_yaw_std"]),
+        initial_velocity_std=float(values["initial_velocity_std"]),
+        initial_yaw_rate_std=float(values["initial_yaw_rate_std"]),
+        initial_gyro_bias_std=float(values["initial_gyro_bias_std"]),
+        gate_chi2=float(values["pose_gate_chi2"]),
+        reinit_after=int(values["reinit_after_rejections"]),
+        history_window=float(values["history_window"]),
+        dead_reckoning_after=float(values["pose_warn_after"]),
+        lost_after=float(values["pose_lost_after"]),
+    )
 
 
 class Localizer:

@@ -73,9 +73,9 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from vmpc_ros.estimation.localizer import POSE_AXES, GatingConfig, Localizer
+from vmpc_ros.estimation.localizer import POSE_AXES, Localizer, filter_config, gating_config
 from vmpc_ros.estimation.localizer import Odometry as LocalizerOdometry
-from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, FilterConfig, ImuInput, PoseInput
+from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, ImuInput, PoseInput
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
@@ -133,33 +133,6 @@ PARAMS = (
     Param("max_velocity_std", 0.5, "odom is withheld until the std of v_x is below this (after "
           "a (re-)initialization)", "m/s", 0.01, 100.0),
 )
-
-
-def gating_config(values: dict[str, Any]) -> GatingConfig:
-    """The Localizer's output rules from the parameters."""
-    return GatingConfig(imu_timeout=float(values["imu_timeout"]),
-                        max_velocity_std=float(values["max_velocity_std"]),
-                        min_imu_rate=float(values["min_imu_rate"]))
-
-
-def filter_config(values: dict[str, Any]) -> FilterConfig:
-    """FilterConfig from the parameters (ValueError with the reason if inconsistent)."""
-    return FilterConfig(
-        gyro_noise_density=float(values["gyro_noise_density"]),
-        gyro_bias_random_walk=float(values["gyro_bias_random_walk"]),
-        accel_noise_density=float(values["accel_noise_density"]),
-        yaw_acceleration_density=float(values["yaw_acceleration_density"]),
-        pose_position_std=float(values["pose_position_std"]),
-        pose_yaw_std=float(values["pose_yaw_std"]),
-        initial_velocity_std=float(values["initial_velocity_std"]),
-        initial_yaw_rate_std=float(values["initial_yaw_rate_std"]),
-        initial_gyro_bias_std=float(values["initial_gyro_bias_std"]),
-        gate_chi2=float(values["pose_gate_chi2"]),
-        reinit_after=int(values["reinit_after_rejections"]),
-        history_window=float(values["history_window"]),
-        dead_reckoning_after=float(values["pose_warn_after"]),
-        lost_after=float(values["pose_lost_after"]),
-    )
 
 
 # -- conversions (no node state) ----------------------------------------------------------------

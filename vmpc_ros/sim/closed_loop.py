@@ -48,6 +48,9 @@ class Trace:
     completed: bool
     outcome: str
     rebuilds: int
+    # with sensing (vmpc_ros.sim.sensed_loop); None from run_closed_loop
+    speed_command: np.ndarray | None = None       # m/s, the loop's speed command per tick
+    localization_error: np.ndarray | None = None  # m, |odometry position - truth| per tick
 
     @property
     def step_time(self) -> np.ndarray:
