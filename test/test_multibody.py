@@ -227,3 +227,31 @@ def test_standstill_is_rejected(sedan):
             braking.advance(0.0, 0.0, 0.02)
     assert braking.state.speed < 0.5 * MIN_SPEED
     assert braking.state.time == pytest.approx(0.18, abs=0.03)
+
+
+def test_fast_right_hand_side_is_the_librarys_to_the_last_bit(sedan):
+    """multibody_rhs.make_rhs(p) computes vehicle_dynamics_mb(x, u, p) with the same operations
+    in the same order: on random states around straight and cornering driving (0.3..45 m/s,
+    perturbed suspension, wheel and joint states, steering and acceleration inputs) every
+    derivative is equal, and the negative-wheel-speed clamp mutates x as the library does."""
+    import random
+
+    from vmpc_ros.sim.multibody import equilibrium_state
+    from vmpc_ros.sim.multibody_rhs import make_rhs
+
+    p = multibody_parameters(sedan)
+    rhs = make_rhs(p)
+    rng = random.Random(1)
+    for _ in range(500):
+        x = equilibrium_state(p, rng.uniform(-100, 100), rng.uniform(-100, 100),
+                              rng.uniform(-3, 3), rng.uniform(0.3, 45), rng.uniform(-0.5, 0.5))
+        x = [v + rng.gauss(0, 0.02) * (1 + abs(v)) for v in x]
+        u = (rng.uniform(-1, 1), rng.uniform(-8, 8))
+        assert rhs(list(x), u) == vehicle_dynamics_mb(list(x), u, p)
+    x = equilibrium_state(p, 0.0, 0.0, 0.0, 20.0)
+    x[24] = -1.0  # a negative wheel speed: clamped to 0 in x, its derivative 0
+    xa, xb = list(x), list(x)
+    assert rhs(xa, (0.0, 0.0)) == vehicle_dynamics_mb(xb, (0.0, 0.0), p) and xa == xb
+    assert xa[24] == 0.0
+    slow = equilibrium_state(p, 0.0, 0.0, 0.0, 0.05)  # the library's kinematic branch
+    assert rhs(list(slow), (0.1, 0.2)) == vehicle_dynamics_mb(list(slow), (0.1, 0.2), p)

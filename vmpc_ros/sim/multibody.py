@@ -123,8 +123,9 @@ within 0.04 %): below 0.1 m/s the library switches to a kinematic model whose wh
 integrating, and at v_x <= 0 the slip ratio divides by zero, so stopping, starting from rest and
 reversing are not supported. `reset` needs speed >= MIN_SPEED = 0.5 m/s, `advance` raises
 ValueError once v_x < 0.25 m/s.
-Cost: one derivative is about 23 us (plain SimpleNamespace parameters, Python lists), so 1 ms RK4
-runs about 10 x faster than real time; `python -m vmpc_ros.sim.multibody` measures it.
+Cost: the derivative is `vmpc_ros.sim.multibody_rhs.make_rhs(p)`, the library's
+`vehicle_dynamics_mb` with its parameters bound once (bit for bit the same results, about 1.3 x
+faster); `python -m vmpc_ros.sim.multibody` measures the plant's real-time factor.
 """
 
 from __future__ import annotations
@@ -134,10 +135,10 @@ from types import SimpleNamespace
 
 from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
 from vehiclemodels.utils.tire_model import formula_longitudinal
-from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
 
 from vmpc_ros.core.params import VehicleParams
 from vmpc_ros.sim.actuators import ActuatorParams, Actuators
+from vmpc_ros.sim.multibody_rhs import make_rhs
 from vmpc_ros.sim.plant import PlantState, _plain
 
 GRAVITY = 9.81             # m/s^2, the value vehicle_dynamics_mb uses
@@ -263,6 +264,7 @@ class MultiBodyPlant:
         self.vehicle = vehicle
         self.actuators = Actuators(actuators, vehicle.max_steer_rate)
         self.params = multibody_parameters(vehicle, mu)
+        self._rhs = make_rhs(self.params)
         self.substep = substep
         self._x = equilibrium_state(self.params, 0.0, 0.0, 0.0, MIN_SPEED)
         self._time = 0.0
@@ -294,15 +296,15 @@ class MultiBodyPlant:
         n = max(1, math.ceil(duration / step - 1e-9))
         h = duration / n
         half, sixth = 0.5 * h, h / 6.0
-        f = vehicle_dynamics_mb
+        f = self._rhs
         inputs = self.actuators.inputs
         t = self._time
         for _ in range(n):
             u = inputs(t, x[2], math.hypot(x[3], x[10]), speed_command)
-            k1 = f(x, u, p)
-            k2 = f([a + half * b for a, b in zip(x, k1)], u, p)
-            k3 = f([a + half * b for a, b in zip(x, k2)], u, p)
-            k4 = f([a + h * b for a, b in zip(x, k3)], u, p)
+            k1 = f(x, u)
+            k2 = f([a + half * b for a, b in zip(x, k1)], u)
+            k3 = f([a + half * b for a, b in zip(x, k2)], u)
+            k4 = f([a + h * b for a, b in zip(x, k3)], u)
             x = [a + sixth * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
             t += h
         self._x = x
