@@ -111,16 +111,18 @@ class Diagnostics:
     values: tuple[tuple[str, str], ...]  # (key, value) pairs, as diagnostic_msgs/KeyValue
 
 
+_UNESTIMATED = np.diag(np.full(6, UNESTIMATED_VARIANCE))
+_UNESTIMATED.flags.writeable = False
+_BLOCK = np.ix_(POSE_AXES, POSE_AXES)
+
+
 def ros_covariance(block: np.ndarray | None) -> np.ndarray:
     """6x6 ROS covariance with `block` on (x, y, rot z) or (v_x, v_y, yaw rate) and
     UNESTIMATED_VARIANCE on the other diagonal entries (None: all of them)."""
-    c = np.diag(np.full(6, UNESTIMATED_VARIANCE))
+    c = _UNESTIMATED.copy()
     if block is not None:
-        c[np.ix_(POSE_AXES, POSE_AXES)] = block
+        c[_BLOCK] = block
     return c
-
-
-_UNESTIMATED = ros_covariance(None)
 
 
 def gating_config(values: Mapping[str, Any]) -> GatingConfig:

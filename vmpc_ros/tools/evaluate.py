@@ -2,7 +2,12 @@
 
 Runs every requested controller at every requested speed on a built-in road (`double_lane`,
 `highway`) or a road from a CSV file, on CommonRoad's multi-body plant (`--plant mb`, default)
-or single-track plant (`--plant st`), and writes to --out DIR:
+or single-track plant (`--plant st`), with `--sensing realistic` (default: the graph's parts in
+one process, so the figures are the ones the node would give: simulated lidar pose and IMU with
+noise, bias and latency, seeded by --seed, the localization filter, the controller node's tick
+with its delay compensation, speed command and watchdogs, and --command-latency) or
+`--sensing ideal` (the plant's ground truth straight into the controller core every period: the
+paper's Section 4 set-up, kept for comparison with it), and writes to --out DIR:
   metrics.json  a list of runs (scenario, speed_kmh, controller, the tracking metrics, ...)
   report.md     the comparison table and VMPC's change against each baseline
   <scenario>_<speed>kmh_<figure>.png  trajectory, lateral error, heading error, sideslip,
@@ -14,6 +19,7 @@ appear in DIR only once every run has finished.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 import sys
@@ -26,16 +32,28 @@ from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
 from vmpc_ros.sim.scenarios import BUILT_IN, ScenarioError, built_in, from_csv
+from vmpc_ros.sim.sensed_loop import Sensing
 from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
                                 resolve_vehicle, speeds_ms)
 
 PROG = "vmpc-eval"
 PLANTS = ("mb", "st")
+SENSING = ("realistic", "ideal")
 
 
-def make_plant_factory(name: str):
+# RK4 sub-step of the multi-body plant with --sensing realistic (ideal keeps the plant's default
+# 1 ms, so that its figures stay the paper-comparison ones). At 2 ms the plant costs half as
+# much; on the highway at 100 km/h the lateral error differs from 1 ms by 1e-5 m (< 5e-5 m,
+# test_sensed_loop.py) and the wheel-spin mode stays stable (the plant shortens the step below
+# 8 m/s, multibody.stable_substep).
+REALISTIC_MB_SUBSTEP = 0.002  # s
+
+
+def make_plant_factory(name: str, sensing: str = "ideal"):
     if name == "mb":
         from vmpc_ros.sim.multibody import MultiBodyPlant
+        if sensing == "realistic":
+            return functools.partial(MultiBodyPlant, substep=REALISTIC_MB_SUBSTEP)
         return MultiBodyPlant
     from vmpc_ros.sim.plant import SingleTrackPlant
     return SingleTrackPlant
@@ -53,12 +71,29 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"controller (repeatable; default: {', '.join(CONTROLLERS)})")
     parser.add_argument("--plant", default="mb", help="mb (multi-body, default) or st (single-track)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--sensing", default="realistic",
+                        help="realistic (default: sensors, localization filter and the node's "
+                             "tick, as in the ROS graph: what the vehicle would do) or ideal "
+                             "(ground truth straight into the controller: the paper's set-up)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the sensor noise (--sensing realistic; default 0)")
+    parser.add_argument("--command-latency", type=float, default=0.0,
+                        help="s from a command's stamp to the actuators (--sensing realistic; "
+                             "default 0, range 0..2)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
 
     if args.plant not in PLANTS:
         fail(PROG, f"unknown plant {args.plant!r} (choose from {', '.join(PLANTS)})")
+    if args.sensing not in SENSING:
+        fail(PROG, f"unknown sensing {args.sensing!r} (choose from {', '.join(SENSING)})")
+    sensing = None
+    if args.sensing == "realistic":
+        try:
+            sensing = Sensing(seed=args.seed, command_latency=args.command_latency)
+        except ValueError as exc:
+            fail(PROG, f"--seed / --command-latency: {exc}")
     try:
         scenario = built_in(args.scenario) if args.scenario else from_csv(args.path_file)
     except ScenarioError as exc:
@@ -86,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                            f"{c.max_speed:g} m/s")
     if args.out.exists() and not args.out.is_dir():
         fail(PROG, f"--out {args.out} exists and is not a directory")
-    make_plant = make_plant_factory(args.plant)
+    make_plant = make_plant_factory(args.plant, args.sensing)
 
     specs = [RunSpec(scenario, v, c) for v in speeds for c in controllers]
     stamp = [time.perf_counter()]
@@ -104,14 +139,16 @@ def main(argv: list[str] | None = None) -> int:
     staging = Path(tempfile.mkdtemp(prefix=".vmpc-eval-", dir=args.out))
     try:
         results = []
-        for res in run_matrix(specs, vehicle, make_plant, progress):
+        for res in run_matrix(specs, vehicle, make_plant, progress, sensing):
             results.append(res)
             if not args.quiet:
                 m = res.metrics
                 print(f"{PROG}: done {res.spec.controller.name} {scenario.name} "
                       f"{res.record()['speed_kmh']}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, "
                       f"{res.trace.outcome}, "
-                      f"{res.real_time_factor:.1f}x real time", file=sys.stderr, flush=True)
+                      f"{res.real_time_factor:.1f}x real time "
+                      f"({res.cpu_real_time_factor:.1f}x per CPU second)", file=sys.stderr,
+                      flush=True)
         records = [r.record() for r in results]
         groups = defaultdict(list)
         for r in results:
@@ -123,7 +160,12 @@ def main(argv: list[str] | None = None) -> int:
                      f"{scenario.name}_{label}", title)
         notes = [f"Plant: {'CommonRoad multi-body' if args.plant == 'mb' else 'CommonRoad single-track'}"
                  f" ({vehicle.name}); road: {scenario.name} ({scenario.path.length:.0f} m); "
-                 "metrics from the plant's ground truth; step time = controller build + solve "
+                 + ("sensing: ideal (ground truth into the controller core); "
+                    if sensing is None else
+                    f"sensing: realistic (simulated lidar + IMU, seed {sensing.seed}, "
+                    "localization filter, the node's tick, command latency "
+                    f"{sensing.command_latency:g} s); ")
+                 + "metrics from the plant's ground truth; step time = controller build + solve "
                  "on this machine."]
         (staging / "report.md").write_text(render(records, f"vmpc-eval: {scenario.name}", notes))
         (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
@@ -132,9 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     table = sum(r.wall_time for r in results)
+    cpu = sum(r.cpu_time for r in results)
     simulated = sum(float(r.trace.time[-1]) for r in results)
     print(f"{PROG}: wrote {args.out}/metrics.json, report.md and {6 * len(groups)} figures; "
-          f"{simulated:.0f} s simulated in {table:.0f} s ({simulated / table:.1f}x real time)")
+          f"{simulated:.0f} s simulated in {table:.0f} s ({simulated / table:.1f}x real time; "
+          f"{cpu:.0f} s of CPU time, {simulated / cpu:.1f}x)")
     return 0 if all(r.metrics.completed for r in results) else 1
 
 
