@@ -1,0 +1,210 @@
+"""The in-process loop with sensing (vmpc_ros.sim.sensed_loop), the graph-parameter helper
+(vmpc_ros.evaluation.graph_params), `vmpc-eval --sensing`, and localization_bridge's lockstep
+mode (`odom_trigger: imu`) against the Localizer it wraps.
+
+Reference values and their sources:
+- `--sensing ideal` against main before the sensed loop existed (commit 71c0c5c): the S-bend
+  CSV road of test_evaluation.py at 40 km/h on the multi-body plant, vmpc and mpc, measured with
+  `vmpc-eval --path-file sbend.csv --speed-kmh 40 --plant mb --controller vmpc --controller mpc`
+  on that commit; the plant's fast derivative is bit-identical to the library's
+  (test_multibody.py), so the figures must be equal to the last bits (rel 1e-12).
+- the realistic highway at 100 km/h on the multi-body plant (vmpc, controller.yaml): measured
+  max |e_y| 0.044 m (seed 0); the bound 0.06 m leaves room for other seeds (the localization's
+  position error alone is about 0.01 m, test_localization.py) and is the issue's demo target
+  (0.05 m) plus 20 %.
+- the 2 ms plant sub-step of the realistic evaluation against the plant's 1 ms: measured
+  1.0e-5 m of e_y difference on the highway at 100 km/h (5.8e-5 m on the double-lane road at
+  70 km/h); bound 5e-5 m on the highway's first bend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vmpc_ros.core.controller import PathTrackingController
+from vmpc_ros.estimation.localizer import (UNESTIMATED_VARIANCE, GatingConfig, Localizer,
+                                           filter_config, gating_config)
+from vmpc_ros.estimation.pose_imu_filter import FilterConfig
+from vmpc_ros.evaluation.graph_params import (CHASSIS_SIM_DEFAULTS, LOCALIZATION_DEFAULTS,
+                                              graph_setup, read_ros_parameters, run_like_graph)
+from vmpc_ros.evaluation.runner import RunSpec, run_matrix
+from vmpc_ros.sim.closed_loop import run_closed_loop
+from vmpc_ros.sim.multibody import MultiBodyPlant
+from vmpc_ros.sim.scenarios import built_in, from_csv
+from vmpc_ros.sim.sensed_loop import Sensing
+from vmpc_ros.tools import evaluate
+from vmpc_ros.tools.cli import resolve_controllers
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+YAMLS = (CONFIG / "chassis_sim.yaml", CONFIG / "localization_bridge.yaml",
+         CONFIG / "vmpc_controller.yaml")
+KMH = 1 / 3.6
+TRAJECTORY = ("time", "x", "y", "speed", "lateral_error", "heading_error", "sideslip", "steer",
+              "steer_command", "iterations", "speed_command", "localization_error")
+
+
+def sbend_csv(tmp_path: Path) -> Path:
+    """test_evaluation.py's S-bend: a 4 m lateral shift over 120 m (same text, same numbers)."""
+    s = np.arange(0.0, 120.0, 0.5)
+    y = 2.0 * (1 - np.cos(np.pi * s / 120.0))
+    path = tmp_path / "sbend.csv"
+    path.write_text("x,y\n" + "\n".join(f"{a:.4f},{b:.6f}" for a, b in zip(s, y)) + "\n")
+    return path
+
+
+def short_drive(seed: int = 0, max_time: float = 6.0, **chassis):
+    """The first seconds of the highway at 100 km/h on the single-track plant, with the graph's
+    parameter files."""
+    road = built_in("highway")
+    setup = graph_setup(*YAMLS, {"chassis_sim": {"plant": "st", "initial_speed": 100 * KMH,
+                                                 "seed": seed, **chassis}})
+    return run_like_graph(setup, road.path, np.full(road.path.x.shape, 100 * KMH),
+                          max_time=max_time)
+
+
+# -- the defaults are the nodes' -----------------------------------------------------------------
+
+def test_the_eval_localizer_and_the_helper_defaults_are_the_nodes():
+    """Localizer() (what vmpc-eval --sensing realistic uses) is config/localization_bridge.yaml;
+    the helper's defaults for keys a file leaves out are the nodes' own PARAMS defaults."""
+    from vmpc_ros.nodes import chassis_sim, localization_bridge
+
+    values = read_ros_parameters(CONFIG / "localization_bridge.yaml", "localization_bridge")
+    assert filter_config(values) == FilterConfig()
+    assert gating_config(values) == GatingConfig()
+    bridge = {p.name: p.default for p in localization_bridge.PARAMS}
+    assert LOCALIZATION_DEFAULTS == {k: bridge[k] for k in LOCALIZATION_DEFAULTS}
+    sim = {p.name: p.default for p in chassis_sim.PARAMS}
+    for key, value in CHASSIS_SIM_DEFAULTS.items():
+        if key in sim:
+            assert value == sim[key], key
+        else:  # added by the lockstep chassis_sim; LOCKSTEP.md's default
+            assert (key, value) == ("command_latency", 0.0)
+
+
+def test_graph_setup_reads_the_files_and_names_bad_values(tmp_path):
+    setup = graph_setup(*YAMLS)
+    assert setup.sensing.lidar.latency == 0.05 and setup.sensing.imu.rate == 100.0
+    assert setup.make_loop().controller.params.name == "vmpc_nc16"  # vmpc_controller.yaml
+    bad = tmp_path / "chassis_sim.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    lidar_latency: -1.0\n")
+    with pytest.raises(ValueError, match=r"chassis_sim.yaml: lidar latency = -1.0 is out of"):
+        graph_setup(bad, *YAMLS[1:])
+    with pytest.raises(ValueError, match="no '/\\*\\*' or 'chassis_sim' section"):
+        bad.write_text("other:\n  ros__parameters: {}\n")
+        graph_setup(bad, *YAMLS[1:])
+
+
+# -- the loop ------------------------------------------------------------------------------------
+
+def test_same_seed_same_trajectory_other_seed_another():
+    a, b, c = short_drive(0), short_drive(0), short_drive(1)
+    for name in TRAJECTORY:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.statuses == b.statuses and a.outcome == b.outcome == "timeout"
+    # other noise: the localization and therefore the steering differ (by more than rounding)
+    n = min(len(a.time), len(c.time))
+    assert np.nanmax(np.abs(a.localization_error[:n] - c.localization_error[:n])) > 1e-3
+    assert np.max(np.abs(a.steer_command[:n] - c.steer_command[:n])) > 1e-5
+
+
+def test_start_up_and_command_latency():
+    """Before the localization has converged the loop commands a stand-still (odometry refused
+    by its covariance: first no estimate at all, then the speed's std above 0.5 m/s); the plant
+    brakes only once that command reaches it: with command_latency 0.1 s it holds the initial
+    speed for 0.1 s (the initial command), with 0 it brakes from the first step (speed loop
+    clipped at max_decel 6 m/s^2: -0.48 m/s after 0.08 s)."""
+    v0 = 100 * KMH
+    now = short_drive(max_time=0.5)
+    late = short_drive(max_time=0.5, command_latency=0.1)
+    assert now.statuses[0].startswith("stop: odometry not usable: position std 1e+03 m")
+    assert now.speed_command[0] == 0.0
+    k = int(np.argmin(np.abs(now.time - 0.08)))
+    assert late.speed[k] == pytest.approx(v0, abs=1e-9)
+    assert now.speed[k] == pytest.approx(v0 - 6.0 * 0.08, abs=0.03)
+    # the take-over: at the first usable odometry, at its (converged) speed
+    first = next(i for i, s in enumerate(now.statuses) if not s.startswith("stop"))
+    assert now.speed_command[first] == pytest.approx(now.speed[first], abs=0.5)
+
+
+def test_realistic_highway_at_100_kmh_on_the_multibody_plant(sedan):
+    """vmpc-eval's realistic run: sensors, localization and the node's tick complete the
+    highway at 100 km/h on the multi-body plant within 0.06 m (module docstring)."""
+    road = built_in("highway")
+    (params,) = resolve_controllers("test", None, ["vmpc"])
+    (res,) = run_matrix([RunSpec(road, 100.0, params)], sedan,
+                        evaluate.make_plant_factory("mb", "realistic"), sensing=Sensing(seed=0))
+    m, tr = res.metrics, res.trace
+    print(f"max |e_y| {m.max_abs_lateral_error_m:.4f} m, rms {m.rms_lateral_error_m:.4f} m, "
+          f"{res.real_time_factor:.1f}x real time ({res.cpu_real_time_factor:.1f}x per CPU s)")
+    assert tr.outcome == "completed", tr.outcome
+    assert m.max_abs_lateral_error_m < 0.06
+    tracking = np.array([not s.startswith("stop") for s in tr.statuses])
+    assert tracking[int(1.0 / 0.02):].all()  # tracking from at most 1 s on, to the end
+    assert np.max(tr.localization_error[tracking]) < 0.1
+
+
+# -- --sensing ideal is today's evaluation -------------------------------------------------------
+
+# main at 71c0c5c (module docstring)
+MAIN_SBEND_40_MB = {
+    "vmpc": {"max_abs_lateral_error_m": 0.0012806864381023403,
+             "rms_lateral_error_m": 0.0009164277218756977,
+             "max_abs_heading_error_rad": 0.0015104043856726257,
+             "max_abs_sideslip_rad": 0.0016416014417191802,
+             "rms_steer_rate_rad_s": 0.00528686233119105, "simulated_s": 10.579999999999576},
+    "mpc": {"max_abs_lateral_error_m": 0.0012996852464841173,
+            "rms_lateral_error_m": 0.00024521474587092926,
+            "max_abs_heading_error_rad": 0.0018099813208389826,
+            "max_abs_sideslip_rad": 0.0017018084725075788,
+            "rms_steer_rate_rad_s": 0.005712148053103447, "simulated_s": 10.579999999999576},
+}
+
+
+def test_ideal_sensing_reproduces_the_evaluation_before_the_sensed_loop(tmp_path):
+    out = tmp_path / "out"
+    rc = evaluate.main(["--path-file", str(sbend_csv(tmp_path)), "--speed-kmh", "40",
+                        "--plant", "mb", "--controller", "vmpc", "--controller", "mpc",
+                        "--sensing", "ideal", "--out", str(out), "--quiet"])
+    assert rc == 0
+    runs = {r["controller"]: r for r in json.loads((out / "metrics.json").read_text())}
+    for controller, reference in MAIN_SBEND_40_MB.items():
+        for key, value in reference.items():
+            assert runs[controller][key] == pytest.approx(value, rel=1e-12, abs=0), key
+
+
+def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(sedan):
+    """REALISTIC_MB_SUBSTEP (2 ms) against the plant's default 1 ms, ideal loop, the highway's
+    first bend at 100 km/h (16 s)."""
+    road = built_in("highway")
+    (params,) = resolve_controllers("test", None, ["vmpc"])
+    traces = [run_closed_loop(PathTrackingController(sedan, params),
+                              MultiBodyPlant(sedan, substep=h), road.path, 100 * KMH,
+                              max_time=16.0)
+              for h in (0.001, evaluate.REALISTIC_MB_SUBSTEP)]
+    a, b = traces
+    assert len(a.time) == len(b.time) > 700
+    diff = float(np.max(np.abs(a.lateral_error - b.lateral_error)))
+    print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
+    assert diff < 5e-5
+    assert np.max(np.abs(a.lateral_error)) > 1e-3  # the bend is driven (not a trivial run)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--sensing", "perfect"], "unknown sensing 'perfect'"),
+    (["--seed", "-1"], "seed = -1 must be an integer >= 0"),
+    (["--command-latency", "3"], "command_latency = 3.0 s is out of range"),
+])
+def test_eval_sensing_options_bad_input_exits_2(tmp_path, capsys, args, words):
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(["--scenario", "highway", *args, "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not (tmp_path / "o").exists()
