@@ -19,7 +19,6 @@ Reference values and their sources:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -36,7 +35,7 @@ from vmpc_ros.evaluation.graph_params import (CHASSIS_SIM_DEFAULTS, LOCALIZATION
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.multibody import MultiBodyPlant
-from vmpc_ros.sim.scenarios import built_in, from_csv
+from vmpc_ros.sim.scenarios import built_in
 from vmpc_ros.sim.sensed_loop import Sensing
 from vmpc_ros.tools import evaluate
 from vmpc_ros.tools.cli import resolve_controllers
@@ -208,3 +207,198 @@ def test_eval_sensing_options_bad_input_exits_2(tmp_path, capsys, args, words):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+# -- localization_bridge in lockstep mode over DDS -------------------------------------------------
+
+def _stamp(ns: int):
+    from builtin_interfaces.msg import Time
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _circle(t: float, speed: float = 10.0, radius: float = 40.0):
+    r = speed / radius
+    yaw = r * t
+    return dict(x=radius * math.sin(yaw), y=radius * (1 - math.cos(yaw)), yaw=yaw, v_x=speed,
+                r=r, a_y=r * speed)
+
+
+def _lockstep_messages(rng, n, t0_ns, step_ns=10_000_000, pose_every=10, latency_steps=5,
+                       last_pose_step=100):
+    """Per step: the pose messages released then (stamped latency_steps earlier), then the IMU
+    message; a 10 m/s circle, poses until `last_pose_step`, IMU throughout."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import Imu
+
+    from vmpc_ros.ros import interfaces as ifc
+
+    steps = []
+    for k in range(n):
+        poses = []
+        j = k - latency_steps
+        if 0 <= j <= last_pose_step and j % pose_every == 0:
+            tr = _circle(j * step_ns * 1e-9)
+            m = PoseWithCovarianceStamped()
+            m.header.stamp = _stamp(t0_ns + j * step_ns)
+            m.header.frame_id = ifc.MAP_FRAME
+            m.pose.pose.position.x = tr["x"] + 0.02 * rng.standard_normal()
+            m.pose.pose.position.y = tr["y"] + 0.02 * rng.standard_normal()
+            m.pose.pose.orientation = ifc.yaw_to_quaternion(tr["yaw"] + 0.005 * rng.standard_normal())
+            cov = [0.0] * 36
+            cov[0] = cov[7] = 0.02 ** 2
+            cov[35] = 0.005 ** 2
+            m.pose.covariance = cov
+            poses.append(m)
+        tr = _circle(k * step_ns * 1e-9)
+        imu = Imu()
+        imu.header.stamp = _stamp(t0_ns + k * step_ns)
+        imu.header.frame_id = ifc.BASE_FRAME
+        imu.angular_velocity.z = tr["r"] + 0.001 + 0.005 * rng.standard_normal()
+        imu.linear_acceleration.x = 0.05 * rng.standard_normal()
+        imu.linear_acceleration.y = tr["a_y"] + 0.05 * rng.standard_normal()
+        imu.linear_acceleration.z = 9.81
+        steps.append((poses, imu))
+    return steps
+
+
+def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
+    """localization_bridge (odom_trigger imu, a separate process) driven in lockstep (the next
+    step's messages only after the odometry of the last one arrived), 2 s: before the first
+    pose, while the speed converges, tracking, and lost (pose_lost_after 0.6 s after the poses
+    stop at 1 s). Every step gives exactly one odometry, stamped with its IMU message, equal to
+    what the Localizer gives for the same inputs in this process (the filter's floats through
+    CDR are exact; the yaw through the quaternion within 1e-12), with the covariance encoding
+    of vmpc_ros.estimation.localizer."""
+    from nav_msgs.msg import Odometry
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Imu
+
+    from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+    from vmpc_ros.nodes.localization_bridge import imu_input_from_msg, pose_input_from_msg
+    from vmpc_ros.ros import interfaces as ifc
+
+    overrides = {"odom_trigger": "imu", "pose_warn_after": 0.3, "pose_lost_after": 0.6}
+    domain = new_domain_id()
+    proc = NodeProcess("localization_bridge", domain, tmp_path, "--params-file",
+                       str(CONFIG / "localization_bridge.yaml"),
+                       *[a for k, v in overrides.items() for a in ("-p", f"{k}:={v}")])
+    t0_ns = 1000 * 1_000_000_000
+    steps = _lockstep_messages(np.random.default_rng(3), 200, t0_ns)
+    odoms: dict[int, list] = {}
+    try:
+        with test_node(domain) as node:
+            pub_imu = node.create_publisher(Imu, ifc.TOPIC_IMU, ifc.QOS_IMU)
+            pub_pose = node.create_publisher(PoseWithCovarianceStamped, ifc.TOPIC_LIDAR_POSE,
+                                             ifc.QOS_DEFAULT)
+
+            def on_odom(m):
+                odoms.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+                                 []).append(m)
+
+            node.create_subscription(Odometry, ifc.TOPIC_ODOM, on_odom,
+                                     QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
+            assert wait_for(lambda: pub_imu.get_subscription_count() > 0
+                            and pub_pose.get_subscription_count() > 0
+                            and node.count_publishers(ifc.TOPIC_ODOM) > 0, 20.0), proc.log()
+            for k, (poses, imu) in enumerate(steps):
+                for m in poses:
+                    pub_pose.publish(m)
+                pub_imu.publish(imu)
+                stamp = t0_ns + k * 10_000_000
+                assert wait_for(lambda: stamp in odoms, 10.0), (k, proc.log())
+        assert proc.alive(), proc.log()
+    finally:
+        rc = proc.stop()
+    assert rc == 0, proc.log()
+
+    values = {**read_ros_parameters(CONFIG / "localization_bridge.yaml", "localization_bridge"),
+              **overrides}
+    ref = Localizer(filter_config(values), gating_config(values))
+    phases = set()
+    for k, (poses, imu) in enumerate(steps):
+        for m in poses:
+            ref.add_pose(pose_input_from_msg(m, ifc.MAP_FRAME, True), 1e9)
+        ref.add_imu(imu_input_from_msg(imu), 1e9)
+        want = ref.odometry(ifc.stamp_to_seconds(imu.header.stamp))
+        (got,) = odoms[t0_ns + k * 10_000_000]
+        p, tw = got.pose.pose, got.twist.twist
+        np.testing.assert_allclose([p.position.x, p.position.y, tw.linear.x, tw.linear.y,
+                                    tw.angular.z],
+                                   [want.x, want.y, want.v_x, want.v_y, want.yaw_rate],
+                                   rtol=0, atol=1e-12)
+        assert ifc.quaternion_to_yaw(p.orientation) == pytest.approx(want.yaw, abs=1e-12)
+        np.testing.assert_array_equal(np.array(got.pose.covariance),
+                                      want.pose_covariance.reshape(36))
+        np.testing.assert_array_equal(np.array(got.twist.covariance),
+                                      want.twist_covariance.reshape(36))
+        cov, tcov = np.array(got.pose.covariance), np.array(got.twist.covariance)
+        if cov[0] == UNESTIMATED_VARIANCE and tcov[0] == UNESTIMATED_VARIANCE:
+            phases.add("no estimate")
+        elif cov[0] == UNESTIMATED_VARIANCE:
+            phases.add("lost")
+        elif tcov[0] > 0.5 ** 2:
+            phases.add("speed not converged")
+        else:
+            phases.add("usable")
+            assert want.usable
+    assert phases == {"no estimate", "speed not converged", "usable", "lost"}
+
+
+def test_the_imu_callback_first_fuses_a_pose_still_waiting_in_its_queue():
+    """The executor serves ready subscriptions in creation order and may find the IMU message
+    before the pose of the same step; this test takes the IMU message itself and calls the IMU
+    callback while the pose is still in the pose subscription's queue: the odometry it
+    publishes has fused that pose (without the drain it would have no estimate: all variances
+    1e6)."""
+    import rclpy
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+
+    from ros_graph import new_domain_id, wait_for
+    from vmpc_ros.nodes.localization_bridge import LocalizationBridge
+    from vmpc_ros.ros import interfaces as ifc
+
+    context = rclpy.Context()  # the bridge takes its parameters from this context's arguments
+    rclpy.init(context=context, domain_id=new_domain_id(),
+               args=["--ros-args", "-p", "odom_trigger:=imu"])
+    try:
+        bridge = LocalizationBridge(context=context)
+        probe = rclpy.create_node("probe", context=context)
+        pub_pose = probe.create_publisher(PoseWithCovarianceStamped, ifc.TOPIC_LIDAR_POSE,
+                                          ifc.QOS_DEFAULT)
+        pub_imu = probe.create_publisher(Imu, ifc.TOPIC_IMU, ifc.QOS_IMU)
+        got = []
+        probe.create_subscription(Odometry, ifc.TOPIC_ODOM, got.append, ifc.QOS_DEFAULT)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(probe)
+        assert wait_for(lambda: (executor.spin_once(timeout_sec=0.01) or True)
+                        and pub_imu.get_subscription_count() > 0
+                        and pub_pose.get_subscription_count() > 0
+                        and probe.count_publishers(ifc.TOPIC_ODOM) > 0, 20.0)
+        (poses, imu), = _lockstep_messages(np.random.default_rng(1), 1, 1000 * 10**9,
+                                           latency_steps=0)
+        pub_pose.publish(poses[0])
+        pub_imu.publish(imu)
+        imu_sub = next(s for s in bridge.subscriptions if s.topic_name.endswith(ifc.TOPIC_IMU))
+        taken = []
+
+        def take():
+            with imu_sub.handle:
+                m = imu_sub.handle.take_message(imu_sub.msg_type, imu_sub.raw)
+            if m is not None:
+                taken.append(m[0])
+            return bool(taken)
+
+        assert wait_for(take, 10.0)
+        bridge._on_imu(taken[0])  # as if the executor had served the IMU subscription first
+        assert wait_for(lambda: (executor.spin_once(timeout_sec=0.01) or True) and got, 10.0)
+        cov = np.array(got[0].pose.covariance)
+        assert cov[0] == pytest.approx(0.02 ** 2) and cov[35] == pytest.approx(0.005 ** 2)
+        assert got[0].pose.pose.position.x == poses[0].pose.pose.position.x
+        executor.remove_node(probe)
+        probe.destroy_node()
+        bridge.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -184,8 +184,8 @@ def odom_msg(odom: LocalizerOdometry, map_frame: str, base_frame: str) -> Odomet
 # -- node ---------------------------------------------------------------------------------------
 
 class LocalizationBridge(Node):
-    def __init__(self):
-        super().__init__("localization_bridge")
+    def __init__(self, **node_options):
+        super().__init__("localization_bridge", **node_options)
         self._values: dict[str, Any] = declare_all(self, PARAMS)
         trigger = self._values["odom_trigger"]
         if trigger not in ODOM_TRIGGERS:
