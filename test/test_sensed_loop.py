@@ -31,8 +31,9 @@ from vmpc_ros.estimation.localizer import (UNESTIMATED_VARIANCE, GatingConfig, L
                                            filter_config, gating_config)
 from vmpc_ros.estimation.pose_imu_filter import FilterConfig
 from vmpc_ros.evaluation.graph_params import (CHASSIS_SIM_DEFAULTS, LOCALIZATION_DEFAULTS,
-                                              graph_setup, read_ros_parameters, run_like_graph)
+                                              graph_setup, run_like_graph)
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
+from vmpc_ros.loop.params_file import read_ros_parameters
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.multibody import MultiBodyPlant
 from vmpc_ros.sim.scenarios import built_in

@@ -39,6 +39,7 @@ from vmpc_ros.bags import decode
 from vmpc_ros.loop.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
                                         loop_from_parameters)
 from vmpc_ros.core.params import RETUNABLE
+from vmpc_ros.loop.params_file import read_ros_parameters
 
 NODE = "/vmpc_controller"
 REQUIRED = ("/odom", "/path", "/path_profile", "/command", "/diagnostics")
@@ -112,23 +113,9 @@ def read_params_file(path: Path) -> dict:
     """The vmpc_controller values of a ROS params file (sections `/**`, `vmpc_controller`,
     `/vmpc_controller`, in file order, each with `ros__parameters`)."""
     try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise RerunError(f"--params-file {path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError:
-        raise RerunError(f"--params-file {path}: not valid YAML") from None
-    values: dict = {}
-    found = False
-    if isinstance(doc, dict):
-        for key, section in doc.items():
-            if key in ("/**", "vmpc_controller", NODE) and isinstance(section, dict) \
-                    and isinstance(section.get("ros__parameters"), dict):
-                values.update(section["ros__parameters"])
-                found = True
-    if not found:
-        raise RerunError(f"--params-file {path}: no '/**' or 'vmpc_controller' section with "
-                         "ros__parameters")
-    return values
+        return read_ros_parameters(path, NODE.lstrip("/"))
+    except ValueError as exc:
+        raise RerunError(f"--params-file {exc}") from None
 
 
 def parse_override(text: str) -> tuple[str, object]:

@@ -25,12 +25,11 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import yaml
-
 from vmpc_ros.core.params import config_file, load_vehicle
 from vmpc_ros.core.path import ReferencePath
 from vmpc_ros.estimation.localizer import Localizer, filter_config, gating_config
 from vmpc_ros.loop.command_loop import CommandLoop, loop_from_parameters
+from vmpc_ros.loop.params_file import read_ros_parameters
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.closed_loop import Trace
 from vmpc_ros.sim.sensed_loop import Sensing, run_sensed_loop
@@ -54,27 +53,6 @@ LOCALIZATION_DEFAULTS: dict[str, Any] = {
     "initial_gyro_bias_std": 0.02, "pose_warn_after": 0.5, "pose_lost_after": 2.0,
     "imu_timeout": 0.2, "min_imu_rate": 50.0, "max_velocity_std": 0.5,
 }
-
-
-def read_ros_parameters(path: str | Path, node: str) -> dict[str, Any]:
-    """The parameters of `node` in a ROS params file (ValueError naming the file)."""
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError:
-        raise ValueError(f"{path}: not valid YAML") from None
-    values: dict[str, Any] = {}
-    found = False
-    if isinstance(doc, dict):
-        for key, section in doc.items():
-            if key in ("/**", node, f"/{node}") and isinstance(section, dict) \
-                    and isinstance(section.get("ros__parameters"), dict):
-                values.update(section["ros__parameters"])
-                found = True
-    if not found:
-        raise ValueError(f"{path}: no '/**' or '{node}' section with ros__parameters")
-    return values
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController
-from vmpc_ros.core.path import ReferencePath, tracking_error
+from vmpc_ros.core.path import ReferencePath, TrackingError, tracking_error
 from vmpc_ros.sim.metrics import TrackingMetrics, tracking_metrics
 from vmpc_ros.sim.plant import PlantState
 
@@ -61,6 +61,17 @@ class Trace:
                                 self.steer, self.step_time, self.completed)
 
 
+def run_end(path: ReferencePath, err: TrackingError, end_margin: float,
+            divergence_limit: float) -> str | None:
+    """The outcome at this ground-truth tracking error: `completed` within `end_margin` of the
+    path's end, `diverged` beyond `divergence_limit` of lateral error, else None (running)."""
+    if err.s >= path.length - end_margin:
+        return "completed"
+    if abs(err.e_y) > divergence_limit:
+        return "diverged"
+    return None
+
+
 def run_closed_loop(controller: PathTrackingController, plant: Plant,
                     path: ReferencePath, speed: float, *, lateral_offset: float = 0.0,
                     max_time: float | None = None, end_margin: float = 2.0,
@@ -86,11 +97,9 @@ def run_closed_loop(controller: PathTrackingController, plant: Plant,
         err = tracking_error(path, state.x, state.y, state.yaw, state.v_x, state.v_y,
                              state.yaw_rate, s_hint=s_hint, window=window)
         s_hint = err.s
-        if err.s >= path.length - end_margin:
-            outcome = "completed"
-            break
-        if abs(err.e_y) > divergence_limit:
-            outcome = "diverged"
+        end = run_end(path, err, end_margin, divergence_limit)
+        if end is not None:
+            outcome = end
             break
         if speed_profile is not None:
             speed_ref = speed_profile(err.s)

@@ -42,7 +42,7 @@ from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.estimation.localizer import Localizer
 from vmpc_ros.estimation.pose_imu_filter import ImuInput, PoseInput
 from vmpc_ros.loop.command_loop import NS, CommandLoop, OdomSample, odom_sample
-from vmpc_ros.sim.closed_loop import Plant, Trace
+from vmpc_ros.sim.closed_loop import Plant, Trace, run_end
 from vmpc_ros.sim.sensors import (Imu, ImuConfig, LidarConfig, LidarPoseSensor,
                                   sensor_generators)
 
@@ -148,11 +148,9 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
                                  truth.yaw_rate, s_hint=s_hint,
                                  window=None if s_hint is None else window)
             s_hint = err.s
-            if err.s >= path.length - end_margin:
-                outcome = "completed"
-                break
-            if abs(err.e_y) > divergence_limit:
-                outcome = "diverged"
+            end = run_end(path, err, end_margin, divergence_limit)
+            if end is not None:
+                outcome = end
                 break
             if progress is not None and len(rows) % ticks_per_report == 0:
                 progress(err.s / path.length)
