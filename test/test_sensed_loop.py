@@ -189,8 +189,9 @@ def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(se
                               max_time=16.0)
               for h in (0.001, evaluate.REALISTIC_MB_SUBSTEP)]
     a, b = traces
-    assert len(a.time) == len(b.time) > 700
-    diff = float(np.max(np.abs(a.lateral_error - b.lateral_error)))
+    n = min(len(a.time), len(b.time))  # the plants' float clocks may add one tick at the end
+    assert n >= 799 and np.array_equal(a.time[:n], b.time[:n])
+    diff = float(np.max(np.abs(a.lateral_error[:n] - b.lateral_error[:n])))
     print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
     assert diff < 5e-5
     assert np.max(np.abs(a.lateral_error)) > 1e-3  # the bend is driven (not a trivial run)
