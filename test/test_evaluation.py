@@ -102,8 +102,11 @@ def test_eval_writes_metrics_report_and_figures(tmp_path):
     y = 2.0 * (1 - np.cos(np.pi * s / 120.0))  # 4 m lateral shift over 120 m
     road = write(tmp_path, "x,y\n" + "\n".join(f"{a:.4f},{b:.6f}" for a, b in zip(s, y)) + "\n")
     out = tmp_path / "out"
+    # ground truth into the controller (the default, realistic sensing, adds the localization's
+    # centimetres: test_sensed_loop.py)
     proc = run("--path-file", str(road), "--speed-kmh", "40", "--plant", "st",
-               "--controller", "vmpc", "--controller", "mpc", "--out", str(out))
+               "--controller", "vmpc", "--controller", "mpc", "--sensing", "ideal",
+               "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     runs = json.loads((out / "metrics.json").read_text())
     assert [r["controller"] for r in runs] == ["vmpc", "mpc"]
