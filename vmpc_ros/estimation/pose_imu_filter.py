@@ -580,7 +580,10 @@ def _predict_step(s: np.ndarray, P: np.ndarray, accel, h: float, D: np.ndarray):
 
 def _update(s, P, H, nu, R):
     PHt = P @ H.T
-    K = np.linalg.solve(H @ PHt + R, PHt.T).T
+    if H.shape[0] == 1:  # the gyro: a scalar innovation covariance
+        K = PHt / (H @ PHt + R)[0, 0]
+    else:
+        K = np.linalg.solve(H @ PHt + R, PHt.T).T
     s = s + K @ nu
     IKH = _I - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T

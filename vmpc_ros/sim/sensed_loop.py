@@ -14,7 +14,8 @@ For n = 0, 1, 2, ...:
 2. the sensors are offered state(t_n): the lidar poses released at t_n (oldest first), then the
    IMU sample, if one is due;
 3. the Localizer fuses the poses, then the IMU sample, and gives one odometry stamped t_n
-   (always; an unusable one is marked by its covariance) after every IMU sample;
+   (always; an unusable one is marked by its covariance) after every IMU sample (formed when a
+   tick reads it: the output is a pure function of the filter after that sample);
 4. if n is a multiple of T / h: `CommandLoop.tick(t_n, latest odometry, received age 0)`
    (the odometry with the covariance's standard deviations, as the node decodes it);
 5. the command stamped t_n reaches the actuators at t_n + `command_latency` (a stamp-ordered
@@ -121,6 +122,7 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
     commands: deque[tuple[int, float, float]] = deque()  # (apply at ns, steer, speed)
     steer_applied, speed_applied = 0.0, v0
     odom: OdomSample | None = None
+    odom_stamp: tuple[float, int] | None = None
     rows, statuses = [], []
     s_hint, outcome = None, "timeout"
     window = max(10.0, 3.0 * v0 * period + 5.0)
@@ -141,9 +143,13 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
         if sample is not None and localizer.add_imu(
                 ImuInput(sample.stamp, sample.yaw_rate, sample.accel_x, sample.accel_y),
                 t) is not None:
-            odom = _odometry_sample(localizer.odometry(sample.stamp), t_ns)
+            odom_stamp = (sample.stamp, t_ns)  # its odometry is formed when a tick reads it
         # 4: the controller tick, with the ground truth's metrics
         if n % ticks_every == 0:
+            if odom_stamp is not None:  # the odometry of the latest IMU sample (pure: reading
+                # it at the tick gives what forming it after that sample gave)
+                odom = _odometry_sample(localizer.odometry(odom_stamp[0]), odom_stamp[1])
+                odom_stamp = None
             err = tracking_error(path, truth.x, truth.y, truth.yaw, truth.v_x, truth.v_y,
                                  truth.yaw_rate, s_hint=s_hint,
                                  window=None if s_hint is None else window)
