@@ -192,7 +192,8 @@ def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(se
     n = min(len(a.time), len(b.time))  # the plants' float clocks may add one tick at the end
     assert n >= 799 and np.array_equal(a.time[:n], b.time[:n])
     diff = float(np.max(np.abs(a.lateral_error[:n] - b.lateral_error[:n])))
-    print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
+    print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, "
+          f"max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
     assert diff < 5e-5
     assert np.max(np.abs(a.lateral_error)) > 1e-3  # the bend is driven (not a trivial run)
 
@@ -245,7 +246,8 @@ def _lockstep_messages(rng, n, t0_ns, step_ns=10_000_000, pose_every=10, latency
             m.header.frame_id = ifc.MAP_FRAME
             m.pose.pose.position.x = tr["x"] + 0.02 * rng.standard_normal()
             m.pose.pose.position.y = tr["y"] + 0.02 * rng.standard_normal()
-            m.pose.pose.orientation = ifc.yaw_to_quaternion(tr["yaw"] + 0.005 * rng.standard_normal())
+            m.pose.pose.orientation = ifc.yaw_to_quaternion(tr["yaw"]
+                                                            + 0.005 * rng.standard_normal())
             cov = [0.0] * 36
             cov[0] = cov[7] = 0.02 ** 2
             cov[35] = 0.005 ** 2

@@ -57,8 +57,8 @@ counted as invalid and skipped; the reason of the last one is in the diagnostics
 logged per message.
 
 Parameters: `PARAMS` below (units and ranges; config/localization_bridge.yaml documents them).
-The trigger, rates, frames and the diagnostics period are read-only; noise, gating and timeouts can be
-re-tuned on the running node (they apply to new inputs; an inconsistent set is rejected).
+The trigger, rates, frames and the diagnostics period are read-only; noise, gating and timeouts
+can be re-tuned on the running node (they apply to new inputs; an inconsistent set is rejected).
 """
 
 from __future__ import annotations

@@ -86,7 +86,8 @@ def make_rhs(p: SimpleNamespace) -> Callable[[list, Sequence[float]], list]:
         mu_y = p_dy1 * (1 - p_dy3 * gamma ** 2)
         D_y = mu_y * F_z
         B_y = F_z * p_ky1 / (p_cy1 * D_y)
-        F_y = D_y * sin(p_cy1 * atan(B_y * alpha_y - p_ey1 * (B_y * alpha_y - atan(B_y * alpha_y)))) \
+        B_a = B_y * alpha_y
+        F_y = D_y * sin(p_cy1 * atan(B_a - p_ey1 * (B_a - atan(B_a)))) \
             + sg * F_z * (p_vy1 + p_vy3 * fabs(gamma))
         return F_y, mu_y
 
@@ -179,8 +180,10 @@ def make_rhs(p: SimpleNamespace) -> Callable[[list, Sequence[float]], list]:
         dot_delta_y_r = x10 - b*x5 - x20
         delta_f = delta_z_f*s6 - x27*c6 - (h_raf - R_w)*sin(delta_phi_f)
         delta_r = delta_z_r*s6 - x28*c6 - (h_rar - R_w)*sin(delta_phi_r)
-        dot_delta_f = (delta_z_f*c6 + x27*s6)*x7 + dot_delta_z_f*s6 - dot_delta_y_f*c6 - (h_raf - R_w)*cos(delta_phi_f)*dot_delta_phi_f
-        dot_delta_r = (delta_z_r*c6 + x28*s6)*x7 + dot_delta_z_r*s6 - dot_delta_y_r*c6 - (h_rar - R_w)*cos(delta_phi_r)*dot_delta_phi_r
+        dot_delta_f = (delta_z_f*c6 + x27*s6)*x7 + dot_delta_z_f*s6 - dot_delta_y_f*c6 \
+            - (h_raf - R_w)*cos(delta_phi_f)*dot_delta_phi_f
+        dot_delta_r = (delta_z_r*c6 + x28*s6)*x7 + dot_delta_z_r*s6 - dot_delta_y_r*c6 \
+            - (h_rar - R_w)*cos(delta_phi_r)*dot_delta_phi_r
         F_RAF = delta_f*K_ras + dot_delta_f*K_rad
         F_RAR = delta_r*K_ras + dot_delta_r*K_rad
         F_SLF = m_s*g*b/(2*(a+b)) - z_SLF*K_sf - dz_SLF*K_sdf + (x6 - x13)*K_tsf/T_f
