@@ -35,10 +35,13 @@
     max_qp_failures: 10                     # consecutive failed ticks -> latched stop, ERROR
     # odometry whose standard deviations (from its covariance) exceed these is refused: stop
     # (a stand-still before the first usable odometry); localization_bridge marks an estimate
-    # it has not converged (v_x std above its max_velocity_std 0.5 m/s) or has lost (1e6
-    # variances) this way with odom_trigger: imu
-    max_odom_position_std: 0.5              # m, the larger of the x and y stds
-    max_odom_velocity_std: 0.5              # m/s, the std of v_x
+    # it has not converged or has lost (1e6 variances) this way with odom_trigger: imu. With
+    # 0.5 m / 0.5 m/s a car at 100 km/h was taken over after the second pose (0.16 s) on a
+    # position still 0.1-0.16 m off: up to 0.10 m of lateral error at the start (seeds 0-3,
+    # multi-body plant); with these the take-over waits for the third pose (0.26 s) and the
+    # start costs 0.017-0.029 m
+    max_odom_position_std: 0.1              # m, the larger of the x and y stds
+    max_odom_velocity_std: 0.2              # m/s, the std of v_x
     # delay compensation: predict the error state over the odometry's age plus this known
     # actuation delay (one exact ZOH step of the model, steering held) before each step
     delay_compensation: true

@@ -187,7 +187,7 @@ def test_parameters_and_corrupt_odometry():
 
 
 def test_odometry_beyond_the_standard_deviation_limits_is_refused_like_no_odometry():
-    """max_odom_position_std / max_odom_velocity_std (defaults 0.5 m, 0.5 m/s): odometry whose
+    """max_odom_position_std / max_odom_velocity_std (defaults 0.1 m, 0.2 m/s): odometry whose
     covariance says it is not usable (localization_bridge's encoding with odom_trigger imu: 1e6
     variances without an estimate, the filter's own v_x variance before it converged) gives the
     command of no odometry: a stand-still until the first usable one, then a take-over at its
@@ -203,16 +203,16 @@ def test_odometry_beyond_the_standard_deviation_limits_is_refused_like_no_odomet
     r = loop.tick(T0, unestimated)
     assert (r.speed, r.steer, r.step) == (0.0, 0.0, None) and not r.speed_command_set
     assert r.stop_reason.startswith("odometry not usable: position std 1e+03 m")
-    # converging speed: the filter's v_x std 0.6 m/s > 0.5: still a stand-still
+    # converging speed: the filter's v_x std 0.3 m/s > 0.2: still a stand-still
     pose_cov = np.diag([1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-5]).reshape(36)
-    twist = np.diag([0.6 ** 2, 0.6 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
+    twist = np.diag([0.3 ** 2, 0.3 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
     o = odom_at(path, 10.0, T0 + 20 * MS, offset=0.2)
     slow = odom_sample(o.stamp_ns, o.x, o.y, 0.0, 0.0, 0.0, 1.0, 10.0, 0.0, 0.0, pose_cov, twist)
-    assert slow.velocity_std == pytest.approx(0.6)
+    assert slow.velocity_std == pytest.approx(0.3)
     r = loop.tick(T0 + 20 * MS, slow)
-    assert r.speed == 0.0 and "speed std 0.6 m/s" in r.stop_reason and not r.speed_command_set
+    assert r.speed == 0.0 and "speed std 0.3 m/s" in r.stop_reason and not r.speed_command_set
     # within the limits: taken over at its speed, tracking (steers towards the path)
-    twist_ok = np.diag([0.4 ** 2, 0.4 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
+    twist_ok = np.diag([0.15 ** 2, 0.15 ** 2, 1e6, 1e6, 1e6, 1e-4]).reshape(36)
     ok = odom_sample(o.stamp_ns + 20 * MS, o.x, o.y, 0.0, 0.0, 0.0, 1.0, 10.0, 0.0, 0.0, pose_cov,
                      twist_ok)
     r = loop.tick(T0 + 40 * MS, ok)

@@ -116,7 +116,7 @@ def test_same_seed_same_trajectory_other_seed_another():
 
 def test_start_up_and_command_latency():
     """Before the localization has converged the loop commands a stand-still (odometry refused
-    by its covariance: first no estimate at all, then the speed's std above 0.5 m/s); the plant
+    by its covariance: first no estimate at all, then the speed's std above 0.2 m/s); the plant
     brakes only once that command reaches it: with command_latency 0.1 s it holds the initial
     speed for 0.1 s (the initial command), with 0 it brakes from the first step (speed loop
     clipped at max_decel 6 m/s^2: -0.48 m/s after 0.08 s)."""

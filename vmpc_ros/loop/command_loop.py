@@ -98,10 +98,10 @@ SETTINGS = (
             "actuation_delay) before each step"),
     Setting("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo "
             "dead time), added to the odometry's age by the delay compensation", "s", 0.0, 0.5),
-    Setting("max_odom_position_std", 0.5, "odometry whose position standard deviation (the "
+    Setting("max_odom_position_std", 0.1, "odometry whose position standard deviation (the "
             "larger of x and y, from its covariance) is above this is refused: stop", "m",
             0.001, 100.0),
-    Setting("max_odom_velocity_std", 0.5, "odometry whose v_x standard deviation (from its "
+    Setting("max_odom_velocity_std", 0.2, "odometry whose v_x standard deviation (from its "
             "covariance) is above this is refused: stop; a moving vehicle is taken over only "
             "with odometry within both limits", "m/s", 0.001, 100.0),
 )
@@ -119,8 +119,8 @@ class LoopSettings:
     max_qp_failures: int = 10        # ticks
     delay_compensation: bool = True
     actuation_delay: float = 0.0     # s
-    max_odom_position_std: float = 0.5  # m
-    max_odom_velocity_std: float = 0.5  # m/s
+    max_odom_position_std: float = 0.1  # m
+    max_odom_velocity_std: float = 0.2  # m/s
 
     def replace(self, **changes) -> "LoopSettings":
         """A copy with `changes`; ValueError naming an unknown setting or a bad value."""
