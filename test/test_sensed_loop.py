@@ -9,9 +9,8 @@ Reference values and their sources:
   on that commit; the plant's fast derivative is bit-identical to the library's
   (test_multibody.py), so the figures must be equal to the last bits (rel 1e-12).
 - the realistic highway at 100 km/h on the multi-body plant (vmpc, controller.yaml): measured
-  max |e_y| 0.044 m (seed 0); the bound 0.06 m leaves room for other seeds (the localization's
-  position error alone is about 0.01 m, test_localization.py) and is the issue's demo target
-  (0.05 m) plus 20 %.
+  max |e_y| 0.029 m (seed 0; the start transient of seeds 0-3 is 0.017-0.029 m, the rest of the
+  drive within 0.033 m); bound 0.05 m, the issue's target for the demo.
 - the 2 ms plant sub-step of the realistic evaluation against the plant's 1 ms: measured
   1.0e-5 m of e_y difference on the highway at 100 km/h (5.8e-5 m on the double-lane road at
   70 km/h); bound 5e-5 m on the highway's first bend.
@@ -135,7 +134,7 @@ def test_start_up_and_command_latency():
 
 def test_realistic_highway_at_100_kmh_on_the_multibody_plant(sedan):
     """vmpc-eval's realistic run: sensors, localization and the node's tick complete the
-    highway at 100 km/h on the multi-body plant within 0.06 m (module docstring)."""
+    highway at 100 km/h on the multi-body plant within 0.05 m (module docstring)."""
     road = built_in("highway")
     (params,) = resolve_controllers("test", None, ["vmpc"])
     (res,) = run_matrix([RunSpec(road, 100.0, params)], sedan,
@@ -144,7 +143,7 @@ def test_realistic_highway_at_100_kmh_on_the_multibody_plant(sedan):
     print(f"max |e_y| {m.max_abs_lateral_error_m:.4f} m, rms {m.rms_lateral_error_m:.4f} m, "
           f"{res.real_time_factor:.1f}x real time ({res.cpu_real_time_factor:.1f}x per CPU s)")
     assert tr.outcome == "completed", tr.outcome
-    assert m.max_abs_lateral_error_m < 0.06
+    assert m.max_abs_lateral_error_m < 0.05
     tracking = np.array([not s.startswith("stop") for s in tr.statuses])
     assert tracking[int(1.0 / 0.02):].all()  # tracking from at most 1 s on, to the end
     assert np.max(tr.localization_error[tracking]) < 0.1
