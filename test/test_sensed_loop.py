@@ -189,7 +189,7 @@ def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(se
               for h in (0.001, evaluate.REALISTIC_MB_SUBSTEP)]
     a, b = traces
     n = min(len(a.time), len(b.time))  # the plants' float clocks may add one tick at the end
-    assert n >= 799 and np.array_equal(a.time[:n], b.time[:n])
+    assert n >= 799 and np.allclose(a.time[:n], b.time[:n], rtol=0, atol=1e-9)
     diff = float(np.max(np.abs(a.lateral_error[:n] - b.lateral_error[:n])))
     print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, "
           f"max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
