@@ -17,7 +17,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController
-from vmpc_ros.core.path import ReferencePath, tracking_error
+from vmpc_ros.core.path import ReferencePath, TrackingError, tracking_error
 from vmpc_ros.sim.metrics import TrackingMetrics, tracking_metrics
 from vmpc_ros.sim.plant import PlantState
 
@@ -48,6 +48,9 @@ class Trace:
     completed: bool
     outcome: str
     rebuilds: int
+    # with sensing (vmpc_ros.sim.sensed_loop); None from run_closed_loop
+    speed_command: np.ndarray | None = None       # m/s, the loop's speed command per tick
+    localization_error: np.ndarray | None = None  # m, |odometry position - truth| per tick
 
     @property
     def step_time(self) -> np.ndarray:
@@ -56,6 +59,17 @@ class Trace:
     def metrics(self) -> TrackingMetrics:
         return tracking_metrics(self.time, self.lateral_error, self.heading_error, self.sideslip,
                                 self.steer, self.step_time, self.completed)
+
+
+def run_end(path: ReferencePath, err: TrackingError, end_margin: float,
+            divergence_limit: float) -> str | None:
+    """The outcome at this ground-truth tracking error: `completed` within `end_margin` of the
+    path's end, `diverged` beyond `divergence_limit` of lateral error, else None (running)."""
+    if err.s >= path.length - end_margin:
+        return "completed"
+    if abs(err.e_y) > divergence_limit:
+        return "diverged"
+    return None
 
 
 def run_closed_loop(controller: PathTrackingController, plant: Plant,
@@ -83,11 +97,9 @@ def run_closed_loop(controller: PathTrackingController, plant: Plant,
         err = tracking_error(path, state.x, state.y, state.yaw, state.v_x, state.v_y,
                              state.yaw_rate, s_hint=s_hint, window=window)
         s_hint = err.s
-        if err.s >= path.length - end_margin:
-            outcome = "completed"
-            break
-        if abs(err.e_y) > divergence_limit:
-            outcome = "diverged"
+        end = run_end(path, err, end_margin, divergence_limit)
+        if end is not None:
+            outcome = end
             break
         if speed_profile is not None:
             speed_ref = speed_profile(err.s)
