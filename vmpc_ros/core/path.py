@@ -81,6 +81,7 @@ __all__ = [
     "Projection",
     "TrackingError",
     "geometric_curvature",
+    "check_path_curvature",
     "wrap_to_pi",
     "tracking_error",
     "resample",
@@ -152,6 +153,46 @@ def _check_curvature(curvature: np.ndarray, max_abs_curvature: Optional[float]) 
             raise PathError(
                 f"path curvature at point {i} is {curvature[i]:.6g} 1/m, "
                 f"beyond the bound +-{kmax:g} 1/m")
+
+
+def _too_tight(x: np.ndarray, y: np.ndarray, k: np.ndarray, kmax: float, what: str,
+               claimed: Optional[np.ndarray] = None) -> None:
+    """PathError at the point of largest |k| if it exceeds kmax, with its place and radius."""
+    over = np.flatnonzero(np.abs(k) > kmax)
+    if not over.size:
+        return
+    i = int(over[np.argmax(np.abs(k[over]))])
+    s = float(np.sum(np.hypot(np.diff(x[:i + 1]), np.diff(y[:i + 1]))))
+    note = "" if claimed is None else f"; the curvature given there is {claimed[i]:.4g} 1/m"
+    raise PathError(
+        f"{what} at point {i} (x={x[i]:.3f}, y={y[i]:.3f}, s={s:.1f} m) bends with radius "
+        f"{1.0 / abs(k[i]):.3g} m (curvature {k[i]:.4g} 1/m), beyond the bound +-{kmax:g} 1/m "
+        f"(radius {1.0 / kmax:.3g} m){note}")
+
+
+def _check_geometry(x: np.ndarray, y: np.ndarray, max_abs_curvature: float,
+                    claimed: Optional[np.ndarray]) -> None:
+    """Refuse vertices whose own (Menger) curvature exceeds the bound, whatever is claimed."""
+    if x.size < 3:
+        return
+    k = _geometric_curvature(x, y)
+    if not _closed(x, y):  # the end values of an open path copy their neighbours
+        k = k.copy()
+        k[0] = k[-1] = 0.0
+    _too_tight(x, y, k, float(max_abs_curvature), "path geometry", claimed)
+
+
+def check_path_curvature(path: "ReferencePath", max_abs_curvature: float) -> None:
+    """Raise PathError, naming the place and the radius, unless both the path's curvature and
+    its vertices' own Menger curvature are within max_abs_curvature (1/m, e.g. 1 / the
+    vehicle's minimum turning radius) everywhere."""
+    kmax = float(max_abs_curvature)
+    if not (math.isfinite(kmax) and kmax > 0.0):
+        raise PathError(f"max_abs_curvature must be positive and finite, got {kmax!r} 1/m")
+    x, y = np.asarray(path.x), np.asarray(path.y)
+    _too_tight(x, y, np.asarray(path.curvature), kmax, f"path curvature ({path.curvature_source})")
+    _check_geometry(x, y, kmax,
+                    None if path.curvature_source == "geometry" else np.asarray(path.curvature))
 
 
 def _menger(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -285,7 +326,9 @@ class ReferencePath:
         points closer than MIN_SEGMENT_LENGTH, no immediate reversal (P_{i-1} == P_{i+1}).
         curvature: per-vertex curvature (1/m), e.g. from a planner; None computes it from the
         geometry. max_abs_curvature (1/m): if given, |curvature| above it is rejected (applies
-        to given and to computed curvature). Raises PathError naming the offending index.
+        to given and to computed curvature) and, when curvature is given, also to the
+        vertices' own Menger curvature: a polyline bending tighter than the bound is refused
+        whatever curvature it claims. Raises PathError naming the offending index.
         """
         if int(min_points) < 2:
             raise PathError(f"min_points must be at least 2, got {min_points!r}")
@@ -299,6 +342,8 @@ class ReferencePath:
             if kappa.shape != x.shape:
                 raise PathError(f"curvature has {kappa.size} values but the path has {x.size} points")
         _check_curvature(kappa, max_abs_curvature)
+        if max_abs_curvature is not None and source == "given":
+            _check_geometry(x, y, max_abs_curvature, kappa)
         s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
         return cls(x=x, y=y, s=s, heading=heading, curvature=kappa, curvature_source=source)
 

@@ -9,6 +9,7 @@ sub-interval, error O(ds^5)), so the curvature of a generated road is known exac
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,3 +66,53 @@ def curved_road() -> list[Segment]:
         Segment(40.0, 0.0, -1 / 50), Segment(60.0, -1 / 50, -1 / 50), Segment(40.0, -1 / 50, 0.0),
         Segment(60.0, 0.0, 0.0),
     ]
+
+
+def map_test_roads() -> dict[str, list[Segment]]:
+    """Roads of known curvature as sparse maps would give them (sampled by `sparse_vertices`).
+
+    arc: straight 30 m, clothoid 0 -> 1/25 over 30 m, arc R 25 m over 80 m, clothoid back over
+    30 m, straight 30 m. clothoids: an S of clothoids 0 -> 1/40 -> -1/30 -> 0 (40, 70, 40 m)
+    between 30 m straights. roundabout: approach, a right entry curve (R 12 m, 6 m), a left
+    ring R 16 m over 200 deg, a right exit curve (R 12 m, 6 m), departure; 10 m clothoids join
+    the curvatures.
+    """
+    ring = 16.0 * math.radians(200.0)
+    return {
+        "arc": [Segment(30.0, 0.0, 0.0), Segment(30.0, 0.0, 1 / 25), Segment(80.0, 1 / 25, 1 / 25),
+                Segment(30.0, 1 / 25, 0.0), Segment(30.0, 0.0, 0.0)],
+        "clothoids": [Segment(30.0, 0.0, 0.0), Segment(40.0, 0.0, 1 / 40),
+                      Segment(70.0, 1 / 40, -1 / 30), Segment(40.0, -1 / 30, 0.0),
+                      Segment(30.0, 0.0, 0.0)],
+        "roundabout": [Segment(40.0, 0.0, 0.0), Segment(10.0, 0.0, -1 / 12),
+                       Segment(6.0, -1 / 12, -1 / 12), Segment(10.0, -1 / 12, 1 / 16),
+                       Segment(ring, 1 / 16, 1 / 16), Segment(10.0, 1 / 16, -1 / 12),
+                       Segment(6.0, -1 / 12, -1 / 12), Segment(10.0, -1 / 12, 0.0),
+                       Segment(40.0, 0.0, 0.0)],
+    }
+
+
+def sparse_vertices(path: ReferencePath, rng: np.random.Generator, min_spacing: float = 2.0,
+                    max_spacing: float = 40.0, noise: float = 0.02,
+                    max_sagitta: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of `path` (a dense, exact road) as a sparse map gives them: arc-length steps
+    drawn uniformly from [min_spacing, max_spacing] m, but shortened (not below min_spacing) so
+    that the chord is within max_sagitta (m) of an arc of the largest curvature k along it,
+    c <= sqrt(8 max_sagitta / k) (map lanes are denser in bends: a simplified polyline keeps
+    its chords close to the road), both end points kept, and independent
+    Gaussian noise of standard deviation `noise` (m) on every coordinate."""
+    s_v, s = [0.0], 0.0
+    while True:
+        step = float(rng.uniform(min_spacing, max_spacing))
+        k = float(np.max(np.abs(path.curvature_at(np.linspace(s, s + step, 20)))))
+        if k > 0.0:
+            step = max(min_spacing, min(step, math.sqrt(8.0 * max_sagitta / k)))
+        s += step
+        if s >= path.length - min_spacing:
+            break
+        s_v.append(s)
+    s_v.append(path.length)
+    s_v = np.array(s_v)
+    x = np.interp(s_v, path.s, path.x) + rng.normal(0.0, noise, s_v.size)
+    y = np.interp(s_v, path.s, path.y) + rng.normal(0.0, noise, s_v.size)
+    return x, y
