@@ -22,7 +22,9 @@ Built-in roads (curvature profiles of clothoids, arcs and straights; `vmpc_ros.s
   Lateral acceleration in the arcs: 1.9 / 2.6 / 3.1 m/s^2 at 100 km/h, 2.8 / 3.7 / 4.4 at 120.
 
 CSV roads: a header row, columns `x` and `y` in metres (map frame), optional `kappa` (1/m; else
-computed from geometry) and `v` (m/s, a speed profile used when no speed is given).
+computed from geometry) and `v` (m/s, a speed profile used when no speed is given). Used as it
+stands, a CSV road's curvature and its points' own (Menger) curvature must be within 1 1/m;
+map roads and conditioned CSV roads are read by `vmpc_ros.maps.reference`.
 """
 
 from __future__ import annotations
@@ -91,7 +93,10 @@ def built_in(name: str) -> Scenario:
     return Scenario(name, road_from_segments(segments()), speeds)
 
 
-def from_csv(path: str | Path) -> Scenario:
+def from_csv(path: str | Path, max_abs_curvature: float | None = MAX_ABS_CURVATURE) -> Scenario:
+    """The CSV road as it stands; |kappa| (given or from the geometry) and the points' own
+    curvature checked against max_abs_curvature (1/m; None: not checked, for a polyline that
+    is conditioned before use)."""
     p = Path(path)
     try:
         with p.open(newline="") as f:
@@ -139,7 +144,7 @@ def from_csv(path: str | Path) -> Scenario:
     try:
         road = ReferencePath.from_points(col["x"], col["y"], curvature=col.get("kappa"),
                                          min_points=MIN_CSV_POINTS,
-                                         max_abs_curvature=MAX_ABS_CURVATURE)
+                                         max_abs_curvature=max_abs_curvature)
     except PathError as exc:
         raise ScenarioError(f"{p}: {exc}") from None
     return Scenario(p.stem, road, (), speed_profile=speed)
