@@ -168,7 +168,9 @@ def test_highway_is_latched_and_matches_the_scenario(server):
 @pytest.mark.parametrize("name, value, reason", [
     ("road", "missing", "cannot read"),
     ("road", "duplicate", "are the same point"),
-    ("road", "tight", "beyond the bound +-1 1/m"),
+    # conditioned, the 0.6 m hook bends far tighter than the sedan's minimum turning radius
+    # L / tan(delta_max) = 2.7 / tan(0.5236) = 4.68 m (the bound: 1 / 4.68 = 0.2138 1/m)
+    ("road", "tight", "beyond the bound +-0.213833 1/m (radius 4.68 m)"),
     ("road", "short", "at least 3 are needed"),
     ("road", "arc_no_v", "no speed column v and speed = 0"),
     ("road", "autobahn", "unknown road 'autobahn'"),
@@ -207,7 +209,8 @@ def test_live_road_change_publishes_the_new_road(server, csv_roads):
     try:
         assert wait_for(lambda: path_sub.msgs and prof_sub.msgs, 5.0)
         old = stamp_ns(path_sub.all()[-1])
-        result = set_params(client, road=str(csv_roads["arc_v"]))
+        # as it stands (condition false): the CSV's own points
+        result = set_params(client, road=str(csv_roads["arc_v"]), condition=False)
         assert result.successful, result.reason
         assert wait_for(lambda: len(path_sub.msgs) >= 2 and len(prof_sub.msgs) >= 2, 5.0)
         path, prof = path_sub.all()[-1], prof_sub.all()[-1]
@@ -233,7 +236,7 @@ def test_live_road_change_publishes_the_new_road(server, csv_roads):
         node.destroy_subscription(path_sub.sub)
         node.destroy_subscription(prof_sub.sub)
         # leave the module's server as the other tests expect it
-        assert set_params(client, road="highway", speed=0.0).successful
+        assert set_params(client, road="highway", speed=0.0, condition=True).successful
 
 
 def test_bad_road_at_start_up_publishes_nothing_and_can_be_fixed(tmp_path, csv_roads):

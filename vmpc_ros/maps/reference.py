@@ -113,8 +113,6 @@ def load_reference(source: RoadSource, max_abs_curvature: float | None = None) -
     bound = None if max_abs_curvature is None else float(max_abs_curvature)
     try:
         kind = road_kind(road)
-        if kind != "built-in" and not Path(road).is_file():
-            raise RoadError(f"road {road!r}: no such file")
         if kind in ("lanelet2", "commonroad") and source.route is None:
             raise RoadError(f"road {road!r}: a map road needs a route (a lanelet id list, or "
                             "a start and a goal lanelet)")
@@ -142,7 +140,10 @@ def load_reference(source: RoadSource, max_abs_curvature: float | None = None) -
         if bound is not None:
             check_path_curvature(ref.scenario.path, bound)
     except (ScenarioError, PathError, MapError) as exc:
-        raise RoadError(f"road {road!r}: {exc}") from None
+        text = str(exc)
+        if text.startswith(f"{road}: "):  # the map readers name the file themselves
+            text = text[len(road) + 2:]
+        raise RoadError(f"road {road!r}: {text}") from None
     return ref
 
 

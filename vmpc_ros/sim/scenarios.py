@@ -22,7 +22,9 @@ Built-in roads (curvature profiles of clothoids, arcs and straights; `vmpc_ros.s
   Lateral acceleration in the arcs: 1.9 / 2.6 / 3.1 m/s^2 at 100 km/h, 2.8 / 3.7 / 4.4 at 120.
 
 CSV roads: a header row, columns `x` and `y` in metres (map frame), optional `kappa` (1/m; else
-computed from geometry) and `v` (m/s, a speed profile used when no speed is given). Used as it
+computed from geometry), `v` (m/s, a speed profile used when no speed is given) and `s` (m,
+ignored: the arc length is the points' chord length; vmpc-eval's `<road>_reference.csv` has
+it). Used as it
 stands, a CSV road's curvature and its points' own (Menger) curvature must be within 1 1/m;
 map roads and conditioned CSV roads are read by `vmpc_ros.maps.reference`.
 """
@@ -111,9 +113,9 @@ def from_csv(path: str | Path, max_abs_curvature: float | None = MAX_ABS_CURVATU
     header = [h.strip() for h in rows[0]]
     if "x" not in header or "y" not in header:
         raise ScenarioError(f"{p}: header {','.join(header)!r} lacks the columns x and y")
-    unknown = [h for h in header if h not in ("x", "y", "kappa", "v")]
+    unknown = [h for h in header if h not in ("x", "y", "kappa", "v", "s")]
     if unknown:
-        raise ScenarioError(f"{p}: unknown column {unknown[0]!r} (allowed: x, y, kappa, v)")
+        raise ScenarioError(f"{p}: unknown column {unknown[0]!r} (allowed: x, y, kappa, v, s)")
     data = rows[1:]
     if len(data) < MIN_CSV_POINTS:
         raise ScenarioError(f"{p}: {len(data)} points; at least {MIN_CSV_POINTS} are needed")
