@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import pathlib
 
 import numpy as np
 import pytest
@@ -170,7 +171,7 @@ def test_highway_is_latched_and_matches_the_scenario(server):
     ("road", "duplicate", "are the same point"),
     # conditioned, the 0.6 m hook bends far tighter than the sedan's minimum turning radius
     # L / tan(delta_max) = 2.7 / tan(0.5236) = 4.68 m (the bound: 1 / 4.68 = 0.2138 1/m)
-    ("road", "tight", "beyond the bound +-0.213833 1/m (radius 4.68 m)"),
+    ("road", "tight", "beyond the bound +-0.213834 1/m (radius 4.68 m)"),
     ("road", "short", "at least 3 are needed"),
     ("road", "arc_no_v", "no speed column v and speed = 0"),
     ("road", "autobahn", "unknown road 'autobahn'"),
@@ -306,3 +307,86 @@ def test_a_republish_period_below_the_minimum_is_refused(tmp_path):
             assert results[1].successful
     finally:
         server.stop()
+
+
+# -- map roads through the node ---------------------------------------------------------------
+
+MAPS = pathlib.Path(__file__).resolve().parent / "maps"
+MAP_PARAMS = {"road": str(MAPS / "test_network.osm"), "route": "", "route_start": 1001,
+              "route_goal": 1007, "map_origin": "49.0,8.4", "vehicle_file": "vehicle_chassis.yaml",
+              "speed": 15 / 3.6, "speed_profile": "curvature"}
+
+
+def set_atomically(client, **values):
+    future = client.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
+    assert wait_for(future.done, 10.0), f"parameter service did not answer {values}"
+    return future.result().result
+
+
+def test_map_road_is_routed_conditioned_published_and_driven(tmp_path, chassis, controller_file):
+    from vmpc_ros.core.controller import PathTrackingController
+    from vmpc_ros.core.params import load_controller
+    from vmpc_ros.core.path import ReferencePath
+    from vmpc_ros.nodes.path_server import PARAMS, load_road
+    from vmpc_ros.sim.closed_loop import run_closed_loop
+    from vmpc_ros.sim.multibody import MultiBodyPlant
+
+    domain = new_domain_id()
+    proc = start_server(domain, tmp_path, *(f"{k}:={v}" for k, v in MAP_PARAMS.items()
+                                            if v != ""), "diagnostics_period:=0.2")
+    try:
+        with test_node(domain, "path_probe_map") as node:
+            diags = Latest(node, DiagnosticArray, "diagnostics", QOS_DEFAULT)
+            client = AsyncParameterClient(node, NODE)
+            paths, profiles = latched_pair(node, timeout=30.0)
+            x, y = path_points_from_msg(paths[-1])
+            prof = profile_from_msg(profiles[-1])
+            # the same loader without ROS gives the same reference (it is what vmpc-eval uses)
+            expected = load_road({**{p.name: p.default for p in PARAMS}, **MAP_PARAMS})
+            np.testing.assert_allclose(x, expected.path.x, atol=1e-9)
+            np.testing.assert_allclose(y, expected.path.y, atol=1e-9)
+            np.testing.assert_allclose(prof["curvature"], expected.path.curvature, atol=1e-12)
+            np.testing.assert_allclose(prof["speed"], expected.speed, atol=1e-12)
+            # curvature profile: 15 km/h on the straights, sqrt(2 m/s^2 * 12 m) = 4.9 m/s would
+            # allow more, so the cap holds everywhere on this network at a_lat = 2
+            assert prof["speed"].max() == pytest.approx(15 / 3.6)
+            assert wait_for(lambda: diags.msgs, 5.0)
+            status = diags.all()[-1].status[0]
+            values = {kv.key: kv.value for kv in status.values}
+            assert status.level == DiagnosticStatus.OK, status.message
+            assert values["lanelets"] == "1001,1002,1003,1006,1007"
+            assert float(values["max_vertex_deviation_m"]) <= 0.10
+            assert float(values["min_turning_radius_m"]) == pytest.approx(1.6 / math.tan(0.45),
+                                                                          abs=1e-3)
+            # driven: the chassis on the multi-body plant tracks the received path
+            ref = ReferencePath.from_points(x, y, curvature=prof["curvature"], min_points=3,
+                                            max_abs_curvature=1.0)
+            speed = lambda s: float(np.interp(s, prof["s"], prof["speed"]))  # noqa: E731
+            trace = run_closed_loop(
+                PathTrackingController(chassis, load_controller(controller_file, "vmpc")),
+                MultiBodyPlant(chassis), ref, speed(0.0), speed_profile=speed)
+            assert trace.completed and np.abs(trace.lateral_error).max() <= 0.10
+
+            # live: the CommonRoad scenario with an explicit route (one atomic set)
+            assert client.wait_for_services(5.0)
+            result = set_atomically(client, road=str(MAPS / "test_network.xml"),
+                                    route="1001,1002,1003,1004,1005", route_start=0, route_goal=0)
+            assert result.successful, result.reason
+            assert wait_for(lambda: diags.all()[-1].status[0].level == DiagnosticStatus.OK
+                            and {kv.key: kv.value for kv in diags.all()[-1].status[0].values}
+                            .get("lanelets") == "1001,1002,1003,1004,1005", 5.0)
+            xml_paths, _ = latched_pair(node)
+            assert stamp_ns(xml_paths[-1]) > stamp_ns(paths[-1])
+            # an impossible route is refused with its reason; the CommonRoad path stays
+            result = set_atomically(client, route="", route_start=1005, route_goal=1001)
+            assert not result.successful
+            assert "no route from lanelet 1005 to 1001" in result.reason, result.reason
+            kept, _ = latched_pair(node)
+            assert [stamp_ns(m) for m in kept] == [stamp_ns(xml_paths[-1])]
+            # a missing map is refused the same way
+            result = set_atomically(client, road=str(tmp_path / "missing.osm"), route="1001")
+            assert not result.successful and "no such map file" in result.reason
+            node.destroy_subscription(diags.sub)
+        assert proc.alive(), proc.log()
+    finally:
+        assert proc.stop() == 0
