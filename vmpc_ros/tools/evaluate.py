@@ -1,10 +1,12 @@
 """vmpc-eval: reproduce the paper's simulation study (Section 4) on an open plant.
 
 Runs every requested controller at every requested speed on a built-in road (`double_lane`,
-`highway`) or a road from a CSV file, on CommonRoad's multi-body plant (`--plant mb`, default)
+`highway`), a road from a CSV file or a route through a lane map (lanelet2 / CommonRoad;
+vmpc_ros.tools.road_options), on CommonRoad's multi-body plant (`--plant mb`, default)
 or single-track plant (`--plant st`), and writes to --out DIR:
   metrics.json  a list of runs (scenario, speed_kmh, controller, the tracking metrics, ...)
   report.md     the comparison table and VMPC's change against each baseline
+  <road>_reference.csv  the reference tracked: x, y, s, kappa[, v]
   <scenario>_<speed>kmh_<figure>.png  trajectory, lateral error, heading error, sideslip,
                 front wheel angle and step time, controllers overlaid
 Bad input ends with a one-line error and exit code 2 before anything is written; the outputs
@@ -25,9 +27,11 @@ from pathlib import Path
 from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
-from vmpc_ros.sim.scenarios import BUILT_IN, ScenarioError, built_in, from_csv
+from vmpc_ros.sim.scenarios import BUILT_IN
 from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
                                 resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.road_options import (add_road_arguments, profile_speeds, resolve_road,
+                                         write_tracked_reference)
 
 PROG = "vmpc-eval"
 PLANTS = ("mb", "st")
@@ -46,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     road = parser.add_mutually_exclusive_group(required=True)
     road.add_argument("--scenario", help=f"built-in road: {', '.join(BUILT_IN)}")
     road.add_argument("--path-file", type=Path, help="road from a CSV file (columns x, y[, kappa, v])")
+    add_road_arguments(parser, road)
     parser.add_argument("--speed-kmh", type=float, action="append", default=None,
                         help="speed in km/h (repeatable; default: the paper's speeds for a "
                              "built-in road, the file's v column for a CSV road)")
@@ -59,26 +64,28 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.plant not in PLANTS:
         fail(PROG, f"unknown plant {args.plant!r} (choose from {', '.join(PLANTS)})")
-    try:
-        scenario = built_in(args.scenario) if args.scenario else from_csv(args.path_file)
-    except ScenarioError as exc:
-        fail(PROG, str(exc))
     vehicle = resolve_vehicle(PROG, args.vehicle)
+    scenario, _ = resolve_road(PROG, args, vehicle)
     controllers = resolve_controllers(PROG, args.controller_config,
                                       args.controller or list(CONTROLLERS))
-    if args.speed_kmh:
-        speeds: list[float | None] = list(args.speed_kmh)
+    road_name = args.path_file or args.map or args.scenario
+    speeds: list[float | None] | None = profile_speeds(args)
+    if speeds is not None:
+        speeds_ms(PROG, args.speed_kmh)
+    elif args.speed_kmh:
+        speeds = list(args.speed_kmh)
         speeds_ms(PROG, args.speed_kmh)
     elif scenario.speeds_kmh:
         speeds = list(scenario.speeds_kmh)
     elif scenario.speed_profile is not None:
         speeds = [None]
+    else:
+        fail(PROG, f"{road_name} has no v column: give --speed-kmh")
+    if speeds == [None]:
         top = float(max(scenario.speed_profile))
         if top > controllers[0].max_speed:
-            fail(PROG, f"{args.path_file}: speed profile reaches {top:g} m/s, above the "
+            fail(PROG, f"{road_name}: speed profile reaches {top:g} m/s, above the "
                        f"controller's max_speed {controllers[0].max_speed:g} m/s")
-    else:
-        fail(PROG, f"{args.path_file} has no v column: give --speed-kmh")
     for c in controllers:
         for v in speeds:
             if v is not None and v / 3.6 > c.max_speed:
@@ -127,13 +134,15 @@ def main(argv: list[str] | None = None) -> int:
                  "on this machine."]
         (staging / "report.md").write_text(render(records, f"vmpc-eval: {scenario.name}", notes))
         (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
+        reference = write_tracked_reference(staging, scenario)
         for f in sorted(staging.iterdir()):
             f.replace(args.out / f.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     table = sum(r.wall_time for r in results)
     simulated = sum(float(r.trace.time[-1]) for r in results)
-    print(f"{PROG}: wrote {args.out}/metrics.json, report.md and {6 * len(groups)} figures; "
+    print(f"{PROG}: wrote {args.out}/metrics.json, report.md, {reference.name} and "
+          f"{6 * len(groups)} figures; "
           f"{simulated:.0f} s simulated in {table:.0f} s ({simulated / table:.1f}x real time)")
     return 0 if all(r.metrics.completed for r in results) else 1
 
