@@ -22,12 +22,16 @@ and samples it densely.
    (R + lam Q^T W^-1 Q) gamma = Q^T P and the fitted values are g = P - lam W^-1 Q gamma; g is
    the natural cubic spline through (u_i, g_i). x and y share lam (the fit does not depend on
    the map's orientation).
-3. Smoothing: lam is the largest (bisection on log10 lam over [-4, 12]) for which the largest
-   vertex deviation max_i |P_i - g(u_i)| is at most `tolerance / 2`: as smooth as that bound
-   allows, with half the tolerance left for noise on the vertices. If no lam > 1e-4 m^4 meets
-   it (a kink), the largest lam within `tolerance` is used, else the interpolating spline
-   (lam = 0). |P_i - g(u_i)| bounds the distance from P_i to the curve, so every vertex is
-   within `tolerance`.
+3. Smoothing: lam is the largest (bisection on log10 lam over [-4, 12]) for which every vertex
+   is within `tolerance`, |P_i - g(u_i)| <= tolerance, and the systematic part of the
+   deviation, the residual vectors P_j - g(u_j) averaged over the vertices j with
+   |u_j - u_i| <= 5 m, is at most `tolerance / 2` at every vertex i: as smooth as that allows,
+   with the other half of the tolerance left for noise on the vertices (the averaging lets
+   noise on densely drawn vertices cancel while a smoothing bias, which has one sign along a
+   bend, does not). If no lam > 1e-4 m^4 meets it (a kink), the hard bound alone decides, else
+   the interpolating spline (lam = 0) is used. |P_i - g(u_i)| bounds the distance from P_i to
+   the curve, so every vertex is within `tolerance`. lam is one value for the whole road: the
+   tightest bend limits the smoothing everywhere.
 4. Closed loops (last vertex == first vertex, at least 4 vertices): the vertices are repeated
    (one lap before and after), the middle lap is taken, and its sampled end point is set onto its
    start point: the loop stays closed, heading and curvature continuous across the seam up to
@@ -68,6 +72,7 @@ MAX_POINTS = 2_000_000    # points of a conditioned path (a 1000 km road at 0.5 
 _LOG_LAM = (-4.0, 12.0)   # log10 of the lam range searched (m^4)
 _BISECTIONS = 14          # -> lam to within a factor 10^(16 / 2^14)
 _TARGET = 0.5            # fraction of the tolerance the smoothing aims at (step 3)
+_WINDOW = 5.0            # m: arc length on each side averaged for the systematic deviation
 
 
 @dataclass(frozen=True)
@@ -178,22 +183,36 @@ def _smooth(u: np.ndarray, p: np.ndarray, tolerance: float, core: slice) -> tupl
         return p.copy(), 0.0
     system = _Reinsch(u, p)
 
-    def deviation(lam: float) -> tuple[float, np.ndarray]:
-        g = system.fit(lam)
-        return float(np.max(np.hypot(*(g[core] - p[core]).T))), g
+    uc = u[core]
+    lo_i = np.searchsorted(uc, uc - _WINDOW, "left")
+    hi_i = np.searchsorted(uc, uc + _WINDOW, "right")
+    count = (hi_i - lo_i)[:, None]
 
-    def largest(bound: float) -> tuple[float, np.ndarray] | None:
+    def within(lam: float, target: float) -> tuple[bool, np.ndarray]:
+        g = system.fit(lam)
+        r = g[core] - p[core]
+        if np.max(np.hypot(*r.T)) > tolerance:
+            return False, g
+        if target >= tolerance:
+            return True, g
+        # the systematic part of the deviation: residual vectors averaged over the vertices
+        # within _WINDOW of arc length (noise averages out, the smoothing's bias does not)
+        c = np.vstack((np.zeros((1, 2)), np.cumsum(r, axis=0)))
+        mean = (c[hi_i] - c[lo_i]) / count
+        return bool(np.max(np.hypot(*mean.T)) <= target), g
+
+    def largest(target: float) -> tuple[float, np.ndarray] | None:
         lo, hi = _LOG_LAM
-        dev, g = deviation(10.0 ** hi)
-        if dev <= bound:
+        ok, g = within(10.0 ** hi, target)
+        if ok:
             return 10.0 ** hi, g
-        dev, g_lo = deviation(10.0 ** lo)
-        if dev > bound:
+        ok, g_lo = within(10.0 ** lo, target)
+        if not ok:
             return None
         for _ in range(_BISECTIONS):
             mid = 0.5 * (lo + hi)
-            dev, g = deviation(10.0 ** mid)
-            if dev <= bound:
+            ok, g = within(10.0 ** mid, target)
+            if ok:
                 lo, g_lo = mid, g
             else:
                 hi = mid
