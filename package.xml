@@ -34,6 +34,12 @@
   <!-- cantools: a pip key in rosdistro rosdep/python.yaml (python3-cantools-pip -> pip
        cantools; Ubuntu 24.04 has no python3-cantools package). crccheck comes with it. -->
   <exec_depend>python3-cantools-pip</exec_depend>
+  <!-- lanelet2 maps (vmpc_ros/maps): the ROS package lanelet2_python, released into Jazzy
+       (ros/rosdistro jazzy/distribution.yaml, repository lanelet2, 1.2.1; apt
+       ros-jazzy-lanelet2-python); it provides the same `lanelet2` module as the PyPI wheel
+       pinned in requirements.txt (1.2.3). commonroad-io has no rosdep key: pip, see README.md
+       "Deployment on the chassis computer". -->
+  <exec_depend>lanelet2_python</exec_depend>
   <!-- osqp (PyPI "osqp"), commonroad-vehicle-models (PyPI, pulls omegaconf) and
        rosbags (PyPI; Ubuntu 24.04 has no python3-rosbags) have no rosdep key in
        rosdistro (neither python3-<name> nor a -pip key), so they cannot be listed

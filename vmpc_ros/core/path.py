@@ -60,6 +60,14 @@ rate r, and at the reference point phi_ref, kappa:
 s' is undefined when 1 - kappa e_y <= 0 (vehicle at or beyond the centre of curvature); that is
 rejected with ValueError. The controller's state is [e_y, e_y', e_phi, e_phi'] (eq. 11).
 
+Curvature bound
+---------------
+`from_points(..., max_abs_curvature=k)` and `check_path_curvature(path, k)` refuse a path whose
+curvature exceeds k anywhere, and also a path whose own geometry does, whatever curvature it
+claims: the Menger curvature of its vertices (above; the copied end values of an open path
+excluded) must be within k too. A polyline with 90 degree steps that claims zero curvature is
+refused at its tightest vertex, with the place (index, x, y, s) and the radius 1 / |kappa|.
+
 This module is pure numpy/scipy and never imports rclpy.
 """
 
