@@ -67,7 +67,23 @@ def test_sparse_noisy_roads_are_recovered(name, seed, k_bound):
     assert np.diff(c.path.s).max() <= 0.51  # 0.5 m steps of the fitted arc length
 
 
-def test_noise_free_circle_is_exact_and_closed():
+@pytest.mark.parametrize("lam", [0.3, 40.0, 5e4])
+def test_the_banded_fit_is_scipys_smoothing_spline(lam):
+    # scipy's make_smoothing_spline minimises sum w_i (z_i - f(u_i))^2 + lam int f''^2, the
+    # objective of step 2: an independent implementation of the same spline
+    from scipy.interpolate import make_smoothing_spline
+    from vmpc_ros.maps.conditioning import _Reinsch
+    rng = np.random.default_rng(1)
+    u = np.cumsum(np.r_[0.0, rng.uniform(2.0, 40.0, 30)])
+    p = np.column_stack((u + rng.normal(0, 0.3, u.size), 20 * np.sin(u / 60.0)))
+    g = _Reinsch(u, p).fit(lam)
+    w = np.r_[0.5 * (u[1] - u[0]), 0.5 * (u[2:] - u[:-2]), 0.5 * (u[-1] - u[-2])]
+    for j in (0, 1):
+        expected = make_smoothing_spline(u, p[:, j], w=w, lam=lam)(u)
+        np.testing.assert_allclose(g[:, j], expected, atol=1e-7 * (1 + np.abs(expected).max()))
+
+
+def test_noise_free_circle_stays_round_and_closed():
     # vertices at irregular angles (chords 2-6 m, within 0.25 m of the arc) on a closed circle
     # of radius 18 m: the loop stays closed, the curvature is 1/18 everywhere (the padded fit
     # has no ends), positions on the circle

@@ -162,8 +162,8 @@ class _Reinsch:
         self.qtp = q0[:, None] * p[:-2] + q1[:, None] * p[1:-1] + q2[:, None] * p[2:]
 
     def fit(self, lam: float) -> np.ndarray:
-        if lam == 0.0 or self.m == 0:
-            return self.p.copy() if lam == 0.0 else self.p.copy()
+        if lam == 0.0:
+            return self.p.copy()
         m, (d0, d1, d2) = self.m, self.d
         ab = np.zeros((3, m))
         ab[2] = self.r_diag + lam * d0
