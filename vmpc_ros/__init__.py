@@ -5,8 +5,9 @@ parameters), `loop` (the controller node's tick without ROS), `sim` (plants, act
 roads, closed loop, metrics), `estimation` (the pose + IMU filter), `evaluation` (run matrix,
 report, figures), `can` (the CAN side: frame codec, safety rules, MCU model), `bags` (rosbag2
 reading, writing, analysis, re-run), `identification` (actuator lag and dead time from a
-recorded drive), `ros` (message conventions and node helpers; imports
-rclpy), `nodes` (the ROS 2 nodes), `tools` (command-line programs).
+recorded drive), `maps` (map roads: lanelet2 / CommonRoad routes, polyline conditioning, speed
+profile), `ros` (message conventions and node helpers; imports rclpy), `nodes` (the ROS 2
+nodes), `tools` (command-line programs).
 """
 
 import os
