@@ -37,6 +37,24 @@
                                 # most), mb 5x (6x at most); beyond that steps are dropped
     max_catchup_steps: 10       # steps, most steps one timer callback runs to catch up after
                                 # a late wake-up; a larger backlog is dropped (WARN diagnostic)
+    # lockstep (needs publish_clock: true): at each multiple of control_period the simulation
+    # waits for the command stamped with that time before it advances; the run then depends
+    # only on its inputs, not on the host's load; real_time_factor is an upper bound
+    # (100 = as fast as the graph answers). vmpc-bringup and vmpc-demo use it by default.
+    lockstep: false
+    control_period: 0.02        # s, the controller's period (a whole number of sim_step)
+    step_timeout: 2.0           # s of wall time: a control period whose command does not
+                                # come advances with the last command held (counted, WARN)
+    start_gate: false           # free-running: wait for the graph before starting (lockstep
+                                # always waits: /clock, imu, lidar_pose subscribed, command
+                                # published, then the first command, re-sending t_0)
+    start_timeout: 60.0         # s of wall time the start gate waits, then starts anyway
+    start_ground_truth_subscribers: 0   # the gate also waits for this many ground_truth
+                                        # subscribers (recorders that must see all of the run)
+    # -- command transport ------------------------------------------------------------------
+    command_latency: 0.0        # s, modelled delay from a command's stamp to the actuators
+                                # (CAN + MCU on a real chassis: 0.02-0.1 s); stamp-ordered:
+                                # the command stamped t acts from the first step >= t + latency
     # -- outputs ----------------------------------------------------------------------------
     ground_truth_rate: 100.0    # Hz, nav_msgs/Odometry on ground_truth
     diagnostics_period: 1.0     # s of simulated time

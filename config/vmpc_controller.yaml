@@ -7,7 +7,14 @@
     vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
     controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
     schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
-    trigger: timer                          # timer (every 0.02 s) or odom (on each odometry)
+    # odom: a tick on each odometry (the command follows the odometry it answers), the
+    # 0.02 s timer as the watchdog for missing odometry; timer: a tick every 0.02 s
+    trigger: odom
+    # lockstep: with chassis_sim in lockstep (vmpc-bringup / vmpc-demo set it): tick on the
+    # odometry stamped at each 0.02 s instant once /clock is there, command stamped with it
+    lockstep: false
+    start_path_timeout: 10.0                # s of wall time (lockstep: the first answer waits
+                                            # this long for the path)
     # weights and limits of the QP; defaults are controller.yaml's, listed here to tune live
     weight_lateral_error: 100.0             # Q on e_y, 1/m^2
     weight_heading_error: 100.0             # Q on e_phi, 1/rad^2

@@ -516,3 +516,122 @@ def test_unusable_start_up_parameters_end_the_node_with_the_reason(tmp_path, par
     finally:
         rc = proc.stop()
     assert rc == 1 and reason in proc.log_path.read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# lockstep
+
+
+class LockstepController:
+    """Plays the controller of a lockstep graph: on each /clock at a multiple of the control
+    period it answers with a command stamped with that time (steer a known function of it),
+    except at the stamps in `skip` (which it answers late, one period after, as stale)."""
+
+    def __init__(self, node, skip=(), answer=True):
+        self.pub = node.create_publisher(JointState, "command", QOS_DEFAULT)
+        self.answer = answer
+        self.skip = set(skip)
+        self.sent: list[int] = []
+        node.create_subscription(Clock, "/clock", self._on_clock, QoSProfile(depth=1000))
+
+    @staticmethod
+    def steer(ns: int) -> float:
+        return 0.02 * math.sin(2.0 * math.pi * ns * 1e-9)
+
+    def _on_clock(self, msg) -> None:
+        ns = msg.clock.sec * 10**9 + msg.clock.nanosec
+        if not self.answer or ns % PERIOD_NS or ns in self.sent:
+            return
+        if ns - PERIOD_NS in self.skip:  # the skipped one, now stale: must not be applied
+            self.pub.publish(command_to_msg(Command(0.3, SPEED), seconds_to_stamp(
+                (ns - PERIOD_NS) * 1e-9)))
+        if ns in self.skip:
+            return
+        self.sent.append(ns)
+        self.pub.publish(command_to_msg(Command(self.steer(ns), SPEED), seconds_to_stamp(ns * 1e-9)))
+
+
+PERIOD_NS = 20_000_000
+
+
+def replay_lockstep(answered_ns: list[int], latency_ns: int, n_steps: int):
+    """The states an in-process SingleTrackPlant goes through when the command stamped t acts
+    from the first step t_n >= t + latency (the lockstep rule), from (0, 0, 0, SPEED)."""
+    plant = SingleTrackPlant(load_vehicle(config_dir() / "vehicle_sedan.yaml"))
+    plant.reset(0.0, 0.0, 0.0, SPEED)
+    queue = sorted(answered_ns)
+    steer, states = 0.0, [plant.state]
+    for n in range(n_steps):
+        t_n = n * 10_000_000
+        while queue and queue[0] + latency_ns <= t_n:
+            steer = LockstepController.steer(queue.pop(0))
+        states.append(plant.advance(steer, SPEED, STEP))
+    return states
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
+    """Lockstep: no simulated time before the first answer (t_0 re-sent meanwhile); then each
+    control period waits for the command stamped at its start, which acts command_latency later
+    (stamp-ordered, exact: the trajectory equals the in-process replay of the same rule, float
+    rounding aside); a period left unanswered advances after step_timeout with the last command
+    held, counted; its late answer is stale and dropped; the rate stays under the bound."""
+    domain = new_domain_id()
+    latency, timeout, rtf = 0.03, 0.5, 10.0
+    proc = start_sim(domain, tmp_path, "publish_clock:=true", "lockstep:=true",
+                     f"real_time_factor:={rtf}", f"initial_speed:={SPEED}",
+                     f"command_latency:={latency}", f"step_timeout:={timeout}",
+                     "diagnostics_period:=0.1")
+    skip = 600_000_000  # 0.6 s
+    try:
+        with test_node(domain, "probe_lockstep") as node:
+            clock = ClockRecorder(node)
+            imu = Recorder(node, ImuMsg, "imu", QOS_IMU)
+            gt = Recorder(node, Odometry, "ground_truth", QOS_DEFAULT)
+            diags = Recorder(node, DiagnosticArray, "diagnostics", QOS_DEFAULT)
+            Recorder(node, PoseWithCovarianceStamped, "lidar_pose", QOS_DEFAULT)  # the gate
+            controller = LockstepController(node, skip={skip}, answer=False)
+            # the gate: t_0 is published (and re-sent after RESEND_PERIOD = 1 s), time stands
+            assert wait_for(lambda: len(clock.items) >= 2, 20.0), proc.log()
+            time.sleep(0.3)
+            assert {stamp_to_seconds(m.clock) for _, _, m in clock.snapshot()} == {0.0}
+            assert {stamp_to_seconds(m.header.stamp) for _, _, m in imu.snapshot()} == {0.0}
+            controller.answer = True
+            controller.pub.publish(command_to_msg(Command(controller.steer(0), SPEED),
+                                                  seconds_to_stamp(0.0)))
+            controller.sent.append(0)
+            t_start = time.monotonic()
+            assert wait_for(lambda: clock.snapshot() and
+                            stamp_to_seconds(clock.snapshot()[-1][2].clock) >= 2.0, 60.0), \
+                proc.log()
+            wall = time.monotonic() - t_start
+            assert wait_for(lambda: any(int(diag_values(m)["steps"]) >= 200
+                                        for _, _, m in diags.snapshot()), 5.0)
+            controller.answer = False
+            sent = list(controller.sent)
+            rows = [(round(stamp_to_seconds(m.header.stamp) / STEP), m) for _, _, m in gt.snapshot()]
+            d = [diag_values(m) for _, _, m in diags.snapshot()
+                 if int(diag_values(m)["steps"]) >= 200][0]
+            clock_items = clock.snapshot()
+            imu_items = imu.snapshot()
+    finally:
+        proc.stop()
+    # every ground truth equals the replay of the lockstep rule with the answered stamps
+    n_max = max(n for n, _ in rows)
+    ref = replay_lockstep(sent, int(round(latency * 1e9)), n_max)
+    err = max(max(abs(m.pose.pose.position.x - ref[n].x), abs(m.pose.pose.position.y - ref[n].y))
+              for n, m in rows)
+    assert len({n for n, _ in rows}) == n_max + 1  # one per step, none lost
+    assert err < 1e-6, err
+    assert abs(ref[n_max].y) > 0.01  # the commands did steer it
+    # the unanswered period: one timeout, its late answer dropped, nothing else late
+    assert d["mode"] == "lockstep" and int(d["step_timeouts"]) == 1, d
+    assert int(d["commands_late"]) == 1 and int(d["commands_invalid"]) == 0, d
+    # at most rtf x real time (2 s simulated; + the 0.5 s timeout)
+    assert wall >= 2.0 / rtf + timeout - 0.05, wall
+    # per step: /clock t_n before the IMU sample stamped t_n
+    clock_pub = {stamp_to_seconds(m.clock): p for _, p, m in clock_items}
+    assert all(clock_pub[stamp_to_seconds(m.header.stamp)] <= p for _, p, m in imu_items
+               if stamp_to_seconds(m.header.stamp) in clock_pub)
+    print(f"\nlockstep: 2 s simulated in {wall:.2f} s wall (bound {rtf:g} x, one "
+          f"{timeout:g} s timeout), max |x, y - replay| {err:.1e} m")

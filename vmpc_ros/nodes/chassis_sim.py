@@ -6,25 +6,57 @@ vmpc_ros.sim.multibody.MultiBodyPlant, speed >= 0.5 m/s) with its actuators
 plant sub-steps internally), starting from (`initial_x`, `initial_y`, `initial_yaw`,
 `initial_speed`) at simulated time 0 with the wheels straight.
 
-Command (`command`, sensor_msgs/JointState, the convention of vmpc_ros.ros.interfaces): the last
-valid command is applied from the next plant step on (its stamp is not used; the actuators' dead
-time and lag act from there). A command that `command_from_msg` refuses (missing joints,
-NaN/inf) or with a negative speed (the plants do not reverse) is counted, reported in the
-diagnostics and ignored: the last good command is held. No command is a timeout: the last one
-is held until the next. Until the first valid command the vehicle holds 0 rad steering and
-`initial_speed`.
+Command (`command`, sensor_msgs/JointState, the convention of vmpc_ros.ros.interfaces). A
+command that `command_from_msg` refuses (missing joints, NaN/inf) or with a negative speed (the
+plants do not reverse) is counted, reported in the diagnostics and ignored: the last good
+command is held. Until the first command takes effect the vehicle holds 0 rad steering and
+`initial_speed`. When a command acts:
+- `command_latency` > 0 or lockstep: a stamp-ordered queue. The command stamped t acts from
+  the first plant step t_n >= t + command_latency (a latency that is not a whole number of
+  steps rounds up to one); the step then advances from t_n with it (the actuators' own dead
+  time and lag act from there). Each step applies the newest command that is due and drops the
+  older ones; a command stamped before the newest one queued is stale and dropped (counted as
+  `commands_late`), never applied later.
+- otherwise (free-running, `command_latency` 0): the last valid command received is applied from
+  the next plant step (its stamp is not used).
+No command is a timeout: the last one is held until the next.
 
-Time. The step loop is paced by a steady (monotonic) wall clock, so simulated time advances in
-exact `sim_step` increments however the wall timer jitters: each timer callback runs every step
-that is due (catching up when late) but at most `max_catchup_steps`; a larger backlog is dropped
-(the simulation then runs slower than asked, counted as `dropped_steps`, WARN diagnostic) rather
-than in bursts.
+Time, free-running (`lockstep: false`). The step loop is paced by a steady (monotonic) wall
+clock, so simulated time advances in exact `sim_step` increments however the wall timer
+jitters: each timer callback runs every step that is due (catching up when late) but at most
+`max_catchup_steps`; a larger backlog is dropped (the simulation then runs slower than asked,
+counted as `dropped_steps`, WARN diagnostic) rather than in bursts.
 - `publish_clock: true`: the node is the graph's time source. Simulated time starts at 0 and
   runs at `real_time_factor` x wall time; after every step it publishes rosgraph_msgs/Clock on
   `/clock`; every stamp is the simulated time (the other nodes run with use_sim_time:=true).
 - `publish_clock: false`: it runs at wall-clock rate (real_time_factor is not used) and stamps
   with the node clock: stamp = the node clock's time at start-up + simulated time (+ any dropped
   backlog, so that stamps stay with the node clock).
+- `start_gate: true`: simulated time starts only once the graph is connected (below); without
+  it, at once.
+
+Time, lockstep (`lockstep: true`, needs `publish_clock: true`): one fixed order of events (the
+in-process closed loop follows the same), with t_n = n sim_step in integer nanoseconds and T = `control_period` (a whole
+number of steps). At each t_n the node publishes `/clock` = t_n, ground truth, the lidar poses
+released at t_n (oldest first) and the IMU sample. If t_n is a multiple of T it then waits for
+the command stamped exactly t_n (the controller's answer to the odometry of t_n) before it
+advances the plant to t_{n+1}; other steps advance at once. The wait is bounded by
+`step_timeout` of wall time: a step advanced without its command is counted (`step_timeouts`,
+WARN diagnostic) and the last command is held. The outcome depends only on the inputs, never on
+the host's load. `real_time_factor` is an upper bound here: a control period starts no earlier
+than T / real_time_factor of wall time after the previous one (100 = as fast as the graph
+answers).
+
+Start gate (lockstep always; free-running with `start_gate`). DDS may link a subscription
+seconds after start, and a message published before that is lost. The simulation therefore
+publishes nothing until `/clock`, `imu` and `lidar_pose` have a subscriber, `command` a
+publisher and `ground_truth` at least `start_ground_truth_subscribers` subscribers (at most
+`start_timeout` of wall time, then it starts anyway and says so). In lockstep it then publishes
+t_0 and waits for the command stamped 0 (up to `start_timeout`), re-sending `/clock` 0 and the
+t_0 IMU sample (the same message: a filter drops the duplicate) every RESEND_PERIOD, so that a
+first exchange lost to a late match is repeated; simulated time starts with the controller's
+first answer. While the gate is closed the diagnostics (every second of wall time) say what it
+waits for.
 
 Publications (stamps = the simulated time of the state they describe):
 - `ground_truth` (nav_msgs/Odometry) every 1 / `ground_truth_rate` s: pose of the centre of
@@ -39,8 +71,9 @@ Publications (stamps = the simulated time of the state they describe):
   noise, z = +9.81 m/s^2 (specific force on level ground, REP-145); no orientation
   (orientation_covariance[0] = -1).
 - `diagnostics` (diagnostic_msgs/DiagnosticArray) every `diagnostics_period` s of simulated
-  time and at a plant failure: sim time, measured real-time factor, steps, dropped steps,
-  commands received / invalid (with the last reason), the command in use, plant state.
+  time and at a plant failure: mode, sim time, measured real-time factor, steps, dropped steps,
+  lockstep step timeouts, commands received / invalid (with the last reason) / late, the
+  command in use and its stamp, plant state.
 - `/clock` (rosgraph_msgs/Clock) with `publish_clock: true`, after every step.
 Rates are rounded to a whole number of plant steps (a sensor samples at the first step at or
 after each point of its time grid).
@@ -88,6 +121,10 @@ TOPIC_CLOCK = "/clock"
 DEFAULT_VEHICLE = "vehicle_sedan.yaml"
 PLANTS = ("st", "mb")
 MIN_TIMER_PERIOD = 0.001  # s of wall time
+MAX_LOCKSTEP_TIMER_PERIOD = 0.01  # s of wall time: the resolution of the lockstep timeouts
+RESEND_PERIOD = 1.0  # s of wall time between re-sends of t_0 while the start gate waits
+GATE_REPORT_PERIOD = 1.0  # s of wall time between diagnostics while the start gate is closed
+FUTURE_TOLERANCE_NS = 1_000_000_000  # a command stamped this far ahead: another clock, refused
 _NS = 1_000_000_000
 
 PARAMS = (
@@ -121,8 +158,29 @@ PARAMS = (
     Param("publish_clock", False, "be the time source: publish /clock, stamp with simulated "
           "time starting at 0, run at real_time_factor (the other nodes use_sim_time:=true)",
           read_only=True),
-    Param("real_time_factor", 1.0, "simulated seconds per wall second (publish_clock only)",
+    Param("real_time_factor", 1.0, "simulated seconds per wall second (publish_clock only); "
+          "lockstep: an upper bound (the graph's answer time may make it slower)",
           "1", 0.01, 100.0),
+    Param("lockstep", False, "advance one control_period only when the command stamped at its "
+          "start has arrived (needs publish_clock); false: free-running at real_time_factor",
+          read_only=True),
+    Param("control_period", 0.02, "lockstep: the controller's period; the simulation waits for "
+          "the command stamped at each multiple of it (a whole number of sim_step)", "s",
+          0.001, 1.0, read_only=True),
+    Param("command_latency", 0.0, "modelled command transport delay: the command stamped t acts "
+          "from the first step at or after t + command_latency (stamp-ordered queue)", "s",
+          0.0, 1.0, read_only=True),
+    Param("step_timeout", 2.0, "lockstep: wall time to wait for the command of a control period; "
+          "then the step advances with the last command held (counted, WARN)", "s",
+          0.01, 600.0, read_only=True),
+    Param("start_gate", False, "free-running: start simulated time only once the graph is "
+          "connected (lockstep always does)", read_only=True),
+    Param("start_timeout", 60.0, "wall time the start gate waits for the graph (and, in "
+          "lockstep, for the first command) before starting anyway", "s", 0.1, 3600.0,
+          read_only=True),
+    Param("start_ground_truth_subscribers", 0, "the start gate also waits until ground_truth "
+          "has this many subscribers (recorders that must see the whole run)", "", 0, 100,
+          read_only=True),
     Param("max_catchup_steps", 10, "most plant steps one timer callback runs to catch up; "
           "a larger backlog is dropped", "steps", 1, 10000),
     Param("ground_truth_rate", 100.0, "ground_truth publication rate", "Hz", 0.1, 1000.0,
@@ -182,12 +240,14 @@ class ChassisSim(Node):
             self._imu = ImuSensor(
                 ImuConfig(v["imu_rate"], v["imu_gyro_bias"], v["imu_gyro_sigma"],
                           v["imu_accel_sigma"]), imu_rng)
+            self._lockstep = bool(v["lockstep"])
+            self._step_ns = int(round(v["sim_step"] * _NS))
+            self._period_steps = self._lockstep_period_steps(v)
         except (ConfigError, ValueError) as exc:
             self.get_logger().fatal(str(exc))
             raise SetupError(str(exc)) from None
 
         self._step = v["sim_step"]
-        self._step_ns = int(round(self._step * _NS))
         self._publish_clock = v["publish_clock"]
         self._rtf = v["real_time_factor"] if self._publish_clock else 1.0
         if not self._publish_clock and v["real_time_factor"] != 1.0:
@@ -196,6 +256,8 @@ class ChassisSim(Node):
         self._max_catchup = v["max_catchup_steps"]
         self._gt_every = _every(v["ground_truth_rate"], self._step)
         self._diag_every = max(1, int(round(v["diagnostics_period"] / self._step)))
+        self._latency_ns = int(round(v["command_latency"] * _NS))
+        self._queued = self._lockstep or self._latency_ns > 0
 
         # simulation state
         self._state: PlantState = state       # last good plant state
@@ -203,12 +265,17 @@ class ChassisSim(Node):
         self._failure = ""
         self._failure_time = math.nan
         self._command = Command(0.0, v["initial_speed"])
+        self._command_stamp_ns: int | None = None  # stamp of the command in use (queued modes)
+        self._queue: list[tuple[int, Command]] = []  # (stamp ns, command), increasing stamps
         self._commands_received = 0
         self._commands_invalid = 0
+        self._commands_late = 0
         self._last_invalid = ""
         self._dropped = 0
+        self._timeouts = 0
         self._invalid_at_report = 0
         self._dropped_at_report = 0
+        self._timeouts_at_report = 0
 
         self._pub_clock = (self.create_publisher(ClockMsg, TOPIC_CLOCK, QOS_DEFAULT)
                            if self._publish_clock else None)
@@ -217,24 +284,39 @@ class ChassisSim(Node):
                                                 QOS_DEFAULT)
         self._pub_imu = self.create_publisher(Imu, TOPIC_IMU, QOS_IMU)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, QOS_DEFAULT)
-        self.create_subscription(JointState, TOPIC_COMMAND, self._on_command, QOS_DEFAULT)
+        self._sub_cmd = self.create_subscription(JointState, TOPIC_COMMAND, self._on_command,
+                                                 QOS_DEFAULT)
 
         # pacing: wall time at which `_anchor_steps` were done; stamps: sim ns + offset (0 with
         # publish_clock; else the node clock at the same moment as the anchor)
         self._wall = time.monotonic
-        self._anchor_wall = self._wall()
         self._stamp_offset_ns = 0 if self._publish_clock else self.get_clock().now().nanoseconds
+        self._anchor_wall = self._report_wall = self._wall()
         self._anchor_steps = 0
-        self._publish_step(initial=True)
-        self._report_wall, self._report_steps = self._anchor_wall, 0
+        self._report_steps = 0
         self._measured_rtf = math.nan
+        # start gate and lockstep wait
+        self._gate_open = not (self._lockstep or v["start_gate"])
+        self._gate_since = self._wall()
+        self._gate_reported = -math.inf
+        self._awaited_ns: int | None = None    # lockstep: the command stamp waited for
+        self._wait_since = 0.0
+        self._last_resend = 0.0
+        self._next_period_wall = 0.0           # lockstep: earliest start of the next period
+        self._t0_messages: list[tuple[Any, Any]] = []  # (publisher, message) re-sent at the gate
+        if self._gate_open:
+            self._start_time()
         self._timer = None
         self._set_timer()
         self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        mode = ("lockstep" if self._lockstep else
+                f"publishing /clock at {self._rtf:g} x real time" if self._publish_clock
+                else "wall-clock rate, node-clock stamps")
         self.get_logger().info(
-            f"plant {v['plant']} ({self._plant.vehicle.name}), step {self._step:g} s, "
-            + (f"publishing /clock at {self._rtf:g} x real time" if self._publish_clock
-               else "wall-clock rate, node-clock stamps"))
+            f"plant {v['plant']} ({self._plant.vehicle.name}), step {self._step:g} s, {mode}"
+            + (f" (at most {self._rtf:g} x real time, control period "
+               f"{self._period_steps} steps)" if self._lockstep else "")
+            + (f", command latency {v['command_latency']:g} s" if self._latency_ns else ""))
 
     # -- set-up --------------------------------------------------------------------------------
 
@@ -250,12 +332,31 @@ class ChassisSim(Node):
         from vmpc_ros.sim.multibody import MultiBodyPlant  # slower import, only when used
         return MultiBodyPlant(vehicle, actuators, mu=v["mu"])
 
+    @staticmethod
+    def _lockstep_period_steps(v: dict[str, Any]) -> int:
+        """Plant steps per control period; ValueError naming the parameters if unusable."""
+        if v["lockstep"] and not v["publish_clock"]:
+            raise ValueError("lockstep = true needs publish_clock = true (the simulation is the "
+                             "graph's time source)")
+        ratio = v["control_period"] / v["sim_step"]
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ValueError(f"control_period = {v['control_period']!r} s is not a whole number "
+                             f"of sim_step = {v['sim_step']!r} s")
+        return int(round(ratio))
+
     def _set_timer(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        period = max(MIN_TIMER_PERIOD, self._step / self._rtf)
+        if self._lockstep:
+            # the timer only paces (upper bound) and times out: commands advance the loop
+            period = min(MAX_LOCKSTEP_TIMER_PERIOD,
+                         max(MIN_TIMER_PERIOD, 0.5 * self._period_steps * self._step / self._rtf))
+            callback = self._lockstep_poll
+        else:
+            period = max(MIN_TIMER_PERIOD, self._step / self._rtf)
+            callback = self._tick
         # steady clock: the loop must run whatever use_sim_time says (it makes the time)
-        self._timer = self.create_timer(period, self._tick,
+        self._timer = self.create_timer(period, callback,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _apply(self, changes: dict[str, Any]) -> str | None:
@@ -267,8 +368,55 @@ class ChassisSim(Node):
             self._rtf = self._values["real_time_factor"]
             self._anchor_wall, self._anchor_steps = self._wall(), self._steps
             self._report_wall, self._report_steps = self._anchor_wall, self._steps
+            self._next_period_wall = self._anchor_wall
             self._set_timer()
         return None
+
+    # -- start gate ----------------------------------------------------------------------------
+
+    def _gate_missing(self) -> list[str]:
+        """What the start gate still waits for (empty: the graph is connected)."""
+        missing = []
+        if self._pub_clock is not None and self._pub_clock.get_subscription_count() == 0:
+            missing.append("a /clock subscriber")
+        if self._pub_imu.get_subscription_count() == 0:
+            missing.append("an imu subscriber")
+        if self._pub_lidar.get_subscription_count() == 0:
+            missing.append("a lidar_pose subscriber")
+        if self._sub_cmd.get_publisher_count() == 0:
+            missing.append("a command publisher")
+        need = self._values["start_ground_truth_subscribers"]
+        have = self._pub_gt.get_subscription_count()
+        if have < need:
+            missing.append(f"{need} ground_truth subscribers (has {have})")
+        return missing
+
+    def _poll_gate(self, now: float) -> bool:
+        """True once the gate is open (time started)."""
+        missing = self._gate_missing()
+        if missing and now - self._gate_since < self._values["start_timeout"]:
+            if now - self._gate_reported >= GATE_REPORT_PERIOD:
+                self._gate_reported = now
+                self._publish_diagnostics(f"start gate: waiting for {', '.join(missing)}")
+            return False
+        if missing:
+            self.get_logger().warning(
+                f"start gate: still no {', '.join(missing)} after "
+                f"{self._values['start_timeout']:g} s; starting anyway")
+        self._gate_open = True
+        self._start_time()
+        return True
+
+    def _start_time(self) -> None:
+        """Publish t_0 and start the clock (free-running) or the first wait (lockstep)."""
+        now = self._wall()
+        self._anchor_wall = self._report_wall = self._next_period_wall = now
+        if not self._publish_clock:
+            self._stamp_offset_ns = self.get_clock().now().nanoseconds
+        self._t0_messages = []
+        self._publish_step(initial=True, keep=self._t0_messages)
+        if self._lockstep:
+            self._start_wait(now)
 
     # -- command -------------------------------------------------------------------------------
 
@@ -280,15 +428,44 @@ class ChassisSim(Node):
                 raise MessageError(f"command speed {command.speed} m/s is negative "
                                    "(the plant does not reverse)")
         except MessageError as exc:
-            self._commands_invalid += 1
-            self._last_invalid = str(exc)
+            self._invalid(str(exc))
             return
-        self._command = command
+        if not self._queued:
+            self._command = command
+            return
+        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        now_ns = self._steps * self._step_ns + self._stamp_offset_ns
+        if stamp > now_ns + FUTURE_TOLERANCE_NS:
+            self._invalid(f"command stamped {(stamp - now_ns) * 1e-9:.3f} s after the "
+                          "simulated time (another clock?)")
+            return
+        newest = self._queue[-1][0] if self._queue else self._command_stamp_ns
+        if newest is not None and stamp == newest:
+            return  # a re-send of the command already taken
+        if (newest is not None and stamp < newest) or (self._lockstep and stamp < now_ns):
+            self._commands_late += 1  # stale: a newer one is taken, or (lockstep) its step passed
+            return
+        self._queue.append((stamp, command))
+        if self._lockstep and stamp == self._awaited_ns:
+            self._awaited_ns = None
+            self._lockstep_poll()
+
+    def _invalid(self, reason: str) -> None:
+        self._commands_invalid += 1
+        self._last_invalid = reason
+
+    def _take_due_command(self) -> None:
+        """Queued modes: the newest command due at the current step is in use from now on."""
+        due_before = self._steps * self._step_ns + self._stamp_offset_ns - self._latency_ns
+        while self._queue and self._queue[0][0] <= due_before:
+            self._command_stamp_ns, self._command = self._queue.pop(0)
 
     # -- loop ----------------------------------------------------------------------------------
 
     def _tick(self) -> None:
         now = self._wall()
+        if not self._gate_open and not self._poll_gate(now):
+            return
         target = int(math.floor((now - self._anchor_wall) * self._rtf / self._step + 1e-9))
         due = self._anchor_steps + target - self._steps
         if due <= 0:
@@ -303,7 +480,43 @@ class ChassisSim(Node):
         for _ in range(due):
             self._advance()
 
+    def _start_wait(self, now: float) -> None:
+        """Lockstep: wait for the command stamped now (a failed plant has no one to wait for)."""
+        self._awaited_ns = None if self._failure else self._steps * self._step_ns
+        self._wait_since = self._last_resend = now
+
+    def _lockstep_poll(self) -> None:
+        """Lockstep: advance one control period once its command is in (or timed out) and the
+        real-time bound allows; called by the command callback and by the timer."""
+        now = self._wall()
+        if not self._gate_open:
+            self._poll_gate(now)
+            return
+        if self._awaited_ns is not None:
+            first = self._steps == 0
+            limit = self._values["start_timeout" if first else "step_timeout"]
+            if now - self._wait_since < limit:
+                if first and now - self._last_resend >= RESEND_PERIOD:
+                    self._last_resend = now    # a first exchange lost to a late DDS match
+                    for pub, msg in self._t0_messages:
+                        pub.publish(msg)
+                return
+            self._timeouts += 1
+            self._awaited_ns = None
+            if first:
+                self.get_logger().warning(
+                    f"no command stamped 0 after {limit:g} s: starting with the initial command")
+        period_wall = self._period_steps * self._step / self._rtf
+        if now < self._next_period_wall:
+            return
+        self._next_period_wall = max(self._next_period_wall + period_wall, now)
+        for _ in range(self._period_steps):
+            self._advance()
+        self._start_wait(self._wall())
+
     def _advance(self) -> None:
+        if self._queued:
+            self._take_due_command()
         self._steps += 1
         sim_time = self._steps * self._step
         if not self._failure:
@@ -324,10 +537,15 @@ class ChassisSim(Node):
                 self._publish_diagnostics()
         self._publish_step()
 
-    def _publish_step(self, initial: bool = False) -> None:
+    def _publish_step(self, initial: bool = False, keep: list | None = None) -> None:
+        """Publish the state at the current step: /clock, ground truth, released lidar poses,
+        the IMU sample (in this order); `keep` collects /clock and IMU (re-sent at the gate)."""
         sim_ns = self._steps * self._step_ns
         if self._pub_clock is not None:
-            self._pub_clock.publish(ClockMsg(clock=_time_msg(sim_ns)))
+            msg = ClockMsg(clock=_time_msg(sim_ns))
+            self._pub_clock.publish(msg)
+            if keep is not None:
+                keep.append((self._pub_clock, msg))
         stamp = _time_msg(sim_ns + self._stamp_offset_ns)
         if self._steps % self._gt_every == 0:
             self._pub_gt.publish(self._ground_truth(stamp))
@@ -336,7 +554,10 @@ class ChassisSim(Node):
                 self._pub_lidar.publish(self._lidar_msg(m))
             sample = self._imu.update(self._state)
             if sample is not None:
-                self._pub_imu.publish(self._imu_msg(sample, stamp))
+                msg = self._imu_msg(sample, stamp)
+                self._pub_imu.publish(msg)
+                if keep is not None:
+                    keep.append((self._pub_imu, msg))
         if not initial and self._steps % self._diag_every == 0:
             self._publish_diagnostics()
 
@@ -384,15 +605,19 @@ class ChassisSim(Node):
         msg.linear_acceleration_covariance = [a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a]
         return msg
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, waiting: str = "") -> None:
+        """The simulation's status; `waiting` = what the closed start gate waits for."""
         now = self._wall()
-        if now > self._report_wall and self._steps > self._report_steps:
+        if self._gate_open and now > self._report_wall and self._steps > self._report_steps:
             self._measured_rtf = ((self._steps - self._report_steps) * self._step
                                   / (now - self._report_wall))
-        self._report_wall, self._report_steps = now, self._steps
+        if self._gate_open:
+            self._report_wall, self._report_steps = now, self._steps
         new_invalid = self._commands_invalid - self._invalid_at_report
         new_dropped = self._dropped - self._dropped_at_report
+        new_timeouts = self._timeouts - self._timeouts_at_report
         self._invalid_at_report, self._dropped_at_report = self._commands_invalid, self._dropped
+        self._timeouts_at_report = self._timeouts
         s, c = self._state, self._command
         status = DiagnosticStatus(name=f"{self.get_name()}: simulation",
                                   hardware_id="chassis_sim")
@@ -400,27 +625,36 @@ class ChassisSim(Node):
             status.level = DiagnosticStatus.ERROR
             status.message = (f"plant failed at t = {self._failure_time:.3f} s: "
                               f"{self._failure}")
-        elif new_invalid or new_dropped:
+        elif waiting or new_invalid or new_dropped or new_timeouts:
             status.level = DiagnosticStatus.WARN
-            parts = []
+            parts = [waiting] if waiting else []
             if new_invalid:
                 parts.append(f"{new_invalid} invalid command(s) ignored: {self._last_invalid}")
             if new_dropped:
                 parts.append(f"{new_dropped} step(s) dropped (cannot keep "
                              f"{self._rtf:g} x real time)")
+            if new_timeouts:
+                parts.append(f"{new_timeouts} control period(s) advanced without their command "
+                             f"(step_timeout {self._values['step_timeout']:g} s)")
             status.message = "; ".join(parts)
         else:
             status.level = DiagnosticStatus.OK
             status.message = "running"
         values = {
+            "mode": "lockstep" if self._lockstep else "free-running",
             "sim_time": f"{self._steps * self._step:.3f}",
             "real_time_factor": f"{self._measured_rtf:.3f}",
             "real_time_factor_target": f"{self._rtf:g}",
             "steps": str(self._steps),
             "dropped_steps": str(self._dropped),
+            "step_timeouts": str(self._timeouts),
             "commands_received": str(self._commands_received),
             "commands_invalid": str(self._commands_invalid),
+            "commands_late": str(self._commands_late),
             "last_invalid_command": self._last_invalid,
+            "command_latency": f"{self._latency_ns * 1e-9:g}",
+            "command_stamp": ("" if self._command_stamp_ns is None
+                              else f"{self._command_stamp_ns * 1e-9:.3f}"),
             "steer_command": f"{c.steer:.6f}",
             "speed_command": f"{c.speed:.4f}",
             "plant": self._values["plant"],

@@ -1,17 +1,35 @@
 """vmpc_controller: the VMPC path-tracking controller as a ROS 2 node (thin adapter).
 
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link), `path` and
-`path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces). A timer at the
-controller's period (0.02 s, from the controller YAML; or, with trigger = odom, each odometry
-message) runs one tick of `vmpc_ros.loop.command_loop.CommandLoop` (watchdogs, tracking error,
-delay compensation, `PathTrackingController.step`, speed command: see that module) and
-publishes the command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped
-with the tick's time), and every `diagnostics_every` ticks the predicted trajectory
-(`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
-stop reason; and the inputs of the tick: its time `tick_ns` and tick number, the header stamp
-of the odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds,
-so that `vmpc-rerun` can replay a recorded drive tick by tick; that needs
-`diagnostics_every: 1` while recording).
+`path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces). Each tick runs
+one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
+compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
+command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
+time), and every `diagnostics_every` ticks (and whenever the stop reason changes, so the first
+tick says why the vehicle stands) the predicted trajectory (`predicted_path`) and `diagnostics`
+(status, build/solve time, iterations, e_y, e_phi, slack, stop reason, what triggered the tick;
+and the inputs of the tick: its time `tick_ns` and tick number, the header stamp of the
+odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, so that
+`vmpc-rerun` can replay a recorded drive tick by tick; that needs `diagnostics_every: 1` while
+recording).
+
+When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
+- `trigger: odom` (the default): on each odometry message, at most one per half period, so the
+  command follows the odometry it answers without waiting; a timer at T on the node clock is
+  the watchdog: 1.5 T without an odometry tick, it ticks (the loop's odometry timeout then
+  stops the vehicle). The first tick comes with the first odometry or the first timer period of
+  the clock (with use_sim_time: the first /clock), whichever is first: until odometry and path
+  are valid the command is a stand-still (or a controlled stop of a vehicle already driven) and
+  the diagnostics give the reason.
+- `trigger: timer`: every T on the node clock (the odometry waits up to a period).
+- `lockstep: true` (with a simulator in lockstep, use_sim_time): the tick of time t_n runs on
+  the odometry stamped t_n, t_n a multiple of T, once `/clock` has reached t_n (an odometry
+  that comes first waits for the clock); the tick's time is t_n, the odometry's age 0, the
+  command is stamped t_n. Each t_n is answered once: a repeated odometry of t_n re-sends the
+  same command. The first answer waits for the path (up to `start_path_timeout` of wall time),
+  so that simulated time starts with a controller that has its path. Watchdog: a `/clock` at
+  t_n while t_{n-1} went unanswered (the simulator timed out: no odometry) ticks at t_n with
+  the last odometry (stale: the loop stops the vehicle).
 
 Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
 - no path, or `odom` older than `odom_timeout`: stop while the condition lasts;
@@ -34,7 +52,9 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
@@ -55,9 +75,15 @@ STRUCTURAL = (
           "controller YAML (empty: config/controller.yaml)", read_only=True),
     Param("schedule", _D["schedule"],
           "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", _D["trigger"], "timer: a tick every control period (the odometry waits up "
-          "to a period); odom: a tick on each odometry message, at most one per half period, "
-          "with the timer as a fallback when odometry is missing", read_only=True),
+    Param("trigger", "odom", "odom: a tick on each odometry message, at most one per half "
+          "period, with the timer as a watchdog when odometry is missing; timer: a tick every "
+          "control period (the odometry waits up to a period)", read_only=True),
+    Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
+          "period once /clock has reached it, the command stamped with it (a simulator in "
+          "lockstep, use_sim_time); trigger is then not used", read_only=True),
+    Param("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
+          "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
+          read_only=True),
 )
 LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for s in SETTINGS) + (
     Param("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -77,9 +103,25 @@ def tuning_params(defaults) -> tuple[Param, ...]:
 
 @dataclass
 class _Odom:
-    sample: OdomSample
+    sample: OdomSample | None  # None: unusable (lockstep still answers it)
     received: float      # perf_counter at receipt
     index: int           # 1-based receipt number among all odometry messages (corrupt included)
+    grid_ns: int = -1    # lockstep: the control instant t_n it is stamped with
+
+
+# lockstep: an odometry stamp this close to a multiple of the period is that instant (a stamp
+# that went through float seconds may be 1 ns off)
+GRID_TOLERANCE_NS = 1000
+# a pose or twist variance this large means "no estimate" (localization_bridge marks the blocks
+# it has no estimate for with UNESTIMATED_VARIANCE = 1e6): such an odometry is none for the loop
+NO_ESTIMATE_VARIANCE = 1e5
+
+
+def no_estimate(msg: Odometry) -> bool:
+    """True if the covariance says the position or the speed has no estimate."""
+    pc, tc = msg.pose.covariance, msg.twist.covariance
+    return (not pc[0] < NO_ESTIMATE_VARIANCE or not pc[7] < NO_ESTIMATE_VARIANCE
+            or not tc[0] < NO_ESTIMATE_VARIANCE)
 
 
 def _to_stamp(ns: int) -> Time:
@@ -108,6 +150,18 @@ class VmpcControllerNode(Node):
         self.pub_pred = self.create_publisher(Path, ifc.TOPIC_PREDICTED_PATH, ifc.QOS_LATEST)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
+        self.lockstep = bool(s["lockstep"])
+        self._start_path_timeout = float(s["start_path_timeout"])
+        self._period_ns = int(round(self.period * NS))
+        self._clock_ns = -1                  # lockstep: the newest /clock received
+        self._grid_odom: _Odom | None = None  # lockstep: odometry of t_n waiting for its tick
+        self._answered_ns = -1               # lockstep: the newest t_n answered
+        self._answer: JointState | None = None
+        self._started = time.monotonic()
+        self._last_reason: str | None = None
+        if self.lockstep:
+            # before odom: an odometry and a /clock ready together give the tick in _on_odom
+            self.create_subscription(ClockMsg, "/clock", self._on_clock, ifc.QOS_DEFAULT)
         self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT)
         self.create_subscription(Path, ifc.TOPIC_PATH, self._on_path, ifc.QOS_LATCHED)
         self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, self._on_profile,
@@ -124,8 +178,13 @@ class VmpcControllerNode(Node):
         self.tick_cpu_times: list[float] = []  # the tick's CPU time (excludes preemption)
         self.odom_latencies: list[float] = []
         self.trigger_on_odom = s["trigger"] == "odom"
-        self._last_tick = -math.inf
-        self.create_timer(self.period, self._on_timer)
+        self._last_tick = -math.inf       # node-clock time of the last tick (s)
+        self._last_odom_tick = -math.inf  # ... of the last tick on an odometry message
+        if self.lockstep:
+            self._start_timer = self.create_timer(0.1, self._on_start_wait,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.create_timer(self.period, self._on_timer)
         self.get_logger().info(
             f"{params.name}: {params.schedule.num_steps} steps over {params.schedule.horizon:.2f} s, "
             f"N_c = {params.control_horizon}, period {self.period} s, vehicle {vehicle.name}")
@@ -156,14 +215,33 @@ class VmpcControllerNode(Node):
     def _on_odom(self, msg: Odometry) -> None:
         self._odom_count += 1
         p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        sample = odom_sample(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                             p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
+        stamp = stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        sample = odom_sample(stamp, p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
                              tw.angular.z)
-        if sample is None:
+        if self.lockstep:
+            n = round(stamp / self._period_ns)
+            if abs(stamp - n * self._period_ns) > GRID_TOLERANCE_NS:
+                if sample is not None and not no_estimate(msg):
+                    self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
+                return  # between control instants: kept as the latest odometry only
+            t = n * self._period_ns
+            if t <= self._answered_ns:
+                if t == self._answered_ns and self._answer is not None:
+                    self.pub_cmd.publish(self._answer)  # a repeated odometry: the same answer
+                return
+            # always answered: an unusable odometry (corrupt, no estimate) is none for the loop
+            usable = sample is not None and not no_estimate(msg)
+            self._odom = _Odom(sample, time.perf_counter(), self._odom_count) if usable else None
+            self._grid_odom = _Odom(sample if usable else None, time.perf_counter(),
+                                    self._odom_count, t)
+            self._lockstep_tick()
+            return
+        if sample is None or no_estimate(msg):
             return  # a corrupt odometry is ignored: the odom timeout stops the vehicle
         self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
         if self.trigger_on_odom and self._now() - self._last_tick >= 0.5 * self.period:
             self._tick()
+            self._last_odom_tick = self._last_tick
 
     def _on_path(self, msg: Path) -> None:
         self._path_msg = msg
@@ -194,23 +272,74 @@ class VmpcControllerNode(Node):
 
     # -- the tick ---------------------------------------------------------------------------
 
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t = stamp_ns(msg.clock.sec, msg.clock.nanosec)
+        if t < self._clock_ns:
+            # the clock went back (the simulator restarted): start over
+            self._clock_ns, self._answered_ns, self._grid_odom = -1, -1, None
+        self._clock_ns = max(self._clock_ns, t)
+        self._lockstep_tick()
+        if (self._answered_ns >= 0 and t % self._period_ns == 0
+                and t - self._period_ns > self._answered_ns):
+            # t_{n-1} went unanswered: the simulator timed out waiting (no odometry)
+            odom = self._odom
+            self._tick(t, "watchdog",
+                       0.0 if odom is None else time.perf_counter() - odom.received)
+
+    def _lockstep_tick(self) -> None:
+        """Lockstep: answer the odometry of t_n once the clock is there (and, for the first
+        answer, the path or its timeout)."""
+        o = self._grid_odom
+        if o is None or o.grid_ns > self._clock_ns:
+            return
+        if (self._answered_ns < 0 and self.loop.path is None
+                and time.monotonic() - self._started < self._start_path_timeout):
+            return  # _on_start_wait retries
+        self._grid_odom = None
+        self._tick(o.grid_ns, "lockstep", 0.0, o)
+
+    def _on_start_wait(self) -> None:
+        if self._answered_ns >= 0:
+            self._start_timer.cancel()
+            return
+        self._lockstep_tick()
+        if self._answered_ns < 0 and self._grid_odom is not None and self.loop.path is None:
+            waited = time.monotonic() - self._started
+            if int(10 * waited) % 10 == 0:  # about once a second
+                self._publish_diag(DiagnosticStatus.WARN,
+                                   f"waiting for the path before the first answer "
+                                   f"({waited:.0f} s of {self._start_path_timeout:g} s)", [],
+                                   self._grid_odom.grid_ns)
+
     def _on_timer(self) -> None:
         # trigger = odom: the timer only covers missing odometry (the watchdog still runs)
         now = self._now()
         if now < self._last_tick:
-            self._last_tick = -math.inf  # the clock jumped back (sim time restarted)
-        if not self.trigger_on_odom or now - self._last_tick >= 1.5 * self.period:
-            self._tick()
+            # the clock jumped back (sim time restarted)
+            self._last_tick = self._last_odom_tick = -math.inf
+        if not self.trigger_on_odom:
+            self._tick(trigger="timer")
+        elif now - self._last_odom_tick >= 1.5 * self.period:
+            self._tick(trigger="watchdog")  # every period while odometry is missing
 
-    def _tick(self) -> None:
+    def _tick(self, now_ns: int | None = None, trigger: str = "odom",
+              received_age: float | None = None, odom: _Odom | None = None) -> None:
+        """One tick at `now_ns` (default: the node clock) with `odom` (default: the latest),
+        received `received_age` s ago (default: measured)."""
         t_start, cpu_start = time.perf_counter(), time.thread_time()
-        now_ns = self.get_clock().now().nanoseconds
+        if now_ns is None:
+            now_ns = self.get_clock().now().nanoseconds
         self._last_tick = now_ns * 1e-9
-        odom = self._odom
-        tick = self.loop.tick(now_ns, None if odom is None else odom.sample,
-                              0.0 if odom is None else t_start - odom.received)
-        self.pub_cmd.publish(ifc.command_to_msg(ifc.Command(tick.steer, tick.speed),
-                                                _to_stamp(now_ns)))
+        odom = self._odom if odom is None else odom
+        if odom is not None and odom.sample is None:
+            odom = None
+        if received_age is None:
+            received_age = 0.0 if odom is None else t_start - odom.received
+        tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
+        msg = ifc.command_to_msg(ifc.Command(tick.steer, tick.speed), _to_stamp(now_ns))
+        self.pub_cmd.publish(msg)
+        if self.lockstep:
+            self._answered_ns, self._answer = now_ns, msg
         t_end = time.perf_counter()
         self.tick_times.append(t_end - t_start)
         self.tick_cpu_times.append(time.thread_time() - cpu_start)
@@ -219,14 +348,16 @@ class VmpcControllerNode(Node):
         del self.tick_times[:-5000], self.tick_cpu_times[:-5000], self.odom_latencies[:-5000]
         self.last_tick = tick
         self._ticks += 1
-        if self._ticks % self.settings["diagnostics_every"] == 0:
-            self._publish_tick_diag(tick)
+        if (self._ticks % self.settings["diagnostics_every"] == 0
+                or tick.stop_reason != self._last_reason):
+            self._last_reason = tick.stop_reason
+            self._publish_tick_diag(tick, trigger, odom)
             if tick.step is not None and tick.step.predicted_outputs.size:
-                self._publish_prediction(tick)
+                self._publish_prediction(tick, odom)
 
     # -- outputs ----------------------------------------------------------------------------
 
-    def _publish_tick_diag(self, tick: TickResult) -> None:
+    def _publish_tick_diag(self, tick: TickResult, trigger: str, odom: _Odom | None) -> None:
         result, err, reason = tick.step, tick.error, tick.stop_reason
         values = [("tick_time_s", f"{self.tick_times[-1]:.6f}"),
                   ("tick_cpu_time_s", f"{self.tick_cpu_times[-1]:.6f}"),
@@ -239,7 +370,8 @@ class VmpcControllerNode(Node):
                   ("tick", str(self._ticks)),
                   ("tick_ns", str(tick.now_ns)),
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
-                  ("odom_index", "" if self._odom is None else str(self._odom.index)),
+                  ("odom_index", "" if odom is None else str(odom.index)),
+                  ("trigger", trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),
@@ -268,8 +400,8 @@ class VmpcControllerNode(Node):
         arr.status = [st]
         self.pub_diag.publish(arr)
 
-    def _publish_prediction(self, tick: TickResult) -> None:
-        odom = self._odom.sample
+    def _publish_prediction(self, tick: TickResult, odom: _Odom) -> None:
+        odom = odom.sample
         points = self.loop.prediction_points(tick.error.s, max(odom.v_x, 0.0), tick.step)
         msg = Path()
         msg.header.stamp = _to_stamp(tick.now_ns)

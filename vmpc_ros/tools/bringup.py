@@ -1,20 +1,28 @@
 """vmpc-bringup: start the vmpc_ros graph as separate processes (ros2 launch is not available).
 
 Nodes: path_server, localization_bridge, vmpc_controller and, unless --no-sim, chassis_sim
-(the simulated chassis; with --real-time-factor it is the time source: it publishes /clock and
-every node runs with use_sim_time). With --can CHANNEL the command goes through CAN:
+(the simulated chassis). With the simulator the graph runs in lockstep by default: chassis_sim
+is the time source (/clock, every node with use_sim_time), starts simulated time once the graph
+is connected and the controller has answered, and advances one control period only when the
+command answering its sensor data has come (chassis_sim `lockstep`, localization_bridge
+`odom_trigger: imu`, vmpc_controller `lockstep`); --real-time-factor is then an upper bound
+(0: as fast as the graph answers) and a run's outcome does not depend on the host's load.
+--free-running runs the simulation against the wall clock instead (with --real-time-factor R
+as the time source at R x real time; 0: wall-clock time, no /clock). With --can CHANNEL the command goes through CAN:
 vmpc_controller -> can_bridge (executable vmpc_can_bridge) -> CHANNEL -> mcu_emulator ->
 `actuator_command` -> chassis_sim (its `command` remapped), the MCU's feedback back through the
-bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added. Each node gets its params file from config/ (or --params-dir)
-plus the overrides below. The graph stops cleanly on Ctrl-C / SIGTERM (exit 0), or as soon as
+bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added; a graph
+through CAN is free-running (the MCU emulator answers in its own time). Each node gets its
+params file from config/ (or --params-dir) plus the overrides below. The graph stops cleanly on Ctrl-C / SIGTERM (exit 0), or as soon as
 one node exits (exit 1, naming it).
 
-Equivalent lines on a real install (one terminal each):
+Equivalent lines on a real install (one terminal each; the lockstep simulation as
+vmpc-bringup starts it, every node also with `-p use_sim_time:=true`):
 
     ros2 run vmpc_ros path_server --ros-args --params-file <share>/config/path_server.yaml -p road:=highway
-    ros2 run vmpc_ros localization_bridge --ros-args --params-file <share>/config/localization_bridge.yaml
-    ros2 run vmpc_ros vmpc_controller --ros-args --params-file <share>/config/vmpc_controller.yaml
-    ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml   # simulation only
+    ros2 run vmpc_ros localization_bridge --ros-args --params-file <share>/config/localization_bridge.yaml -p odom_trigger:=imu
+    ros2 run vmpc_ros vmpc_controller --ros-args --params-file <share>/config/vmpc_controller.yaml -p lockstep:=true
+    ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml -p publish_clock:=true -p lockstep:=true -p real_time_factor:=100.0   # simulation only
     ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file <share>/config/can_bridge.yaml   # --can
 """
 
@@ -35,6 +43,16 @@ PROG = "vmpc-bringup"
 NODES = ("path_server", "localization_bridge", "vmpc_controller", "chassis_sim")
 CAN_NODES = ("can_bridge", "mcu_emulator")  # with GraphSpec.can_channel
 EXECUTABLES = {"can_bridge": "vmpc_can_bridge"}  # python-can owns the name can_bridge
+LOCKSTEP_UNBOUNDED = 100.0  # chassis_sim's real_time_factor bound for "as fast as it answers"
+
+
+def bridge_has_lockstep() -> bool:
+    """True if the installed localization_bridge has the lockstep odometry trigger."""
+    try:
+        from vmpc_ros.nodes.localization_bridge import PARAMS
+    except ImportError:
+        return False
+    return any(p.name == "odom_trigger" for p in PARAMS)
 
 
 def executable(name: str) -> str:
@@ -59,6 +77,19 @@ class GraphSpec:
     extra: dict[str, list[str]] = field(default_factory=dict)  # node -> more ros args
     can_channel: str | None = None      # the command through CAN on this SocketCAN channel
     vehicle_file: str = "vehicle_sedan.yaml"  # the CAN nodes' steering limits (as the controller)
+    lockstep: bool = True               # simulation only, not through CAN (module docstring)
+    command_latency: float = 0.0        # s, chassis_sim's modelled command delay
+    gate_subscribers: int = 0           # lockstep: ground_truth subscribers the start waits for
+    commands: dict[str, list[str]] = field(default_factory=dict)  # node -> its command line
+                                        # instead of the installed executable (e.g. a stand-in)
+
+    @property
+    def in_lockstep(self) -> bool:
+        return self.sim and self.lockstep and not self.can_channel
+
+    @property
+    def sim_time(self) -> bool:
+        return self.sim and (self.real_time_factor > 0.0 or self.in_lockstep)
 
     def nodes(self) -> list[str]:
         nodes = [n for n in NODES if self.sim or n != "chassis_sim"]
@@ -82,13 +113,17 @@ class Graph:
         s = self.spec
         pdir = s.params_dir or config_dir()
         args = ["--ros-args", "--params-file", str(pdir / f"{node}.yaml")]
-        sim_time = s.sim and s.real_time_factor > 0.0
+        sim_time, lockstep = s.sim_time, s.in_lockstep
         if sim_time:
             args += ["-p", "use_sim_time:=true"]
         if node == "path_server":
             args += ["-p", f"road:={s.road}", "-p", f"speed:={s.speed}"]
         if node == "vmpc_controller" and s.schedule:
             args += ["-p", f"schedule:={s.schedule}"]
+        if node == "vmpc_controller" and lockstep:
+            args += ["-p", "lockstep:=true"]
+        if node == "localization_bridge" and lockstep:
+            args += ["-p", "odom_trigger:=imu"]  # odometry after every IMU message
         if node in CAN_NODES:
             args += ["-p", f"channel:={s.can_channel}", "-p", f"vehicle_file:={s.vehicle_file}"]
             if node == "can_bridge":
@@ -105,14 +140,21 @@ class Graph:
                      "-p", f"initial_y:={float(sc.path.y[0])}",
                      "-p", f"initial_yaw:={float(sc.path.heading[0])}",
                      "-p", f"initial_speed:={s.speed}",
-                     "-p", f"publish_clock:={'true' if sim_time else 'false'}"]
-            if sim_time:
+                     "-p", f"publish_clock:={'true' if sim_time else 'false'}",
+                     "-p", "start_gate:=true",
+                     "-p", f"command_latency:={float(s.command_latency)}"]
+            if lockstep:
+                rtf = s.real_time_factor if s.real_time_factor > 0.0 else LOCKSTEP_UNBOUNDED
+                args += ["-p", "lockstep:=true", "-p", f"real_time_factor:={float(rtf)}",
+                         "-p", f"start_ground_truth_subscribers:={s.gate_subscribers}"]
+            elif sim_time:
                 args += ["-p", f"real_time_factor:={s.real_time_factor}"]
         return args + s.extra.get(node, [])
 
     def start(self) -> None:
         """Start every node; if any cannot be started, stop those already running and raise."""
-        commands = {node: [executable(EXECUTABLES.get(node, node)), *self.ros_args(node)]
+        commands = {node: [*self.spec.commands.get(node, [executable(EXECUTABLES.get(node, node))]),
+                           *self.ros_args(node)]
                     for node in self.spec.nodes()}
         try:
             for node, cmd in commands.items():
@@ -166,7 +208,15 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory with <node>.yaml params files (default: config/)")
     parser.add_argument("--can", metavar="CHANNEL", default=None,
                         help="send the command through CAN on this SocketCAN channel (e.g. "
-                             "vcan0): can_bridge, plus mcu_emulator in simulation")
+                             "vcan0): can_bridge, plus mcu_emulator in simulation (free-running)")
+    parser.add_argument("--free-running", action="store_true",
+                        help="simulation against the wall clock instead of in lockstep")
+    parser.add_argument("--node-command", action="append", default=[], metavar="NODE=COMMAND",
+                        help="run NODE from COMMAND (split at spaces) instead of its installed "
+                             "executable, e.g. a development build; repeatable")
+    parser.add_argument("--command-latency", type=float, default=0.0, metavar="SECONDS",
+                        help="simulation: modelled delay from a command's stamp to the "
+                             "actuators (chassis_sim command_latency, 0..1 s)")
 
 
 def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
@@ -183,9 +233,25 @@ def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
         if missing:
             raise SystemExit(f"{PROG}: error: --params-dir {args.params_dir} lacks "
                              f"{', '.join(m + '.yaml' for m in missing)}")
+    if not 0.0 <= args.command_latency <= 1.0:
+        raise SystemExit(f"{PROG}: error: --command-latency {args.command_latency:g} is out of "
+                         "range [0, 1] s")
+    commands = {}
+    for item in args.node_command:
+        node, sep, command = item.partition("=")
+        if not sep or node not in NODES + CAN_NODES or not command.split():
+            raise SystemExit(f"{PROG}: error: --node-command {item!r}: expected NODE=COMMAND "
+                             f"with NODE one of {', '.join(NODES + CAN_NODES)}")
+        commands[node] = command.split()
+    lockstep = sim and not args.free_running and not args.can
+    if lockstep and "localization_bridge" not in commands and not bridge_has_lockstep():
+        print(f"{PROG}: warning: this localization_bridge has no lockstep odometry "
+              "(odom_trigger); running free-running", file=sys.stderr)
+        lockstep = False
     return GraphSpec(road=args.road, speed=args.speed_kmh / 3.6, sim=sim, plant=args.plant,
                      real_time_factor=real_time_factor, schedule=args.schedule,
-                     params_dir=args.params_dir, can_channel=args.can)
+                     params_dir=args.params_dir, can_channel=args.can, lockstep=lockstep,
+                     command_latency=args.command_latency, commands=commands)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,8 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-sim", action="store_true",
                         help="the real vehicle: do not start chassis_sim")
     parser.add_argument("--real-time-factor", type=float, default=0.0,
-                        help="simulation only: sim time this many times faster than wall "
-                             "time (chassis_sim publishes /clock); 0 = wall-clock time")
+                        help="simulation only: lockstep: at most this many times faster than "
+                             "wall time (0 = as fast as the graph answers); --free-running: "
+                             "sim time this many times faster than wall time (chassis_sim "
+                             "publishes /clock), 0 = wall-clock time")
     args = parser.parse_args(argv)
     if args.no_sim and args.real_time_factor:
         raise SystemExit(f"{PROG}: error: --real-time-factor needs the simulator (drop --no-sim)")

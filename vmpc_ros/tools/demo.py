@@ -4,7 +4,12 @@ simulator's ground truth, `out/demo/metrics.json` and the PNG figures.
 
 The graph (vmpc-bringup's): chassis_sim (the multi-body plant, publishing /clock), lidar poses
 and IMU -> localization_bridge -> odom -> vmpc_controller <- path_server; the command goes back
-to chassis_sim. This process records `ground_truth`, `command`, `path` / `path_profile` and the
+to chassis_sim. By default in lockstep (vmpc-bringup's docstring): simulated time starts when
+the graph (this recorder included) is connected and advances one control period per answered
+command, so the same run gives the same metrics whatever the host's load; --real-time-factor
+is then an upper bound (0 = as fast as the graph answers). --free-running runs it against the
+wall clock at --real-time-factor instead. The output names the mode and the number of lockstep
+step timeouts (control periods advanced without their command; 0 in a load-independent run). This process records `ground_truth`, `command`, `path` / `path_profile` and the
 controller's `diagnostics` and computes the metrics of vmpc-eval's metrics.json: e_y and e_phi of
 the true pose against the path (eq. 3), the true sideslip, the commanded front wheel angle and
 the controller's step time (build + solve, from its diagnostics).
@@ -29,6 +34,7 @@ from pathlib import Path
 
 PROG = "vmpc-demo"
 BAG_DIR = "bag"
+DEFAULT_RTF = 2.0
 
 
 def recording_graph_class(graph_class):
@@ -65,18 +71,26 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.tools.bringup import Graph, add_graph_arguments, spec_from_args
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     add_graph_arguments(parser)
-    parser.add_argument("--real-time-factor", type=float, default=2.0,
-                        help="sim time this many times faster than wall time (default 2)")
+    parser.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF,
+                        help="lockstep: sim time at most this many times faster than wall time "
+                             "(0 = as fast as the graph answers); --free-running: this many "
+                             f"times faster (default {DEFAULT_RTF:g})")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     parser.add_argument("--timeout", type=float, default=300.0,
                         help="give up after this many wall seconds")
     parser.add_argument("--core-only", action="store_true",
                         help="no ROS: the controller core in an in-process loop (vmpc-demo --core-only --help)")
     args = parser.parse_args(argv)
-    if not 0.5 <= args.real_time_factor <= 20.0:
+    lockstep_zero = args.real_time_factor == 0.0 and not args.free_running
+    if not (lockstep_zero or 0.5 <= args.real_time_factor <= 20.0):
         raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} is out of "
-                         "range [0.5, 20]")
+                         "range [0.5, 20] (or 0 in lockstep)")
     spec = spec_from_args(args, True, args.real_time_factor)
+    if spec.in_lockstep and args.real_time_factor == 0.0:
+        spec.real_time_factor = 0.0  # bringup passes chassis_sim its unbounded value
+    elif not spec.in_lockstep and args.real_time_factor == 0.0:
+        raise SystemExit(f"{PROG}: error: --real-time-factor 0 needs lockstep")
+    spec.gate_subscribers = 2  # simulated time waits for this recorder and the bag's
     # the controller's diagnostics every tick carry each tick's inputs, so that the bag can be
     # re-run offline (vmpc-rerun out/demo/bag --params-file config/vmpc_controller.yaml)
     spec.extra.setdefault("vmpc_controller", []).extend(["-p", "diagnostics_every:=1"])

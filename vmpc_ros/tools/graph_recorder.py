@@ -3,6 +3,14 @@
 Used by vmpc-demo. The recorder is an rclpy node in this process; times are the messages'
 stamps (sim time when the graph runs on /clock). The trace, metrics.json record and figures
 are vmpc_ros.bags.analysis's, the same as vmpc-analyze computes from a bag.
+
+So that a lockstep run gives the same metrics every time, the recorder must see the whole run
+and cut it at the same point: it subscribes `ground_truth` only once its other subscriptions
+(command, path, diagnostics) have their publishers, and chassis_sim's start gate waits for
+that subscriber (`start_ground_truth_subscribers`); the trace ends at the first ground-truth
+sample within 3 m of the path's end (not where the spinning recorder happened to notice it).
+The record adds chassis_sim's `mode` and `step_timeouts` (lockstep: control periods advanced
+without their command; 0 in a run whose outcome is independent of the host's load).
 """
 
 from __future__ import annotations
@@ -14,11 +22,32 @@ from pathlib import Path
 from vmpc_ros.bags.analysis import build_trace, run_record, write_figures
 from vmpc_ros.core.path import ReferencePath, tracking_error
 
+CONNECT_TIMEOUT = 30.0  # s of wall time for the recorder's subscriptions to find their publishers
+STALL_TIMEOUT = 30.0    # s of wall time without new ground truth (a lockstep start may wait
+                        # for the controller's path up to 10 s): the run has stalled
+END_MARGIN = 3.0        # m before the path's end: the run is complete
+
+
+def cut_at_end(ref: ReferencePath, truth: list, commands: list, steps: list):
+    """The samples up to the first ground truth within END_MARGIN of the path's end (all of
+    them if none is): the same cut in every run of the same trajectory."""
+    s_hint = None
+    for i, row in enumerate(truth):
+        err = tracking_error(ref, *row[1:4], *row[4:7], s_hint=s_hint,
+                             window=None if s_hint is None else 30.0)
+        s_hint = err.s
+        if err.s >= ref.length - END_MARGIN:
+            t_end = row[0]
+            return (truth[:i + 1], [c for c in commands if c[0] <= t_end],
+                    [st for st in steps if st[0] <= t_end])
+    return truth, commands, steps
+
 
 def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry, Path as PathMsg
+    from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState, PointCloud2
 
     from vmpc_ros.ros import interfaces as ifc
@@ -27,6 +56,7 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     graph = graph_class(spec, log_dir=out / "logs")
     truth, commands, steps, failures = [], [], [], []
     path_holder: dict = {}
+    sim_status: dict[str, str] = {}
     rclpy.init()
     node = rclpy.create_node("vmpc_demo_recorder")
 
@@ -45,8 +75,10 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
 
     def on_diag(m: DiagnosticArray):
         for st in m.status:
-            if st.name.startswith("chassis_sim") and "plant failed" in st.message:
-                failures.append(st.message)
+            if st.name.startswith("chassis_sim"):
+                if "plant failed" in st.message:
+                    failures.append(st.message)
+                sim_status.update({kv.key: kv.value for kv in st.values})
             if st.name != "vmpc_controller":
                 continue
             v = {kv.key: kv.value for kv in st.values}
@@ -60,14 +92,19 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     def on_profile(m: PointCloud2):
         path_holder["profile"] = m
 
-    node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, on_truth, ifc.QOS_DEFAULT)
-    node.create_subscription(JointState, ifc.TOPIC_COMMAND, on_command, ifc.QOS_DEFAULT)
-    node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
-    node.create_subscription(PathMsg, ifc.TOPIC_PATH, on_path, ifc.QOS_LATCHED)
-    node.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, on_profile, ifc.QOS_LATCHED)
-
+    # deep reader queues: a burst of a fast lockstep run waits there while this process is busy
+    deep = QoSProfile(depth=1000, reliability=ifc.QOS_DEFAULT.reliability)
+    subs = [node.create_subscription(JointState, ifc.TOPIC_COMMAND, on_command, deep),
+            node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, deep),
+            node.create_subscription(PathMsg, ifc.TOPIC_PATH, on_path, ifc.QOS_LATCHED),
+            node.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, on_profile,
+                                     ifc.QOS_LATCHED)]
     graph.start()
     t0 = time.monotonic()
+    while (time.monotonic() - t0 < CONNECT_TIMEOUT and graph.dead() is None
+           and not all(sub.get_publisher_count() for sub in subs)):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, on_truth, deep)
     outcome, ref = "timeout", None
     last_report = last_truth = t0
     n_truth = 0
@@ -85,8 +122,9 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
                 outcome = f"plant_failure: {failures[0]}"
                 break
             if truth and len(truth) == n_truth:
-                if time.monotonic() - last_truth > 5.0:
-                    outcome = "stalled: no new ground truth for 5 s (see logs/chassis_sim.log)"
+                if time.monotonic() - last_truth > STALL_TIMEOUT:
+                    outcome = (f"stalled: no new ground truth for {STALL_TIMEOUT:g} s (see "
+                               "logs/chassis_sim.log)")
                     break
             elif truth:
                 n_truth, last_truth = len(truth), time.monotonic()
@@ -96,7 +134,7 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
                     last_report = time.monotonic()
                     print(f"{prog}: {truth[-1][0]:.1f} s simulated, {err.s:.0f} / "
                           f"{ref.length:.0f} m", flush=True)
-                if err.s >= ref.length - 3.0:
+                if err.s >= ref.length - END_MARGIN:
                     outcome = "completed"
                     break
                 if abs(err.e_y) > 5.0:
@@ -113,16 +151,23 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
         print(f"{prog}: error: no path or no ground truth recorded ({outcome}); logs in "
               f"{out / 'logs'}")
         return 1
+    truth.sort(key=lambda row: row[0])
+    if outcome == "completed":
+        truth, commands, steps = cut_at_end(ref, truth, commands, steps)
     trace = build_trace(ref, truth, commands, steps, outcome)
     metrics = trace.metrics()
     controller = spec.schedule or "vmpc_controller"
     record = run_record(trace, spec.road, round(spec.speed * 3.6, 6), controller, wall)
+    record["mode"] = sim_status.get("mode", "")
+    record["step_timeouts"] = int(sim_status.get("step_timeouts", "0") or 0)
+    record["command_latency_s"] = float(spec.command_latency)
     (out / "metrics.json").write_text(json.dumps([record], indent=2) + "\n")
     write_figures(trace, ref, out, f"{spec.road}_{spec.speed * 3.6:g}kmh",
                   f"graph demo: {spec.road}, {spec.speed * 3.6:g} km/h", controller)
     m = metrics
     print(f"{prog}: {outcome}: {record['simulated_s']:.1f} s simulated in {wall:.1f} s wall "
-          f"({record['simulated_s'] / wall:.1f}x real time)")
+          f"({record['simulated_s'] / wall:.1f}x real time), {record['mode'] or 'unknown mode'}, "
+          f"{record['step_timeouts']} lockstep step timeout(s)")
     print(f"{prog}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, rms e_y {m.rms_lateral_error_m:.4f} m, "
           f"max|e_phi| {m.max_abs_heading_error_rad:.4f} rad, max|beta| {m.max_abs_sideslip_rad:.4f} rad, "
           f"steer {m.steer_min_rad:.4f}..{m.steer_max_rad:.4f} rad, "
