@@ -6,6 +6,8 @@
 #   make test-vcan  the SocketCAN tests (test/vcan) on a real vcan: directly where the kernel
 #                has CAN, else in a qemu VM (scripts/vcan/run-tests; PYTEST_ARGS="-k smoke")
 #   make demo    run .venv/bin/vmpc-demo  (extra arguments: ARGS="...")
+#   make demo-reliability  the demo N times, also with two busy cores: completed, max |e_y|,
+#                identical metrics (.venv/bin/vmpc-demo-reliability; ARGS="--runs 20")
 #   make bench   run .venv/bin/vmpc-bench (extra arguments: ARGS="...")
 #   make node-bench  the controller node's timing in the running graph (.venv/bin/vmpc-node-bench)
 #   make can-bench   can_bridge's command-to-frame latency on a real vcan (.venv/bin/vmpc-can-bench,
@@ -35,7 +37,7 @@ sys.exit('error: console scripts missing from %s/bin: %s' % (sys.prefix, missing
 endef
 export CHECK_SCRIPTS
 
-.PHONY: venv test test-vcan demo bench node-bench can-bench clean distclean
+.PHONY: venv test test-vcan demo demo-reliability bench node-bench can-bench clean distclean
 
 venv: $(STAMP)
 
@@ -78,6 +80,9 @@ test-vcan: venv
 
 demo: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-demo $(ARGS)
+
+demo-reliability: venv
+	$(ISOLATED) $(VENV)/bin/vmpc-demo-reliability $(ARGS)
 
 bench: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-bench $(ARGS)

@@ -12,6 +12,7 @@ package_name = 'vmpc_ros'
 # setup.cfg); `pip install -e .` puts them in .venv/bin/. Add new nodes here.
 CONSOLE_SCRIPTS = [
     'vmpc-demo = vmpc_ros.tools.demo:main',
+    'vmpc-demo-reliability = vmpc_ros.tools.demo_reliability:main',
     'vmpc-bench = vmpc_ros.tools.bench:main',
     'vmpc-eval = vmpc_ros.tools.evaluate:main',
     'vmpc-bringup = vmpc_ros.tools.bringup:main',

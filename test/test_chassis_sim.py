@@ -629,9 +629,14 @@ def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
     assert int(d["commands_late"]) == 1 and int(d["commands_invalid"]) == 0, d
     # at most rtf x real time (2 s simulated; + the 0.5 s timeout)
     assert wall >= 2.0 / rtf + timeout - 0.05, wall
-    # per step: /clock t_n before the IMU sample stamped t_n
-    clock_pub = {stamp_to_seconds(m.clock): p for _, p, m in clock_items}
-    assert all(clock_pub[stamp_to_seconds(m.header.stamp)] <= p for _, p, m in imu_items
-               if stamp_to_seconds(m.header.stamp) in clock_pub)
+    # per step: /clock t_n published before the IMU sample stamped t_n (first publications;
+    # the gate re-sends both)
+    clock_pub, imu_pub = {}, {}
+    for _, p, m in clock_items:
+        clock_pub.setdefault(stamp_to_seconds(m.clock), p)
+    for _, p, m in imu_items:
+        imu_pub.setdefault(stamp_to_seconds(m.header.stamp), p)
+    assert len(imu_pub) > 190
+    assert all(clock_pub[t] <= p for t, p in imu_pub.items()), "an IMU sample before its /clock"
     print(f"\nlockstep: 2 s simulated in {wall:.2f} s wall (bound {rtf:g} x, one "
           f"{timeout:g} s timeout), max |x, y - replay| {err:.1e} m")

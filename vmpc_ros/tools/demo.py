@@ -34,7 +34,7 @@ from pathlib import Path
 
 PROG = "vmpc-demo"
 BAG_DIR = "bag"
-DEFAULT_RTF = 2.0
+FREE_RUNNING_RTF = 2.0
 
 
 def recording_graph_class(graph_class):
@@ -53,7 +53,7 @@ def recording_graph_class(graph_class):
             log = (self.log_dir / "vmpc_record.log").open("w")
             self._logs.append(log)
             cmd = [executable("vmpc-record"), "--out", str(bag)]
-            if self.spec.sim and self.spec.real_time_factor > 0.0:
+            if self.spec.sim_time:
                 cmd += ["--ros-args", "-p", "use_sim_time:=true"]
             self.procs["vmpc_record"] = subprocess.Popen(
                 cmd, env=self.env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
@@ -71,25 +71,25 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.tools.bringup import Graph, add_graph_arguments, spec_from_args
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     add_graph_arguments(parser)
-    parser.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF,
+    parser.add_argument("--real-time-factor", type=float, default=None,
                         help="lockstep: sim time at most this many times faster than wall time "
-                             "(0 = as fast as the graph answers); --free-running: this many "
-                             f"times faster (default {DEFAULT_RTF:g})")
+                             "(default 0 = as fast as the graph answers); --free-running: this "
+                             f"many times faster (default {FREE_RUNNING_RTF:g})")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     parser.add_argument("--timeout", type=float, default=300.0,
                         help="give up after this many wall seconds")
     parser.add_argument("--core-only", action="store_true",
                         help="no ROS: the controller core in an in-process loop (vmpc-demo --core-only --help)")
     args = parser.parse_args(argv)
+    if args.real_time_factor is None:
+        args.real_time_factor = FREE_RUNNING_RTF if args.free_running else 0.0
     lockstep_zero = args.real_time_factor == 0.0 and not args.free_running
     if not (lockstep_zero or 0.5 <= args.real_time_factor <= 20.0):
         raise SystemExit(f"{PROG}: error: --real-time-factor {args.real_time_factor:g} is out of "
                          "range [0.5, 20] (or 0 in lockstep)")
     spec = spec_from_args(args, True, args.real_time_factor)
-    if spec.in_lockstep and args.real_time_factor == 0.0:
-        spec.real_time_factor = 0.0  # bringup passes chassis_sim its unbounded value
-    elif not spec.in_lockstep and args.real_time_factor == 0.0:
-        raise SystemExit(f"{PROG}: error: --real-time-factor 0 needs lockstep")
+    if not spec.in_lockstep and args.real_time_factor == 0.0:
+        spec.real_time_factor = FREE_RUNNING_RTF  # lockstep was not available
     spec.gate_subscribers = 2  # simulated time waits for this recorder and the bag's
     # the controller's diagnostics every tick carry each tick's inputs, so that the bag can be
     # re-run offline (vmpc-rerun out/demo/bag --params-file config/vmpc_controller.yaml)
