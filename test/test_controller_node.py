@@ -35,6 +35,7 @@ class Harness:
         node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                  lambda m: self.diags.append(m.status[0]), ifc.QOS_DEFAULT)
         self.odom_on = True
+        self.odom_sent: list[float] = []
         self.road = built_in("double_lane").path
         self.timer = node.create_timer(0.02, self._odom)
 
@@ -57,18 +58,21 @@ class Harness:
         msg.pose.pose.orientation = ifc.yaw_to_quaternion(float(self.road.heading[0]))
         msg.twist.twist.linear.x = SPEED
         self.pub_odom.publish(msg)
+        self.odom_sent.append(time.monotonic())
 
     def set_params(self, **values):
         return set_double_parameters(self.node, "vmpc_controller", **values)
 
 
-@pytest.fixture
-def graph(tmp_path):
+@pytest.fixture(params=["odom", "timer"])
+def graph(tmp_path, request):
     domain = new_domain_id()
-    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG))
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG),
+                       "-p", f"trigger:={request.param}")
     with test_node(domain) as node:
         h = Harness(node)
         h.proc = proc
+        h.trigger = request.param
         assert wait_for(lambda: h.pub_path.get_subscription_count() > 0, 20.0), proc.log()
         h.send_path(h.road)
         yield h
@@ -78,9 +82,11 @@ def graph(tmp_path):
 def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     h = graph
     assert wait_for(lambda: len(h.commands) > 60, 20.0), h.proc.log()
-    # rate: one command per 0.02 s tick
+    # rate: one command per 0.02 s tick (trigger timer), per odometry (trigger odom: this
+    # process's 50 Hz timer, which a busy host delays)
     t = np.array([c[0] for c in h.commands[-50:]])
-    assert np.median(np.diff(t)) == pytest.approx(0.02, abs=0.004)
+    period = 0.02 if h.trigger == "timer" else np.median(np.diff(h.odom_sent[-50:]))
+    assert np.median(np.diff(t)) == pytest.approx(period, abs=0.004)
     # 0.2 m left of the path: steers right, inside the limits; speed held near the profile
     steer = np.array([c[1].steer for c in h.commands[-20:]])
     assert np.all(steer < 0.0) and np.all(np.abs(steer) <= 0.5236)
@@ -130,3 +136,104 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     held = [c[1].steer for c in h.commands if c[0] > t_off + 0.3]
     assert len(held) > 100 and len(set(held)) == 1
     assert any(d.message.startswith("stopping: odometry") for d in h.diags)
+
+
+# ---------------------------------------------------------------------------------------------
+# lockstep: the test plays chassis_sim (/clock) and localization_bridge (odom at every 10 ms)
+
+from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from vmpc_ros.nodes.localization_bridge import UNESTIMATED_VARIANCE  # noqa: E402
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_answers_each_control_instant_once_after_clock_and_path(tmp_path):
+    """Reference values: the lockstep rule of the node's docstring; the deceleration limit of
+    config/vmpc_controller.yaml (3 m/s^2: 0.06 m/s per 0.02 s tick)."""
+    domain = new_domain_id()
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG),
+                       "-p", "lockstep:=true", "-p", "use_sim_time:=true",
+                       "-p", "diagnostics_every:=1")
+    ms = 1_000_000
+    with test_node(domain, "probe_lockstep") as node:
+        commands, diags = [], []
+        node.create_subscription(JointState, ifc.TOPIC_COMMAND, lambda m: commands.append(
+            (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, ifc.command_from_msg(m))),
+            ifc.QOS_DEFAULT)
+        node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
+                                 lambda m: diags.append(m.status[0]), ifc.QOS_DEFAULT)
+        pub_clock = node.create_publisher(Clock, "/clock", ifc.QOS_DEFAULT)
+        pub_odom = node.create_publisher(Odometry, ifc.TOPIC_ODOM, ifc.QOS_DEFAULT)
+        pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
+        pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED)
+        road = built_in("double_lane").path
+        try:
+            # (a node's start on a busy 2-core host has taken over 20 s)
+            assert wait_for(lambda: pub_odom.get_subscription_count() > 0 and
+                            pub_clock.get_subscription_count() >= 2, 60.0), proc.log()
+
+            def clock(ns):
+                pub_clock.publish(Clock(clock=ifc.seconds_to_stamp(ns * 1e-9)))
+
+            def odom(ns, unusable=False):
+                msg = Odometry()
+                msg.header.stamp = ifc.seconds_to_stamp(ns * 1e-9)
+                msg.header.frame_id, msg.child_frame_id = ifc.MAP_FRAME, ifc.BASE_FRAME
+                msg.pose.pose.position.x = float(road.x[0]) + SPEED * ns * 1e-9
+                msg.pose.pose.position.y = float(road.y[0])
+                msg.pose.pose.orientation = ifc.yaw_to_quaternion(float(road.heading[0]))
+                msg.twist.twist.linear.x = SPEED
+                if unusable:
+                    msg.pose.covariance = [UNESTIMATED_VARIANCE if i % 7 == 0 else 0.0
+                                           for i in range(36)]
+                pub_odom.publish(msg)
+
+            # t_0 before the path: no answer (it waits for the path), the diagnostics say why;
+            # re-sent as chassis_sim's start gate does (the node's side may match later)
+            def waiting():
+                clock(0)
+                odom(0)
+                return any("waiting for the path" in d.message for d in diags)
+
+            assert wait_for(waiting, 10.0, interval=0.3), proc.log()
+            assert not commands
+            m, c = ifc.path_to_msgs(road, SPEED, ifc.seconds_to_stamp(0.0))
+            pub_path.publish(m)
+            pub_prof.publish(c)
+            assert wait_for(lambda: len(commands) == 1, 5.0), proc.log()
+            assert commands[0][0] == 0 and commands[0][1].speed == pytest.approx(SPEED)
+            # an odometry before its /clock waits for it; one between instants is not answered
+            odom(10 * ms)
+            odom(20 * ms)
+            time.sleep(0.5)
+            assert len(commands) == 1
+            clock(10 * ms)
+            time.sleep(0.3)
+            assert len(commands) == 1
+            clock(20 * ms)
+            assert wait_for(lambda: len(commands) == 2, 5.0)
+            assert commands[1][0] == 20 * ms
+            # a repeated odometry of 20 ms: the same command again, no new tick
+            odom(20 * ms)
+            assert wait_for(lambda: len(commands) == 3, 5.0)
+            assert commands[2] == commands[1]
+            # no odometry for 40 ms (the simulator timed out): /clock 60 ms ticks (watchdog)
+            for t in (30, 40, 50, 60):
+                clock(t * ms)
+            assert wait_for(lambda: len(commands) == 4, 5.0)
+            assert commands[3][0] == 60 * ms
+            odom(60 * ms)   # its odometry comes later: answered already, same command
+            assert wait_for(lambda: len(commands) == 5, 5.0)
+            assert commands[4] == commands[3]
+            # an odometry without an estimate is answered, as none: a controlled stop
+            for t in (70, 80):
+                clock(t * ms)
+            odom(80 * ms, unusable=True)
+            assert wait_for(lambda: len(commands) == 6, 5.0)
+            assert commands[5][0] == 80 * ms
+            assert commands[5][1].speed == pytest.approx(commands[4][1].speed - 0.06, abs=1e-6)
+            assert wait_for(lambda: any(d.message == "stopping: no odometry" for d in diags), 5.0)
+            triggers = [{kv.key: kv.value for kv in d.values}.get("trigger") for d in diags]
+            assert "lockstep" in triggers and "watchdog" in triggers
+        finally:
+            proc.stop()

@@ -1,6 +1,11 @@
-"""The whole graph in separate processes over real DDS: chassis_sim (single-track plant,
-publishing /clock at 2x real time), localization_bridge, path_server and vmpc_controller, on
-the double-lane road at 50 km/h; then the localization process is killed.
+"""The whole graph in separate processes over real DDS: chassis_sim (single-track plant, in
+lockstep: the time source, one control period per answered command), localization_bridge,
+path_server and vmpc_controller, on the double-lane road at 50 km/h; then the localization
+process is killed.
+
+The localization is the installed localization_bridge when it has the lockstep odometry trigger
+(`odom_trigger: imu`), else the test's stand-in of that mode (test/lockstep_localization.py:
+the bridge's own filter and conversions, odometry after every IMU message).
 
 Bounds and their sources:
 - max |e_y| < 0.10 m: the evaluation (no ROS, noise-free) gives 4.4 mm for vmpc_nc16 at
@@ -8,13 +13,20 @@ Bounds and their sources:
   ~8 mm) and the node R = 5000 (config/vmpc_controller.yaml); measured 25-30 mm. 0.10 m leaves
   room for a loaded CI machine (late timers) while still failing on any instability (the
   unstable graph oscillated to metres).
+- lockstep: no control period advances without its command while the graph is whole
+  (step_timeouts 0: the outcome does not depend on this host's load); after the kill exactly
+  one does (the simulator times out once, then the controller's /clock watchdog answers).
 - after the kill, the commanded speed falls within odom_timeout (0.2 s) + one tick (0.02 s) of
   the last odometry, at the deceleration limit (3 m/s^2), and reaches 0 after v / a = 4.6 s.
 """
 
+import sys
+from pathlib import Path
+
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -23,19 +35,27 @@ from ros_graph import graph_env, new_domain_id, test_node, wait_for
 from vmpc_ros.core.path import tracking_error
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.sim.scenarios import built_in
-from vmpc_ros.tools.bringup import Graph, GraphSpec
+from vmpc_ros.tools.bringup import Graph, GraphSpec, bridge_has_lockstep
 
 SPEED = 50 / 3.6
+STAND_IN = {} if bridge_has_lockstep() else {
+    "localization_bridge": [sys.executable, str(Path(__file__).with_name(
+        "lockstep_localization.py"))]}
 
 
 @pytest.mark.timeout(240)
 def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_path):
     domain = new_domain_id()
-    spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=2.0)
+    spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.0,
+                     lockstep=True, commands=STAND_IN)
     graph = Graph(spec, env=graph_env(domain), log_dir=tmp_path / "logs")
     road = built_in("double_lane").path
-    truth, commands, clock = [], [], [0.0]
+    truth, commands, clock, sim = [], [], [0.0], {}
     with test_node(domain) as node:
+        node.create_subscription(
+            DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
+            lambda m: sim.update({kv.key: kv.value for kv in m.status[0].values})
+            if m.status[0].name.startswith("chassis_sim") else None, ifc.QOS_DEFAULT)
         node.create_subscription(
             Odometry, ifc.TOPIC_GROUND_TRUTH,
             lambda m: truth.append((ifc.stamp_to_seconds(m.header.stamp), m.pose.pose.position.x,
@@ -74,6 +94,7 @@ def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_pa
             assert np.max(np.abs(e_y)) < 0.10, f"max |e_y| {np.max(np.abs(e_y)):.3f} m"
             speeds = [c.speed for t, c in commands if t > 5.0]
             assert np.median(speeds) == pytest.approx(SPEED, abs=0.2)
+            assert sim["mode"] == "lockstep" and sim["step_timeouts"] == "0", sim
 
             # kill the localization: the controller must stop the vehicle
             graph.procs["localization_bridge"].kill()
@@ -89,5 +110,7 @@ def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_pa
             # steering held during the stop
             held = {round(c.steer, 12) for t, c in after if t > first_drop}
             assert len(held) == 1
+            assert wait_for(lambda: float(sim["sim_time"]) > t_zero, 10.0)
+            assert sim["step_timeouts"] == "1", sim
         finally:
             graph.stop()
