@@ -73,3 +73,38 @@ def test_can_graph_arguments():
     assert on_chassis.nodes() == ["path_server", "localization_bridge", "vmpc_controller",
                                   "can_bridge"]
     assert "-r" not in Graph(GraphSpec()).ros_args("chassis_sim")
+
+
+def test_lockstep_graph_arguments():
+    """With the simulator the graph runs in lockstep: chassis_sim is the time source and waits
+    (real_time_factor an upper bound, 100 for 0 = unbounded), the bridge publishes odometry
+    after every IMU message, the controller ticks on it; --free-running and --can do not."""
+    from vmpc_ros.tools.bringup import LOCKSTEP_UNBOUNDED, Graph, GraphSpec
+    spec = GraphSpec(road="double_lane", plant="st", command_latency=0.03, gate_subscribers=2)
+    assert spec.in_lockstep and spec.sim_time
+    graph = Graph(spec)
+    sim = graph.ros_args("chassis_sim")
+    for p in ("publish_clock:=true", "lockstep:=true", "start_gate:=true",
+              f"real_time_factor:={LOCKSTEP_UNBOUNDED}", "command_latency:=0.03",
+              "start_ground_truth_subscribers:=2", "use_sim_time:=true"):
+        assert p in sim, (p, sim)
+    assert "lockstep:=true" in graph.ros_args("vmpc_controller")
+    assert "odom_trigger:=imu" in graph.ros_args("localization_bridge")
+    assert all("use_sim_time:=true" in graph.ros_args(n) for n in spec.nodes())
+    free = Graph(GraphSpec(lockstep=False, real_time_factor=2.0))
+    assert "lockstep:=true" not in free.ros_args("chassis_sim")
+    assert "real_time_factor:=2.0" in free.ros_args("chassis_sim")
+    assert "odom_trigger:=imu" not in free.ros_args("localization_bridge")
+    wall = Graph(GraphSpec(lockstep=False))  # free-running at wall-clock time: no /clock
+    assert "publish_clock:=false" in wall.ros_args("chassis_sim")
+    assert not GraphSpec(can_channel="vcan0").in_lockstep
+    assert not GraphSpec(sim=False).sim_time
+
+
+def test_bringup_bad_node_command_and_latency_exit_with_one_line():
+    for args, words in ((["--node-command", "nosuchnode=foo"], "--node-command"),
+                        (["--command-latency", "2"], "--command-latency")):
+        proc = subprocess.run([str(BIN / "vmpc-bringup"), *args], capture_output=True,
+                              text=True, timeout=60, stdin=subprocess.DEVNULL)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode != 0 and len(lines) == 1 and words in lines[0], proc.stderr

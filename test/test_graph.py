@@ -43,7 +43,7 @@ STAND_IN = {} if bridge_has_lockstep() else {
         "lockstep_localization.py"))]}
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(600)
 def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.0,
@@ -83,7 +83,9 @@ def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_pa
                 x, y = truth[-1][1], truth[-1][2]
                 return tracking_error(road, x, y, truth[-1][3], SPEED, 0.0, 0.0).s > 380.0
 
-            assert wait_for(far_enough, 150.0, interval=0.2), logs()
+            # lockstep runs as fast as the graph answers: 27 s simulated took 10 s idle and
+            # over 150 s with the 2 cores at a load average of 20
+            assert wait_for(far_enough, 400.0, interval=0.2), logs()
             gt = np.array(truth)
             e_y, s_hint = [], None
             for _, x, y, yaw in gt:

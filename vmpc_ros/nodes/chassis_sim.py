@@ -124,7 +124,9 @@ MIN_TIMER_PERIOD = 0.001  # s of wall time
 MAX_LOCKSTEP_TIMER_PERIOD = 0.01  # s of wall time: the resolution of the lockstep timeouts
 RESEND_PERIOD = 1.0  # s of wall time between re-sends of t_0 while the start gate waits
 GATE_REPORT_PERIOD = 1.0  # s of wall time between diagnostics while the start gate is closed
-FUTURE_TOLERANCE_NS = 1_000_000_000  # a command stamped this far ahead: another clock, refused
+FUTURE_TOLERANCE_NS = 1_000_000_000  # free-running: a command stamped this far ahead of the
+                                     # simulated time is on another clock, refused (lockstep:
+                                     # any command stamped ahead of it)
 _NS = 1_000_000_000
 
 PARAMS = (
@@ -435,7 +437,7 @@ class ChassisSim(Node):
             return
         stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
         now_ns = self._steps * self._step_ns + self._stamp_offset_ns
-        if stamp > now_ns + FUTURE_TOLERANCE_NS:
+        if stamp > now_ns + (0 if self._lockstep else FUTURE_TOLERANCE_NS):
             self._invalid(f"command stamped {(stamp - now_ns) * 1e-9:.3f} s after the "
                           "simulated time (another clock?)")
             return
@@ -506,7 +508,9 @@ class ChassisSim(Node):
             if first:
                 self.get_logger().warning(
                     f"no command stamped 0 after {limit:g} s: starting with the initial command")
-        period_wall = self._period_steps * self._step / self._rtf
+        # a failed plant waits for nobody: at most real time, not a flood of frozen states
+        rtf = min(self._rtf, 1.0) if self._failure else self._rtf
+        period_wall = self._period_steps * self._step / rtf
         if now < self._next_period_wall:
             return
         self._next_period_wall = max(self._next_period_wall + period_wall, now)

@@ -61,12 +61,12 @@ def run_demo(out: Path, demo_args: list[str], domain: int, timeout: float) -> di
     """One vmpc-demo run; its metrics.json record (or an outcome saying why there is none)."""
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    cmd = [executable("vmpc-demo"), "--out", str(out), *demo_args]
+    cmd = [executable("vmpc-demo"), "--out", str(out), "--timeout", str(timeout), *demo_args]
     t0 = time.monotonic()
     with (out / "demo.log").open("w") as log:
         try:
             code = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                  stderr=subprocess.STDOUT, timeout=timeout).returncode
+                                  stderr=subprocess.STDOUT, timeout=timeout + 60.0).returncode
         except subprocess.TimeoutExpired:
             code = None
     wall = time.monotonic() - t0
@@ -121,8 +121,9 @@ def main(argv: list[str] | None = None) -> int:
                              "(s) at no extra load; prints the delay margin")
     parser.add_argument("--node-command", action="append", default=[], metavar="NODE=COMMAND",
                         help="passed to the demo (a node from another command)")
-    parser.add_argument("--timeout", type=float, default=400.0,
-                        help="wall seconds one run may take (default 400)")
+    parser.add_argument("--timeout", type=float, default=1200.0,
+                        help="wall seconds one run may take (the demo's --timeout; default 1200: "
+                             "a lockstep run on a host loaded by others took 330 s)")
     parser.add_argument("--out", type=Path, default=Path("out/demo-reliability"))
     parser.add_argument("--json", type=Path, default=None, help="write records and summary here")
     args = parser.parse_args(argv)
