@@ -80,7 +80,8 @@ def test_lockstep_graph_arguments():
     (real_time_factor an upper bound, 100 for 0 = unbounded), the bridge publishes odometry
     after every IMU message, the controller ticks on it; --free-running and --can do not."""
     from vmpc_ros.tools.bringup import LOCKSTEP_UNBOUNDED, Graph, GraphSpec
-    spec = GraphSpec(road="double_lane", plant="st", command_latency=0.03, gate_subscribers=2)
+    spec = GraphSpec(road="double_lane", plant="st", command_latency=0.03, gate_subscribers=2,
+                     lockstep=True)
     assert spec.in_lockstep and spec.sim_time
     graph = Graph(spec)
     sim = graph.ros_args("chassis_sim")
@@ -97,7 +98,7 @@ def test_lockstep_graph_arguments():
     assert "odom_trigger:=imu" not in free.ros_args("localization_bridge")
     wall = Graph(GraphSpec(lockstep=False))  # free-running at wall-clock time: no /clock
     assert "publish_clock:=false" in wall.ros_args("chassis_sim")
-    assert not GraphSpec(can_channel="vcan0").in_lockstep
+    assert not GraphSpec(can_channel="vcan0", lockstep=True).in_lockstep
     assert not GraphSpec(sim=False).sim_time
 
 

@@ -77,7 +77,8 @@ class GraphSpec:
     extra: dict[str, list[str]] = field(default_factory=dict)  # node -> more ros args
     can_channel: str | None = None      # the command through CAN on this SocketCAN channel
     vehicle_file: str = "vehicle_sedan.yaml"  # the CAN nodes' steering limits (as the controller)
-    lockstep: bool = True               # simulation only, not through CAN (module docstring)
+    lockstep: bool = False              # simulation only, not through CAN (module docstring;
+                                        # the command line's default is lockstep)
     command_latency: float = 0.0        # s, chassis_sim's modelled command delay
     gate_subscribers: int = 0           # lockstep: ground_truth subscribers the start waits for
     commands: dict[str, list[str]] = field(default_factory=dict)  # node -> its command line

@@ -29,7 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.tools.bringup import Graph, add_graph_arguments, spec_from_args
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     add_graph_arguments(parser)
-    parser.set_defaults(plant="st", road="double_lane", speed_kmh=50.0)
+    # wall-clock latencies: the free-running graph, not the lockstep simulation
+    parser.set_defaults(plant="st", road="double_lane", speed_kmh=50.0, free_running=True)
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
     parser.add_argument("--trigger", default="timer", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
