@@ -350,9 +350,12 @@ class ChassisSim(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
         if self._lockstep:
-            # the timer only paces (upper bound) and times out: commands advance the loop
-            period = min(MAX_LOCKSTEP_TIMER_PERIOD,
-                         max(MIN_TIMER_PERIOD, 0.5 * self._period_steps * self._step / self._rtf))
+            # the timer only paces (upper bound) and times out: commands advance the loop. A
+            # bound of a period under 2 ms never binds (a round trip through the graph takes
+            # longer): then the timer only times out, at its coarsest, and costs no CPU
+            bound = self._period_steps * self._step / self._rtf
+            period = (MAX_LOCKSTEP_TIMER_PERIOD if bound < 2 * MIN_TIMER_PERIOD
+                      else min(MAX_LOCKSTEP_TIMER_PERIOD, max(MIN_TIMER_PERIOD, 0.5 * bound)))
             callback = self._lockstep_poll
         else:
             period = max(MIN_TIMER_PERIOD, self._step / self._rtf)

@@ -16,6 +16,7 @@ without their command; 0 in a run whose outcome is independent of the host's loa
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from vmpc_ros.core.path import ReferencePath, tracking_error
 CONNECT_TIMEOUT = 30.0  # s of wall time for the recorder's subscriptions to find their publishers
 STALL_TIMEOUT = 30.0    # s of wall time without new ground truth (a lockstep start may wait
                         # for the controller's path up to 10 s): the run has stalled
+CHECK_PERIOD = 0.1      # s of wall time between checks (nodes alive, progress on the path)
 END_MARGIN = 3.0        # m before the path's end: the run is complete
 
 
@@ -107,10 +109,14 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, on_truth, deep)
     outcome, ref = "timeout", None
     last_report = last_truth = t0
+    last_check, s_hint = -math.inf, None
     n_truth = 0
     try:
         while time.monotonic() - t0 < timeout:
             rclpy.spin_once(node, timeout_sec=0.05)
+            if time.monotonic() - last_check < CHECK_PERIOD:
+                continue  # messages first: the checks below every CHECK_PERIOD
+            last_check = time.monotonic()
             dead = graph.dead()
             if dead is not None:
                 outcome = f"node_failure: {dead[0]} exited with code {dead[1]}"
@@ -129,7 +135,9 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
             elif truth:
                 n_truth, last_truth = len(truth), time.monotonic()
             if ref is not None and truth:
-                err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7])
+                err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7], s_hint=s_hint,
+                                     window=None if s_hint is None else 200.0)
+                s_hint = err.s
                 if time.monotonic() - last_report > 5.0:
                     last_report = time.monotonic()
                     print(f"{prog}: {truth[-1][0]:.1f} s simulated, {err.s:.0f} / "
