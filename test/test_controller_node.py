@@ -222,16 +222,19 @@ def test_lockstep_answers_each_control_instant_once_after_clock_and_path(tmp_pat
                 clock(t * ms)
             assert wait_for(lambda: len(commands) == 4, 5.0)
             assert commands[3][0] == 60 * ms
-            odom(60 * ms)   # its odometry comes later: answered already, same command
+            clock(80 * ms)  # still no odometry: the watchdog answers each instant
             assert wait_for(lambda: len(commands) == 5, 5.0)
-            assert commands[4] == commands[3]
-            # an odometry without an estimate is answered, as none: a controlled stop
-            for t in (70, 80):
-                clock(t * ms)
-            odom(80 * ms, unusable=True)
+            assert commands[4][0] == 80 * ms
+            odom(80 * ms)   # its odometry comes later: answered already, same command
             assert wait_for(lambda: len(commands) == 6, 5.0)
-            assert commands[5][0] == 80 * ms
-            assert commands[5][1].speed == pytest.approx(commands[4][1].speed - 0.06, abs=1e-6)
+            assert commands[5] == commands[4]
+            # an odometry without an estimate is answered, as none: a controlled stop
+            for t in (90, 100):
+                clock(t * ms)
+            odom(100 * ms, unusable=True)
+            assert wait_for(lambda: len(commands) == 7, 5.0)
+            assert commands[6][0] == 100 * ms
+            assert commands[6][1].speed == pytest.approx(commands[5][1].speed - 0.06, abs=1e-6)
             assert wait_for(lambda: any(d.message == "stopping: no odometry" for d in diags), 5.0)
             triggers = [{kv.key: kv.value for kv in d.values}.get("trigger") for d in diags]
             assert "lockstep" in triggers and "watchdog" in triggers

@@ -29,7 +29,8 @@ When a tick runs (T = the controller's period, 0.02 s, from the controller YAML)
   same command. The first answer waits for the path (up to `start_path_timeout` of wall time),
   so that simulated time starts with a controller that has its path. Watchdog: a `/clock` at
   t_n while t_{n-1} went unanswered (the simulator timed out: no odometry) ticks at t_n with
-  the last odometry (stale: the loop stops the vehicle).
+  the last odometry (stale: the loop stops the vehicle), and so does every following `/clock`
+  instant until an odometry of a control instant comes again.
 
 Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
 - no path, or `odom` older than `odom_timeout`: stop while the condition lasts;
@@ -157,6 +158,7 @@ class VmpcControllerNode(Node):
         self._grid_odom: _Odom | None = None  # lockstep: odometry of t_n waiting for its tick
         self._answered_ns = -1               # lockstep: the newest t_n answered
         self._answer: JointState | None = None
+        self._odom_missing = False           # lockstep: the /clock watchdog answers
         self._started = time.monotonic()
         self._last_reason: str | None = None
         if self.lockstep:
@@ -234,6 +236,7 @@ class VmpcControllerNode(Node):
             self._odom = _Odom(sample, time.perf_counter(), self._odom_count) if usable else None
             self._grid_odom = _Odom(sample if usable else None, time.perf_counter(),
                                     self._odom_count, t)
+            self._odom_missing = False
             self._lockstep_tick()
             return
         if sample is None or no_estimate(msg):
@@ -279,9 +282,12 @@ class VmpcControllerNode(Node):
             self._clock_ns, self._answered_ns, self._grid_odom = -1, -1, None
         self._clock_ns = max(self._clock_ns, t)
         self._lockstep_tick()
-        if (self._answered_ns >= 0 and t % self._period_ns == 0
-                and t - self._period_ns > self._answered_ns):
+        if self._answered_ns < 0 or t % self._period_ns or t <= self._answered_ns:
+            return
+        if t - self._period_ns > self._answered_ns:
             # t_{n-1} went unanswered: the simulator timed out waiting (no odometry)
+            self._odom_missing = True
+        if self._odom_missing:
             odom = self._odom
             self._tick(t, "watchdog",
                        0.0 if odom is None else time.perf_counter() - odom.received)
