@@ -43,8 +43,9 @@
     # (100 = as fast as the graph answers). vmpc-bringup and vmpc-demo use it by default.
     lockstep: false
     control_period: 0.02        # s, the controller's period (a whole number of sim_step)
-    step_timeout: 2.0           # s of wall time: a control period whose command does not
-                                # come advances with the last command held (counted, WARN)
+    step_timeout: 10.0          # s of wall time: a control period whose command does not
+                                # come advances with the last command held (counted, WARN);
+                                # 2 s was hit here by nodes stalled at a load average of 30
     start_gate: false           # free-running: wait for the graph before starting (lockstep
                                 # always waits: /clock, imu, lidar_pose subscribed, command
                                 # published, then the first command, re-sending t_0)

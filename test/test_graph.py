@@ -101,7 +101,8 @@ def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_pa
             # kill the localization: the controller must stop the vehicle
             graph.procs["localization_bridge"].kill()
             t_kill = clock[0]
-            assert wait_for(lambda: commands and commands[-1][1].speed == 0.0, 30.0), logs()
+            # one step timeout (10 s of wall time), then 4.6 s simulated at the graph's pace
+            assert wait_for(lambda: commands and commands[-1][1].speed == 0.0, 120.0), logs()
             after = [(t, c) for t, c in commands if t >= t_kill]
             v0 = after[0][1].speed
             first_drop = next(t for t, c in after if c.speed < v0 - 1e-6)
@@ -112,7 +113,7 @@ def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_pa
             # steering held during the stop
             held = {round(c.steer, 12) for t, c in after if t > first_drop}
             assert len(held) == 1
-            assert wait_for(lambda: float(sim["sim_time"]) > t_zero, 10.0)
+            assert wait_for(lambda: float(sim["sim_time"]) > t_zero, 30.0)
             assert sim["step_timeouts"] == "1", sim
         finally:
             graph.stop()

@@ -172,8 +172,8 @@ PARAMS = (
     Param("command_latency", 0.0, "modelled command transport delay: the command stamped t acts "
           "from the first step at or after t + command_latency (stamp-ordered queue)", "s",
           0.0, 1.0, read_only=True),
-    Param("step_timeout", 2.0, "lockstep: wall time to wait for the command of a control period; "
-          "then the step advances with the last command held (counted, WARN)", "s",
+    Param("step_timeout", 10.0, "lockstep: wall time to wait for the command of a control "
+          "period; then the step advances with the last command held (counted, WARN)", "s",
           0.01, 600.0, read_only=True),
     Param("start_gate", False, "free-running: start simulated time only once the graph is "
           "connected (lockstep always does)", read_only=True),
