@@ -5,8 +5,9 @@ level of --busy (the number of CPU-bound processes this command starts before th
 level and ends by their PID after them), and prints per level: runs, completed, the other
 outcomes (diverged, plant failure, ...), the largest max |e_y| over the runs, wall times, the
 lockstep step timeouts, and whether the run-to-run metrics are identical: every key of
-metrics.json except those measured on the wall clock (solve times, wall_s). In lockstep they
-must be; free-running (--free-running) they are not expected to be.
+metrics.json except those measured on the wall clock (solve times, wall_s), over all runs and
+over the runs without a step timeout (a timeout makes a lockstep run depend on the host). In
+lockstep they must be; free-running (--free-running) they are not expected to be.
 
 --command-latencies L1,L2,...: the delay margin. One lockstep run per modelled command delay
 (chassis_sim `command_latency`, the command stamped t acts from t + L); the margin is the
@@ -93,12 +94,16 @@ def summarize(records: list[dict]) -> dict:
     e_y = [r["max_abs_lateral_error_m"] for r in records if "max_abs_lateral_error_m" in r]
     walls = [r["process_wall_s"] for r in records]
     first = deterministic(records[0]) if records else {}
+    clean = [deterministic(r) for r in records if not int(r.get("step_timeouts", 0))]
     return {
         "runs": len(records),
         "completed": outcomes.get("completed", 0),
         "outcomes": outcomes,
         "max_abs_lateral_error_m": max(e_y) if e_y else None,
         "identical_metrics": all(deterministic(r) == first for r in records),
+        # a step timeout makes a lockstep run depend on the host: compare the others too
+        "runs_without_timeouts": len(clean),
+        "identical_without_timeouts": all(c == clean[0] for c in clean),
         "wall_s_median": statistics.median(walls) if walls else None,
         "wall_s_max": max(walls) if walls else None,
         "step_timeouts": sum(int(r.get("step_timeouts", 0)) for r in records),
@@ -193,7 +198,9 @@ def main(argv: list[str] | None = None) -> int:
             all_completed = all_completed and s["completed"] == s["runs"]
             print(f"{PROG}: {mode}, {n} busy process(es): {s['completed']}/{s['runs']} completed "
                   f"{s['outcomes']}, max|e_y| {s['max_abs_lateral_error_m']}, metrics identical "
-                  f"run to run: {'yes' if s['identical_metrics'] else 'no'}, wall median "
+                  f"run to run: {'yes' if s['identical_metrics'] else 'no'} (in the "
+                  f"{s['runs_without_timeouts']} without step timeouts: "
+                  f"{'yes' if s['identical_without_timeouts'] else 'no'}), wall median "
                   f"{s['wall_s_median']:.0f} s (max {s['wall_s_max']:.0f} s), "
                   f"{s['step_timeouts']} step timeouts", flush=True)
     load = os.getloadavg()
