@@ -7,9 +7,11 @@
     vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
     controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
     schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
-    # odom: a tick on each odometry (the command follows the odometry it answers), the
-    # 0.02 s timer as the watchdog for missing odometry; timer: a tick every 0.02 s
-    trigger: odom
+    # timer: a tick every 0.02 s; odom: a tick on each odometry (the command follows the
+    # odometry it answers), the 0.02 s timer as the watchdog for missing odometry (not the
+    # default yet: vmpc-rerun cannot match a recorded tick to its odometry when the bag holds
+    # the odometry's stamp several times, which odom-triggered ticks hit under load)
+    trigger: timer
     # lockstep: with chassis_sim in lockstep (vmpc-bringup / vmpc-demo set it): tick on the
     # odometry stamped at each 0.02 s instant once /clock is there, command stamped with it
     lockstep: false

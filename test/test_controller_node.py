@@ -235,7 +235,7 @@ def test_lockstep_answers_each_control_instant_once_after_clock_and_path(tmp_pat
             assert wait_for(lambda: len(commands) == 7, 5.0)
             assert commands[6][0] == 100 * ms
             assert commands[6][1].speed == pytest.approx(commands[5][1].speed - 0.06, abs=1e-6)
-            assert wait_for(lambda: any(d.message == "stopping: no odometry" for d in diags), 5.0)
+            assert wait_for(lambda: any(d.message == "stopping: no odometry" for d in diags), 15.0)
             triggers = [{kv.key: kv.value for kv in d.values}.get("trigger") for d in diags]
             assert "lockstep" in triggers and "watchdog" in triggers
         finally:

@@ -14,14 +14,15 @@ odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanose
 recording).
 
 When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
-- `trigger: odom` (the default): on each odometry message, at most one per half period, so the
+- `trigger: odom`: on each odometry message, at most one per half period, so the
   command follows the odometry it answers without waiting; a timer at T on the node clock is
   the watchdog: 1.5 T without an odometry tick, it ticks (the loop's odometry timeout then
   stops the vehicle). The first tick comes with the first odometry or the first timer period of
   the clock (with use_sim_time: the first /clock), whichever is first: until odometry and path
   are valid the command is a stand-still (or a controlled stop of a vehicle already driven) and
   the diagnostics give the reason.
-- `trigger: timer`: every T on the node clock (the odometry waits up to a period).
+- `trigger: timer` (the default): every T on the node clock (the odometry waits up to a
+  period).
 - `lockstep: true` (with a simulator in lockstep, use_sim_time): the tick of time t_n runs on
   the odometry stamped t_n, t_n a multiple of T, once `/clock` has reached t_n (an odometry
   that comes first waits for the clock); the tick's time is t_n, the odometry's age 0, the
@@ -76,9 +77,9 @@ STRUCTURAL = (
           "controller YAML (empty: config/controller.yaml)", read_only=True),
     Param("schedule", _D["schedule"],
           "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", "odom", "odom: a tick on each odometry message, at most one per half "
-          "period, with the timer as a watchdog when odometry is missing; timer: a tick every "
-          "control period (the odometry waits up to a period)", read_only=True),
+    Param("trigger", _D["trigger"], "timer: a tick every control period (the odometry waits up "
+          "to a period); odom: a tick on each odometry message, at most one per half period, "
+          "with the timer as a watchdog when odometry is missing", read_only=True),
     Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
           "period once /clock has reached it, the command stamped with it (a simulator in "
           "lockstep, use_sim_time); trigger is then not used", read_only=True),
@@ -159,6 +160,7 @@ class VmpcControllerNode(Node):
         self._answered_ns = -1               # lockstep: the newest t_n answered
         self._answer: JointState | None = None
         self._odom_missing = False           # lockstep: the /clock watchdog answers
+        self._wait_reported = -math.inf      # lockstep: the last "waiting for the path" (s)
         self._started = time.monotonic()
         self._last_reason: str | None = None
         if self.lockstep:
@@ -311,7 +313,8 @@ class VmpcControllerNode(Node):
         self._lockstep_tick()
         if self._answered_ns < 0 and self._grid_odom is not None and self.loop.path is None:
             waited = time.monotonic() - self._started
-            if int(10 * waited) % 10 == 0:  # about once a second
+            if waited - self._wait_reported >= 1.0:  # once a second
+                self._wait_reported = waited
                 self._publish_diag(DiagnosticStatus.WARN,
                                    f"waiting for the path before the first answer "
                                    f"({waited:.0f} s of {self._start_path_timeout:g} s)", [],
