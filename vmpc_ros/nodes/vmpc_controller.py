@@ -229,6 +229,7 @@ class VmpcControllerNode(Node):
                     self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
                 return  # between control instants: kept as the latest odometry only
             t = n * self._period_ns
+            self._odom_missing = False  # odometry of a control instant: the watchdog stops
             if t <= self._answered_ns:
                 if t == self._answered_ns and self._answer is not None:
                     self.pub_cmd.publish(self._answer)  # a repeated odometry: the same answer
@@ -238,7 +239,6 @@ class VmpcControllerNode(Node):
             self._odom = _Odom(sample, time.perf_counter(), self._odom_count) if usable else None
             self._grid_odom = _Odom(sample if usable else None, time.perf_counter(),
                                     self._odom_count, t)
-            self._odom_missing = False
             self._lockstep_tick()
             return
         if sample is None or no_estimate(msg):
