@@ -569,7 +569,7 @@ def replay_lockstep(answered_ns: list[int], latency_ns: int, n_steps: int):
     return states
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
     """Lockstep: no simulated time before the first answer (t_0 re-sent meanwhile); then each
     control period waits for the command stamped at its start, which acts command_latency later
@@ -577,7 +577,9 @@ def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
     rounding aside); a period left unanswered advances after step_timeout with the last command
     held, counted; its late answer is stale and dropped; the rate stays under the bound."""
     domain = new_domain_id()
-    latency, timeout, rtf = 0.03, 0.5, 10.0
+    # timeout: long enough that this process answers every other period in time on a busy host
+    # (0.5 s was not, at a load average of 18), short enough to keep the test short
+    latency, timeout, rtf = 0.03, 3.0, 10.0
     proc = start_sim(domain, tmp_path, "publish_clock:=true", "lockstep:=true",
                      f"real_time_factor:={rtf}", f"initial_speed:={SPEED}",
                      f"command_latency:={latency}", f"step_timeout:={timeout}",
