@@ -3,9 +3,8 @@ lockstep: the time source, one control period per answered command), localizatio
 path_server and vmpc_controller, on the double-lane road at 50 km/h; then the localization
 process is killed.
 
-The localization is the installed localization_bridge when it has the lockstep odometry trigger
-(`odom_trigger: imu`), else the test's stand-in of that mode (test/lockstep_localization.py:
-the bridge's own filter and conversions, odometry after every IMU message).
+The localization is localization_bridge in its lockstep mode (`odom_trigger: imu`: one
+odometry after every IMU message).
 
 Bounds and their sources:
 - max |e_y| < 0.10 m: the evaluation (no ROS, noise-free) gives 4.4 mm for vmpc_nc16 at
@@ -20,8 +19,6 @@ Bounds and their sources:
   the last odometry, at the deceleration limit (3 m/s^2), and reaches 0 after v / a = 4.6 s.
 """
 
-import sys
-from pathlib import Path
 
 
 import numpy as np
@@ -35,19 +32,16 @@ from ros_graph import graph_env, new_domain_id, test_node, wait_for
 from vmpc_ros.core.path import tracking_error
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.sim.scenarios import built_in
-from vmpc_ros.tools.bringup import Graph, GraphSpec, bridge_has_lockstep
+from vmpc_ros.tools.bringup import Graph, GraphSpec
 
 SPEED = 50 / 3.6
-STAND_IN = {} if bridge_has_lockstep() else {
-    "localization_bridge": [sys.executable, str(Path(__file__).with_name(
-        "lockstep_localization.py"))]}
 
 
 @pytest.mark.timeout(600)
 def test_graph_tracks_the_double_lane_road_and_stops_without_localization(tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.0,
-                     lockstep=True, commands=STAND_IN)
+                     lockstep=True)
     graph = Graph(spec, env=graph_env(domain), log_dir=tmp_path / "logs")
     road = built_in("double_lane").path
     truth, commands, clock, sim = [], [], [0.0], {}

@@ -46,15 +46,6 @@ EXECUTABLES = {"can_bridge": "vmpc_can_bridge"}  # python-can owns the name can_
 LOCKSTEP_UNBOUNDED = 100.0  # chassis_sim's real_time_factor bound for "as fast as it answers"
 
 
-def bridge_has_lockstep() -> bool:
-    """True if the installed localization_bridge has the lockstep odometry trigger."""
-    try:
-        from vmpc_ros.nodes.localization_bridge import PARAMS
-    except ImportError:
-        return False
-    return any(p.name == "odom_trigger" for p in PARAMS)
-
-
 def executable(name: str) -> str:
     """The node's executable: next to this interpreter (a venv), else the colcon prefix's
     lib/vmpc_ros (where `ros2 run` finds it), else on PATH."""
@@ -245,10 +236,6 @@ def spec_from_args(args, sim: bool, real_time_factor: float) -> GraphSpec:
                              f"with NODE one of {', '.join(NODES + CAN_NODES)}")
         commands[node] = command.split()
     lockstep = sim and not args.free_running and not args.can
-    if lockstep and "localization_bridge" not in commands and not bridge_has_lockstep():
-        print(f"{PROG}: warning: this localization_bridge has no lockstep odometry "
-              "(odom_trigger); running free-running", file=sys.stderr)
-        lockstep = False
     return GraphSpec(road=args.road, speed=args.speed_kmh / 3.6, sim=sim, plant=args.plant,
                      real_time_factor=real_time_factor, schedule=args.schedule,
                      params_dir=args.params_dir, can_channel=args.can, lockstep=lockstep,
