@@ -13,6 +13,20 @@ steady_state` (default), the steady-state cornering heading error of the preview
 each point (`ErrorDynamics.steady_state_heading_error`); `zero` tracks e_phi = 0 literally,
 which makes the heading weight trade lateral error against the sideslip in every bend.
 
+Steering actuator (vehicle `steer_time_constant` tau, `steer_dead_time` D; `models_actuator`
+when either is positive): with tau > 0 the model carries the wheel angle as a fifth state and
+the command is its input (`vmpc_ros.core.model`); the controller estimates the wheel angle from
+its own commands (`vmpc_ros.core.actuator.CommandHistory`) unless the caller passes it as the
+fifth entry of the state. With D > 0 the state is first rolled forward over the commands in
+flight, by exact ZOH steps of eq. (18), to t + D, when the new command starts acting, and the
+curvature is previewed from there (`preview_arc_lengths`). `compensate_delays` does the same
+over the age of a measurement (and an extra known `actuation_delay`, added to D).
+
+Speed-dependent steering bounds (vehicle `max_lateral_accel`, `max_lateral_jerk`;
+`VehicleParams.steer_bounds_at`): the QP's angle and increment bounds and the final clamp use
+them at the model speed; when the speed rises and the previous command lies beyond the new
+angle bound, the bound is relaxed to what the rate limit can reach (the rate limit stays hard).
+
 Steps 1-3 and the QP's matrices depend on the speed only, so they are redone only when the speed
 has moved by more than `relinearize_speed_change` (a fraction, 1 % by default; 0 re-linearizes
 every tick) since the last build; otherwise a tick costs the free response and one warm-started
@@ -44,7 +58,8 @@ from numbers import Real
 
 import numpy as np
 
-from vmpc_ros.core.discretization import discretize
+from vmpc_ros.core.actuator import CommandHistory
+from vmpc_ros.core.discretization import DiscreteStep, discretize
 from vmpc_ros.core.model import NUM_STATES, ErrorDynamics
 from vmpc_ros.core.params import ControllerParams, VehicleParams, check_retune
 from vmpc_ros.core.prediction import PredictionMatrices, Predictor
@@ -53,6 +68,8 @@ from vmpc_ros.core.schedule import ZOH, Step
 
 # a previous steer beyond this many times the steering limit is taken as corrupt
 CORRUPT_STEER_FACTOR = 1.5
+# s: measurement ages and dead times beyond this are clamped (the command history's length)
+MAX_COMPENSATED_DELAY = 1.5
 
 
 @dataclass(frozen=True)
@@ -88,7 +105,15 @@ class PathTrackingController:
         self.params = params
         self.schedule = params.schedule
         self.dynamics = ErrorDynamics(vehicle)
-        self.predictor = Predictor(params.schedule, params.control_horizon)
+        self.num_states = self.dynamics.num_states
+        self.models_actuator = vehicle.steer_time_constant > 0.0 or vehicle.steer_dead_time > 0.0
+        self.actuation_delay = 0.0  # s, extra dead time (compensate_delays)
+        self.history = CommandHistory(params.control_period, vehicle.steer_time_constant,
+                                      int(math.ceil(2 * MAX_COMPENSATED_DELAY
+                                                    / params.control_period)) + 2)
+        self._zoh_cache: dict[int, DiscreteStep] = {}
+        self._model = None
+        self.predictor = Predictor(params.schedule, params.control_horizon, self.num_states)
         self._distinct = params.schedule.distinct
         dts = params.schedule.dts
         # preview at the middle of each step (midpoint rule for the held disturbance)
@@ -106,7 +131,7 @@ class PathTrackingController:
         self._prediction: PredictionMatrices | None = None
         self._prediction_speed = math.nan
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
-        self._free_in = np.zeros(NUM_STATES + 1 + params.schedule.num_steps)  # [x0; u_prev; kappa]
+        self._free_in = np.zeros(self.num_states + 1 + params.schedule.num_steps)  # [x0; u_prev; kappa]
         self._free_response = np.zeros((2 * params.schedule.num_steps, self._free_in.size))
         self._y_ref = np.zeros(2 * params.schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
         self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
@@ -123,7 +148,8 @@ class PathTrackingController:
 
     def _limits(self) -> QpLimits:
         p = self.params
-        return QpLimits(steer_angle=self._steer_limit, increment=self._steer_rate * self._move_dts,
+        return QpLimits(steer_angle=self._speed_steer_limit,
+                        increment=self._speed_steer_rate * self._move_dts,
                         lateral_error=p.lateral_error_limit, heading_error=p.heading_error_limit,
                         slack_max=p.slack_max)
 
@@ -134,10 +160,11 @@ class PathTrackingController:
         steps = []
         for st in self._distinct:
             d = discretize(model, st)
+            n = self.num_states
             steps.append(type(d)(d.dt, d.hold, rng.uniform(0.5, 1.0, d.A.shape),
-                                 rng.uniform(0.5, 1.0, 4),
-                                 rng.uniform(0.5, 1.0, 4) if np.any(d.B2) else np.zeros(4),
-                                 rng.uniform(0.5, 1.0, 4)))
+                                 rng.uniform(0.5, 1.0, n),
+                                 rng.uniform(0.5, 1.0, n) if np.any(d.B2) else np.zeros(n),
+                                 rng.uniform(0.5, 1.0, n)))
         return self.predictor.matrices(steps).theta != 0.0
 
     def retune(self, **changes: float) -> None:
@@ -155,13 +182,86 @@ class PathTrackingController:
         p, v = self.params, self.vehicle
         self._steer_limit = min(p.steer_angle_limit, v.max_steer_angle)
         self._steer_rate = min(p.steer_rate_limit, v.max_steer_rate)
-        self._max_tick_change = self._steer_rate * p.control_period
+        self._set_speed_bounds(math.nan)
+
+    def _set_speed_bounds(self, speed: float) -> None:
+        """Angle and rate bounds at `speed` (the static ones for NaN: before the first build)."""
+        angle, rate = self._steer_limit, self._steer_rate
+        if math.isfinite(speed):
+            a, r = self.vehicle.steer_bounds_at(speed)
+            angle, rate = min(angle, a), min(rate, r)
+        self._speed_steer_limit, self._speed_steer_rate = angle, rate
+        self._max_tick_change = rate * self.params.control_period
+
+    @property
+    def dead_time(self) -> float:
+        """s from a command to the actuator that the controller compensates (vehicle
+        steer_dead_time plus the actuation_delay of the last compensate_delays)."""
+        if not self.models_actuator:
+            return 0.0
+        return min(self.vehicle.steer_dead_time + self.actuation_delay, MAX_COMPENSATED_DELAY)
 
     # -- per tick ---------------------------------------------------------------------------
 
     def preview_arc_lengths(self, s: float, speed: float) -> np.ndarray:
-        """Arc lengths at which to sample the reference curvature for `step()`."""
-        return s + max(speed, 0.0) * self._preview_times
+        """Arc lengths at which to sample the reference curvature for `step()` (the schedule's
+        step midpoints after the dead time)."""
+        return s + max(speed, 0.0) * (self._preview_times + self.dead_time)
+
+    def compensate_delays(self, error_state: np.ndarray, speed: float, curvature: float,
+                          previous_steer: float, age: float,
+                          actuation_delay: float = 0.0) -> tuple[np.ndarray, float]:
+        """The state to give `step()` for an error state measured `age` seconds ago, and the
+        time (s) it is ahead of the measurement (the arc length advances by speed times that).
+
+        Without an actuator model: `predict_error_state` over age + actuation_delay, steering
+        held. With one: the state (with the wheel angle estimated from the commands) rolled
+        over the commands acting from the measurement to now; `actuation_delay` is added to the
+        vehicle's dead time, which `step()` compensates. An unusable input is returned as it is
+        (step() then reports it)."""
+        age = min(max(age, 0.0), MAX_COMPENSATED_DELAY) if math.isfinite(age) else 0.0
+        extra = actuation_delay if math.isfinite(actuation_delay) else 0.0
+        if not self.models_actuator:
+            delay = age + extra
+            return self.predict_error_state(error_state, speed, curvature, previous_steer,
+                                            delay), delay
+        self.actuation_delay = min(max(extra, 0.0), MAX_COMPENSATED_DELAY)
+        x0 = self._full_state(error_state)
+        if (x0 is None or age <= 0.0 or not math.isfinite(curvature)
+                or not (isinstance(speed, Real) and math.isfinite(speed) and speed > 0.0)):
+            return np.asarray(error_state, dtype=float), 0.0
+        try:
+            self._prediction_at(min(max(speed, self.params.min_model_speed),
+                                    self.params.max_speed))
+            return self._roll(x0, -age, 0.0, curvature), age
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            self._prediction = None
+            return np.asarray(error_state, dtype=float), 0.0
+
+    def _full_state(self, error_state, t: float = 0.0) -> np.ndarray | None:
+        """The model's state: the error state, with the wheel angle at t (relative to now)
+        estimated from the commands when the model has it and the caller gave 4 entries."""
+        n = self.num_states
+        x0 = _as_real_vector(error_state, (n,)) if n > NUM_STATES else None
+        if x0 is not None:
+            return x0
+        x0 = _as_real_vector(error_state, (NUM_STATES,))
+        if x0 is None or n == NUM_STATES:
+            return x0
+        return np.append(x0, self.history.wheel_angle(t, self.dead_time))
+
+    def _roll(self, x: np.ndarray, t_a: float, t_b: float, curvature: float) -> np.ndarray:
+        """x at t_a rolled to t_b over the commands acting then (exact ZOH steps of eq. 18 of
+        the current model, the path curvature held)."""
+        for duration, command in self.history.segments(t_a, t_b, self.dead_time):
+            key = int(round(duration * 1e9))
+            d = self._zoh_cache.get(key)
+            if d is None:
+                if len(self._zoh_cache) > 16:
+                    self._zoh_cache.clear()
+                d = self._zoh_cache[key] = discretize(self._model, Step(duration, ZOH))
+            x = d.A @ x + d.B1 * command + d.W_per_curvature * curvature
+        return x
 
     def predict_error_state(self, error_state: np.ndarray, speed: float, curvature: float,
                             steer: float, delay: float) -> np.ndarray:
@@ -177,10 +277,14 @@ class PathTrackingController:
         model = self.dynamics.at_speed(min(max(speed, self.params.min_model_speed),
                                            self.params.max_speed))
         d = discretize(model, Step(min(delay, 1.0), ZOH))
+        if self.num_states > NUM_STATES:  # the wheel angle at the held command
+            x = np.append(x0, steer)
+            return (d.A @ x + d.B1 * steer + d.W_per_curvature * curvature)[:NUM_STATES]
         return d.A @ x0 + d.B1 * steer + d.W_per_curvature * curvature
 
     def reset(self, steer: float = 0.0) -> None:
         self._last_steer = float(steer) if math.isfinite(steer) else 0.0
+        self.history.reset(self._last_steer)
 
     def step(self, error_state: np.ndarray, speed: float, curvature_preview: np.ndarray,
              previous_steer: float) -> StepResult:
@@ -188,7 +292,7 @@ class PathTrackingController:
         status = self._check_previous_steer(previous_steer)
         if status is not None:
             previous_steer = self._last_steer
-        x0 = _as_real_vector(error_state, (NUM_STATES,))
+        x0 = self._full_state(error_state)
         kappa = _as_real_vector(curvature_preview, (self.schedule.num_steps,))
         if status is None:
             if x0 is None:
@@ -203,11 +307,15 @@ class PathTrackingController:
         v_model = max(speed, self.params.min_model_speed)
         try:
             pm = self._prediction_at(v_model)
+            dead_time = self.dead_time
+            if dead_time > 0.0:  # to the moment the new command starts acting
+                x0 = self._roll(x0, 0.0, dead_time, float(kappa[0]))
             # Y_free = Psi [x0; u_prev] + Gamma kappa as one product with [x0; u_prev; kappa]
             free_in = self._free_in
-            free_in[:NUM_STATES] = x0
-            free_in[NUM_STATES] = previous_steer
-            free_in[NUM_STATES + 1:] = kappa
+            n = self.num_states
+            free_in[:n] = x0
+            free_in[n] = previous_steer
+            free_in[n + 1:] = kappa
             y_free = self._free_response @ free_in
             y_ref = None
             if self._heading_gain is not None:
@@ -226,6 +334,7 @@ class PathTrackingController:
         du = sol.increments
         steer = self._limit(previous_steer + du[0], previous_steer)
         self._last_steer = steer
+        self.history.record(steer)
         outputs = (y_free + pm.theta @ du).reshape(-1, 2)
         return StepResult(
             steer=steer, status=sol.status, used_solution=True,
@@ -254,6 +363,12 @@ class PathTrackingController:
         pm = self.predictor.matrices([discretize(model, st) for st in self._distinct])
         if self.params.heading_reference == "steady_state":
             self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
+        self._model = model
+        self._zoh_cache.clear()
+        bounds = (self._speed_steer_limit, self._speed_steer_rate)
+        self._set_speed_bounds(v_model)
+        if (self._speed_steer_limit, self._speed_steer_rate) != bounds:
+            self.qp.set_limits(self._limits())
         self.qp.set_prediction(pm.theta)
         self._free_response = np.hstack((pm.psi, pm.gamma))
         self._prediction, self._prediction_speed = pm, v_model
@@ -263,13 +378,17 @@ class PathTrackingController:
     def _limit(self, steer: float, previous: float) -> float:
         lim = self._max_tick_change
         steer = min(max(steer, previous - lim), previous + lim)
-        return min(max(steer, -self._steer_limit), self._steer_limit)
+        # the speed-dependent bound, relaxed to what the rate limit reaches from `previous`;
+        # the static bound is hard
+        bound = min(self._steer_limit, max(self._speed_steer_limit, abs(previous) - lim))
+        return min(max(steer, -bound), bound)
 
     def _fallback(self, previous_steer: float, status: str, t0: float, *, t1: float | None = None,
                   t2: float | None = None, iterations: int = 0,
                   model_speed: float = math.nan) -> StepResult:
         steer = self._limit(previous_steer, previous_steer)
         self._last_steer = steer
+        self.history.record(steer)
         now = time.perf_counter()
         t1 = now if t1 is None else t1
         t2 = now if t2 is None else t2

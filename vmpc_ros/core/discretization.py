@@ -19,7 +19,9 @@ All of them come from one matrix exponential (Van Loan): with the generator
          [0, 0, 0, 0],
          [0, 0, 0, 0]]
 
-e^{GT} holds A_d, F1 (column a), W_d (column c) and F2 (column b).
+e^{GT} holds A_d, F1 (column a), W_d (column c) and F2 (column b). The same block computation
+serves the model with the steering lag (n = 5 states, `vmpc_ros.core.model`): one
+(n + 3) x (n + 3) exponential.
 
 `discretize_series` keeps the paper's truncated series of eqs. (16)-(17) for comparison only
 (it diverges where ||A T|| is large: at 1 m/s with T = 0.1 s, order 8 is off by 4e3):
@@ -35,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from vmpc_ros.core.model import NUM_STATES, ErrorModel
+from vmpc_ros.core.model import ErrorModel
 from vmpc_ros.core.schedule import FOH, ZOH, Step
 
 
@@ -51,25 +53,23 @@ class DiscreteStep:
     W_per_curvature: np.ndarray
 
 
-_N = NUM_STATES
-
-
 def discretize(model: ErrorModel, step: Step) -> DiscreteStep:
-    """Exact discretization of one step through a single 7x7 matrix exponential."""
+    """Exact discretization of one step through a single (n+3)x(n+3) matrix exponential."""
     T = step.dt
-    G = np.zeros((_N + 3, _N + 3))
-    G[:_N, :_N] = model.A
-    G[:_N, _N] = model.B
-    G[:_N, _N + 1] = model.w_per_curvature
-    G[_N, _N + 2] = 1.0
+    n = model.num_states
+    G = np.zeros((n + 3, n + 3))
+    G[:n, :n] = model.A
+    G[:n, n] = model.B
+    G[:n, n + 1] = model.w_per_curvature
+    G[n, n + 2] = 1.0
     E = expm(G * T)
-    Ad = E[:_N, :_N]
-    F1 = E[:_N, _N]
-    Wd = E[:_N, _N + 1]
+    Ad = E[:n, :n]
+    F1 = E[:n, n]
+    Wd = E[:n, n + 1]
     if step.hold == ZOH:
-        B1, B2 = F1, np.zeros(_N)
+        B1, B2 = F1, np.zeros(n)
     else:
-        B2 = E[:_N, _N + 2] / T
+        B2 = E[:n, n + 2] / T
         B1 = F1 - B2
     return DiscreteStep(T, step.hold, Ad, B1, B2, Wd)
 
@@ -79,22 +79,23 @@ def discretize_series(model: ErrorModel, step: Step, order: int) -> DiscreteStep
     if order < 1:
         raise ValueError(f"series order must be >= 1, got {order}")
     T, A, B, w = step.dt, model.A, model.B, model.w_per_curvature
-    Ad = np.eye(_N)
-    F1 = np.zeros(_N)
-    Wd = np.zeros(_N)
-    B1f = np.zeros(_N)
-    B2f = np.zeros(_N)
-    Ak = np.eye(_N)  # A^k
+    n = model.num_states
+    Ad = np.eye(n)
+    F1 = np.zeros(n)
+    Wd = np.zeros(n)
+    B1f = np.zeros(n)
+    B2f = np.zeros(n)
+    Ak = np.eye(n)  # A^k
     for k in range(order + 1):
         if k >= 1:
             Ad = Ad + Ak * T**k / math.factorial(k)
-        if k <= order - 1:  # eq. (16): terms up to A^{n-1} B T^n / n!
+        if k <= order - 1:  # eq. (16): terms up to A^{order-1} B T^order / order!
             F1 = F1 + Ak @ B * T ** (k + 1) / math.factorial(k + 1)
             Wd = Wd + Ak @ w * T ** (k + 1) / math.factorial(k + 1)
-        # eq. (17): terms up to A^n B T^{n+1}
+        # eq. (17): terms up to A^order B T^{order+1}
         B1f = B1f + Ak @ B * T ** (k + 1) / (math.factorial(k) * (k + 2))
         B2f = B2f + Ak @ B * T ** (k + 1) / (math.factorial(k + 1) * (k + 2))
         Ak = Ak @ A
     if step.hold == ZOH:
-        return DiscreteStep(T, ZOH, Ad, F1, np.zeros(_N), Wd)
+        return DiscreteStep(T, ZOH, Ad, F1, np.zeros(n), Wd)
     return DiscreteStep(T, FOH, Ad, B1f, B2f, Wd)

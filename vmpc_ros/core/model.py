@@ -29,6 +29,17 @@ entry at 50 km/h by ~0.28 m at the end of the 1.54 s horizon; adding the term di
 the closed loop (max |e_y| 6.4 -> 7.6 mm at 50 km/h on the demo road), so the model stays as
 published.
 
+Steering actuator (a vehicle with `steer_time_constant` tau > 0): the wheel angle delta becomes
+a fifth state, the commanded angle u the input, through a first-order lag:
+
+    delta' = (u - delta) / tau,
+    [x; delta]' = [[A, B], [0, -1/tau]] [x; delta] + [0; 1/tau] u + [W; 0],
+
+so that the discretization (eq. 18, any hold) and the prediction (eq. 22) run unchanged on the
+five-state model. A vehicle with tau = 0 keeps the four-state model (the command is the wheel
+angle). The actuator's dead time is not part of A: the controller predicts the state over the
+commands in flight (`vmpc_ros.core.actuator`).
+
 The disturbance is returned per unit curvature, `w_per_curvature = g(v) * v`, so that
 W = w_per_curvature * kappa for any previewed curvature kappa.
 
@@ -47,8 +58,9 @@ import numpy as np
 
 from vmpc_ros.core.params import VehicleParams
 
-NUM_STATES = 4
+NUM_STATES = 4  # the tracking error state x; the model may add the wheel angle (`num_states`)
 STATE_NAMES = ("e_y", "e_y_dot", "e_phi", "e_phi_dot")
+STEER_STATE = 4  # row of the wheel angle in a model with an actuator lag
 # Rows of the state that are the outputs eta = [e_y, e_phi] (eq. 21).
 OUTPUT_ROWS = (0, 2)
 
@@ -61,6 +73,10 @@ class ErrorModel:
     A: np.ndarray
     B: np.ndarray
     w_per_curvature: np.ndarray
+
+    @property
+    def num_states(self) -> int:
+        return self.A.shape[0]
 
 
 class ErrorDynamics:
@@ -79,6 +95,14 @@ class ErrorDynamics:
         self._a44 = -(lf * lf * cf + lr * lr * cr) / iz  # times 1/v
         self._B = np.array([0.0, cf / m, 0.0, lf * cf / iz])
         self._B.flags.writeable = False
+        self.steer_time_constant = vehicle.steer_time_constant
+        self.num_states = NUM_STATES + (1 if self.steer_time_constant > 0.0 else 0)
+        if self.num_states > NUM_STATES:
+            inv_tau = 1.0 / self.steer_time_constant
+            self._B = np.zeros(self.num_states)
+            self._B[STEER_STATE] = inv_tau
+            self._B.flags.writeable = False
+            self._B_wheel = np.array([0.0, cf / m, 0.0, lf * cf / iz])
         self._ss_heading_const = -lr
         self._ss_heading_v2 = lf * m / (cr * (lf + lr))
 
@@ -94,6 +118,12 @@ class ErrorDynamics:
         ])
         # W = g(v) phi_ref' with phi_ref' = v kappa  ->  per unit curvature: g(v) v
         w = np.array([0.0, self._a24 - speed * speed, 0.0, self._a44])
+        if self.num_states > NUM_STATES:  # [x; delta] with the lag
+            A5 = np.zeros((self.num_states, self.num_states))
+            A5[:NUM_STATES, :NUM_STATES] = A
+            A5[:NUM_STATES, STEER_STATE] = self._B_wheel
+            A5[STEER_STATE, STEER_STATE] = -1.0 / self.steer_time_constant
+            return ErrorModel(speed=speed, A=A5, B=self._B, w_per_curvature=np.append(w, 0.0))
         return ErrorModel(speed=speed, A=A, B=self._B, w_per_curvature=w)
 
     def steady_state_heading_error(self, speed: float) -> float:

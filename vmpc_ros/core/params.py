@@ -74,6 +74,23 @@ VEHICLE_FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("max_steer_rate", "rad/s", 0.01, 10.0, "largest front wheel angle rate magnitude"),
 )
 
+# Optional vehicle keys (steering actuator, speed-dependent steering bounds): a file without
+# them gets the default, with which the controller behaves as for a vehicle without the key
+# (no lag, no dead time, no speed-dependent bound).
+OPTIONAL_VEHICLE_FIELDS: tuple[tuple[FieldSpec, float], ...] = (
+    (FieldSpec("steer_time_constant", "s", 0.0, 2.0,
+               "first-order lag of the steering actuator, wheel angle towards the command "
+               "(0: none modelled)"), 0.0),
+    (FieldSpec("steer_dead_time", "s", 0.0, 0.5,
+               "dead time from a steering command to the actuator (CAN, MCU; 0: none)"), 0.0),
+    (FieldSpec("max_lateral_accel", "m/s^2", 0.0, 30.0,
+               "the tires' lateral limit: the steering angle is bounded by the steady-state "
+               "angle that gives it, (L / v^2 + K_us) a_max (0: no speed-dependent bound)"), 0.0),
+    (FieldSpec("max_lateral_jerk", "m/s^3", 0.0, 1000.0,
+               "bounds the steering rate by speed, (L / v^2 + K_us) j_max (0: no "
+               "speed-dependent bound)"), 0.0),
+)
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -91,10 +108,36 @@ class VehicleParams:
     cg_height: float
     max_steer_angle: float
     max_steer_rate: float
+    steer_time_constant: float = 0.0   # s, 0: no actuator lag
+    steer_dead_time: float = 0.0       # s
+    max_lateral_accel: float = 0.0     # m/s^2, 0: no speed-dependent angle bound
+    max_lateral_jerk: float = 0.0      # m/s^3, 0: no speed-dependent rate bound
 
     @property
     def wheelbase(self) -> float:
         return self.cg_to_front_axle + self.cg_to_rear_axle
+
+    @property
+    def understeer_gradient(self) -> float:
+        """K_us (rad s^2/m): steady-state delta = (L / v^2 + K_us) a_y (Rajamani eq. 3.15 with
+        C per tire, 2 C per axle)."""
+        m, lf, lr = self.mass, self.cg_to_front_axle, self.cg_to_rear_axle
+        cf, cr = 2.0 * self.cornering_stiffness_front, 2.0 * self.cornering_stiffness_rear
+        return m / self.wheelbase * (lr / cf - lf / cr)
+
+    def steer_bounds_at(self, speed: float) -> tuple[float, float]:
+        """(angle, rate) bounds at `speed` from max_lateral_accel and max_lateral_jerk: the
+        steady-state steering of the lateral acceleration (jerk) limit, (L / v^2 + K_us) a
+        with K_us counted only when positive (understeer), capped by max_steer_angle and
+        max_steer_rate; the caps alone where a limit is 0."""
+        v2 = max(speed, 0.1) ** 2
+        gain = self.wheelbase / v2 + max(self.understeer_gradient, 0.0)
+        angle, rate = self.max_steer_angle, self.max_steer_rate
+        if self.max_lateral_accel > 0.0:
+            angle = min(angle, gain * self.max_lateral_accel)
+        if self.max_lateral_jerk > 0.0:
+            rate = min(rate, gain * self.max_lateral_jerk)
+        return angle, rate
 
 
 CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
@@ -236,8 +279,11 @@ def vehicle_from_mapping(tree: Mapping[str, Any], where: str = "vehicle") -> Veh
     name = tree.get("name", "vehicle")
     if not isinstance(name, str):
         raise ConfigError(f"{where}: name = {name!r} is not a string")
-    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | {"name"}, where)
+    optional = {f.key: (f, default) for f, default in OPTIONAL_VEHICLE_FIELDS}
+    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | set(optional) | {"name"}, where)
     values = {f.key: f.check(_lookup(tree, f.key, where), where) for f in VEHICLE_FIELDS}
+    values |= {key: f.check(tree[key], where) if key in tree else default
+               for key, (f, default) in optional.items()}
     return VehicleParams(name=name, **values)
 
 

@@ -17,6 +17,9 @@ Constraints (eq. 24), rows of l <= A z <= u:
                  (the solver sees v_i = du_i / (rate dt_i) in [-1, 1]: the increments are
                  scaled to their bounds, which OSQP's convergence needs)
     steering     -u_max - u_prev     <= du_0 + ... + du_i           <= u_max - u_prev
+                 (u_max relaxed to |u_prev| - (reach of the rate bounds up to move i) when
+                 u_prev lies beyond it, e.g. after a speed-dependent bound tightened, so
+                 that the rows stay feasible)
     outputs      (Theta_o dU)/b_o - eps <= 1 - Y_free,o / b_o     (one row per output)
                  (Theta_o dU)/b_o + eps >= -1 - Y_free,o / b_o    (one row per output)
     slack        0 <= eps <= eps_max
@@ -170,6 +173,7 @@ class TrackingQp:
         nc = self.nc
         # the solver works in scaled increments du = D v, D = diag(increment bounds), |v| <= 1
         self._scale = limits.increment.copy()
+        self._reach = np.cumsum(self._scale)
         self._shift_ratio = self._scale[1:] / self._scale[:-1]  # v_{i+1} -> v_i of the next tick
         self._l[:nc] = -1.0
         self._u[:nc] = 1.0
@@ -207,8 +211,11 @@ class TrackingQp:
         yf_n = np.multiply(y_free, self._inv_bound, out=self._yf_n)
         np.subtract(1.0, yf_n, out=self._u[up])
         np.subtract(-1.0, yf_n, out=self._l[lo])
-        self._l[self._r_steer] = -self.limits.steer_angle - u_prev
-        self._u[self._r_steer] = self.limits.steer_angle - u_prev
+        steer_angle = self.limits.steer_angle
+        if abs(u_prev) > steer_angle:
+            steer_angle = np.maximum(steer_angle, abs(u_prev) - self._reach)
+        self._l[self._r_steer] = -steer_angle - u_prev
+        self._u[self._r_steer] = steer_angle - u_prev
         # Hot path on the solver engine of osqp-python (the `OSQP` wrapper's update/solve add
         # ~35 us a tick of argument checks, a derivative cache and a results namespace).
         engine = self._engine
