@@ -18,9 +18,13 @@ One tick (in this order):
    max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
    tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
    latches a stop (ERROR) until a new path; within 0.5 m of the path's end: stop.
-3. Delay compensation: the error state is predicted over the odometry's age (clamped to
-   [0, 0.2] s) plus `actuation_delay` by one exact ZOH step with the steering held
-   (`PathTrackingController.predict_error_state`); the arc length advances by v_x times that.
+3. Delay compensation (`PathTrackingController.compensate_delays`): for a vehicle without a
+   steering actuator model the error state is predicted over the odometry's age (clamped to
+   [0, 0.2] s) plus `actuation_delay` by one exact ZOH step with the steering held; for a
+   vehicle with one (vehicle `steer_time_constant`, `steer_dead_time`) it is rolled over the
+   commands acting since the odometry's stamp, and `step` continues over the dead time
+   (vehicle dead time plus `actuation_delay`) with the commands sent but not yet acting. The
+   arc length advances by v_x times the time predicted.
 4. `PathTrackingController.step` with the curvature previewed from there; `max_qp_failures`
    consecutive ticks without a QP solution latch a stop.
 5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
@@ -94,7 +98,8 @@ SETTINGS = (
     Setting("delay_compensation", True, "predict the error state over the odometry's age (and "
             "actuation_delay) before each step"),
     Setting("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo "
-            "dead time), added to the odometry's age by the delay compensation", "s", 0.0, 0.5),
+            "dead time) beyond the vehicle file's steer_dead_time, compensated by the delay "
+            "compensation", "s", 0.0, 0.5),
 )
 _SETTING = {s.name: s for s in SETTINGS}
 
@@ -163,7 +168,9 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
     return OdomSample(int(stamp), x, y, yaw_of_quaternion(qx, qy, qz, qw), v_x, v_y, yaw_rate)
 
 
-# the node's read-only parameters that choose the configuration, with their defaults
+# the node's read-only parameters that choose the configuration, with their defaults (the
+# schedule is the one config/controller.yaml's `schedule:` names: `vmpc-eval --controller
+# default`)
 STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc",
                        "trigger": "timer"}
 
@@ -330,13 +337,14 @@ class CommandLoop:
 
     def _step(self, now: float, odom: OdomSample, err: TrackingError):
         cfg, controller = self.settings, self.controller
-        x0, s_now = err.state_vector(), err.s
+        # the odometry is (now - stamp) old and the command acts `actuation_delay` (plus the
+        # vehicle's dead time) later: predict the error state to that moment
+        age, extra = 0.0, 0.0
         if cfg.delay_compensation:
-            # the odometry is (now - stamp) old and the command acts `actuation_delay` later:
-            # predict the error state to the moment the command takes effect
-            delay = min(max(now - odom.stamp, 0.0), 0.2) + cfg.actuation_delay
-            x0 = controller.predict_error_state(x0, odom.v_x, err.curvature, self.steer, delay)
-            s_now = err.s + max(odom.v_x, 0.0) * delay
+            age, extra = min(max(now - odom.stamp, 0.0), 0.2), cfg.actuation_delay
+        x0, ahead = controller.compensate_delays(err.state_vector(), odom.v_x, err.curvature,
+                                                 self.steer, age, extra)
+        s_now = err.s + max(odom.v_x, 0.0) * ahead
         kappa = self.path.curvature_at(controller.preview_arc_lengths(s_now, odom.v_x))
         return controller.step(x0, max(odom.v_x, 1e-3), kappa, self.steer), kappa
 

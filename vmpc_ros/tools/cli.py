@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -10,7 +11,9 @@ from typing import NoReturn
 from vmpc_ros.core.params import (ConfigError, ControllerParams, VehicleParams, config_dir,
                                   load_controller, load_vehicle, schedule_names)
 
-CONTROLLERS = ("vmpc", "mpc", "mpc_long")  # the default set; config/controller.yaml has more
+CONTROLLERS = ("default", "vmpc", "mpc", "mpc_long")  # the default set; the YAML has more
+# the controller configuration the node ships as its default: the controller YAML's `schedule:`
+DEFAULT_CONTROLLER = "default"
 VEHICLES = ("sedan", "chassis")
 
 
@@ -35,13 +38,18 @@ def resolve_vehicle(prog: str, name: str) -> VehicleParams:
 
 
 def resolve_controllers(prog: str, config: Path | None, names: list[str]) -> list[ControllerParams]:
+    """The named schedules of the controller YAML; `default` is the one its `schedule:` picks
+    (what the node runs without a `schedule` parameter), named `default`."""
     path = config if config is not None else config_dir() / "controller.yaml"
     try:
         known = schedule_names(path)
-        unknown = [n for n in names if n not in known]
+        unknown = [n for n in names if n not in known and n != DEFAULT_CONTROLLER]
         if unknown:
-            fail(prog, f"unknown controller {unknown[0]!r} (choose from {', '.join(known)})")
-        return [load_controller(path, n) for n in names]
+            fail(prog, f"unknown controller {unknown[0]!r} (choose from "
+                       f"{', '.join([DEFAULT_CONTROLLER, *known])})")
+        return [dataclasses.replace(load_controller(path), name=DEFAULT_CONTROLLER)
+                if n == DEFAULT_CONTROLLER and DEFAULT_CONTROLLER not in known
+                else load_controller(path, n) for n in names]
     except ConfigError as exc:
         fail(prog, str(exc))
 

@@ -7,6 +7,17 @@ or single-track plant (`--plant st`), and writes to --out DIR:
   report.md     the comparison table and VMPC's change against each baseline
   <scenario>_<speed>kmh_<figure>.png  trajectory, lateral error, heading error, sideslip,
                 front wheel angle and step time, controllers overlaid
+Actuator robustness (`vmpc_ros.evaluation.sweep`): `--steer-lag S` and `--dead-time S`
+(repeatable) set the plant's steering actuator, and the runs are the grid road x speed x lag x
+dead time x controller; the controller is told the plant's values unless `--model-steer-lag` /
+`--model-dead-time` say otherwise (seconds, or `x0.5`: a factor of the plant's value).
+`--sweep` is the grid lag {0.05, 0.1, 0.2, 0.3} s x dead time {0, 0.04, 0.08, 0.12} s on the
+paper's five conditions (double_lane 15/50/70 km/h, highway 100/120 km/h), with the `default`
+controller unless --controller is given. Runs go to `--workers N` local processes (default: all
+cores); the metrics, timings aside, do not depend on N. A grid of more than one cell writes,
+instead of the figure sets, sweep_<controller>_completed.png and sweep_<controller>_max_ey.png
+(heat maps) and the per-cell table in report.md; metrics.json then holds every run with
+steer_lag_s, dead_time_s, model_steer_lag_s and model_dead_time_s.
 Bad input ends with a one-line error and exit code 2 before anything is written; the outputs
 appear in DIR only once every run has finished.
 """
@@ -15,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import shutil
 import sys
 import tempfile
@@ -24,10 +37,12 @@ from pathlib import Path
 
 from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
-from vmpc_ros.evaluation.runner import RunSpec, run_matrix
+from vmpc_ros.evaluation import sweep
+from vmpc_ros.evaluation.runner import Actuator, RunSpec, run_matrix
+from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.scenarios import BUILT_IN, ScenarioError, built_in, from_csv
-from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
-                                resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.cli import (CONTROLLERS, DEFAULT_CONTROLLER, add_config_arguments, fail,
+                                resolve_controllers, resolve_vehicle, speeds_ms)
 
 PROG = "vmpc-eval"
 PLANTS = ("mb", "st")
@@ -43,7 +58,7 @@ def make_plant_factory(name: str):
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    road = parser.add_mutually_exclusive_group(required=True)
+    road = parser.add_mutually_exclusive_group()
     road.add_argument("--scenario", help=f"built-in road: {', '.join(BUILT_IN)}")
     road.add_argument("--path-file", type=Path, help="road from a CSV file (columns x, y[, kappa, v])")
     parser.add_argument("--speed-kmh", type=float, action="append", default=None,
@@ -55,18 +70,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     add_config_arguments(parser)
+    add_actuator_arguments(parser)
     args = parser.parse_args(argv)
+    grid = actuator_grid(args)
+    if args.sweep:
+        if args.scenario or args.path_file or args.speed_kmh:
+            fail(PROG, "--sweep runs the paper's five conditions: give no --scenario, "
+                       "--path-file or --speed-kmh (or a grid without --sweep)")
+        args.controller = args.controller or [DEFAULT_CONTROLLER]
+    elif not (args.scenario or args.path_file):
+        fail(PROG, "one of --scenario, --path-file or --sweep is required")
 
     if args.plant not in PLANTS:
         fail(PROG, f"unknown plant {args.plant!r} (choose from {', '.join(PLANTS)})")
     try:
-        scenario = built_in(args.scenario) if args.scenario else from_csv(args.path_file)
+        if args.sweep:
+            roads = {name: built_in(name) for name, _ in sweep.PAPER_CONDITIONS}
+            scenario = roads["double_lane"]
+        else:
+            scenario = built_in(args.scenario) if args.scenario else from_csv(args.path_file)
     except ScenarioError as exc:
         fail(PROG, str(exc))
     vehicle = resolve_vehicle(PROG, args.vehicle)
     controllers = resolve_controllers(PROG, args.controller_config,
                                       args.controller or list(CONTROLLERS))
-    if args.speed_kmh:
+    if args.sweep:
+        speeds = [v for _, v in sweep.PAPER_CONDITIONS]
+    elif args.speed_kmh:
         speeds: list[float | None] = list(args.speed_kmh)
         speeds_ms(PROG, args.speed_kmh)
     elif scenario.speeds_kmh:
@@ -88,7 +118,12 @@ def main(argv: list[str] | None = None) -> int:
         fail(PROG, f"--out {args.out} exists and is not a directory")
     make_plant = make_plant_factory(args.plant)
 
-    specs = [RunSpec(scenario, v, c) for v in speeds for c in controllers]
+    if args.sweep:
+        conditions = [(roads[name], v) for name, v in sweep.PAPER_CONDITIONS]
+    else:
+        conditions = [(scenario, v) for v in speeds]
+    specs = [RunSpec(sc, v, c, act, label=c.name) for act in grid for sc, v in conditions
+             for c in controllers]
     stamp = [time.perf_counter()]
 
     def progress(i: int, spec: RunSpec, frac: float) -> None:
@@ -97,46 +132,105 @@ def main(argv: list[str] | None = None) -> int:
             return
         stamp[0] = now
         speed = "profile" if spec.speed_kmh is None else f"{spec.speed_kmh:g} km/h"
-        print(f"{PROG}: run {i + 1}/{len(specs)} {spec.controller.name} {scenario.name} {speed}: "
+        print(f"{PROG}: run {i + 1}/{len(specs)} {spec.label} {spec.scenario.name} {speed}: "
               f"{100 * frac:3.0f} %", file=sys.stderr, flush=True)
 
     args.out.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".vmpc-eval-", dir=args.out))
+    started = time.perf_counter()
     try:
         results = []
-        for res in run_matrix(specs, vehicle, make_plant, progress):
+        for res in run_matrix(specs, vehicle, make_plant, progress, workers=args.workers):
             results.append(res)
             if not args.quiet:
-                m = res.metrics
-                print(f"{PROG}: done {res.spec.controller.name} {scenario.name} "
-                      f"{res.record()['speed_kmh']}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, "
-                      f"{res.trace.outcome}, "
+                m, a = res.metrics, res.spec.actuator
+                cell = "" if a is None else (f" lag {a.steer_lag:g} s dead {a.dead_time:g} s "
+                                             f"(model {a.model_steer_lag:g}/{a.model_dead_time:g})")
+                print(f"{PROG}: done {res.spec.label} {res.spec.scenario.name} "
+                      f"{res.record()['speed_kmh']}{cell}: max|e_y| "
+                      f"{m.max_abs_lateral_error_m:.4f} m, {res.trace.outcome}, "
                       f"{res.real_time_factor:.1f}x real time", file=sys.stderr, flush=True)
         records = [r.record() for r in results]
-        groups = defaultdict(list)
-        for r in results:
-            groups[r.spec.speed_kmh].append(r)
-        for speed, rs in groups.items():
-            label = "profile" if speed is None else f"{speed:g}kmh"
-            title = f"{scenario.name}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
-            plot_set([(r.spec.controller.name, r.trace) for r in rs], scenario.path, staging,
-                     f"{scenario.name}_{label}", title)
+        names = list(dict.fromkeys(r.spec.label for r in results))
+        figures = 0
         notes = [f"Plant: {'CommonRoad multi-body' if args.plant == 'mb' else 'CommonRoad single-track'}"
-                 f" ({vehicle.name}); road: {scenario.name} ({scenario.path.length:.0f} m); "
-                 "metrics from the plant's ground truth; step time = controller build + solve "
-                 "on this machine."]
-        (staging / "report.md").write_text(render(records, f"vmpc-eval: {scenario.name}", notes))
+                 f" ({vehicle.name}); roads: "
+                 + ", ".join(f"{sc.name} ({sc.path.length:.0f} m)"
+                             for sc in dict.fromkeys(c[0] for c in conditions))
+                 + "; metrics from the plant's ground truth; step time = controller build + "
+                 "solve on this machine."]
+        if len(grid) == 1:
+            groups = defaultdict(list)
+            for r in results:
+                groups[(r.spec.scenario.name, r.spec.speed_kmh)].append(r)
+            for (road, speed), rs in groups.items():
+                label = "profile" if speed is None else f"{speed:g}kmh"
+                title = f"{road}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
+                figures += len(plot_set([(r.spec.label, r.trace) for r in rs],
+                                        rs[0].spec.scenario.path, staging, f"{road}_{label}",
+                                        title))
+            text = render(records, f"vmpc-eval: {scenario.name if not args.sweep else 'sweep'}",
+                          notes)
+        else:
+            title = f"vmpc-eval sweep ({vehicle.name}, {args.plant} plant)"
+            for name in names:
+                figures += len(sweep.heat_maps(records, name, staging, title))
+            text = (f"# {title}\n\n" + "\n".join(notes) + "\n\n" + sweep.table(records, names))
+        (staging / "report.md").write_text(text)
         (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
         for f in sorted(staging.iterdir()):
             f.replace(args.out / f.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    wall = time.perf_counter() - started
     table = sum(r.wall_time for r in results)
     simulated = sum(float(r.trace.time[-1]) for r in results)
-    print(f"{PROG}: wrote {args.out}/metrics.json, report.md and {6 * len(groups)} figures; "
-          f"{simulated:.0f} s simulated in {table:.0f} s ({simulated / table:.1f}x real time)")
+    print(f"{PROG}: wrote {args.out}/metrics.json, report.md and {figures} figures; "
+          f"{len(results)} runs, {simulated:.0f} s simulated in {table:.0f} s of run time "
+          f"({simulated / table:.1f}x real time), {wall:.0f} s wall on {args.workers} workers")
     return 0 if all(r.metrics.completed for r in results) else 1
 
+
+def add_actuator_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--steer-lag", type=float, action="append", default=None, metavar="S",
+                        help="plant steering time constant in s (repeatable: a grid axis; "
+                             "default: the plant's 0.05 s)")
+    parser.add_argument("--dead-time", type=float, action="append", default=None, metavar="S",
+                        help="plant steering dead time in s (repeatable: a grid axis; default 0)")
+    parser.add_argument("--model-steer-lag", default=None, metavar="S|xF",
+                        help="steering lag the controller is told: seconds or xF (F times the "
+                             "plant's; default: the plant's)")
+    parser.add_argument("--model-dead-time", default=None, metavar="S|xF",
+                        help="dead time the controller is told (as --model-steer-lag)")
+    parser.add_argument("--sweep", action="store_true",
+                        help="lag {0.05, 0.1, 0.2, 0.3} s x dead time {0, 0.04, 0.08, 0.12} s "
+                             "x the paper's five conditions")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="local worker processes (default: all cores)")
+
+
+def actuator_grid(args) -> list[Actuator | None]:
+    """The actuator cells the options ask for ([None]: the plant's default, as without them)."""
+    if not 1 <= args.workers <= 256:
+        fail(PROG, f"--workers {args.workers} is out of range [1, 256]")
+    lags = args.steer_lag or (list(sweep.SWEEP_LAGS) if args.sweep else None)
+    deads = args.dead_time or (list(sweep.SWEEP_DEAD_TIMES) if args.sweep else None)
+    if lags is None and deads is None and args.model_steer_lag is None \
+            and args.model_dead_time is None:
+        return [None]
+    for opt, values, low in (("--steer-lag", lags or [], 0.001), ("--dead-time", deads or [], 0.0)):
+        for v in values:
+            if not (math.isfinite(v) and low <= v <= 0.5):
+                fail(PROG, f"{opt} {v:g} is out of range [{low:g}, 0.5] s")
+    try:
+        model_lag = sweep.ModelValue.parse(args.model_steer_lag or "x1")
+        model_dead = sweep.ModelValue.parse(args.model_dead_time or "x1")
+    except ValueError as exc:
+        fail(PROG, f"--model-steer-lag/--model-dead-time: {exc}")
+    default = ActuatorParams()
+    return [Actuator(lag, dead, model_lag.of(lag), model_dead.of(dead))
+            for lag in (lags or [default.steer_time_constant])
+            for dead in (deads or [default.steer_dead_time])]
 
 if __name__ == "__main__":
     sys.exit(main())
