@@ -14,3 +14,15 @@ cg_height: 0.460                    # m
 # Not in the paper: typical passenger-car steering (front wheel angle, not hand wheel).
 max_steer_angle: 0.5236             # rad (30 deg)
 max_steer_rate: 0.6                 # rad/s (about 34 deg/s at the wheels, ~540 deg/s at the hand wheel for 16:1)
+# Steering actuator and speed-dependent steering bounds: estimates, not in the paper (replace
+# them by values measured on the vehicle). A sedan's electric power steering follows an angle
+# command with a lag of some 50 ms (the simulation study's actuator, `vmpc_ros.sim.actuators`)
+# and no dead time when the controller talks to it directly; a drive-by-wire gateway adds
+# 20-100 ms (set steer_dead_time then). The lateral bound is the tires' limit (mu ~ 0.9 on dry
+# asphalt: 9 m/s^2): at 100 km/h it bounds the wheel angle to (L / v^2 + K_us) 9 = 0.032 rad,
+# where the single-track model's linear range ends; the jerk bound keeps the steering rate to
+# 50 m/s^3 of lateral jerk (0.18 rad/s at 100 km/h; the full 0.6 rad/s below 50 km/h).
+steer_time_constant: 0.05           # s, first-order lag of the steering actuator
+steer_dead_time: 0.0                # s, command to actuator
+max_lateral_accel: 9.0              # m/s^2, tires' limit: speed-dependent steering angle bound
+max_lateral_jerk: 50.0              # m/s^3: speed-dependent steering rate bound

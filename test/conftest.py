@@ -1,5 +1,6 @@
 """Shared fixtures: the project's own config files (config/) are the reference parameters."""
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,19 @@ CONFIG = Path(__file__).resolve().parents[1] / "config"
 
 @pytest.fixture(scope="session")
 def sedan():
+    """The paper's Table 1 sedan as the published controller models it: no steering actuator
+    and no speed-dependent steering bounds (the vehicle file's optional keys at their defaults)."""
+    return table_1_sedan()
+
+
+def table_1_sedan():
+    return dataclasses.replace(load_vehicle(CONFIG / "vehicle_sedan.yaml"), steer_time_constant=0.0,
+                               steer_dead_time=0.0, max_lateral_accel=0.0, max_lateral_jerk=0.0)
+
+
+@pytest.fixture(scope="session")
+def sedan_actuated():
+    """config/vehicle_sedan.yaml as it is: with the steering actuator and the bounds by speed."""
     return load_vehicle(CONFIG / "vehicle_sedan.yaml")
 
 

@@ -13,7 +13,10 @@ import pytest
 
 from vmpc_ros.loop.command_loop import (CommandLoop, LoopSettings, OdomSample, PathRefused,
                                         load_configs, loop_from_parameters, odom_sample)
+from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.path import ReferencePath
+
+from conftest import table_1_sedan
 
 MS = 1_000_000
 T0 = 100 * 1_000_000_000   # ns
@@ -122,14 +125,18 @@ def test_speed_ramps_up_at_max_accel_and_respects_the_lateral_acceleration_cap()
 
 
 def test_delay_compensation_predicts_over_the_odometry_age_plus_the_actuation_delay():
+    # a vehicle without a steering actuator model: one ZOH step with the steering held
+    # (test_actuator.py covers the vehicle file's actuator)
     loop = make_loop(actuation_delay=0.05)
+    reference = make_loop()
+    for lp in (loop, reference):
+        lp.controller = PathTrackingController(table_1_sedan(), lp.controller.params)
     path = straight()
     give_path(loop, path)
     # 0.3 m left, heading 0.05 rad to the left: e_y' = 10 sin(0.05) = 0.5 m/s
     odom = OdomSample(T0, 10.0, 0.3, 0.05, 10.0, 0.0, 0.0)
     r = loop.tick(T0 + 80 * MS, odom)                 # odometry 0.08 s old
     # the same step by hand on a fresh controller: x0 predicted over 0.08 + 0.05 s
-    reference = make_loop()
     delay = r.odom_age + 0.05
     assert delay == pytest.approx(0.13, abs=1e-12)
     x0 = reference.controller.predict_error_state(r.error.state_vector(), 10.0, 0.0, 0.0, delay)

@@ -70,6 +70,12 @@ from vmpc_ros.core.schedule import ZOH, Step
 CORRUPT_STEER_FACTOR = 1.5
 # s: measurement ages and dead times beyond this are clamped (the command history's length)
 MAX_COMPENSATED_DELAY = 1.5
+# a speed-scheduled controller changes its horizon once the speed is this fraction beyond a
+# band's limits (no switching back and forth at a band edge)
+HORIZON_HYSTERESIS = 0.03
+# the attributes that belong to one horizon (one speed band)
+_HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
+                  "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref")
 
 
 @dataclass(frozen=True)
@@ -103,7 +109,6 @@ class PathTrackingController:
     def __init__(self, vehicle: VehicleParams, params: ControllerParams):
         self.vehicle = vehicle
         self.params = params
-        self.schedule = params.schedule
         self.dynamics = ErrorDynamics(vehicle)
         self.num_states = self.dynamics.num_states
         self.models_actuator = vehicle.steer_time_constant > 0.0 or vehicle.steer_dead_time > 0.0
@@ -113,28 +118,57 @@ class PathTrackingController:
                                                     / params.control_period)) + 2)
         self._zoh_cache: dict[int, DiscreteStep] = {}
         self._model = None
-        self.predictor = Predictor(params.schedule, params.control_horizon, self.num_states)
-        self._distinct = params.schedule.distinct
-        dts = params.schedule.dts
+        self._apply_limits()
+        self._last_steer = 0.0
+        self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
+        self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
+        # one horizon (schedule, predictor, QP and their buffers) per speed band
+        self._bands = params.bands
+        self._band_tops = [b.up_to for b in self._bands]
+        self._horizons: list[dict] = []
+        for band in self._bands:
+            self._build_horizon(band.schedule, band.control_horizon)
+            self._horizons.append({a: getattr(self, a) for a in _HORIZON_ATTRS})
+        self._band = 0
+        self._load_horizon(0)
+
+    def _build_horizon(self, schedule, nc: int) -> None:
+        """The horizon attributes (`_HORIZON_ATTRS`) of one schedule with nc free moves."""
+        p = self.params
+        self.schedule = schedule
+        self.predictor = Predictor(schedule, nc, self.num_states)
+        self._distinct = schedule.distinct
+        dts = schedule.dts
         # preview at the middle of each step (midpoint rule for the held disturbance)
-        self._preview_times = params.schedule.start_times + 0.5 * dts
+        self._preview_times = schedule.start_times + 0.5 * dts
         # move i changes u between points i-1 and i: its step length is dt_{i-1}; move 0 follows
         # the last applied command by one control period
-        nc = params.control_horizon
-        self._move_dts = np.concatenate(([params.control_period], dts[: nc - 1]))
-        self._apply_limits()
+        self._move_dts = np.concatenate(([p.control_period], dts[: nc - 1]))
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
-                             QpSettings(params.solver_eps_abs, params.solver_eps_rel,
-                                        params.solver_max_iter, params.solver_polish,
-                                        params.solver_check_termination))
-        self._last_steer = 0.0
+                             QpSettings(p.solver_eps_abs, p.solver_eps_rel, p.solver_max_iter,
+                                        p.solver_polish, p.solver_check_termination))
         self._prediction: PredictionMatrices | None = None
         self._prediction_speed = math.nan
-        self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
-        self._free_in = np.zeros(self.num_states + 1 + params.schedule.num_steps)  # [x0; u_prev; kappa]
-        self._free_response = np.zeros((2 * params.schedule.num_steps, self._free_in.size))
-        self._y_ref = np.zeros(2 * params.schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
-        self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
+        self._free_in = np.zeros(self.num_states + 1 + schedule.num_steps)  # [x0; u_prev; kappa]
+        self._free_response = np.zeros((2 * schedule.num_steps, self._free_in.size))
+        self._y_ref = np.zeros(2 * schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
+
+    def _load_horizon(self, i: int) -> None:
+        for a, value in self._horizons[i].items():
+            setattr(self, a, value)
+        self._band = i
+
+    def _select_horizon(self, speed: float) -> None:
+        """The band of `speed`, with a hysteresis of HORIZON_HYSTERESIS around each top."""
+        if len(self._bands) == 1 or not math.isfinite(speed):
+            return
+        i = self._band
+        low = self._band_tops[i - 1] if i > 0 else -math.inf
+        if low * (1.0 - HORIZON_HYSTERESIS) < speed <= self._band_tops[i] * (1.0 + HORIZON_HYSTERESIS):
+            return
+        j = next((k for k, top in enumerate(self._band_tops) if speed <= top), len(self._bands) - 1)
+        self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
+        self._load_horizon(j)
 
     # -- configuration ----------------------------------------------------------------------
 
@@ -174,9 +208,14 @@ class PathTrackingController:
         checked = {key: check_retune(key, value) for key, value in changes.items()}
         self.params = dataclasses.replace(self.params, **checked)
         self._apply_limits()
-        self.qp.set_weights(self._weights())
-        self.qp.set_limits(self._limits())
-        self._prediction = None  # P and A carry the weights and bounds: refresh next tick
+        current = self._band
+        for i in range(len(self._horizons)):
+            self._load_horizon(i)
+            self.qp.set_weights(self._weights())
+            self.qp.set_limits(self._limits())
+            self._prediction = None  # P and A carry the weights and bounds: refresh next tick
+            self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
+        self._load_horizon(current)
 
     def _apply_limits(self) -> None:
         p, v = self.params, self.vehicle
@@ -205,7 +244,8 @@ class PathTrackingController:
 
     def preview_arc_lengths(self, s: float, speed: float) -> np.ndarray:
         """Arc lengths at which to sample the reference curvature for `step()` (the schedule's
-        step midpoints after the dead time)."""
+        step midpoints after the dead time; the horizon of the speed's band)."""
+        self._select_horizon(speed)
         return s + max(speed, 0.0) * (self._preview_times + self.dead_time)
 
     def compensate_delays(self, error_state: np.ndarray, speed: float, curvature: float,
@@ -292,6 +332,8 @@ class PathTrackingController:
         status = self._check_previous_steer(previous_steer)
         if status is not None:
             previous_steer = self._last_steer
+        if isinstance(speed, Real):
+            self._select_horizon(float(speed))
         x0 = self._full_state(error_state)
         kappa = _as_real_vector(curvature_preview, (self.schedule.num_steps,))
         if status is None:

@@ -187,6 +187,14 @@ def check_retune(field: str, value: Any) -> float:
 
 
 @dataclass(frozen=True)
+class SpeedBand:
+    """One horizon of a speed-scheduled controller: used up to `up_to` m/s."""
+    up_to: float
+    schedule: Schedule
+    control_horizon: int
+
+
+@dataclass(frozen=True)
 class ControllerParams:
     """Everything the VMPC/MPC core needs besides the vehicle. See config/controller.yaml."""
 
@@ -213,16 +221,32 @@ class ControllerParams:
     solver_max_iter: int = 200
     solver_polish: bool = False
     solver_check_termination: int = 5
+    # speed-scheduled horizons (ascending up_to); empty: `schedule` and `control_horizon` at
+    # every speed. When given, `schedule` and `control_horizon` are the first band's.
+    speed_bands: tuple[SpeedBand, ...] = ()
+
+    @property
+    def bands(self) -> tuple[SpeedBand, ...]:
+        """The horizons by speed (one band up to max_speed for an unscheduled controller)."""
+        return self.speed_bands or (SpeedBand(self.max_speed, self.schedule,
+                                              self.control_horizon),)
 
     def __post_init__(self) -> None:
-        if self.control_horizon > self.schedule.num_steps:
-            raise ConfigError(f"{self.name}: control_horizon = {self.control_horizon} exceeds the "
-                              f"{self.schedule.num_steps} prediction steps of the schedule")
-        first = self.schedule.steps[0].dt
-        if abs(first - self.control_period) > 1e-9:
-            raise ConfigError(f"{self.name}: the first step of the schedule ({first:g} s) must "
-                              f"equal control_period ({self.control_period:g} s): the first "
-                              "move is applied for one tick and the warm start shifts by one")
+        for band in self.bands:
+            if band.control_horizon > band.schedule.num_steps:
+                raise ConfigError(f"{self.name}: control_horizon = {band.control_horizon} "
+                                  f"exceeds the {band.schedule.num_steps} prediction steps of "
+                                  "the schedule")
+            first = band.schedule.steps[0].dt
+            if abs(first - self.control_period) > 1e-9:
+                raise ConfigError(f"{self.name}: the first step of the schedule ({first:g} s) "
+                                  f"must equal control_period ({self.control_period:g} s): the "
+                                  "first move is applied for one tick and the warm start shifts "
+                                  "by one")
+        ups = [b.up_to for b in self.speed_bands]
+        if ups and (ups != sorted(set(ups)) or ups[-1] < self.max_speed):
+            raise ConfigError(f"{self.name}: by_speed up_to = {ups} must increase and the last "
+                              f"reach model.max_speed = {self.max_speed} m/s")
         if self.min_model_speed >= self.max_speed:
             raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} must be below "
                               f"model.max_speed = {self.max_speed}")
@@ -331,13 +355,31 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
     entry, here = schedules[name], f"{where}: schedules.{name}"
     horizon_override = None
-    if isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c
+    bands: list[SpeedBand] = []
+    if isinstance(entry, Mapping) and set(entry) == {"by_speed"}:
+        items = entry["by_speed"]
+        if not isinstance(items, list) or not items:
+            raise ConfigError(f"{here}.by_speed: expected a non-empty list of "
+                              "{up_to, control_horizon, steps}")
+        up_spec = FieldSpec("up_to", "m/s", 0.1, 100.0, "band's top speed")
+        for i, band in enumerate(items):
+            there = f"{here}.by_speed[{i}]"
+            if not isinstance(band, Mapping) or set(band) != {"up_to", "control_horizon", "steps"}:
+                raise ConfigError(f"{there}: expected keys up_to, control_horizon, steps; "
+                                  f"got {band!r}")
+            bands.append(SpeedBand(
+                up_spec.check(band["up_to"], there),
+                schedule_from_list(band["steps"], there),
+                _SPEC_BY_KEY["control_horizon"].check(band["control_horizon"], there)))
+        horizon_override = bands[0].control_horizon
+        entry = None
+    elif isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c
         if set(entry) != {"steps", "control_horizon"}:
             raise ConfigError(f"{here}: expected a list of segments or the keys steps, "
-                              f"control_horizon; got {', '.join(map(str, entry))}")
+                              f"control_horizon (or by_speed); got {', '.join(map(str, entry))}")
         horizon_override = _SPEC_BY_KEY["control_horizon"].check(entry["control_horizon"], here)
         entry = entry["steps"]
-    schedule = schedule_from_list(entry, here)
+    schedule = bands[0].schedule if bands else schedule_from_list(entry, here)
     v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:
@@ -374,6 +416,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         solver_max_iter=v["solver.max_iter"],
         solver_check_termination=v["solver.check_termination"],
         solver_polish=polish,
+        speed_bands=tuple(bands),
     )
 
 
