@@ -330,3 +330,59 @@ def test_predict_error_state_is_one_exact_zoh_step(sedan, controller_file):
     for bad in (dict(delay=0.0), dict(delay=math.nan), dict(speed=math.nan), dict(steer=math.inf)):
         args = dict(speed=speed, curvature=kappa, steer=steer, delay=delay) | bad
         np.testing.assert_array_equal(ctl.predict_error_state(x0, **args), x0)
+
+
+def banded_params(controller_file):
+    from vmpc_ros.core.params import SpeedBand
+    base = load_controller(controller_file, "vmpc")
+    short = load_controller(controller_file, "mpc").schedule
+    return dataclasses.replace(base, speed_bands=(SpeedBand(10.0, short, 12),
+                                                  SpeedBand(base.max_speed, base.schedule, 16)))
+
+
+def test_speed_scheduled_controller_uses_the_band_of_the_speed(sedan, controller_file):
+    params = banded_params(controller_file)
+    ctl = PathTrackingController(sedan, params)
+    mpc = load_controller(controller_file, "mpc").schedule
+    vmpc = load_controller(controller_file, "vmpc").schedule
+    assert ctl.schedule == mpc
+    ctl.preview_arc_lengths(0.0, 20.0)
+    assert ctl.schedule == vmpc
+    r = ctl.step(np.zeros(4), 20.0, np.full(vmpc.num_steps, 0.01), 0.0)
+    assert r.used_solution and r.predicted_steer.shape == (16,)
+    # hysteresis (3 %): 9.8 m/s stays in the upper band, 9.6 m/s goes down
+    ctl.preview_arc_lengths(0.0, 9.8)
+    assert ctl.schedule == vmpc
+    ctl.preview_arc_lengths(0.0, 9.6)
+    assert ctl.schedule == mpc
+    r = ctl.step(np.zeros(4), 9.6, np.full(mpc.num_steps, 0.01), r.steer)
+    assert r.used_solution and r.predicted_steer.shape == (12,)
+    # the same band's solution equals a controller built with that schedule alone
+    alone = PathTrackingController(sedan, dataclasses.replace(
+        load_controller(controller_file, "mpc"), control_horizon=12))
+    x0 = np.array([0.1, 0.0, 0.01, 0.0])
+    a = PathTrackingController(sedan, params).step(x0, 5.0, np.zeros(mpc.num_steps), 0.0)
+    b = alone.step(x0, 5.0, np.zeros(mpc.num_steps), 0.0)
+    assert a.steer == pytest.approx(b.steer, abs=1e-9)
+
+
+def test_speed_dependent_bounds_hold_in_every_command(sedan_actuated, controller_file):
+    # 100 km/h: |delta| <= (L / v^2 + K_us) 9 m/s^2 = 0.032 rad, rate <= 0.178 rad/s, however
+    # far off the path the vehicle is
+    ctl = PathTrackingController(sedan_actuated, load_controller(controller_file))
+    speed = 100 / 3.6
+    angle, rate = sedan_actuated.steer_bounds_at(speed)
+    u, n = 0.0, ctl.schedule.num_steps
+    for _ in range(60):
+        r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), speed, np.zeros(n), u)
+        assert abs(r.steer) <= angle + 1e-12
+        assert abs(r.steer - u) <= rate * 0.02 + 1e-12
+        u = r.steer
+    assert u == pytest.approx(angle, rel=1e-6)  # it saturates at the speed's bound
+    # the speed rises: the bound tightens; a command beyond it comes back at the rate limit and
+    # the QP stays feasible
+    faster = 120 / 3.6
+    angle2, rate2 = sedan_actuated.steer_bounds_at(faster)
+    r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), faster, np.zeros(n), u)
+    assert r.used_solution and abs(u) - rate2 * 0.02 - 1e-12 <= abs(r.steer) <= abs(u)
+    assert angle2 < angle

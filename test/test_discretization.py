@@ -4,6 +4,8 @@ Reference values: scipy.integrate.solve_ivp (DOP853, rtol 1e-12, atol 1e-14) of 
 system x' = A x + B u(t) + w kappa with u(t) constant (ZOH) or linear from u_k to u_k+1 (FOH).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -118,3 +120,29 @@ def test_steady_state_heading_error_solves_the_model(sedan, speed):
     M = np.array([[model.A[1, 2], model.B[1]], [model.A[3, 2], model.B[3]]])
     e_phi, _ = np.linalg.solve(M, -model.w_per_curvature[[1, 3]])
     assert dyn.steady_state_heading_error(speed) == pytest.approx(e_phi, rel=1e-12)
+
+
+@pytest.mark.parametrize("tau", [0.05, 0.27])
+@pytest.mark.parametrize("speed", [1.0, 13.9, 33.3])
+@pytest.mark.parametrize("step", [Step(0.02, ZOH), Step(0.1, FOH)])
+def test_lag_model_discretization_matches_integration(sedan, tau, speed, step):
+    # the five-state model (wheel angle behind a first-order lag, the command as input): the
+    # same Van Loan block exponential against solve_ivp of [x; delta]' = A5 [x; delta] + B5 u + w
+    vehicle = dataclasses.replace(sedan, steer_time_constant=tau)
+    model = ErrorDynamics(vehicle).at_speed(speed)
+    assert model.num_states == 5
+    four = ErrorDynamics(sedan).at_speed(speed)
+    np.testing.assert_array_equal(model.A[:4, :4], four.A)
+    np.testing.assert_array_equal(model.A[:4, 4], four.B)   # the wheel angle drives eq. (11)
+    assert model.A[4, 4] == -1.0 / tau and model.B[4] == 1.0 / tau and not np.any(model.B[:4])
+    d = discretize(model, step)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        x0 = np.append(rng.normal(0.0, [0.3, 0.5, 0.05, 0.2]), rng.normal(0.0, 0.05))
+        u0, u1 = rng.normal(0.0, 0.05, 2)
+        kappa = rng.normal(0.0, 0.02)
+        x_ref = integrate(model, step, x0, u0, u1, kappa)
+        x_d = d.A @ x0 + d.B1 * u0 + d.B2 * u1 + d.W_per_curvature * kappa
+        assert np.max(np.abs(x_d - x_ref)) <= 1e-9 * (np.max(np.abs(x_ref)) + 1e-12)
+    # the wheel angle row is the lag's own exact discretization: e^{-T/tau} (closed form)
+    assert d.A[4, 4] == pytest.approx(np.exp(-step.dt / tau), rel=1e-12)

@@ -141,3 +141,54 @@ def test_eval_csv_without_speed_needs_one(tmp_path):
     road = write(tmp_path, "x,y\n0,0\n10,0\n20,0\n")
     proc = run("--path-file", str(road), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2 and "has no v column: give --speed-kmh" in proc.stderr
+
+
+def s_bend(tmp_path):
+    s = np.arange(0.0, 100.0, 0.5)
+    y = 2.0 * (1 - np.cos(np.pi * s / 100.0))
+    return write(tmp_path, "x,y\n" + "\n".join(f"{a:.4f},{b:.6f}" for a, b in zip(s, y)) + "\n")
+
+
+def test_actuator_grid_metrics_do_not_depend_on_the_worker_count(tmp_path):
+    # a 2-cell grid (the CI version of `vmpc-eval --sweep`) on the single-track plant, on one
+    # worker and on two: the same runs in the same order with the same metrics, timings aside
+    road = s_bend(tmp_path)
+    runs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        proc = run("--path-file", str(road), "--speed-kmh", "40", "--plant", "st",
+                   "--controller", "default", "--steer-lag", "0.1", "--steer-lag", "0.3",
+                   "--dead-time", "0.04", "--model-dead-time", "x0.5", "--workers", str(workers),
+                   "--out", str(out), "--quiet")
+        assert proc.returncode == 0, proc.stderr
+        runs[workers] = json.loads((out / "metrics.json").read_text())
+        assert sorted(p.name for p in out.glob("*.png")) == [
+            "sweep_default_completed.png", "sweep_default_max_ey.png"]
+        report = (out / "report.md").read_text()
+        assert "| default | 0.1 | 0.04 | 0.1 / 0.02 | 1/1 |" in report
+    timing = {"solve_time_mean_s", "solve_time_p99_s", "solve_time_max_s", "wall_s"}
+    for a, b in zip(runs[1], runs[2], strict=True):
+        assert {k: v for k, v in a.items() if k not in timing} == \
+            {k: v for k, v in b.items() if k not in timing}
+    cells = [(r["steer_lag_s"], r["dead_time_s"], r["model_steer_lag_s"], r["model_dead_time_s"])
+             for r in runs[1]]
+    assert cells == [(0.1, 0.04, 0.1, 0.02), (0.3, 0.04, 0.3, 0.02)]
+    assert all(r["controller"] == "default" and r["completed"] for r in runs[1])
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--scenario", "highway", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),
+    (["--scenario", "highway", "--dead-time", "-0.1"], "--dead-time -0.1 is out of range"),
+    (["--scenario", "highway", "--steer-lag", "0.1", "--model-steer-lag", "fast"],
+     "'fast' is neither seconds"),
+    (["--scenario", "highway", "--workers", "0"], "--workers 0 is out of range"),
+    (["--sweep", "--scenario", "highway"], "--sweep runs the paper's five conditions"),
+    ([], "one of --scenario, --path-file or --sweep is required"),
+])
+def test_eval_bad_actuator_options_exit_2(tmp_path, args, words):
+    out = tmp_path / "out"
+    proc = run(*args, "--out", str(out))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert not out.exists()

@@ -138,3 +138,61 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="mapping at the top level"):
         load_vehicle(bad)
+
+
+def test_actuator_keys_are_optional_and_validated(sedan_actuated):
+    # the sedan file carries the estimates; a file without the keys gets 0 (= not modelled)
+    assert sedan_actuated.steer_time_constant == 0.05 and sedan_actuated.steer_dead_time == 0.0
+    tree = vehicle_tree()
+    for key in ("steer_time_constant", "steer_dead_time", "max_lateral_accel", "max_lateral_jerk"):
+        tree.pop(key)
+    bare = vehicle_from_mapping(tree, "bare.yaml")
+    assert (bare.steer_time_constant, bare.steer_dead_time, bare.max_lateral_accel,
+            bare.max_lateral_jerk) == (0.0, 0.0, 0.0, 0.0)
+    assert bare.steer_bounds_at(30.0) == (bare.max_steer_angle, bare.max_steer_rate)
+    tree["steer_dead_time"] = 0.9
+    with pytest.raises(ConfigError, match=r"bare.yaml: steer_dead_time = 0.9 is out of range \[0, 0.5\] s"):
+        vehicle_from_mapping(tree, "bare.yaml")
+
+
+def test_speed_dependent_steering_bounds_closed_form(sedan_actuated):
+    v = sedan_actuated
+    # K_us = m / L (l_r / (2 C_f) - l_f / (2 C_r)) (Rajamani eq. 3.15, C per tire)
+    k_us = v.mass / v.wheelbase * (v.cg_to_rear_axle / (2 * v.cornering_stiffness_front)
+                                   - v.cg_to_front_axle / (2 * v.cornering_stiffness_rear))
+    assert v.understeer_gradient == pytest.approx(k_us, rel=1e-12)
+    speed = 100 / 3.6
+    gain = v.wheelbase / speed**2 + max(k_us, 0.0)
+    angle, rate = v.steer_bounds_at(speed)
+    assert angle == pytest.approx(gain * 9.0, rel=1e-12) and angle == pytest.approx(0.0321, abs=1e-4)
+    assert rate == pytest.approx(gain * 50.0, rel=1e-12)
+    # at walking pace the static limits bind
+    assert v.steer_bounds_at(1.0) == (v.max_steer_angle, v.max_steer_rate)
+
+
+def test_speed_scheduled_horizon_parses_and_checks_its_bands(controller_file):
+    tree = controller_tree()
+    tree["schedules"]["banded"] = {"by_speed": [
+        {"up_to": 10.0, "control_horizon": 20,
+         "steps": [{"count": 25, "dt": 0.02, "hold": "zoh"}]},
+        {"up_to": 45.0, "control_horizon": 16,
+         "steps": [{"count": 12, "dt": 0.02, "hold": "zoh"}, {"count": 13, "dt": 0.1, "hold": "foh"}]},
+    ]}
+    c = controller_from_mapping(tree, "banded")
+    assert [b.up_to for b in c.bands] == [10.0, 45.0]
+    assert [b.control_horizon for b in c.bands] == [20, 16]
+    assert c.schedule == c.bands[0].schedule and c.control_horizon == 20
+    tree["schedules"]["banded"]["by_speed"][1]["up_to"] = 30.0
+    with pytest.raises(ConfigError, match=r"must increase and the last reach model.max_speed"):
+        controller_from_mapping(tree, "banded")
+    tree["schedules"]["banded"]["by_speed"][1] = {"up_to": 45.0, "steps": []}
+    with pytest.raises(ConfigError, match=r"by_speed\[1\]: expected keys up_to, control_horizon, steps"):
+        controller_from_mapping(tree, "banded")
+
+
+def test_node_default_schedule_is_the_controller_files_default(controller_file):
+    # vmpc-eval --controller default evaluates what the node runs without a schedule parameter
+    from vmpc_ros.loop.command_loop import STRUCTURAL_DEFAULTS
+    assert STRUCTURAL_DEFAULTS["schedule"] == controller_tree()["schedule"]
+    assert load_controller(controller_file, STRUCTURAL_DEFAULTS["schedule"]) == \
+        load_controller(controller_file)
