@@ -20,3 +20,14 @@ track_width_rear: 1.10              # m
 cg_height: 0.35                     # m
 max_steer_angle: 0.45               # rad
 max_steer_rate: 0.8                 # rad/s
+# Steering actuator and speed-dependent steering bounds, estimates for a steering motor behind
+# the MCU (replace by values measured with a step command on the chassis): a lag of 0.1 s
+# (servo towards the target angle; the MCU emulator models 0.05 s) and 0.02 s of dead time
+# (one 50 Hz CAN frame period from the bridge to the MCU). Lateral limit 6 m/s^2 (small
+# pneumatic tires, mu ~ 0.6; the rollover threshold track / (2 h) g = 15 m/s^2 is higher); at
+# the 15 km/h test speed neither bound binds (the angle bound is the full 0.45 rad up to
+# 16.6 km/h, 0.26 rad at 22 km/h).
+steer_time_constant: 0.1            # s
+steer_dead_time: 0.02               # s
+max_lateral_accel: 6.0              # m/s^2
+max_lateral_jerk: 30.0              # m/s^3

@@ -104,8 +104,8 @@ def heat_maps(records: list[dict], controller: str, directory: Path, title: str)
                 text = "n/a" if not np.isfinite(v) else fmt.format(v)
                 if key == "max_ey" and failed[i, j]:
                     text += " x"
-                ax.text(j, i, text, ha="center", va="center", fontsize=9,
-                        color="white" if key == "max_ey" else "black")
+                ax.text(j, i, text, ha="center", va="center", fontsize=9, color="black",
+                        bbox={"facecolor": "white", "alpha": 0.6, "lw": 0, "pad": 1})
         ax.set_xticks(range(len(deads)), [f"{d:g}" for d in deads])
         ax.set_yticks(range(len(lags)), [f"{g:g}" for g in lags])
         ax.set_xlabel("plant steering dead time [s]")

@@ -5,9 +5,11 @@ ticks on the built-in curved road (repeated as often as needed), `--rounds` time
 with the other controllers, and times every `step()`:
 build = error model, discretization, prediction and QP matrices (when re-linearized) plus the
 free response; solve = OSQP update and solve. Printed: median, p99 and max of the total, the
-medians of build and solve, how many ticks re-linearized, and the ratio vmpc / mpc_long. A
+medians of build and solve, how many ticks re-linearized, and the ratio of each controller's
+median to mpc_long's. A
 second pass re-linearizes every tick (`relinearize_speed_change = 0`): the cost of a tick whose
-speed changed, i.e. the worst case of the default.
+speed changed, i.e. the worst case of the default. `default` is the controller the node ships
+(config/controller.yaml's `schedule:`), on the vehicle file's actuator model.
 """
 
 from __future__ import annotations
@@ -95,13 +97,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{1e3 * fig['p99_s']:>8.3f} {1e3 * fig['max_s']:>8.3f} "
               f"{1e3 * fig['build_median_s']:>8.3f} {1e3 * fig['solve_median_s']:>8.3f} "
               f"{fig['relinearized_ticks']:>12d}")
-    if "vmpc" in results and "mpc_long" in results:
-        for key, label in (("median_s", "default"),):
-            ratio = results["vmpc"][key] / results["mpc_long"][key]
-            ratio_every = results["vmpc"]["every_tick"][key] / results["mpc_long"]["every_tick"][key]
-        print(f"vmpc / mpc_long median: {ratio:.2f} (default), {ratio_every:.2f} (every tick)")
-        results["vmpc_over_mpc_long_median"] = ratio
-        results["vmpc_over_mpc_long_median_every_tick"] = ratio_every
+    if "mpc_long" in results:
+        for name in [n for n in results if n != "mpc_long"]:
+            ratio = results[name]["median_s"] / results["mpc_long"]["median_s"]
+            ratio_every = (results[name]["every_tick"]["median_s"]
+                           / results["mpc_long"]["every_tick"]["median_s"])
+            print(f"{name} / mpc_long median: {ratio:.2f} (default), {ratio_every:.2f} "
+                  "(every tick)")
+            results[f"{name}_over_mpc_long_median"] = ratio
+            results[f"{name}_over_mpc_long_median_every_tick"] = ratio_every
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
