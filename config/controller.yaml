@@ -1,9 +1,30 @@
 # VMPC / MPC path-tracking controller (paper Sections 3-4, Table 2). SI units.
-# `schedule` picks one of `schedules`; the other entries are the baselines of the comparison.
+# `schedule` picks one of `schedules` (the node's default, `vmpc-eval --controller default`);
+# the other entries are the baselines of the comparison.
 # A schedule is a list of segments {count: steps, dt: step length in s, hold: zoh | foh}, or
-# {steps: [segments], control_horizon: N} to give it its own N_c.
-schedule: vmpc
+# {steps: [segments], control_horizon: N} to give it its own N_c, or
+# {by_speed: [{up_to: m/s, control_horizon: N, steps: [segments]}, ...]}: one horizon per speed
+# band (the first band whose up_to >= v_x, with 3 % hysteresis at the edges; the last band must
+# reach model.max_speed).
+schedule: vmpc_speed
 schedules:
+  # The default: N_s scheduled on speed (the paper's Remark 1) with free moves that reach the
+  # long FOH section (N_c > N_s). Up to 60 km/h, where 0.02 s steps cover little road, 25 short
+  # steps (0.5 s) plus 8 long ones (1.3 s in all, N_c = 28: three moves in the FOH section);
+  # above, 16 short steps plus 12 long ones (1.52 s, N_c = 20: four FOH moves), a smaller QP.
+  # Chosen on the built-in roads (README, "Results": how, and where it loses).
+  vmpc_speed:
+    by_speed:
+      - up_to: 16.7
+        control_horizon: 28
+        steps:
+          - {count: 25, dt: 0.02, hold: zoh}
+          - {count: 8, dt: 0.10, hold: foh}
+      - up_to: 45.0
+        control_horizon: 20
+        steps:
+          - {count: 16, dt: 0.02, hold: zoh}
+          - {count: 12, dt: 0.10, hold: foh}
   # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
   # T_l = 0.1 s: N_p = 25 prediction points over 1.54 s.
   vmpc:

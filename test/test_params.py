@@ -29,7 +29,7 @@ def test_chassis_platform_is_plausible(chassis):
 
 
 def test_table_2_controller(controller_file):
-    c = load_controller(controller_file)
+    c = load_controller(controller_file, "vmpc")
     assert c.name == "vmpc" and c.control_horizon == 10 and c.control_period == 0.02
     assert c.schedule.num_steps == 25
 
@@ -82,6 +82,7 @@ def test_missing_and_unknown_vehicle_keys():
 ])
 def test_bad_controller_value_is_named(path, value, words):
     tree = controller_tree()
+    tree["schedule"] = "vmpc"  # Table 2's schedule, whose N_c is the top-level control_horizon
     node = tree
     for k in path[:-1]:
         node = node[k]
@@ -103,14 +104,14 @@ def test_bad_schedule_is_named(segments, words):
     tree = controller_tree()
     tree["schedules"]["vmpc"] = segments
     with pytest.raises(ConfigError) as exc:
-        controller_from_mapping(tree)
+        controller_from_mapping(tree, "vmpc")
     for w in words:
         assert w in str(exc.value)
 
 
 def test_a_schedule_may_carry_its_own_control_horizon(controller_file):
     c = load_controller(controller_file, "vmpc_nc16")
-    assert c.control_horizon == 16 and c.schedule == load_controller(controller_file).schedule
+    assert c.control_horizon == 16 and c.schedule == load_controller(controller_file, "vmpc").schedule
     tree = controller_tree()
     tree["schedules"]["vmpc_nc16"]["control_horizon"] = 40
     with pytest.raises(ConfigError, match="control_horizon = 40 exceeds the 25 prediction steps"):
@@ -125,7 +126,7 @@ def test_first_step_must_be_the_control_period():
     tree["schedules"]["vmpc"][0]["dt"] = 0.05
     with pytest.raises(ConfigError, match=r"first step of the schedule \(0.05 s\) must equal "
                                           r"control_period \(0.02 s\)"):
-        controller_from_mapping(tree)
+        controller_from_mapping(tree, "vmpc")
 
 
 def test_unreadable_and_malformed_files(tmp_path):

@@ -171,7 +171,7 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
 # the node's read-only parameters that choose the configuration, with their defaults (the
 # schedule is the one config/controller.yaml's `schedule:` names: `vmpc-eval --controller
 # default`)
-STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc",
+STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc_speed",
                        "trigger": "timer"}
 
 
