@@ -49,14 +49,16 @@ schedules:
 control_period: 0.02    # s, T_s: one controller step per tick (50 Hz)
 control_horizon: 10     # N_c (Table 2): free steering increments
 
-# Weights of eq. (23). The paper does not give Q, R or rho; these were chosen on the built-in
-# roads with the multi-body plant (README, "Results"). R trades tracking for robustness to the
-# unmodelled steering lag (50 ms in the plants): with R = 200 the lateral error halves on the
-# double-lane road, but VMPC and MPC-long fall into a 1.5 Hz steering oscillation at 120 km/h.
+# Weights of eq. (23), one set for every schedule and condition. The paper does not give Q, R
+# or rho; these were chosen on the built-in roads with the multi-body plant and the sedan's
+# actuator model (README, "Results"). Without the actuator in the model R had to be 1000 (with
+# R = 200 VMPC and MPC-long fell into a 1.5 Hz steering oscillation at 120 km/h, the unmodelled
+# 50 ms lag); with the lag as a model state R = 200 is stable on all five conditions and tracks
+# 1.2-1.5x closer than R = 1000 (double_lane 15/70 km/h, highway 120 km/h, vmpc_speed and mpc).
 weights:
   lateral_error: 100.0     # Q on e_y, 1/m^2
   heading_error: 100.0     # Q on e_phi, 1/rad^2
-  steer_increment: 1000.0  # R on each increment du, 1/rad^2
+  steer_increment: 200.0   # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
   # per_point: eq. (23) as printed, every prediction point weighs the same (VMPC's 12 short
   # points then dominate its 13 long ones); per_time: Q scaled by each step's length over the
