@@ -205,8 +205,9 @@ def test_large_initial_offset_is_recovered_within_a_few_ticks(sedan, controller_
     # earlier version held the steering for 9.6 s here); with a 400 cap, measured: ticks 0, 1
     # and then every other tick run out, since each capped iterate warm-starts the next tick.
     for cap, most_failures, steer_after in ((None, 0, -0.12), (400, 6, -0.048)):
-        ctl = make(sedan, controller_file) if cap is None else make(
-            sedan, controller_file, solver_max_iter=cap)
+        # measured with R = 1000 (the weight before the actuator model; R = 200 is the default)
+        ctl = make(sedan, controller_file, weight_steer_increment=1000.0) if cap is None else make(
+            sedan, controller_file, solver_max_iter=cap, weight_steer_increment=1000.0)
         x, steer, failures = np.array([1.5, 0, 0, 0]), 0.0, 0
         for _ in range(10):
             res = ctl.step(x, 15 / 3.6, np.zeros(25), steer)
@@ -310,10 +311,13 @@ def test_moves_into_the_long_section_steer_into_a_curve_ahead(sedan, controller_
     # 1.34 s: the optimum then starts with a small right (negative) steer, measured -1.5 mrad,
     # the late curve entry seen in the evaluation. With N_c = 16, moves reach four FOH steps
     # into the long section and the first command already steers left.
-    ctl = make(sedan, controller_file, control_horizon=16, output_weighting=weighting)
+    # (measured with R = 1000, the weight before the actuator model)
+    ctl = make(sedan, controller_file, control_horizon=16, output_weighting=weighting,
+               weight_steer_increment=1000.0)
     kappa = np.interp(ctl.schedule.start_times, [0.0, 1.54], [0.0, 0.004])
     assert ctl.step(ZERO, 15.0, kappa, 0.0).steer > 0.0
-    table_2 = make(sedan, controller_file, output_weighting=weighting)
+    table_2 = make(sedan, controller_file, output_weighting=weighting,
+                   weight_steer_increment=1000.0)
     assert table_2.step(ZERO, 15.0, kappa, 0.0).steer < 0.0
 
 
@@ -372,7 +376,7 @@ def test_speed_dependent_bounds_hold_in_every_command(sedan_actuated, controller
     ctl = PathTrackingController(sedan_actuated, load_controller(controller_file))
     speed = 100 / 3.6
     angle, rate = sedan_actuated.steer_bounds_at(speed)
-    u, n = 0.0, ctl.schedule.num_steps
+    u, n = 0.0, len(ctl.preview_arc_lengths(0.0, speed))  # the horizon of the speed's band
     for _ in range(60):
         r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), speed, np.zeros(n), u)
         assert abs(r.steer) <= angle + 1e-12
@@ -383,6 +387,7 @@ def test_speed_dependent_bounds_hold_in_every_command(sedan_actuated, controller
     # the QP stays feasible
     faster = 120 / 3.6
     angle2, rate2 = sedan_actuated.steer_bounds_at(faster)
+    assert len(ctl.preview_arc_lengths(0.0, faster)) == n
     r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), faster, np.zeros(n), u)
     assert r.used_solution and abs(u) - rate2 * 0.02 - 1e-12 <= abs(r.steer) <= abs(u)
     assert angle2 < angle
