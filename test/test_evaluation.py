@@ -127,6 +127,13 @@ def test_eval_writes_metrics_report_and_figures(tmp_path):
     (["--scenario", "highway", "--controller", "pid"], "unknown controller 'pid'"),
     (["--scenario", "highway", "--plant", "abc"], "unknown plant 'abc'"),
     (["--path-file", "/nonexistent.csv"], "cannot read"),
+    (["--scenario", "highway", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),
+    (["--scenario", "highway", "--dead-time", "-0.1"], "--dead-time -0.1 is out of range"),
+    (["--scenario", "highway", "--steer-lag", "0.1", "--model-steer-lag", "fast"],
+     "'fast' is neither seconds"),
+    (["--scenario", "highway", "--workers", "0"], "--workers 0 is out of range"),
+    (["--sweep", "--scenario", "highway"], "--sweep runs the paper's five conditions"),
+    ([], "one of --scenario, --path-file or --sweep is required"),
 ])
 def test_eval_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
     out = tmp_path / "out"
@@ -174,21 +181,3 @@ def test_actuator_grid_metrics_do_not_depend_on_the_worker_count(tmp_path):
              for r in runs[1]]
     assert cells == [(0.1, 0.04, 0.1, 0.02), (0.3, 0.04, 0.3, 0.02)]
     assert all(r["controller"] == "default" and r["completed"] for r in runs[1])
-
-
-@pytest.mark.parametrize("args, words", [
-    (["--scenario", "highway", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),
-    (["--scenario", "highway", "--dead-time", "-0.1"], "--dead-time -0.1 is out of range"),
-    (["--scenario", "highway", "--steer-lag", "0.1", "--model-steer-lag", "fast"],
-     "'fast' is neither seconds"),
-    (["--scenario", "highway", "--workers", "0"], "--workers 0 is out of range"),
-    (["--sweep", "--scenario", "highway"], "--sweep runs the paper's five conditions"),
-    ([], "one of --scenario, --path-file or --sweep is required"),
-])
-def test_eval_bad_actuator_options_exit_2(tmp_path, args, words):
-    out = tmp_path / "out"
-    proc = run(*args, "--out", str(out))
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], proc.stderr
-    assert not out.exists()
