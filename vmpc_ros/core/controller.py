@@ -75,7 +75,8 @@ MAX_COMPENSATED_DELAY = 1.5
 HORIZON_HYSTERESIS = 0.03
 # the attributes that belong to one horizon (one speed band)
 _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
-                  "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref")
+                  "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref",
+                  "_model", "_zoh_cache")
 
 
 @dataclass(frozen=True)
@@ -116,8 +117,6 @@ class PathTrackingController:
         self.history = CommandHistory(params.control_period, vehicle.steer_time_constant,
                                       int(math.ceil(2 * MAX_COMPENSATED_DELAY
                                                     / params.control_period)) + 2)
-        self._zoh_cache: dict[int, DiscreteStep] = {}
-        self._model = None
         self._apply_limits()
         self._last_steer = 0.0
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
@@ -152,6 +151,8 @@ class PathTrackingController:
         self._free_in = np.zeros(self.num_states + 1 + schedule.num_steps)  # [x0; u_prev; kappa]
         self._free_response = np.zeros((2 * schedule.num_steps, self._free_in.size))
         self._y_ref = np.zeros(2 * schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
+        self._model = None  # the error model of the last build (the roll over the dead time)
+        self._zoh_cache: dict[int, DiscreteStep] = {}
 
     def _load_horizon(self, i: int) -> None:
         for a, value in self._horizons[i].items():
@@ -266,7 +267,7 @@ class PathTrackingController:
             return self.predict_error_state(error_state, speed, curvature, previous_steer,
                                             delay), delay
         self.actuation_delay = min(max(extra, 0.0), MAX_COMPENSATED_DELAY)
-        x0 = self._full_state(error_state)
+        x0 = self._full_state(error_state, -age)  # the wheel angle at the measurement
         if (x0 is None or age <= 0.0 or not math.isfinite(curvature)
                 or not (isinstance(speed, Real) and math.isfinite(speed) and speed > 0.0)):
             return np.asarray(error_state, dtype=float), 0.0
