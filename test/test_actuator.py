@@ -149,3 +149,32 @@ def test_dead_time_is_tracked_in_closed_loop_only_when_modelled(sedan, controlle
     assert known.outcome in ("completed", "timeout")
     assert np.max(np.abs(known.lateral_error)) < 0.05
     assert unknown.outcome == "diverged" or np.max(np.abs(unknown.lateral_error)) > 0.5
+
+
+@pytest.mark.parametrize("tau, dead, age", [(0.1, 0.04, 0.05), (0.2, 0.0, 0.08), (0.05, 0.03, 0.013)])
+def test_measurement_age_is_rolled_over_the_commands_acting_then(sedan, controller_file, tau,
+                                                                  dead, age):
+    # compensate_delays: from the measurement (age s ago) to now, with the wheel angle the
+    # commands gave at the measurement, against solve_ivp over the same commands
+    vehicle = dataclasses.replace(sedan, steer_time_constant=tau, steer_dead_time=dead)
+    ctl = PathTrackingController(vehicle, load_controller(controller_file, "mpc"))
+    ctl.reset(0.0)
+    sent = list(np.random.default_rng(9).normal(0.0, 0.02, 12))
+    for u in sent:
+        ctl.history.record(u)
+    speed, kappa, x0 = 15.0, -0.003, np.array([0.1, 0.05, -0.01, 0.02])
+    got, ahead = ctl.compensate_delays(x0, speed, kappa, sent[-1], age)
+    assert ahead == age and got.shape == (5,)
+    model = ErrorDynamics(dataclasses.replace(vehicle, steer_time_constant=0.0)).at_speed(speed)
+    n = len(sent)
+    cuts = sorted({-age, 0.0, *[dead - m * T for m in range(1, n + 1) if -age < dead - m * T < 0.0]})
+    delta = actuator_wheel_angles(sent, tau, dead, [n * T - age])[0]
+    z = np.append(x0, delta)
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        u = sent[n - (math.floor((dead - 0.5 * (a + b)) / T) + 1)]  # u_{k-m} over [D-mT, D-(m-1)T)
+        z = solve_ivp(lambda t, s: np.append(model.A @ s[:4] + model.B * s[4]
+                                             + model.w_per_curvature * kappa, (u - s[4]) / tau),
+                      (a, b), z, method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
+    # the wheel angle at the measurement comes from the Euler reference (0.1 ms): its error
+    # carries into the state
+    np.testing.assert_allclose(got, z, rtol=1e-4, atol=2e-4 * 0.02 / tau)
