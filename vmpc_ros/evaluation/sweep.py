@@ -3,7 +3,7 @@
 A cell is one (steering lag, dead time) pair of the plant; each cell runs every condition
 (road x speed) of the sweep. Per controller and cell the heat maps show the fraction of the
 conditions completed and the largest max |e_y| over them (over the completed runs; a cell where
-a run did not complete is hatched and marked "x"). `SWEEP_LAGS` x `SWEEP_DEAD_TIMES` on the
+a run did not complete is marked "x"). `SWEEP_LAGS` x `SWEEP_DEAD_TIMES` on the
 paper's five conditions (`PAPER_CONDITIONS`) is `vmpc-eval --sweep`.
 
 The controller's model of the actuator (`ModelValue`): the plant's own value (known), a fixed
