@@ -1,9 +1,30 @@
 # VMPC / MPC path-tracking controller (paper Sections 3-4, Table 2). SI units.
-# `schedule` picks one of `schedules`; the other entries are the baselines of the comparison.
+# `schedule` picks one of `schedules` (the node's default, `vmpc-eval --controller default`);
+# the other entries are the baselines of the comparison.
 # A schedule is a list of segments {count: steps, dt: step length in s, hold: zoh | foh}, or
-# {steps: [segments], control_horizon: N} to give it its own N_c.
-schedule: vmpc
+# {steps: [segments], control_horizon: N} to give it its own N_c, or
+# {by_speed: [{up_to: m/s, control_horizon: N, steps: [segments]}, ...]}: one horizon per speed
+# band (the first band whose up_to >= v_x, with 3 % hysteresis at the edges; the last band must
+# reach model.max_speed).
+schedule: vmpc_speed
 schedules:
+  # The default: N_s scheduled on speed (the paper's Remark 1) with free moves that reach the
+  # long FOH section (N_c > N_s). Up to 60 km/h, where 0.02 s steps cover little road, 25 short
+  # steps (0.5 s) plus 8 long ones (1.3 s in all, N_c = 28: three moves in the FOH section);
+  # above, 16 short steps plus 12 long ones (1.52 s, N_c = 20: four FOH moves), a smaller QP.
+  # Chosen on the built-in roads (README, "Results": how, and where it loses).
+  vmpc_speed:
+    by_speed:
+      - up_to: 16.7
+        control_horizon: 28
+        steps:
+          - {count: 25, dt: 0.02, hold: zoh}
+          - {count: 8, dt: 0.10, hold: foh}
+      - up_to: 45.0
+        control_horizon: 20
+        steps:
+          - {count: 16, dt: 0.02, hold: zoh}
+          - {count: 12, dt: 0.10, hold: foh}
   # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
   # T_l = 0.1 s: N_p = 25 prediction points over 1.54 s.
   vmpc:
@@ -28,14 +49,16 @@ schedules:
 control_period: 0.02    # s, T_s: one controller step per tick (50 Hz)
 control_horizon: 10     # N_c (Table 2): free steering increments
 
-# Weights of eq. (23). The paper does not give Q, R or rho; these were chosen on the built-in
-# roads with the multi-body plant (README, "Results"). R trades tracking for robustness to the
-# unmodelled steering lag (50 ms in the plants): with R = 200 the lateral error halves on the
-# double-lane road, but VMPC and MPC-long fall into a 1.5 Hz steering oscillation at 120 km/h.
+# Weights of eq. (23), one set for every schedule and condition. The paper does not give Q, R
+# or rho; these were chosen on the built-in roads with the multi-body plant and the sedan's
+# actuator model (README, "Results"). Without the actuator in the model R had to be 1000 (with
+# R = 200 VMPC and MPC-long fell into a 1.5 Hz steering oscillation at 120 km/h, the unmodelled
+# 50 ms lag); with the lag as a model state R = 200 is stable on all five conditions and tracks
+# 1.2-1.5x closer than R = 1000 (double_lane 15/70 km/h, highway 120 km/h, vmpc_speed and mpc).
 weights:
   lateral_error: 100.0     # Q on e_y, 1/m^2
   heading_error: 100.0     # Q on e_phi, 1/rad^2
-  steer_increment: 1000.0  # R on each increment du, 1/rad^2
+  steer_increment: 200.0   # R on each increment du, 1/rad^2
   slack: 1000.0            # rho on eps^2 (eps is a fraction of the output bounds)
   # per_point: eq. (23) as printed, every prediction point weighs the same (VMPC's 12 short
   # points then dominate its 13 long ones); per_time: Q scaled by each step's length over the

@@ -74,6 +74,23 @@ VEHICLE_FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("max_steer_rate", "rad/s", 0.01, 10.0, "largest front wheel angle rate magnitude"),
 )
 
+# Optional vehicle keys (steering actuator, speed-dependent steering bounds): a file without
+# them gets the default, with which the controller behaves as for a vehicle without the key
+# (no lag, no dead time, no speed-dependent bound).
+OPTIONAL_VEHICLE_FIELDS: tuple[tuple[FieldSpec, float], ...] = (
+    (FieldSpec("steer_time_constant", "s", 0.0, 2.0,
+               "first-order lag of the steering actuator, wheel angle towards the command "
+               "(0: none modelled)"), 0.0),
+    (FieldSpec("steer_dead_time", "s", 0.0, 0.5,
+               "dead time from a steering command to the actuator (CAN, MCU; 0: none)"), 0.0),
+    (FieldSpec("max_lateral_accel", "m/s^2", 0.0, 30.0,
+               "the tires' lateral limit: the steering angle is bounded by the steady-state "
+               "angle that gives it, (L / v^2 + K_us) a_max (0: no speed-dependent bound)"), 0.0),
+    (FieldSpec("max_lateral_jerk", "m/s^3", 0.0, 1000.0,
+               "bounds the steering rate by speed, (L / v^2 + K_us) j_max (0: no "
+               "speed-dependent bound)"), 0.0),
+)
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -91,10 +108,36 @@ class VehicleParams:
     cg_height: float
     max_steer_angle: float
     max_steer_rate: float
+    steer_time_constant: float = 0.0   # s, 0: no actuator lag
+    steer_dead_time: float = 0.0       # s
+    max_lateral_accel: float = 0.0     # m/s^2, 0: no speed-dependent angle bound
+    max_lateral_jerk: float = 0.0      # m/s^3, 0: no speed-dependent rate bound
 
     @property
     def wheelbase(self) -> float:
         return self.cg_to_front_axle + self.cg_to_rear_axle
+
+    @property
+    def understeer_gradient(self) -> float:
+        """K_us (rad s^2/m): steady-state delta = (L / v^2 + K_us) a_y (Rajamani eq. 3.15 with
+        C per tire, 2 C per axle)."""
+        m, lf, lr = self.mass, self.cg_to_front_axle, self.cg_to_rear_axle
+        cf, cr = 2.0 * self.cornering_stiffness_front, 2.0 * self.cornering_stiffness_rear
+        return m / self.wheelbase * (lr / cf - lf / cr)
+
+    def steer_bounds_at(self, speed: float) -> tuple[float, float]:
+        """(angle, rate) bounds at `speed` from max_lateral_accel and max_lateral_jerk: the
+        steady-state steering of the lateral acceleration (jerk) limit, (L / v^2 + K_us) a
+        with K_us counted only when positive (understeer), capped by max_steer_angle and
+        max_steer_rate; the caps alone where a limit is 0."""
+        v2 = max(speed, 0.1) ** 2
+        gain = self.wheelbase / v2 + max(self.understeer_gradient, 0.0)
+        angle, rate = self.max_steer_angle, self.max_steer_rate
+        if self.max_lateral_accel > 0.0:
+            angle = min(angle, gain * self.max_lateral_accel)
+        if self.max_lateral_jerk > 0.0:
+            rate = min(rate, gain * self.max_lateral_jerk)
+        return angle, rate
 
 
 CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
@@ -144,6 +187,14 @@ def check_retune(field: str, value: Any) -> float:
 
 
 @dataclass(frozen=True)
+class SpeedBand:
+    """One horizon of a speed-scheduled controller: used up to `up_to` m/s."""
+    up_to: float
+    schedule: Schedule
+    control_horizon: int
+
+
+@dataclass(frozen=True)
 class ControllerParams:
     """Everything the VMPC/MPC core needs besides the vehicle. See config/controller.yaml."""
 
@@ -170,16 +221,32 @@ class ControllerParams:
     solver_max_iter: int = 200
     solver_polish: bool = False
     solver_check_termination: int = 5
+    # speed-scheduled horizons (ascending up_to); empty: `schedule` and `control_horizon` at
+    # every speed. When given, `schedule` and `control_horizon` are the first band's.
+    speed_bands: tuple[SpeedBand, ...] = ()
+
+    @property
+    def bands(self) -> tuple[SpeedBand, ...]:
+        """The horizons by speed (one band up to max_speed for an unscheduled controller)."""
+        return self.speed_bands or (SpeedBand(self.max_speed, self.schedule,
+                                              self.control_horizon),)
 
     def __post_init__(self) -> None:
-        if self.control_horizon > self.schedule.num_steps:
-            raise ConfigError(f"{self.name}: control_horizon = {self.control_horizon} exceeds the "
-                              f"{self.schedule.num_steps} prediction steps of the schedule")
-        first = self.schedule.steps[0].dt
-        if abs(first - self.control_period) > 1e-9:
-            raise ConfigError(f"{self.name}: the first step of the schedule ({first:g} s) must "
-                              f"equal control_period ({self.control_period:g} s): the first "
-                              "move is applied for one tick and the warm start shifts by one")
+        for band in self.bands:
+            if band.control_horizon > band.schedule.num_steps:
+                raise ConfigError(f"{self.name}: control_horizon = {band.control_horizon} "
+                                  f"exceeds the {band.schedule.num_steps} prediction steps of "
+                                  "the schedule")
+            first = band.schedule.steps[0].dt
+            if abs(first - self.control_period) > 1e-9:
+                raise ConfigError(f"{self.name}: the first step of the schedule ({first:g} s) "
+                                  f"must equal control_period ({self.control_period:g} s): the "
+                                  "first move is applied for one tick and the warm start shifts "
+                                  "by one")
+        ups = [b.up_to for b in self.speed_bands]
+        if ups and (ups != sorted(set(ups)) or ups[-1] < self.max_speed):
+            raise ConfigError(f"{self.name}: by_speed up_to = {ups} must increase and the last "
+                              f"reach model.max_speed = {self.max_speed} m/s")
         if self.min_model_speed >= self.max_speed:
             raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} must be below "
                               f"model.max_speed = {self.max_speed}")
@@ -236,8 +303,11 @@ def vehicle_from_mapping(tree: Mapping[str, Any], where: str = "vehicle") -> Veh
     name = tree.get("name", "vehicle")
     if not isinstance(name, str):
         raise ConfigError(f"{where}: name = {name!r} is not a string")
-    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | {"name"}, where)
+    optional = {f.key: (f, default) for f, default in OPTIONAL_VEHICLE_FIELDS}
+    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | set(optional) | {"name"}, where)
     values = {f.key: f.check(_lookup(tree, f.key, where), where) for f in VEHICLE_FIELDS}
+    values |= {key: f.check(tree[key], where) if key in tree else default
+               for key, (f, default) in optional.items()}
     return VehicleParams(name=name, **values)
 
 
@@ -285,13 +355,31 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
     entry, here = schedules[name], f"{where}: schedules.{name}"
     horizon_override = None
-    if isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c
+    bands: list[SpeedBand] = []
+    if isinstance(entry, Mapping) and set(entry) == {"by_speed"}:
+        items = entry["by_speed"]
+        if not isinstance(items, list) or not items:
+            raise ConfigError(f"{here}.by_speed: expected a non-empty list of "
+                              "{up_to, control_horizon, steps}")
+        up_spec = FieldSpec("up_to", "m/s", 0.1, 100.0, "band's top speed")
+        for i, band in enumerate(items):
+            there = f"{here}.by_speed[{i}]"
+            if not isinstance(band, Mapping) or set(band) != {"up_to", "control_horizon", "steps"}:
+                raise ConfigError(f"{there}: expected keys up_to, control_horizon, steps; "
+                                  f"got {band!r}")
+            bands.append(SpeedBand(
+                up_spec.check(band["up_to"], there),
+                schedule_from_list(band["steps"], there),
+                _SPEC_BY_KEY["control_horizon"].check(band["control_horizon"], there)))
+        horizon_override = bands[0].control_horizon
+        entry = None
+    elif isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c
         if set(entry) != {"steps", "control_horizon"}:
             raise ConfigError(f"{here}: expected a list of segments or the keys steps, "
-                              f"control_horizon; got {', '.join(map(str, entry))}")
+                              f"control_horizon (or by_speed); got {', '.join(map(str, entry))}")
         horizon_override = _SPEC_BY_KEY["control_horizon"].check(entry["control_horizon"], here)
         entry = entry["steps"]
-    schedule = schedule_from_list(entry, here)
+    schedule = bands[0].schedule if bands else schedule_from_list(entry, here)
     v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:
@@ -328,6 +416,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         solver_max_iter=v["solver.max_iter"],
         solver_check_termination=v["solver.check_termination"],
         solver_polish=polish,
+        speed_bands=tuple(bands),
     )
 
 
