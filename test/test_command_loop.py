@@ -6,6 +6,7 @@ Reference values: the loop's default settings (= config/vmpc_controller.yaml's):
 max_lateral_accel 3 m/s^2, max_lateral_error 2 m; config/controller.yaml: max_speed 45 m/s.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -91,14 +92,17 @@ def test_a_tracking_error_beyond_the_bound_latches_until_a_new_path():
 
 
 def test_consecutive_qp_failures_latch_a_stop():
-    loop = make_loop(max_qp_failures=3)
+    # OSQP allowed one iteration cannot converge on a 0.5 m offset: max_iter_reached each tick
+    vehicle, params = load_configs("", "", "vmpc")
+    params = dataclasses.replace(params, solver_max_iter=1, solver_check_termination=1)
+    loop = CommandLoop(vehicle, params, LoopSettings().replace(max_qp_failures=3))
     path = straight()
     give_path(loop, path)
-    results = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, v=50.0))
-               for k in range(3)]   # 50 m/s > max_speed 45: step() refuses
-    assert [r.step.status for r in results] == ["speed_out_of_range"] * 3
+    results = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, offset=0.5))
+               for k in range(3)]
+    assert [r.step.status for r in results] == ["max_iter_reached"] * 3
     assert [r.latched for r in results[:2]] == [None, None]
-    assert results[2].latched == "3 consecutive QP failures (speed_out_of_range)"
+    assert results[2].latched == "3 consecutive QP failures (max_iter_reached)"
     r = loop.tick(T0 + 60 * MS, odom_at(path, 10.0, T0 + 60 * MS))
     assert r.stop_reason == results[2].latched and r.step is None
 
@@ -184,3 +188,58 @@ def test_parameters_and_corrupt_odometry():
     assert odom_sample(1, math.nan, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0) is None
     s = odom_sample(7, 1.0, 2.0, 0.0, 0.0, math.sin(0.25), math.cos(0.25), 3.0, 0.1, 0.2)
     assert s.yaw == pytest.approx(0.5, abs=1e-15) and s.stamp_ns == 7
+
+
+@pytest.mark.parametrize("v", [60.0, 1e6, math.inf])
+def test_an_implausible_first_odometry_speed_is_refused_and_sets_no_speed(v):
+    """A first odometry faster than max_speed (45 m/s) is a glitch: it stops with the reason
+    and the command stays 0 (it took 59.94 m/s from v = 60 m/s)."""
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, speed=8.0)
+    for k in range(3):
+        r = loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, v=v))
+        assert r.speed == 0.0 and not r.speed_command_set and r.step is None
+        assert "is implausible (beyond max_speed 45 m/s)" in r.stop_reason
+    # a plausible one afterwards is taken over
+    r = loop.tick(T0 + 60 * MS, odom_at(path, 10.0, T0 + 60 * MS, v=7.0))
+    assert r.stop_reason == "" and r.speed == pytest.approx(7.0 + 0.03, abs=1e-12)
+
+
+def test_the_take_over_speed_and_every_command_are_bounded_by_the_path_top_speed():
+    """30 m/s is a plausible speed (< 45 m/s) but the path's profile tops out at 8 m/s: the
+    take-over command is 8 m/s, not 29.94; a new path with a lower top speed cuts it again."""
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, speed=8.0)
+    speeds = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, v=30.0)).speed
+              for k in range(3)]
+    assert speeds == pytest.approx([8.0] * 3, abs=1e-12)
+    give_path(loop, path, stamp=2, speed=5.0)
+    r = loop.tick(T0 + 60 * MS, odom_at(path, 10.0, T0 + 60 * MS, v=8.0))
+    assert r.speed == pytest.approx(5.0, abs=1e-12)
+    # without a path the bound is max_speed (45 m/s), and the command ramps down from there
+    loop = make_loop()
+    r = loop.tick(T0, odom_at(path, 10.0, T0, v=44.0))
+    assert r.stop_reason == "no path" and r.speed == pytest.approx(44.0 - 0.06, abs=1e-12)
+
+
+def test_a_reversing_vehicle_is_stopped_with_the_reason():
+    """-5 m/s (backwards) was tracked with the command rising; small negative noise at a
+    standstill (above MIN_ODOM_SPEED = -0.5 m/s) is not a reason to stop."""
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, speed=8.0)
+    r = loop.tick(T0, odom_at(path, 10.0, T0, v=5.0))
+    assert r.stop_reason == "" and r.speed == pytest.approx(5.03, abs=1e-12)
+    results = [loop.tick(T0 + k * 20 * MS, odom_at(path, 10.0, T0 + k * 20 * MS, v=-5.0))
+               for k in range(1, 4)]
+    assert all(r.stop_reason == "odometry speed -5.00 m/s: the vehicle rolls backwards"
+               for r in results)
+    assert [r.speed for r in results] == pytest.approx([5.03 - 0.06 * k for k in (1, 2, 3)],
+                                                       abs=1e-12)
+    assert all(r.steer == results[0].steer for r in results)   # steering held
+    fresh = make_loop()
+    give_path(fresh, path, speed=8.0)
+    r = fresh.tick(T0, odom_at(path, 10.0, T0, v=-0.05))
+    assert r.stop_reason == "" and r.speed == pytest.approx(0.03, abs=1e-12)

@@ -13,7 +13,8 @@ One tick (in this order):
 1. Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
    no path, no odometry, odometry older than `odom_timeout` by its stamp, stamped more than
    `odom_timeout` in the future, received longer ago than max(odom_timeout, 5 periods) by the
-   wall clock, or a latched stop.
+   wall clock, an odometry speed faster than the controller's max_speed (implausible) or
+   below MIN_ODOM_SPEED (rolling backwards), or a latched stop.
 2. The tracking error of eq. (3) (`core.path.tracking_error`), searched within a window of
    max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
    tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
@@ -26,7 +27,9 @@ One tick (in this order):
 5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
    previewed curvature, v <= sqrt(a_lat,max / max|kappa|), and moved towards that target by at
    most max_accel T up or max_decel T down per tick (T = the control period). The first tick
-   that has odometry takes over a moving vehicle at its speed.
+   that has a usable odometry speed takes over a moving vehicle at its speed. Every speed
+   command lies in [0, min(max_speed, the path's highest profile speed)]: a take-over or a
+   command above that is cut to it at once.
 
 What an offline re-run from a bag cannot reproduce: the wall-clock watchdog (step 1, "no
 odometry received for ..."; the re-run passes the age 0 unless the recorded diagnostics say the
@@ -51,6 +54,9 @@ from vmpc_ros.core.params import (RETUNABLE, ControllerParams, VehicleParams, co
 from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
+# m/s: odometry slower than this says the vehicle rolls backwards (a forward-only controller
+# stops it); the margin keeps a standing vehicle's odometry noise from stopping it
+MIN_ODOM_SPEED = -0.5
 MAP_FRAME = "map"
 NS = 1_000_000_000
 
@@ -220,6 +226,7 @@ class CommandLoop:
         self.path: ReferencePath | None = None
         self.path_stamp_ns: int | None = None
         self._speed_profile: np.ndarray | None = None
+        self._top_speed: float | None = None   # m/s, the path's highest profile speed
         self._s_hint: float | None = None
         self.steer = 0.0
         self.speed_command: float | None = None
@@ -257,6 +264,7 @@ class CommandLoop:
         except (PathError, ValueError) as exc:
             raise PathRefused(str(exc)) from None
         self.path, self._speed_profile, self.path_stamp_ns = ref, speed, int(stamp)
+        self._top_speed = float(np.max(speed))
         self._s_hint = None
         self.latched = None
         self.failures = 0
@@ -282,6 +290,8 @@ class CommandLoop:
         elif odom_received_age > max(cfg.odom_timeout, 5 * self.period):
             # received long ago by the wall clock, whatever its stamp says
             reason = f"no odometry received for {odom_received_age:.3f} s"
+        elif (speed_problem := self._odom_speed_problem(odom)) is not None:
+            reason = speed_problem
         elif self.latched is not None:
             reason = self.latched
         result, err, kappa = None, None, None
@@ -311,15 +321,18 @@ class CommandLoop:
                         self.latched = f"{self.failures} consecutive QP failures ({result.status})"
                         reason = self.latched
                 self.steer = result.steer
-        if self.speed_command is None and odom is not None:
-            self.speed_command = max(odom.v_x, 0.0)  # take over a moving vehicle at its speed
+        top = self._speed_cap()
+        if (self.speed_command is None and odom is not None
+                and self._odom_speed_problem(odom) is None):
+            # take over a moving vehicle at its speed, within the vehicle's and the path's top
+            self.speed_command = min(max(odom.v_x, 0.0), top)
         if self.speed_command is None:
             speed = 0.0  # nothing known yet: stand still
         else:
             target = self._speed_target(err.s, kappa) if reason is None else 0.0
             up, down = cfg.max_accel * self.period, cfg.max_decel * self.period
             self.speed_command = min(max(target, self.speed_command - down),
-                                     self.speed_command + up)
+                                     self.speed_command + up, top)
             speed = self.speed_command
         return TickResult(now_ns=now_ns, steer=self.steer, speed=speed, stop_reason=reason or "",
                           latched=self.latched, step=result, error=err,
@@ -339,6 +352,22 @@ class CommandLoop:
             s_now = err.s + max(odom.v_x, 0.0) * delay
         kappa = self.path.curvature_at(controller.preview_arc_lengths(s_now, odom.v_x))
         return controller.step(x0, max(odom.v_x, 1e-3), kappa, self.steer), kappa
+
+    def _odom_speed_problem(self, odom: OdomSample) -> str | None:
+        """Why the odometry's speed is not usable, or None: faster than the vehicle's
+        max_speed (implausible: a glitch or a unit error, refused like a NaN), or backwards."""
+        top = self.controller.params.max_speed
+        if not abs(odom.v_x) <= top:
+            return (f"odometry speed {odom.v_x:g} m/s is implausible (beyond max_speed "
+                    f"{top:g} m/s)")
+        if odom.v_x < MIN_ODOM_SPEED:
+            return f"odometry speed {odom.v_x:.2f} m/s: the vehicle rolls backwards"
+        return None
+
+    def _speed_cap(self) -> float:
+        """The largest speed command: the controller's max_speed and the path's top speed."""
+        top = self.controller.params.max_speed
+        return top if self._top_speed is None else min(top, self._top_speed)
 
     def _speed_target(self, s: float, kappa: np.ndarray) -> float:
         path = self.path
