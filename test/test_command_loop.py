@@ -243,3 +243,20 @@ def test_a_reversing_vehicle_is_stopped_with_the_reason():
     give_path(fresh, path, speed=8.0)
     r = fresh.tick(T0, odom_at(path, 10.0, T0, v=-0.05))
     assert r.stop_reason == "" and r.speed == pytest.approx(0.03, abs=1e-12)
+
+
+@pytest.mark.parametrize("index, axis", [(-1, "x"), (0, "y"), (150, "x")])
+def test_a_path_with_non_physical_coordinates_is_refused_at_arrival(index, axis):
+    """A coordinate of 1e300 m was accepted (the car then stopped with a WARN): refused with
+    the point and the bound (1e8 m), the previous path kept."""
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path, stamp=1)
+    x, y = path.x.copy(), path.y.copy()
+    (x if axis == "x" else y)[index] = 1e300
+    with pytest.raises(PathRefused, match=r"is not a physical map coordinate.*<= 1e\+08 m"):
+        loop.set_path(2, "map", x, y, path.curvature, np.full(len(x), 8.0))
+    assert loop.path_stamp_ns == 1 and loop.path.length == pytest.approx(300.0)
+    # a path far from the origin but on Earth (UTM-like, 5e6 m) is taken
+    assert loop.set_path(3, "map", path.x + 5e5, path.y + 5e6, path.curvature,
+                         np.full(len(x), 8.0))

@@ -89,6 +89,10 @@ __all__ = [
 MIN_SEGMENT_LENGTH = 1e-6
 """Consecutive path points closer than this (m) are rejected as duplicates."""
 
+MAX_ABS_COORDINATE = 1e8
+"""Path coordinates beyond +-this (m; 2.5 times the Earth's circumference, 10 times the
+largest UTM northing) are not a place on a map: rejected (they overflow the geometry)."""
+
 CURVATURE_SOURCES = ("given", "geometry", "spline")
 """Where `ReferencePath.curvature` came from: given by the caller, Menger curvature of the
 vertices, or the derivatives of a cubic spline (`resample(..., method="cubic")`)."""
@@ -128,6 +132,11 @@ def _check_points(x: np.ndarray, y: np.ndarray, min_points: int) -> None:
     if bad.size:
         i = int(bad[0])
         raise PathError(f"path point {i} is not finite: x={float(x[i])!r}, y={float(y[i])!r}")
+    far = np.flatnonzero(np.maximum(np.abs(x), np.abs(y)) > MAX_ABS_COORDINATE)
+    if far.size:
+        i = int(far[0])
+        raise PathError(f"path point {i} is not a physical map coordinate: x={float(x[i])!r}, "
+                        f"y={float(y[i])!r} m (|x|, |y| <= {MAX_ABS_COORDINATE:g} m)")
     d = np.hypot(np.diff(x), np.diff(y))
     dup = np.flatnonzero(d < MIN_SEGMENT_LENGTH)
     if dup.size:
@@ -281,8 +290,9 @@ class ReferencePath:
                     max_abs_curvature: Optional[float] = None) -> "ReferencePath":
         """Validate the vertices and derive s, heading and (if not given) curvature.
 
-        x, y: vertex coordinates (m), same length >= min_points, finite, no two consecutive
-        points closer than MIN_SEGMENT_LENGTH, no immediate reversal (P_{i-1} == P_{i+1}).
+        x, y: vertex coordinates (m), same length >= min_points, finite and within
+        +-MAX_ABS_COORDINATE, no two consecutive points closer than MIN_SEGMENT_LENGTH, no
+        immediate reversal (P_{i-1} == P_{i+1}).
         curvature: per-vertex curvature (1/m), e.g. from a planner; None computes it from the
         geometry. max_abs_curvature (1/m): if given, |curvature| above it is rejected (applies
         to given and to computed curvature). Raises PathError naming the offending index.

@@ -7,7 +7,8 @@ Inputs of a tick: the time `now_ns` (integer nanoseconds of the node's clock; th
 the command and its diagnostics with it), the latest odometry (`OdomSample`, its header stamp
 in integer nanoseconds), the wall-clock time since that odometry was received, and the path
 last accepted by `set_path` (validated: frame `map`, one profile point per pose, finite speeds
-in [0, max_speed], at least 3 points, |curvature| <= MAX_PATH_CURVATURE).
+in [0, max_speed], at least 3 points, coordinates within +-`core.path.MAX_ABS_COORDINATE`,
+|curvature| <= MAX_PATH_CURVATURE).
 
 One tick (in this order):
 1. Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
