@@ -226,7 +226,10 @@ def _read_yaml(path: str | Path) -> tuple[dict, str]:
     try:
         tree = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{where}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        detail = problem or str(exc).splitlines()[0]
+        raise ConfigError(f"{where}: not valid YAML{at} ({detail})") from None
     if not isinstance(tree, dict):
         raise ConfigError(f"{where}: expected a mapping at the top level")
     return tree, where
@@ -253,7 +256,7 @@ def schedule_from_list(items: Any, where: str) -> Schedule:
     """A schedule in YAML: a list of segments `{count: N, dt: seconds, hold: zoh|foh}`."""
     if not isinstance(items, list) or not items:
         raise ConfigError(f"{where}: a schedule must be a non-empty list of "
-                          "{count, dt, hold} segments, got {items!r}")
+                          f"{{count, dt, hold}} segments, got {items!r}")
     count_spec = FieldSpec("count", "steps", 1, 1000, "steps in this segment", integer=True)
     dt_spec = FieldSpec("dt", "s", 1e-4, 10.0, "step length")
     steps: list[Step] = []

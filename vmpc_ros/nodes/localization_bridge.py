@@ -373,7 +373,7 @@ class LocalizationBridge(Node):
 
 
 def main(args=None):
-    return run(LocalizationBridge, args)
+    return run(LocalizationBridge, args, name="localization_bridge")
 
 
 if __name__ == "__main__":

@@ -237,7 +237,7 @@ class PathServer(Node):
 
 
 def main(args=None) -> int:
-    return run(PathServer, args)
+    return run(PathServer, args, name="path_server")
 
 
 if __name__ == "__main__":

@@ -285,7 +285,7 @@ class VmpcControllerNode(Node):
 
 
 def main(args=None) -> int:
-    return run(VmpcControllerNode, args)
+    return run(VmpcControllerNode, args, name="vmpc_controller")
 
 
 if __name__ == "__main__":

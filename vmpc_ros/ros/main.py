@@ -1,4 +1,12 @@
-"""The Jazzy-shaped main() of every node: init, spin, clean shutdown on Ctrl-C or SIGTERM."""
+"""The Jazzy-shaped main() of every node: init, spin, clean shutdown on Ctrl-C or SIGTERM.
+
+A bad start-up ends with one line on stderr and exit code 1, never a traceback: ROS arguments
+rcl refuses (a missing or malformed params file), a parameter value its declaration refuses
+(named with the params file or `-p` it came from, the key, the value and the range), a
+configuration file the node reads (`ConfigError`: file, key, value, range) and the node's own
+`setup_errors`. A params file key that is no parameter of the node is warned about, with the
+file and the key, and the node starts.
+"""
 
 from __future__ import annotations
 
@@ -6,22 +14,45 @@ import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from vmpc_ros.core.params import ConfigError
+from vmpc_ros.ros.parameters import (ParameterError, ParamsFileError, describe_refusal,
+                                     parameter_overrides, unknown_overrides)
+
+
+def _rcl_message(exc: Exception) -> str:
+    """rcl's error text without its source locations (", at /project/src/...c:415")."""
+    return " ".join(str(exc).split(", at /")[0].split())
 
 
 def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
         name: str = "") -> int:
-    """Spin node_class until Ctrl-C / SIGTERM (exit code 0). An exception of `setup_errors`
-    (a bad parameter or file at start-up) ends it with one line `name: reason` on stderr and
-    exit code 1."""
-    rclpy.init(args=args)
+    """Spin node_class until Ctrl-C / SIGTERM (exit code 0). A bad start-up (module
+    docstring) ends it with one line `name: reason` on stderr and exit code 1."""
+    label = name or node_class.__name__
+    try:
+        overrides = parameter_overrides(sys.argv if args is None else args)
+        rclpy.init(args=args)
+    except (ParamsFileError, _rclpy.RCLError) as exc:
+        print(f"{label}: {_rcl_message(exc)}", file=sys.stderr)
+        return 1
     node = None
     try:
         node = node_class()
+        fqn = node.get_fully_qualified_name()
+        for o in unknown_overrides(overrides, fqn, node.has_parameter):
+            node.get_logger().warning(
+                f"{o.origin}: unknown parameter {o.name!r} ignored ({fqn} has no such "
+                "parameter)")
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except setup_errors as exc:
-        print(f"{name or node_class.__name__}: {exc}", file=sys.stderr)
+    except ParameterError as exc:
+        print(f"{label}: {describe_refusal(exc, overrides)}", file=sys.stderr)
+        return 1
+    except (ConfigError, *setup_errors) as exc:
+        print(f"{label}: {exc}", file=sys.stderr)
         return 1
     finally:
         if node is not None:

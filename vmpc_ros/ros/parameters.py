@@ -6,16 +6,23 @@ the range as FloatingPointRange / IntegerRange, read_only), so that an out-of-ra
 params file aborts the node at start with rclpy's own message, and `validator` builds the
 callback for `add_on_set_parameters_callback` that rejects a bad live change with its reason
 (the node keeps the old value).
+
+`parameter_overrides` reads the overrides of the ROS command line (`--params-file FILE`,
+`-p NAME:=VALUE`) so that `vmpc_ros.ros.main.run` can name where a refused value came from and
+warn about a key that is no parameter of the node (rclpy ignores it silently).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
+import yaml
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 
 @dataclass(frozen=True)
@@ -57,10 +64,132 @@ class Param:
         return None
 
 
+class ParameterError(ValueError):
+    """An override (params file, -p) that a parameter's declaration refuses (range, type)."""
+
+    def __init__(self, param: Param, detail: str):
+        super().__init__(f"{param.name}: {detail}")
+        self.param = param
+        self.detail = detail
+
+
 def declare_all(node, params: tuple[Param, ...]) -> dict[str, Any]:
     for p in params:
-        node.declare_parameter(p.name, p.default, p.descriptor())
+        try:
+            node.declare_parameter(p.name, p.default, p.descriptor())
+        except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+            raise ParameterError(p, " ".join(str(exc).split())) from None
     return {p.name: node.get_parameter(p.name).value for p in params}
+
+
+@dataclass(frozen=True)
+class Override:
+    """One parameter value given on the ROS command line."""
+    origin: str      # the params file, or "-p" for a command-line value
+    section: str     # the params file's node-name key ("/**", "/vmpc_controller"); "" for -p
+    name: str
+    value: Any
+
+
+class ParamsFileError(ValueError):
+    """A --params-file that cannot be read, is not YAML or not shaped as a params file."""
+
+
+def parameter_overrides(argv: Iterable[str]) -> list[Override]:
+    """The overrides in ROS arguments (`--ros-args ... [--]`: `--params-file FILE`,
+    `-p`/`--param NAME:=VALUE`), in order. ParamsFileError (naming the file, and the line of
+    a YAML error) for a params file that cannot be used."""
+    out: list[Override] = []
+    tokens, in_ros = list(argv), False
+    i = 0
+    while i < len(tokens):
+        t = tokens[i]
+        if t == "--ros-args":
+            in_ros = True
+        elif t == "--":
+            in_ros = False
+        elif in_ros and t == "--params-file" and i + 1 < len(tokens):
+            out += _file_overrides(tokens[i + 1])
+            i += 1
+        elif in_ros and t in ("-p", "--param") and i + 1 < len(tokens):
+            name, sep, text = tokens[i + 1].partition(":=")
+            if sep:
+                try:
+                    value = yaml.safe_load(text)
+                except yaml.YAMLError:
+                    value = text
+                out.append(Override("-p", "", name, value))
+            i += 1
+        i += 1
+    return out
+
+
+def _file_overrides(path: str) -> list[Override]:
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = yaml.safe_load(f)
+    except OSError as exc:
+        raise ParamsFileError(f"{path}: cannot read the params file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ParamsFileError(f"{path}: the params file is not UTF-8 text") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ParamsFileError(f"{path}: the params file is not valid YAML{at} "
+                              f"({problem})") from None
+    if doc is None:
+        return []
+    shape = "a mapping of node names (or /**) to {ros__parameters: {name: value}}"
+    if not isinstance(doc, dict):
+        raise ParamsFileError(f"{path}: the params file must be {shape}")
+    out = []
+    for section, body in doc.items():
+        params = body.get("ros__parameters") if isinstance(body, dict) else None
+        if not isinstance(params, dict):
+            raise ParamsFileError(f"{path}: {section}: no ros__parameters mapping (the params "
+                                  f"file must be {shape})")
+        out += [Override(path, str(section), n, v) for n, v in _flatten(params)]
+    return out
+
+
+def _flatten(tree: dict, prefix: str = ""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _flatten(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def applies_to(section: str, fully_qualified_name: str) -> bool:
+    """Whether a params file's node key (`/**`, `name`, `/ns/name`, wildcards: `*` one name
+    token, `**` any number of them) names the node `fully_qualified_name` ("" = -p: every
+    node)."""
+    if section == "":
+        return True
+    key = section if section.startswith("/") else "/" + section
+    regex = re.escape(key).replace(r"/\*\*/", "/(?:.*/)?").replace(r"\*\*", ".*")
+    return re.fullmatch(regex.replace(r"\*", "[^/]*"), fully_qualified_name) is not None
+
+
+def unknown_overrides(overrides: Iterable[Override], fully_qualified_name: str,
+                      declared: Callable[[str], bool]) -> list[Override]:
+    """The overrides meant for this node that name no parameter it declared."""
+    return [o for o in overrides
+            if applies_to(o.section, fully_qualified_name) and not declared(o.name)]
+
+
+def describe_refusal(error: ParameterError, overrides: Iterable[Override]) -> str:
+    """One line naming where a refused value came from, the key, the value and the range."""
+    given = [o for o in overrides if o.name == error.param.name]
+    if not given:
+        return str(error)
+    o = given[-1]   # the last one wins, as in rcl
+    reason = error.param.check(o.value)
+    if reason is None:
+        expected = type(error.param.default).__name__
+        reason = f"{o.name} = {o.value!r} is not of the parameter's type ({expected})"
+    return f"{o.origin}: {reason}"
 
 
 def validator(params: tuple[Param, ...], apply: Callable[[dict[str, Any]], str | None]):
