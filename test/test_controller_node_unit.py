@@ -2,6 +2,7 @@
 the review's edge cases. Reference values: the node's parameters (config/vmpc_controller.yaml).
 """
 
+import time
 from pathlib import Path
 
 import pytest
@@ -79,3 +80,24 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     assert node.loop.path is None
     send_path(node, path, 7.0)
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
+
+
+def test_a_live_use_sim_time_change_is_refused_and_the_commands_go_on(node):
+    """use_sim_time:=true on the running node was accepted, and without a /clock the node's
+    timer then stopped: no command until it was set back."""
+    from rclpy.parameter import Parameter
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=True)])
+    assert not res.successful
+    assert res.reason == ("use_sim_time cannot change on a running node (restart it with "
+                          "-p use_sim_time:=true)")
+    assert node.get_parameter("use_sim_time").value is False
+    assert not node.get_clock().ros_time_is_active
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=False)])   # its value: a no-op
+    assert res.successful
+    # the timer keeps firing: 0.3 s of spinning gives commands at 50 Hz (a busy machine may
+    # skip periods, hence a bound well below the 15 expected)
+    n = len(node.sent)
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert len(node.sent) - n >= 5

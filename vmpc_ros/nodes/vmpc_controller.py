@@ -22,6 +22,7 @@ Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering h
 Parameters: the structural ones (files, schedule) are read-only; the weights and limits of the
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
 rejected with its reason and the old value kept), and so can the speed and watchdog settings.
+`use_sim_time` is fixed at start-up: a live change is refused (`ros.parameters.validator`).
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ class VmpcControllerNode(Node):
         self.controller = self.loop.controller
         if t:
             self.controller.retune(**t)  # a params file may override the YAML's weights/limits
-        self.add_on_set_parameters_callback(validator(self.tuning + LIVE, self._apply))
+        self.add_on_set_parameters_callback(validator(self.tuning + LIVE, self._apply, self))
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)

@@ -192,17 +192,34 @@ def describe_refusal(error: ParameterError, overrides: Iterable[Override]) -> st
     return f"{o.origin}: {reason}"
 
 
-def validator(params: tuple[Param, ...], apply: Callable[[dict[str, Any]], str | None]):
+USE_SIM_TIME = "use_sim_time"
+
+
+def validator(params: tuple[Param, ...], apply: Callable[[dict[str, Any]], str | None],
+              node=None):
     """on-set-parameters callback: check every changed value, then `apply` them all (it may
-    veto with a reason); reject the whole set if anything fails."""
+    veto with a reason); reject the whole set if anything fails.
+
+    `use_sim_time` (rclpy's own) is refused on a running node: switching clocks under it
+    makes every stamp it holds (odometry, path, its own last tick) belong to another clock,
+    and with no /clock a ROS-time timer stops firing. Set it at start-up. With `node`, setting
+    it to the value it has is accepted (a no-op, e.g. `ros2 param load` of a dump)."""
     by_name = {p.name: p for p in params}
 
     def callback(changes) -> SetParametersResult:
         new = {}
         for c in changes:
+            if c.name == USE_SIM_TIME:
+                current = None if node is None else node.get_parameter(USE_SIM_TIME).value
+                if node is None or c.value != current:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f"{USE_SIM_TIME} cannot change on a running node (restart "
+                               f"it with -p {USE_SIM_TIME}:={str(c.value).lower()})")
+                continue
             spec = by_name.get(c.name)
             if spec is None:
-                continue  # e.g. use_sim_time: rclpy's own
+                continue  # another of rclpy's own parameters
             if spec.read_only:
                 return SetParametersResult(successful=False, reason=f"{c.name} is read-only")
             reason = spec.check(c.value)
