@@ -1,10 +1,14 @@
 """vmpc_controller's callbacks in-process (the DDS behaviour is test_controller_node.py's):
-the review's edge cases. Reference values: the node's parameters (config/vmpc_controller.yaml).
+the review's edge cases, each checked on the commands the node publishes. Reference values:
+the node's parameters (config/vmpc_controller.yaml): max_decel 3 m/s^2 and max_accel 1.5 m/s^2
+per 0.02 s tick (0.06 / 0.03 m/s), steer_rate_limit 0.6 rad/s (0.012 rad per tick), a
+steering limit of 0.5236 rad; the odometry below drives at 5 m/s on a 5 m/s path.
 """
 
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
 from nav_msgs.msg import Odometry
@@ -51,14 +55,22 @@ def test_a_republished_path_does_not_clear_a_latched_stop(node):
     node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
     node._tick()
     assert node.loop.latched is not None and "beyond the bound" in node.loop.latched
+    # taken over at 5 m/s and ramped down at max_decel, the steering held at 0
+    assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
     send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
     assert node.loop.latched is not None
+    assert node.sent[-1] == ifc.Command(0.0, pytest.approx(5.0 - 0.12, abs=1e-12))
     send_path(node, path, 101.0)  # a new path releases it
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
     assert node.loop.latched is None
+    # tracking again: the speed rises at max_accel towards 5 m/s, the steering moves by at
+    # most one tick's rate limit from the held 0 rad
+    assert len(node.sent) == 3 and node.sent[-1].speed == pytest.approx(4.88 + 0.03, abs=1e-12)
+    assert abs(node.sent[-1].steer) <= 0.6 * 0.02 + 1e-12
+    assert node.sent[-1].steer == node.last_tick.steer and node.last_tick.step.used_solution
 
 
 def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
@@ -68,6 +80,7 @@ def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
     node._on_odom(odom(node, path, stamp=now + 100.0))
     node._tick()
     assert "in the future" in node.last_tick.stop_reason
+    assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
 
 
 def test_a_path_in_another_frame_or_too_fast_is_refused(node):
@@ -80,6 +93,14 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     assert node.loop.path is None
     send_path(node, path, 7.0)
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
+    # the good path is tracked: a command at the profile speed, 0.5 m left of it steers right
+    for k in range(5):
+        node._on_odom(odom(node, path, offset=0.5))
+        node._tick()
+    assert [c.speed for c in node.sent] == pytest.approx([5.0] * 5, abs=1e-12)
+    steer = [c.steer for c in node.sent]
+    assert all(-0.5236 <= u < 0.0 for u in steer)
+    assert np.all(np.abs(np.diff([0.0] + steer)) <= 0.6 * 0.02 + 1e-12)
 
 
 def test_a_live_use_sim_time_change_is_refused_and_the_commands_go_on(node):
