@@ -226,7 +226,7 @@ def test_the_take_over_speed_and_every_command_are_bounded_by_the_path_top_speed
 
 def test_a_reversing_vehicle_is_stopped_with_the_reason():
     """-5 m/s (backwards) was tracked with the command rising; small negative noise at a
-    standstill (above MIN_ODOM_SPEED = -0.5 m/s) is not a reason to stop."""
+    standstill (above MIN_ODOM_SPEED = -1 m/s) is not a reason to stop."""
     loop = make_loop()
     path = straight()
     give_path(loop, path, speed=8.0)
@@ -241,7 +241,7 @@ def test_a_reversing_vehicle_is_stopped_with_the_reason():
     assert all(r.steer == results[0].steer for r in results)   # steering held
     fresh = make_loop()
     give_path(fresh, path, speed=8.0)
-    r = fresh.tick(T0, odom_at(path, 10.0, T0, v=-0.05))
+    r = fresh.tick(T0, odom_at(path, 10.0, T0, v=-0.3))
     assert r.stop_reason == "" and r.speed == pytest.approx(0.03, abs=1e-12)
 
 
