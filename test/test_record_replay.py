@@ -286,3 +286,28 @@ def test_replay_from_an_offset_keeps_the_latched_path(tmp_path):
     # bag times 1.1 ... 2.0 s; the offset 0.5 s from the first message (1.0 s) keeps >= 1.5 s
     assert got == ["4", "5", "6", "7", "8", "9"]
     assert paths == [latched_path()]
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("lie, words", [
+    (("name: /x", "name: /odom"), "it names /odom (std_msgs/msg/String), which the storage does "
+                                  "not hold (stored: /x std_msgs/msg/String x3)"),
+    (("type: std_msgs/msg/String", "type: nav_msgs/msg/Odometry"),
+     "it says /x is nav_msgs/msg/Odometry, the storage holds std_msgs/msg/String"),
+    (("message_count: 3", "message_count: 501"), "it says /x has 501 messages, the storage holds 3"),
+])
+def test_replay_refuses_a_metadata_file_that_lies_about_the_storage(tmp_path, storage, lie,
+                                                                      words):
+    """A metadata.yaml naming other topics, types or counts than the storage holds played
+    "/odom 0 of 501" and exited 0."""
+    bag = tmp_path / "bag"
+    with BagWriter(bag, storage) as w:
+        w.add_topic("/x", "std_msgs/msg/String", "RIHS01_" + "11" * 32, [QosFields()])
+        for i in range(3):
+            w.write("/x", 1 + i, serialize_message(String(data=str(i))))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    assert lie[0] in text
+    meta.write_text(text.replace(lie[0], lie[1]))
+    proc = run_tool("vmpc-replay", str(bag), "--delay", "0")
+    one_line_error(proc, "metadata does not match the storage: " + words)

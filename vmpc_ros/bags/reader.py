@@ -23,6 +23,11 @@ be uncommitted. Such a bag is read from its storage file alone:
   write-ahead log; the `topics` table gives the topic list, `messages` every committed message.
 
 `recovered` is then True and `lost` says in one line what could not be read.
+
+A cleanly closed bag's `metadata.yaml` is checked against its storage (the topics, types and
+message counts in the mcap channels and statistics, or the sqlite3 `topics` and `messages`
+tables): a metadata file that names other topics, types or counts than the storage holds is a
+BagError naming the first difference (a player trusting it would publish nothing).
 """
 
 from __future__ import annotations
@@ -47,6 +52,10 @@ _SUFFIX = {".mcap": "mcap", ".db3": "sqlite3"}
 
 class BagError(Exception):
     """One-line message naming the problem (path, topic, type...)."""
+
+
+class MetadataMismatch(BagError):
+    """metadata.yaml disagrees with the storage (not a damaged storage file: no recovery)."""
 
 
 @dataclass(frozen=True)
@@ -137,7 +146,10 @@ class BagReader:
                 raise BagError(f"{meta_path}: storage file missing: {missing[0]}")
             try:
                 self._open_clean()
+                self._check_storage(meta_path, files)
                 return
+            except MetadataMismatch:
+                raise
             except BagError as exc:
                 # metadata.yaml is there but a storage file is damaged: read what is intact
                 if len(files) != 1:
@@ -204,6 +216,33 @@ class BagReader:
                                            c.digest or "")
         if reader.message_count:
             self.start_time, self.end_time = reader.start_time, reader.end_time - 1
+
+    def _check_storage(self, meta_path: Path, files: list[Path]) -> None:
+        """MetadataMismatch naming the first topic whose name, type or count in metadata.yaml
+        is not what the storage files hold."""
+        stored: dict[str, tuple[str, int]] = {}
+        for f in files:
+            for topic, msgtype, count in _storage_topics(f, self.storage):
+                known = stored.get(topic)
+                stored[topic] = (msgtype, count + (known[1] if known else 0))
+        meta = {t: (i.msgtype, i.count) for t, i in self.topics.items()}
+        if stored == meta:
+            return
+        for topic in sorted(set(meta) | set(stored)):
+            if topic not in stored:
+                problem = f"names {topic} ({meta[topic][0]}), which the storage does not hold"
+            elif topic not in meta:
+                problem = f"leaves out {topic} ({stored[topic][0]}), which the storage holds"
+            elif meta[topic][0] != stored[topic][0]:
+                problem = (f"says {topic} is {meta[topic][0]}, the storage holds "
+                           f"{stored[topic][0]}")
+            elif meta[topic][1] != stored[topic][1]:
+                problem = (f"says {topic} has {meta[topic][1]} messages, the storage holds "
+                           f"{stored[topic][1]}")
+            else:
+                continue
+            raise MetadataMismatch(f"{meta_path}: metadata does not match the storage: it "
+                                   f"{problem} (stored: {_topic_list(stored)})")
 
     def _open_storage_file(self, file: Path, has_metadata: bool, reason: str = "") -> None:
         self.recovered = True
@@ -460,6 +499,37 @@ class BagReader:
         self.close()
 
 
+def _storage_topics(file: Path, storage: str) -> list[tuple[str, str, int]]:
+    """(topic, type, message count) of every topic a storage file holds, read from the file
+    itself: an mcap file's channels and statistics (rosbags' McapReader), an sqlite3 file's
+    topics and messages tables (opened read-only)."""
+    if storage == "mcap":
+        from rosbags.rosbag2.errors import ReaderError
+        from rosbags.rosbag2.storage_mcap import McapReader
+        reader = McapReader(file)
+        try:
+            reader.open()
+            return [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+        except (ReaderError, OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise BagError(f"{file}: unreadable storage: {_one_line(exc)}") from None
+        finally:
+            reader.close()
+    try:
+        conn = sqlite3.connect(f"file:{file}?mode=ro", uri=True)
+        try:
+            return [(str(n), str(t), int(c)) for n, t, c in conn.execute(
+                "SELECT t.name, t.type, COUNT(m.id) FROM topics t "
+                "LEFT JOIN messages m ON m.topic_id = t.id GROUP BY t.id")]
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        raise BagError(f"{file}: unreadable sqlite3 storage: {_one_line(exc)}") from None
+
+
+def _topic_list(topics: dict[str, tuple[str, int]]) -> str:
+    return ", ".join(f"{t} {m} x{n}" for t, (m, n) in sorted(topics.items())) or "nothing"
+
+
 def _mcap_str(buf: bytes, pos: int) -> tuple[str, int]:
     n, = struct.unpack_from("<I", buf, pos)
     end = pos + 4 + n
@@ -472,4 +542,4 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo", "absolute", "qos_profiles_yaml"]
+__all__ = ["BagError", "BagMessage", "MetadataMismatch", "BagReader", "TopicInfo", "absolute", "qos_profiles_yaml"]
