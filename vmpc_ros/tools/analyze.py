@@ -8,7 +8,8 @@ localization's estimate), /path + /path_profile, /command and the controller's /
                 the tracking metrics, outcome, simulated_s, wall_s = the bag's duration)
   <stem>_<figure>.png  trajectory, lateral error, heading error, sideslip, front wheel angle
                 and step time, as vmpc-eval's figures
-The outputs appear in DIR only once all are written. Exit code 0 when written; 2 with a one-line
+The outputs appear in DIR only once all are written; an --out that cannot be created or written
+(read-only, full disk) ends with one line and exit code 2 and leaves nothing behind. Exit code 0 when written; 2 with a one-line
 error for a missing or corrupt bag, a bag without the needed topics or with unknown message
 types.
 """
@@ -17,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from vmpc_ros.tools.cli import fail
+from vmpc_ros.tools.output import staged_output
 
 PROG = "vmpc-analyze"
 
@@ -51,16 +51,10 @@ def main(argv: list[str] | None = None) -> int:
         fail(PROG, f"{args.bag}: cannot analyse it ({type(exc).__name__}: {exc})")
     if lost:
         print(f"{PROG}: warning: {lost}", file=sys.stderr)
-    args.out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".vmpc-analyze-", dir=args.out))
-    try:
+    with staged_output(PROG, args.out) as staging:
         figures = write_figures(trace, rec.reference, staging, scenario,
                                 f"{scenario} ({rec.source})", args.controller)
         (staging / "metrics.json").write_text(json.dumps([record], indent=2) + "\n")
-        for f in sorted(staging.iterdir()):
-            f.replace(args.out / f.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     m = trace.metrics()
     print(f"{PROG}: {record['outcome']}: {record['simulated_s']:.1f} s from {rec.source}, "
           f"{len(rec.commands)} commands, {len(rec.steps)} controller steps")

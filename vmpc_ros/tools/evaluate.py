@@ -8,16 +8,16 @@ or single-track plant (`--plant st`), and writes to --out DIR:
   <scenario>_<speed>kmh_<figure>.png  trajectory, lateral error, heading error, sideslip,
                 front wheel angle and step time, controllers overlaid
 Bad input ends with a one-line error and exit code 2 before anything is written; the outputs
-appear in DIR only once every run has finished.
+appear in DIR only once every run has finished. An --out that cannot be created or written
+(read-only, full disk), SIGTERM or Ctrl-C leave nothing behind (vmpc_ros.tools.output);
+the first two end with one line and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -26,6 +26,7 @@ from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
 from vmpc_ros.sim.scenarios import BUILT_IN, ScenarioError, built_in, from_csv
+from vmpc_ros.tools.output import staged_output
 from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
                                 resolve_vehicle, speeds_ms)
 
@@ -100,9 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: run {i + 1}/{len(specs)} {spec.controller.name} {scenario.name} {speed}: "
               f"{100 * frac:3.0f} %", file=sys.stderr, flush=True)
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".vmpc-eval-", dir=args.out))
-    try:
+    with staged_output(PROG, args.out) as staging:
         results = []
         for res in run_matrix(specs, vehicle, make_plant, progress):
             results.append(res)
@@ -127,10 +126,6 @@ def main(argv: list[str] | None = None) -> int:
                  "on this machine."]
         (staging / "report.md").write_text(render(records, f"vmpc-eval: {scenario.name}", notes))
         (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
-        for f in sorted(staging.iterdir()):
-            f.replace(args.out / f.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     table = sum(r.wall_time for r in results)
     simulated = sum(float(r.trace.time[-1]) for r in results)
     print(f"{PROG}: wrote {args.out}/metrics.json, report.md and {6 * len(groups)} figures; "
