@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import rclpy
 from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
 
 from ros_graph import new_domain_id
 from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
@@ -43,10 +44,17 @@ def odom(n, path, offset=0.0, stamp=None):
     return o
 
 
+def deliver(n, m, c):
+    """The path topics as the node gets them (serialized), processed by its intake thread
+    and installed as the guard condition's callback would between two ticks."""
+    n._intake.offer_path(serialize_message(m))
+    n._intake.offer_profile(serialize_message(c))
+    assert n._intake.wait_idle(30.0)
+    n._on_path_ready()
+
+
 def send_path(n, path, stamp, frame="map"):
-    m, c = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(stamp), frame)
-    n._on_path(m)
-    n._on_profile(c)
+    deliver(n, *ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(stamp), frame))
 
 
 def test_a_republished_path_does_not_clear_a_latched_stop(node):
@@ -87,9 +95,7 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     path = built_in("double_lane").path
     send_path(node, path, 5.0, frame="odom")
     assert node.loop.path is None
-    m, c = ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0))
-    node._on_path(m)
-    node._on_profile(c)
+    deliver(node, *ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0)))
     assert node.loop.path is None
     send_path(node, path, 7.0)
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000

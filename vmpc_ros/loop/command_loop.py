@@ -205,6 +205,14 @@ class PathRefused(ValueError):
 
 
 @dataclass(frozen=True)
+class PreparedPath:
+    """A checked path, ready for `CommandLoop.install_path`."""
+    stamp_ns: int
+    path: ReferencePath
+    speed: np.ndarray      # m/s, the profile speed per point
+
+
+@dataclass(frozen=True)
 class TickResult:
     now_ns: int
     steer: float                    # rad, the command
@@ -246,6 +254,11 @@ class CommandLoop:
         latches); raises PathRefused naming the problem (the previous path is kept)."""
         if self.path is not None and stamp == self.path_stamp_ns:
             return False
+        return self.install_path(self.prepare_path(stamp, frame_id, x, y, curvature, speed))
+
+    def prepare_path(self, stamp: int, frame_id: str, x, y, curvature, speed) -> PreparedPath:
+        """The checks and the geometry of `set_path`, without touching the loop's state (safe
+        to run in another thread than `tick`); PathRefused naming the problem."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         speed, curvature = np.asarray(speed, float), np.asarray(curvature, float)
         if len(curvature) != len(x):
@@ -265,8 +278,16 @@ class CommandLoop:
                                             max_abs_curvature=MAX_PATH_CURVATURE)
         except (PathError, ValueError) as exc:
             raise PathRefused(str(exc)) from None
-        self.path, self._speed_profile, self.path_stamp_ns = ref, speed, int(stamp)
-        self._top_speed = float(np.max(speed))
+        return PreparedPath(int(stamp), ref, speed)
+
+    def install_path(self, prepared: PreparedPath) -> bool:
+        """Use a prepared path from the next tick on (False: its stamp is the current path's,
+        nothing changes); releases the latches."""
+        if self.path is not None and prepared.stamp_ns == self.path_stamp_ns:
+            return False
+        self.path, self._speed_profile = prepared.path, prepared.speed
+        self.path_stamp_ns = prepared.stamp_ns
+        self._top_speed = float(np.max(prepared.speed))
         self._s_hint = None
         self.latched = None
         self.failures = 0

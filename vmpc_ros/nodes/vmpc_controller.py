@@ -29,7 +29,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -39,12 +42,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
-                                        LoopSettings, OdomSample, PathRefused, TickResult,
-                                        load_configs, odom_sample, stamp_ns)
+                                        LoopSettings, OdomSample, TickResult, load_configs,
+                                        odom_sample, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.path_intake import PathIntake
 
 _FIELD = {f.key: f for f in CONTROLLER_FIELDS}
 
@@ -65,6 +69,7 @@ LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for 
           "ticks", 1, 1000),
 )
 NODE_ONLY = ("diagnostics_every",)
+COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is reported
 
 
 def tuning_params(defaults) -> tuple[Param, ...]:
@@ -110,13 +115,17 @@ class VmpcControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
         self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT)
-        self.create_subscription(Path, ifc.TOPIC_PATH, self._on_path, ifc.QOS_LATCHED)
-        self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, self._on_profile,
-                                 ifc.QOS_LATCHED)
+        # the path topics raw: decoded and checked off this thread (vmpc_ros.ros.path_intake)
+        self._path_ready = self.create_guard_condition(self._on_path_ready)
+        self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
+        self._intake.start()
+        self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
+                                 ifc.QOS_LATCHED, raw=True)
+        self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
+                                 self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
+        self._command_times: deque[int] = deque()   # node-clock ns of the recent commands
         self._odom: _Odom | None = None
         self._odom_count = 0
-        self._path_msg: Path | None = None
-        self._profile_msg: PointCloud2 | None = None
         self._ticks = 0
         self.last_tick: TickResult | None = None
         # timing, reported in the diagnostics: timer callback start -> command published, and
@@ -166,32 +175,23 @@ class VmpcControllerNode(Node):
         if self.trigger_on_odom and self._now() - self._last_tick >= 0.5 * self.period:
             self._tick()
 
-    def _on_path(self, msg: Path) -> None:
-        self._path_msg = msg
-        self._try_pair()
-
-    def _on_profile(self, msg: PointCloud2) -> None:
-        self._profile_msg = msg
-        self._try_pair()
-
-    def _try_pair(self) -> None:
-        path, prof = self._path_msg, self._profile_msg
-        if path is None or prof is None or path.header.stamp != prof.header.stamp:
+    def _on_path_ready(self) -> None:
+        """A pair prepared by the intake: installed here, between two ticks."""
+        result = self._intake.take()
+        if result is None:
             return
-        self._path_msg = self._profile_msg = None
-        try:
-            x, y = ifc.path_points_from_msg(path)
-            fields = ifc.profile_from_msg(prof)
-            new = self.loop.set_path(stamp_ns(path.header.stamp.sec, path.header.stamp.nanosec),
-                                     path.header.frame_id, x, y, fields["curvature"],
-                                     fields["speed"])
-        except (PathRefused, ifc.MessageError) as exc:
-            self.get_logger().error(f"path refused, keeping the previous one: {exc}")
-            self._publish_diag(DiagnosticStatus.ERROR, f"path refused: {exc}", [],
+        if result.prepared is None:
+            self.get_logger().error(f"path refused, keeping the previous one: {result.reason}",
+                                    throttle_duration_sec=1.0)
+            self._publish_diag(DiagnosticStatus.ERROR, f"path refused: {result.reason}", [],
                                self.get_clock().now().nanoseconds)
-            return
-        if new:
-            self.get_logger().info(f"new path: {len(x)} poses, {self.loop.path.length:.1f} m")
+        elif self.loop.install_path(result.prepared):
+            self.get_logger().info(f"new path: {result.poses} poses, "
+                                   f"{self.loop.path.length:.1f} m")
+
+    def destroy_node(self):
+        self._intake.stop()
+        return super().destroy_node()
 
     # -- the tick ---------------------------------------------------------------------------
 
@@ -212,6 +212,7 @@ class VmpcControllerNode(Node):
                               0.0 if odom is None else t_start - odom.received)
         self.pub_cmd.publish(ifc.command_to_msg(ifc.Command(tick.steer, tick.speed),
                                                 _to_stamp(now_ns)))
+        self._note_command(now_ns)
         t_end = time.perf_counter()
         self.tick_times.append(t_end - t_start)
         self.tick_cpu_times.append(time.thread_time() - cpu_start)
@@ -224,6 +225,24 @@ class VmpcControllerNode(Node):
             self._publish_tick_diag(tick)
             if tick.step is not None and tick.step.predicted_outputs.size:
                 self._publish_prediction(tick)
+
+    def _note_command(self, now_ns: int) -> None:
+        """Remember when a command went out (node clock), for the rate in the diagnostics."""
+        times = self._command_times
+        if times and now_ns < times[-1]:
+            times.clear()        # the clock jumped back (sim time restarted)
+        times.append(now_ns)
+        while now_ns - times[0] > COMMAND_WINDOW * NS:
+            times.popleft()
+
+    def _command_rate(self) -> tuple[float, float]:
+        """(commands per second, largest gap between two commands in s) over the last
+        COMMAND_WINDOW seconds of the node's clock; NaN before two commands."""
+        times = self._command_times
+        if len(times) < 2:
+            return math.nan, math.nan
+        t = np.fromiter(times, dtype=np.int64, count=len(times))
+        return (len(t) - 1) / ((t[-1] - t[0]) / NS), float(np.max(np.diff(t))) / NS
 
     # -- outputs ----------------------------------------------------------------------------
 
@@ -242,6 +261,8 @@ class VmpcControllerNode(Node):
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
                   ("odom_index", "" if self._odom is None else str(self._odom.index)),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
+        rate, gap = self._command_rate()
+        values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}")]
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),
                        ("solve_time_s", f"{result.solve_time:.6f}"),
@@ -258,6 +279,11 @@ class VmpcControllerNode(Node):
             level, message = DiagnosticStatus.WARN, f"holding steering: {result.status}"
         else:
             level, message = DiagnosticStatus.OK, "tracking"
+        pairing = self._intake.pairing_problem()
+        if pairing is not None:
+            values.append(("path_pairing", pairing))
+            if level != DiagnosticStatus.ERROR:
+                level, message = DiagnosticStatus.WARN, f"{message}; {pairing}"
         self._publish_diag(level, message, values, tick.now_ns)
 
     def _publish_diag(self, level: int, message: str, values, now_ns: int) -> None:
