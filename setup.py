@@ -21,6 +21,7 @@ CONSOLE_SCRIPTS = [
     'vmpc-analyze = vmpc_ros.tools.analyze:main',
     'vmpc-rerun = vmpc_ros.tools.rerun:main',
     'vmpc-can-bench = vmpc_ros.tools.can_bench:main',
+    'vmpc-path-bench = vmpc_ros.tools.path_bench:main',
     # ROS 2 nodes (ros2 run vmpc_ros <name>)
     'localization_bridge = vmpc_ros.nodes.localization_bridge:main',
     'path_server = vmpc_ros.nodes.path_server:main',

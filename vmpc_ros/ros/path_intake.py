@@ -2,8 +2,8 @@
 
 `path` (nav_msgs/Path) and `path_profile` (sensor_msgs/PointCloud2) arrive serialized (raw
 subscriptions: the executor thread only copies bytes and reads their header stamps). A worker
-thread pairs the latest of each by header stamp, refuses a path of more than `max_poses`
-poses from its pose count alone, decodes the pair with numpy (`vmpc_ros.ros.cdr`), and runs
+thread refuses a path of more than `max_poses` poses from its pose count alone (without
+waiting for its profile), pairs the latest of each by header stamp, decodes the pair with numpy (`vmpc_ros.ros.cdr`), and runs
 the loop's checks and geometry (`CommandLoop.prepare_path`); the result (a prepared path or
 the reason of its refusal) waits in `take()` and `deliver()` tells the control thread, which
 installs it between two ticks. A pair whose stamp was already processed (a periodic
@@ -159,10 +159,21 @@ class PathIntake:
                 stamps: tuple[int | None, int | None]) -> IntakeResult | None:
         """One pair: None when there is nothing new to use (no pair, or the pair already
         processed), else the prepared path or the refusal."""
-        if path is None or profile is None:
+        if path is None:
             return None
         if stamps[0] is None:
             return self._done(IntakeResult(0, None, _header_problem(path, "path"), 0))
+        if stamps[0] != self._done_stamp:      # an oversized path: refused without its profile
+            try:
+                poses = cdr.path_head(path).poses
+            except cdr.CdrError as exc:
+                return self._done(IntakeResult(stamps[0], None, str(exc), 0))
+            if poses > self.max_poses:
+                return self._done(IntakeResult(
+                    stamps[0], None, f"path has {poses} poses, more than the maximum "
+                                     f"{self.max_poses}", poses))
+        if profile is None:
+            return None
         if stamps[1] is None:
             return self._done(IntakeResult(stamps[0], None,
                                            _header_problem(profile, "path_profile"), 0))
@@ -170,11 +181,6 @@ class PathIntake:
             return None
         stamp = stamps[0]
         try:
-            head = cdr.path_head(path)
-            if head.poses > self.max_poses:
-                return self._done(IntakeResult(
-                    stamp, None, f"path has {head.poses} poses, more than the maximum "
-                                 f"{self.max_poses}", head.poses))
             head, x, y = cdr.path_points(path)
             fields = profile_from_msg(cdr.profile_cloud(profile))
             prepared = self._prepare(stamp, head.frame_id, x, y, fields["curvature"],

@@ -1,0 +1,198 @@
+"""vmpc-path-bench: the controller's command rate while its path topics are flooded.
+
+Starts vmpc_controller (config/vmpc_controller.yaml) in its own process, plays localization
+in this one (odometry at 50 Hz of a vehicle on a straight path at 5 m/s), and measures the
+commands it receives (receipt times, this process's monotonic clock) in three phases:
+  idle     the path once, nothing else;
+  flood    a new --poses-pose path/profile pair (new stamp) every 1/--rate s;
+  big      one pair of --big poses (above the controller's maximum it is refused from its
+           pose count; below it, processed off the control thread).
+Per phase: commands, rate (Hz, over the phase), largest and p99 gap between commands (the
+phase's start and end included), and the controller's
+own view from its diagnostics (command_rate_hz, command_max_gap_s, the last message);
+`--json FILE` writes them. The target: 50 Hz with no gap above 30 ms whatever arrives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PROG = "vmpc-path-bench"
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "vmpc_controller.yaml"
+SPEED = 5.0  # m/s
+
+
+def _straight(n: int):
+    from vmpc_ros.core.path import ReferencePath
+    x = np.arange(n) * 0.5
+    return ReferencePath.from_points(x, np.zeros(n))
+
+
+def _serialized_pair(n: int):
+    """A path of n poses and its profile, serialized; the stamp is patched per message."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+
+    from vmpc_ros.ros import interfaces as ifc
+    path, profile = ifc.path_to_msgs(_straight(n), SPEED, Time(sec=1))
+    return bytearray(serialize_message(path)), bytearray(serialize_message(profile))
+
+
+def _stamped(data: bytearray, stamp_ns: int) -> bytes:
+    """The message with its top-level header stamp replaced (bytes 4-11 of the CDR)."""
+    out = bytearray(data)
+    out[4:8] = int(stamp_ns // 1_000_000_000).to_bytes(4, "little", signed=True)
+    out[8:12] = int(stamp_ns % 1_000_000_000).to_bytes(4, "little")
+    return bytes(out)
+
+
+def _gaps(times: list[float], start: float, end: float) -> dict:
+    """Commands received in [start, end]: their rate over the whole phase, and the largest
+    and p99 gap, the phase's start and end counting as the edges of the first and last."""
+    t = np.asarray([x for x in times if start <= x <= end])
+    d = np.diff(np.concatenate(([start], t, [end])))
+    return {"commands": int(t.size), "rate_hz": float(t.size / (end - start)),
+            "max_gap_s": float(d.max()), "p99_gap_s": float(np.percentile(d, 99))}
+
+
+def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
+            controller_cmd: list[str] | None = None) -> dict:
+    """Run the three phases (module docstring) and return their figures."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry, Path as PathMsg
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    from vmpc_ros.ros import interfaces as ifc
+    small, big_pair = _serialized_pair(poses), _serialized_pair(big)
+    cmd = controller_cmd or [str(Path(sys.executable).parent / "vmpc_controller")]
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as log_file:
+        proc = subprocess.Popen([*cmd, "--ros-args", "--params-file", str(CONFIG)],
+                                stdout=log_file, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=dict(os.environ))
+    rclpy.init()
+    node = rclpy.create_node("vmpc_path_bench")
+    times: list[float] = []
+    diags: list[dict] = []
+    node.create_subscription(JointState, ifc.TOPIC_COMMAND,
+                             lambda m: times.append(time.monotonic()), ifc.QOS_DEFAULT)
+
+    def on_diag(m):
+        for st in m.status:
+            if st.name == "vmpc_controller":
+                diags.append({"message": st.message, "level": int.from_bytes(st.level, "little")
+                              if isinstance(st.level, bytes) else int(st.level),
+                              **{kv.key: kv.value for kv in st.values}})
+    node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
+    pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
+    pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED)
+    pub_odom = node.create_publisher(Odometry, ifc.TOPIC_ODOM, ifc.QOS_DEFAULT)
+
+    def odom():
+        msg = Odometry()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.header.frame_id, msg.child_frame_id = ifc.MAP_FRAME, ifc.BASE_FRAME
+        msg.pose.pose.position.x, msg.pose.pose.position.y = 10.0, 0.1
+        msg.pose.pose.orientation.w = 1.0
+        msg.twist.twist.linear.x = SPEED
+        pub_odom.publish(msg)
+    node.create_timer(0.02, odom)
+
+    def spin_for(duration: float, every: float = 0.0, action=None) -> None:
+        end, next_action = time.monotonic() + duration, time.monotonic()
+        while time.monotonic() < end:
+            if action is not None and time.monotonic() >= next_action:
+                action()
+                next_action += every
+            rclpy.spin_once(node, timeout_sec=0.005)
+
+    stamp = [node.get_clock().now().nanoseconds]
+
+    def send(pair) -> None:
+        stamp[0] += 1_000_000        # a new stamp: a new path for the controller
+        pub_path.publish(_stamped(pair[0], stamp[0]))
+        pub_prof.publish(_stamped(pair[1], stamp[0]))
+
+    result: dict = {"poses": poses, "rate_hz": rate, "big_poses": big, "seconds": seconds}
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and (pub_path.get_subscription_count() == 0
+                                               or len(times) < 10):
+            if proc.poll() is not None:
+                raise RuntimeError(f"vmpc_controller ended: {log.read_text()[-2000:]}")
+            spin_for(0.1)
+        send(small)
+        spin_for(2.0)                 # the first path taken, tracking
+        for phase, every, action, pre in (
+                ("idle", 0.0, None, None),
+                ("flood", 1.0 / rate, lambda: send(small), None),
+                ("big", 0.0, None, lambda: send(big_pair))):
+            n_diags, start = len(diags), time.monotonic()
+            if pre is not None:
+                pre()
+            spin_for(seconds, every, action)
+            figures = _gaps(times, start, time.monotonic())
+            seen = diags[n_diags:]
+            last = seen[-1] if seen else {}
+            figures["controller_command_rate_hz"] = float(last.get("command_rate_hz", "nan"))
+            figures["controller_command_max_gap_s"] = max(
+                (float(d.get("command_max_gap_s", "nan")) for d in seen), default=float("nan"))
+            figures["messages"] = sorted({d["message"] for d in seen})
+            figures["last_path_stamp_ns"] = last.get("path_stamp_ns", "")
+            figures["last_sent_stamp_ns"] = str(stamp[0])
+            result[phase] = figures
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds per phase")
+    parser.add_argument("--poses", type=int, default=3000, help="poses of the flood's paths")
+    parser.add_argument("--rate", type=float, default=10.0, help="flood rate, pairs per second")
+    parser.add_argument("--big", type=int, default=100_000, help="poses of the big path")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--log", type=Path, default=Path("out/path_bench/vmpc_controller.log"))
+    parser.add_argument("--controller-cmd", nargs="+", default=None, metavar="ARG",
+                        help="command that starts the controller (default: the installed "
+                             "vmpc_controller), e.g. to measure another checkout")
+    args = parser.parse_args(argv)
+    if not 1.0 <= args.seconds <= 600.0:
+        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 600]")
+    if not (3 <= args.poses <= 1_000_000 and 3 <= args.big <= 1_000_000):
+        raise SystemExit(f"{PROG}: error: --poses and --big must be in [3, 1000000]")
+    if not 0.1 <= args.rate <= 100.0:
+        raise SystemExit(f"{PROG}: error: --rate {args.rate:g} is out of range [0.1, 100]")
+    result = measure(args.seconds, args.poses, args.rate, args.big, args.log, args.controller_cmd)
+    for phase in ("idle", "flood", "big"):
+        f = result[phase]
+        print(f"{PROG}: {phase:5s}: {f['commands']} commands, {f['rate_hz']:.1f} Hz, max gap "
+              f"{1000 * f['max_gap_s']:.1f} ms, p99 gap {1000 * f['p99_gap_s']:.1f} ms; the "
+              f"controller says {f['controller_command_rate_hz']:.1f} Hz, max gap "
+              f"{1000 * f['controller_command_max_gap_s']:.1f} ms; {'; '.join(f['messages'])}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
