@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
@@ -128,3 +129,29 @@ def test_a_live_use_sim_time_change_is_refused_and_the_commands_go_on(node):
     while time.monotonic() < t_end:
         rclpy.spin_once(node, timeout_sec=0.05)
     assert len(node.sent) - n >= 5
+
+
+def test_a_path_and_profile_that_never_pair_are_a_warn_after_the_timeout(node):
+    """Stamps that never match were ignored without a word."""
+    diags = []
+    node.pub_diag.publish = lambda m: diags.append(m.status[0])
+    path = built_in("double_lane").path
+    m, _ = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(10.0))
+    _, c = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(11.0))
+    node._intake.offer_path(serialize_message(m))
+    node._intake.offer_profile(serialize_message(c))
+    assert node._intake.wait_idle(30.0) and node.loop.path is None
+    every = node.settings["diagnostics_every"]
+    for _ in range(every):
+        node._tick()
+    assert diags[-1].level == DiagnosticStatus.WARN and diags[-1].message == "stopping: no path"
+    time.sleep(node._intake.pair_timeout + 0.1)
+    for _ in range(every):
+        node._tick()
+    st = diags[-1]
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.level == DiagnosticStatus.WARN and st.message.startswith(
+        "stopping: no path; path and path_profile stamps differ for 1.")
+    assert values["path_pairing"].endswith("(path 10.000000000 s, profile 11.000000000 s): "
+                                           "no pair to use")
+    assert float(values["command_rate_hz"]) > 0.0 and float(values["command_max_gap_s"]) >= 0.0
