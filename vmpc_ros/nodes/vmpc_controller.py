@@ -1,14 +1,18 @@
 """vmpc_controller: the VMPC path-tracking controller as a ROS 2 node (thin adapter).
 
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link), `path` and
-`path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces). A timer at the
+`path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
+and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
+`vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
+than 1 s is a WARN in the diagnostics). A timer at the
 controller's period (0.02 s, from the controller YAML; or, with trigger = odom, each odometry
 message) runs one tick of `vmpc_ros.loop.command_loop.CommandLoop` (watchdogs, tracking error,
 delay compensation, `PathTrackingController.step`, speed command: see that module) and
 publishes the command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped
 with the tick's time), and every `diagnostics_every` ticks the predicted trajectory
 (`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
-stop reason; and the inputs of the tick: its time `tick_ns` and tick number, the header stamp
+stop reason; the command rate `command_rate_hz` and the largest gap between two commands
+`command_max_gap_s` over the last 5 s of the node's clock; and the inputs of the tick: its time `tick_ns` and tick number, the header stamp
 of the odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds,
 so that `vmpc-rerun` can replay a recorded drive tick by tick; that needs
 `diagnostics_every: 1` while recording).
