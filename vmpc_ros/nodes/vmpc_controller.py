@@ -12,10 +12,10 @@ publishes the command (`command`, sensor_msgs/JointState: front wheel angle and 
 with the tick's time), and every `diagnostics_every` ticks the predicted trajectory
 (`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
 stop reason; the command rate `command_rate_hz` and the largest gap between two commands
-`command_max_gap_s` over the last 5 s of the node's clock; and the inputs of the tick: its time `tick_ns` and tick number, the header stamp
-of the odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds,
-so that `vmpc-rerun` can replay a recorded drive tick by tick; that needs
-`diagnostics_every: 1` while recording).
+`command_max_gap_s` over the last 5 s of the node's clock; and the inputs of the tick: its
+time `tick_ns` and tick number, the header stamp of the odometry it used `odom_stamp_ns` and
+of the path `path_stamp_ns`, integer nanoseconds, so that `vmpc-rerun` can replay a recorded
+drive tick by tick; that needs `diagnostics_every: 1` while recording).
 
 Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
 - no path, or `odom` older than `odom_timeout`: stop while the condition lasts;
@@ -37,7 +37,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped

@@ -162,7 +162,7 @@ class PathIntake:
         if path is None:
             return None
         if stamps[0] is None:
-            return self._done(IntakeResult(0, None, _header_problem(path, "path"), 0))
+            return self._done(IntakeResult(0, None, _header_problem(path, "path"), 0), False)
         if stamps[0] != self._done_stamp:      # an oversized path: refused without its profile
             try:
                 poses = cdr.path_head(path).poses
@@ -176,7 +176,7 @@ class PathIntake:
             return None
         if stamps[1] is None:
             return self._done(IntakeResult(stamps[0], None,
-                                           _header_problem(profile, "path_profile"), 0))
+                                           _header_problem(profile, "path_profile"), 0), False)
         if stamps[0] != stamps[1] or stamps[0] == self._done_stamp:
             return None
         stamp = stamps[0]
@@ -189,8 +189,11 @@ class PathIntake:
             return self._done(IntakeResult(stamp, None, str(exc), 0))
         return self._done(IntakeResult(stamp, prepared, "", head.poses))
 
-    def _done(self, result: IntakeResult) -> IntakeResult:
-        self._done_stamp = result.stamp_ns
+    def _done(self, result: IntakeResult, remember: bool = True) -> IntakeResult:
+        """Count a processed pair; `remember` its stamp (a header that cannot be read has
+        none: a good pair of any stamp is processed after it)."""
+        if remember:
+            self._done_stamp = result.stamp_ns
         self.processed += 1
         return result
 
