@@ -4,10 +4,12 @@ A real vmpc_controller process, driven over DDS by `vmpc-path-bench`'s harness f
 while per phase: new 3000-pose path pairs at 10 Hz, then one pair above the 50 000-pose
 maximum. Before the path handling left the control thread, 3000-pose paths at 10 Hz dropped
 the command rate to 28-35 Hz and a 100 000-pose path stopped the commands for 2 s (14 s on a
-loaded machine). The bounds: at least 60 % of the 50 Hz ticks arrive in every phase and no gap
-exceeds 0.5 s (a 2-core machine shared with other jobs skips timer periods: GUIDE.md measured
-p99 27 ms with both cores loaded, and the harness itself shares the cores); the big path is
-refused from its pose count, with the reason. The decoder and the intake are checked against
+loaded machine; measured with this harness on a machine with a load of 26: 1.0-1.8 Hz with
+gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, because the
+load of a shared 2-core machine varies from run to run (GUIDE.md: a 50 Hz timer's p99 is
+27 ms with both cores loaded, and the harness shares the cores): under the flood and after the
+big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
+phase's largest); the big path is refused from its pose count, with the reason. The decoder and the intake are checked against
 rclpy's own serialization in-process.
 """
 
@@ -87,13 +89,16 @@ def test_floods_and_an_oversized_path_do_not_stop_the_commands(tmp_path, monkeyp
     monkeypatch.setenv("ROS_DOMAIN_ID", str(new_domain_id()))
     seconds = 3.0
     r = measure(seconds, poses=3000, rate=10.0, big=60_000, log=tmp_path / "controller.log")
-    for phase in ("idle", "flood", "big"):
+    idle = r["idle"]
+    assert idle["commands"] >= 0.3 * 50 * seconds, idle     # the harness itself works
+    for phase in ("flood", "big"):
         f = r[phase]
-        assert f["commands"] >= 0.6 * 50 * seconds, (phase, f)
-        assert f["max_gap_s"] < 0.5, (phase, f)
+        # against the same machine's idle phase (its load varies from run to run)
+        assert f["commands"] >= 0.7 * idle["commands"], (phase, f, idle)
+        assert f["max_gap_s"] < max(0.5, 3.0 * idle["max_gap_s"]), (phase, f, idle)
         # the controller's own figures in its diagnostics agree in kind
-        assert 25.0 <= f["controller_command_rate_hz"] <= 55.0, (phase, f)
-        assert f["controller_command_max_gap_s"] < 0.5, (phase, f)
+        assert f["controller_command_rate_hz"] >= 0.7 * idle["rate_hz"], (phase, f, idle)
+        assert f["controller_command_max_gap_s"] < max(0.5, 3.0 * idle["max_gap_s"]), (phase, f)
     # the flood's paths were taken: the diagnostics name one of its last stamps
     assert int(r["flood"]["last_path_stamp_ns"]) >= int(r["flood"]["last_sent_stamp_ns"]) - 5e6
     assert "path refused: path has 60000 poses, more than the maximum 50000" in r["big"]["messages"]
