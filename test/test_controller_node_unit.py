@@ -1,12 +1,19 @@
 """vmpc_controller's callbacks in-process (the DDS behaviour is test_controller_node.py's):
-the review's edge cases. Reference values: the node's parameters (config/vmpc_controller.yaml).
+the review's edge cases, each checked on the commands the node publishes. Reference values:
+the node's parameters (config/vmpc_controller.yaml): max_decel 3 m/s^2 and max_accel 1.5 m/s^2
+per 0.02 s tick (0.06 / 0.03 m/s), steer_rate_limit 0.6 rad/s (0.012 rad per tick), a
+steering limit of 0.5236 rad; the odometry below drives at 5 m/s on a 5 m/s path.
 """
 
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
 
 from ros_graph import new_domain_id
 from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
@@ -38,10 +45,17 @@ def odom(n, path, offset=0.0, stamp=None):
     return o
 
 
+def deliver(n, m, c):
+    """The path topics as the node gets them (serialized), processed by its intake thread
+    and installed as the guard condition's callback would between two ticks."""
+    n._intake.offer_path(serialize_message(m))
+    n._intake.offer_profile(serialize_message(c))
+    assert n._intake.wait_idle(30.0)
+    n._on_path_ready()
+
+
 def send_path(n, path, stamp, frame="map"):
-    m, c = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(stamp), frame)
-    n._on_path(m)
-    n._on_profile(c)
+    deliver(n, *ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(stamp), frame))
 
 
 def test_a_republished_path_does_not_clear_a_latched_stop(node):
@@ -50,14 +64,22 @@ def test_a_republished_path_does_not_clear_a_latched_stop(node):
     node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
     node._tick()
     assert node.loop.latched is not None and "beyond the bound" in node.loop.latched
+    # taken over at 5 m/s and ramped down at max_decel, the steering held at 0
+    assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
     send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
     assert node.loop.latched is not None
+    assert node.sent[-1] == ifc.Command(0.0, pytest.approx(5.0 - 0.12, abs=1e-12))
     send_path(node, path, 101.0)  # a new path releases it
     node._on_odom(odom(node, path, offset=0.0))
     node._tick()
     assert node.loop.latched is None
+    # tracking again: the speed rises at max_accel towards 5 m/s, the steering moves by at
+    # most one tick's rate limit from the held 0 rad
+    assert len(node.sent) == 3 and node.sent[-1].speed == pytest.approx(4.88 + 0.03, abs=1e-12)
+    assert abs(node.sent[-1].steer) <= 0.6 * 0.02 + 1e-12
+    assert node.sent[-1].steer == node.last_tick.steer and node.last_tick.step.used_solution
 
 
 def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
@@ -67,15 +89,69 @@ def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
     node._on_odom(odom(node, path, stamp=now + 100.0))
     node._tick()
     assert "in the future" in node.last_tick.stop_reason
+    assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
 
 
 def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     path = built_in("double_lane").path
     send_path(node, path, 5.0, frame="odom")
     assert node.loop.path is None
-    m, c = ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0))
-    node._on_path(m)
-    node._on_profile(c)
+    deliver(node, *ifc.path_to_msgs(path, 1e6, ifc.seconds_to_stamp(6.0)))
     assert node.loop.path is None
     send_path(node, path, 7.0)
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
+    # the good path is tracked: a command at the profile speed, 0.5 m left of it steers right
+    for k in range(5):
+        node._on_odom(odom(node, path, offset=0.5))
+        node._tick()
+    assert [c.speed for c in node.sent] == pytest.approx([5.0] * 5, abs=1e-12)
+    steer = [c.steer for c in node.sent]
+    assert all(-0.5236 <= u < 0.0 for u in steer)
+    assert np.all(np.abs(np.diff([0.0] + steer)) <= 0.6 * 0.02 + 1e-12)
+
+
+def test_a_live_use_sim_time_change_is_refused_and_the_commands_go_on(node):
+    """use_sim_time:=true on the running node was accepted, and without a /clock the node's
+    timer then stopped: no command until it was set back."""
+    from rclpy.parameter import Parameter
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=True)])
+    assert not res.successful
+    assert res.reason == ("use_sim_time cannot change on a running node (restart it with "
+                          "-p use_sim_time:=true)")
+    assert node.get_parameter("use_sim_time").value is False
+    assert not node.get_clock().ros_time_is_active
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=False)])   # its value: a no-op
+    assert res.successful
+    # the timer keeps firing: 0.3 s of spinning gives commands at 50 Hz (a busy machine may
+    # skip periods, hence a bound well below the 15 expected)
+    n = len(node.sent)
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert len(node.sent) - n >= 5
+
+
+def test_a_path_and_profile_that_never_pair_are_a_warn_after_the_timeout(node):
+    """Stamps that never match were ignored without a word."""
+    diags = []
+    node.pub_diag.publish = lambda m: diags.append(m.status[0])
+    path = built_in("double_lane").path
+    m, _ = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(10.0))
+    _, c = ifc.path_to_msgs(path, 5.0, ifc.seconds_to_stamp(11.0))
+    node._intake.offer_path(serialize_message(m))
+    node._intake.offer_profile(serialize_message(c))
+    assert node._intake.wait_idle(30.0) and node.loop.path is None
+    every = node.settings["diagnostics_every"]
+    for _ in range(every):
+        node._tick()
+    assert diags[-1].level == DiagnosticStatus.WARN and diags[-1].message == "stopping: no path"
+    time.sleep(node._intake.pair_timeout + 0.1)
+    for _ in range(every):
+        node._tick()
+    st = diags[-1]
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.level == DiagnosticStatus.WARN and st.message.startswith(
+        "stopping: no path; path and path_profile stamps differ for 1.")
+    assert values["path_pairing"].endswith("(path 10.000000000 s, profile 11.000000000 s): "
+                                           "no pair to use")
+    assert float(values["command_rate_hz"]) > 0.0 and float(values["command_max_gap_s"]) >= 0.0

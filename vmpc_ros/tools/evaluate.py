@@ -26,7 +26,9 @@ instead of the figure sets, sweep_<controller>_completed.png and sweep_<controll
 (heat maps) and the per-cell table in report.md; metrics.json then holds every run with
 steer_lag_s, dead_time_s, model_steer_lag_s and model_dead_time_s.
 Bad input ends with a one-line error and exit code 2 before anything is written; the outputs
-appear in DIR only once every run has finished.
+appear in DIR only once every run has finished. An --out that cannot be created or written
+(read-only, full disk), SIGTERM or Ctrl-C leave nothing behind (vmpc_ros.tools.output);
+the first two end with one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -36,9 +38,7 @@ import functools
 import json
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -52,6 +52,7 @@ from vmpc_ros.sim.scenarios import BUILT_IN, built_in
 from vmpc_ros.sim.sensed_loop import Sensing
 from vmpc_ros.tools.cli import (CONTROLLERS, DEFAULT_CONTROLLER, add_config_arguments, fail,
                                 resolve_controllers, resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.output import staged_output
 from vmpc_ros.tools.road_options import (add_road_arguments, profile_speeds, resolve_road,
                                          write_tracked_reference)
 
@@ -176,10 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: run {i + 1}/{len(specs)} {spec.label} {spec.scenario.name} {speed}: "
               f"{100 * frac:3.0f} %", file=sys.stderr, flush=True)
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".vmpc-eval-", dir=args.out))
     started = time.perf_counter()
-    try:
+    with staged_output(PROG, args.out) as staging:
         results = []
         for res in run_matrix(specs, vehicle, make_plant, progress, sensing=sensing,
                               workers=args.workers):
@@ -228,10 +227,6 @@ def main(argv: list[str] | None = None) -> int:
         (staging / "report.md").write_text(text)
         (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
         reference = None if args.sweep else write_tracked_reference(staging, scenario)
-        for f in sorted(staging.iterdir()):
-            f.replace(args.out / f.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     wall = time.perf_counter() - started
     table = sum(r.wall_time for r in results)
     cpu = sum(r.cpu_time for r in results)
