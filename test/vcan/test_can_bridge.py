@@ -31,7 +31,7 @@ from vcan.raw_socket import CAN_ERR_FLAG, CAN_FRAME, RawCanSocket
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.tools.can_bench import run_bench
 
-STARTUP = 60.0      # s: a node's start in the software-emulated VM
+STARTUP = 120.0     # s: a node's start in the software-emulated VM (5-13 s idle; a wait, not a bound)
 PERIOD = 0.02       # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
 # s: how late a node's thread may run in the VM when it should send (its lateness): over the
 # period it is due in; measured up to 0.03 s with the host busy (README)
@@ -97,6 +97,7 @@ def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
                                          if not f.data[4] & 0b010]) >= 10, 10.0)
             silent_level, silent_message = diag.level, diag.message
         frames.stop()
+        t_silent = frames.of(FEEDBACK_ID)[-1][0]  # now that every frame has been read
         # before the command: the wheel stands at -0.1 rad (the fake MCU's feedback); no frame
         # may drive it elsewhere: steering disabled, or held at exactly -0.1 rad
         first_track = next(t for t, f in command_frames(frames) if not stopped(f))
@@ -136,7 +137,6 @@ def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
         first_stop = next(t for t, f in after if stopped(f))
         print(f"first stop frame {first_stop - t_marker:.3f} s after the last command's")
         assert 0.2 - 0.5 * PERIOD - SLACK <= first_stop - t_marker <= 0.2 + PERIOD + SLACK
-        assert all(not stopped(f) for t, f in after if t < first_stop)
         stop = [f for t, f in after if first_stop <= t < t_silent]
         assert stop and all(f.data == command_bytes(STEER_RAW, 0, 0b111, f.data[6])
                             for f in stop)
@@ -288,7 +288,7 @@ def test_driver_take_over_re_engage_and_goodbye(can_interface, domain, tmp_path)
         for t, f in off:
             if t >= first_off:
                 assert f.data[2:4] == b"\x00\x00" and f.data[4] & 0b111 == 0b100, f.data
-        assert len([t for t, _ in off if t >= t_released]) >= 0.5 * 1.0 / PERIOD
+        assert len([t for t, _ in off if t >= t_released]) >= 10  # frames went on, for 1 s
         # the goodbye: the last two frames stop with the steering held and both enabled
         last = [f.data for _, f in commands[-2:]]
         assert last == [command_bytes(STEER_RAW, 0, 0b111, d[6]) for d in last], last

@@ -95,6 +95,7 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             assert wait_for(lambda: actuator[-1][0] > first_stop and actuator[-1][1] == 0.0,
                             10.0), actuator[-3:]
             t_rest = next(t for t, v in actuator if t > first_stop and v == 0.0)
+            assert wait_for(lambda: bridge.get("state") == "stopping", 5.0), bridge
             stopping = bridge.get("state"), bridge.get("reason")
             graph.stop()  # as vmpc-bringup does when a node died: SIGINT to the others
             exit_code = graph.procs["can_bridge"].returncode
