@@ -12,6 +12,7 @@ service that could step the realtime clock during a test).
 
 from __future__ import annotations
 
+import socket
 import statistics
 import struct
 import threading
@@ -65,6 +66,12 @@ class Frames:
 
     def __init__(self, iface: str, filters: list[tuple[int, int]] | None = None):
         self.sock = RawCanSocket(iface, filters, timestamps=True)
+        # room for ~minutes of frames: a recorder starved by a busy host must not drop any
+        # (the default buffer holds a few hundred); SO_RCVBUFFORCE (33) needs root, as here
+        try:
+            self.sock.sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)
+        except OSError:
+            self.sock.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 << 20)
         self.offset = time.time() - time.monotonic()
         self.frames: list[tuple[float, object]] = []
         self._stop = threading.Event()

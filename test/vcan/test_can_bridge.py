@@ -81,7 +81,8 @@ def test_wire_bytes_stop_and_silent_mcu(can_interface, domain, tmp_path):
             cmds = Commands(node, STEER, SPEED)
             # the bridge needs the command: the steering target then ramps from the measured
             # -0.1 rad at 0.8 rad/s (vehicle_chassis.yaml) and reaches 0.1234 rad in 0.28 s
-            assert wait_for(lambda: diag.value("state") == "tracking", 20.0), bridge.log()
+            # the first command needs the test's publisher discovered: a start-up wait
+            assert wait_for(lambda: diag.value("state") == "tracking", STARTUP), bridge.log()
             t_tracking = time.monotonic()
             assert wait_for(lambda: len(command_frames(frames, t_tracking + 0.5)) >= 50, 20.0)
             cmds.stop(last_speed=LAST_SPEED)
@@ -175,7 +176,7 @@ def test_round_trip_with_emulator_faults_and_bridge_killed(can_interface, domain
             # 1.5 m/s^2 -> 2 m/s after 1.33 s (config/mcu_emulator.yaml)
             at_target = lambda: fb and abs(fb[-1][0] - 0.2) <= 1e-4 \
                 and abs(fb[-1][1] - 2.0) <= 0.01  # noqa: E731
-            assert wait_for(at_target, 10.0), fb[-3:]
+            assert wait_for(at_target, STARTUP), fb[-3:]  # incl. discovery of the publisher
             assert diag.level == 0 and diag.value("mcu_mode") == "auto"
             assert (diag.value("unknown_frames"), diag.value("malformed_frames"),
                     diag.value("counter_errors")) == ("0", "0", "0")
@@ -238,8 +239,8 @@ def test_driver_take_over_re_engage_and_goodbye(can_interface, domain, tmp_path)
                 bridge.log() + mcu.log()
             frames = Frames(can_interface)
             cmds = Commands(node, STEER, 2.0)
-            assert wait_for(lambda: diag.value("state") == "tracking"
-                            and diag.value("mcu_mode") == "auto", 10.0), diag.latest
+            assert wait_for(lambda: diag.value("state") == "tracking"  # incl. discovery
+                            and diag.value("mcu_mode") == "auto", STARTUP), diag.latest
             assert engaged and engaged[-1] is True
             # the driver takes over
             assert set_parameters(node, "mcu_emulator", manual_override=True)[0].successful
