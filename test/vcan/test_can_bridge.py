@@ -9,8 +9,6 @@ Times are the kernel's timestamps of the frames, on the guest's monotonic clock
 them. Each bound is the bridge's or the MCU's parameter (config/can_bridge.yaml: 20 ms frames,
 command_timeout 0.2 s, feedback_timeout 0.1 s, reconnect backoff <= 2 s; the MCU's own command
 timeout 0.1 s, config/mcu_chassis.dbc) plus, where a thread's scheduling enters, SLACK.
-Measured with the host idle and with a CPU-bound process beside the VM: README "Testing on a
-real SocketCAN (vcan)".
 """
 
 from __future__ import annotations
@@ -33,8 +31,8 @@ from vmpc_ros.tools.can_bench import run_bench
 
 STARTUP = 120.0     # s: a node's start in the software-emulated VM (5-13 s idle; a wait, not a bound)
 PERIOD = 0.02       # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
-# s: how late a node's thread may run in the VM when it should send (its lateness): over the
-# period it is due in; measured up to 0.03 s with the host busy (README)
+# s: how late a node's thread may run in the VM when it should send (its lateness), on top of
+# the period it is due in: an allowance of 5 periods, not yet measured with the host busy
 SLACK = 0.1
 MCU_TIMEOUT = 0.1   # s: the MCU stops by itself when the command frame is missing this long
 STAMP = 0.001       # s: the kernel stamps a frame during its send call, the bridge times its
