@@ -9,6 +9,8 @@ reported uncertainty, and the reported sigma within a factor 3 of the spread ove
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -20,12 +22,14 @@ from scipy.integrate import solve_ivp
 
 from vmpc_ros.can.codec import ActuatorRequest
 from vmpc_ros.can.mcu_model import McuModel, McuModelParams
-from vmpc_ros.core.params import config_dir, load_vehicle, vehicle_from_mapping
+from vmpc_ros.core.controller import PathTrackingController
+from vmpc_ros.core.params import config_dir, load_controller, load_vehicle, vehicle_from_mapping
 from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
                                               IdentificationError, Series, count_moves,
                                               fit_first_order, simulate)
 from vmpc_ros.identification.excitation import ExcitationSpec, make_profile
-from vmpc_ros.identification.vehicle_yaml import KeyValue, with_actuator_keys
+from vmpc_ros.identification.vehicle_yaml import MARK, KeyValue, with_actuator_keys
+from vmpc_ros.loop.command_loop import CommandLoop
 from vmpc_ros.tools import identify as identify_cli
 
 LIMITS = ExcitationLimits(min_move=0.02)
@@ -210,19 +214,47 @@ def test_mcu_model_dead_time_and_exact_lag():
 
 # -- the vehicle YAML -----------------------------------------------------------------------
 
-def test_vehicle_yaml_keeps_the_file_and_replaces_an_earlier_section():
-    src = (config_dir() / "vehicle_chassis.yaml").read_text()
-    values = [KeyValue("steer_time_constant", 0.20123, 0.004, "s"),
-              KeyValue("steer_dead_time", 0.0987, 0.003, "s")]
-    once = with_actuator_keys(src, values, "vmpc-identify: first run")
-    assert once.startswith(src.rstrip("\n"))            # every line and comment kept
-    tree = yaml.safe_load(once)
-    assert tree["actuator"] == {"steer_time_constant": 0.2012, "steer_dead_time": 0.0987}
-    rest = vehicle_from_mapping({k: v for k, v in tree.items() if k != "actuator"})
-    assert rest == load_vehicle(config_dir() / "vehicle_chassis.yaml")
-    twice = with_actuator_keys(once, values[:1], "vmpc-identify: second run")
-    assert "first run" not in twice and twice.count("actuator:") == 1
-    assert yaml.safe_load(twice)["actuator"] == {"steer_time_constant": 0.2012}
+STEER_VALUES = [KeyValue("steer_time_constant", 0.20123, 0.004, "s"),
+                KeyValue("steer_dead_time", 0.0987, 0.003, "s")]
+
+
+def test_vehicle_yaml_replaces_the_keys_in_place_and_keeps_the_file():
+    path = config_dir() / "vehicle_chassis.yaml"
+    src = path.read_text()
+    lines = src.splitlines()
+    at = next(i for i, x in enumerate(lines) if x.startswith("steer_time_constant:"))
+    assert lines[at + 1].startswith("steer_dead_time:")      # the file's layout, as tested
+    once = with_actuator_keys(src, STEER_VALUES, f"{MARK}: first run\nspeed loop: a comment")
+    out = once.splitlines()
+    # every other line and comment kept, in order; the header and keys where the keys were
+    assert out[:at] == lines[:at] and out[at + 4:] == lines[at + 2:]
+    assert out[at:at + 2] == [f"# {MARK}: first run", "# speed loop: a comment"]
+    assert out[at + 2].startswith("steer_time_constant: 0.2012 ") and "+- 0.004" in out[at + 2]
+    assert out[at + 3].startswith("steer_dead_time: 0.0987 ")
+    # loads with the vehicle schema: the file's vehicle with the new values (4 digits)
+    got = vehicle_from_mapping(yaml.safe_load(once))
+    assert got == dataclasses.replace(load_vehicle(path), steer_time_constant=0.2012,
+                                      steer_dead_time=0.0987)
+    # a second run replaces the first one's header and the keys it sets (here one of them)
+    twice = with_actuator_keys(once, [KeyValue("steer_time_constant", 0.31, 0.01, "s")],
+                               f"{MARK}: second run")
+    assert "first run" not in twice and "speed loop" not in twice
+    assert twice.splitlines()[:at] == lines[:at] and twice.count("steer_time_constant:") == 1
+    got = vehicle_from_mapping(yaml.safe_load(twice))
+    assert got.steer_time_constant == 0.31 and got.steer_dead_time == 0.0987
+
+
+def test_vehicle_yaml_without_the_keys_gets_them_at_the_end():
+    src = "".join(line for line in (config_dir() / "vehicle_sedan.yaml").read_text()
+                  .splitlines(keepends=True) if not line.startswith("steer_"))
+    small = [KeyValue("steer_time_constant", 0.05, 0.001, "s"),
+             KeyValue("steer_dead_time", 1.234e-5, 1e-6, "s")]   # YAML 1.1 needs "1.234e-05"
+    text = with_actuator_keys(src, small, MARK)                    # to read as a float
+    assert text.startswith(src) and text.splitlines()[-3] == f"# {MARK}"
+    got = vehicle_from_mapping(yaml.safe_load(text))
+    assert got.steer_time_constant == 0.05 and got.steer_dead_time == 1.234e-5
+    with pytest.raises(ValueError, match="must name"):
+        with_actuator_keys(src, small, "no mark")
 
 
 # -- the command line -----------------------------------------------------------------------
@@ -253,28 +285,76 @@ def write_drive(path, steer_cmd, speed_cmd, t_cmd, t_fb, steer_fb, speed_fb,
     return path
 
 
-@pytest.mark.parametrize("storage", [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
-def test_cli_identifies_a_recorded_drive_into_the_vehicle_yaml(tmp_path, storage, capsys):
+def simulated_drive(tmp_path, storage=StoragePlugin.MCAP, tau=0.2, dead=0.1):
+    """A bag of the excitation drive through a steering lag (tau, dead), rate 0.8 rad/s and
+    angle 0.45 rad (the chassis's limits), and a speed loop of 0.5 s and 0.02 s."""
     t, steer, speed = profile_signals(seconds=40.0)
     to = jittered_times(t[-1])
-    steer_fb = simulate(Series.of(t, steer, "c"), to, 0.2, 0.1, 0.0, 0.8, 0.45)
+    steer_fb = simulate(Series.of(t, steer, "c"), to, tau, dead, 0.0, 0.8, 0.45)
     speed_fb = simulate(Series.of(t, speed, "c"), to, 0.5, 0.02, 3.0)
-    bag = write_drive(tmp_path / "drive", steer, speed, t, to, steer_fb, speed_fb, storage)
+    return write_drive(tmp_path / "drive", steer, speed, t, to, steer_fb, speed_fb, storage)
+
+
+@pytest.mark.parametrize("storage", [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+def test_cli_identifies_a_recorded_drive_into_the_vehicle_yaml(tmp_path, storage, capsys):
+    bag = simulated_drive(tmp_path, storage)
     out = tmp_path / "identified" / "vehicle.yaml"
     assert identify_cli.main([str(bag), "--vehicle", "chassis", "--out", str(out),
                               "--json", str(tmp_path / "id.json")]) == 0
     printed = capsys.readouterr().out
     assert "steering: time constant 0.2000 +- " in printed
-    act = yaml.safe_load(out.read_text())["actuator"]
-    assert act["steer_time_constant"] == pytest.approx(0.2, rel=1e-3)
-    assert act["steer_dead_time"] == pytest.approx(0.1, rel=1e-3)
-    assert act["speed_time_constant"] == pytest.approx(0.5, rel=1e-3)
-    assert act["speed_dead_time"] == pytest.approx(0.02, rel=1e-2)
-    # identifying again from its own output replaces the section
+    assert "speed loop: time constant 0.5000 +- " in printed
+    tree = yaml.safe_load(out.read_text())
+    assert tree["steer_time_constant"] == pytest.approx(0.2, rel=1e-3)
+    assert tree["steer_dead_time"] == pytest.approx(0.1, rel=1e-3)
+    # the speed loop is no vehicle key: a comment line of the header, and in the JSON
+    assert not [k for k in tree if k.startswith("speed") or k == "actuator"]
+    speed_lines = [x for x in out.read_text().splitlines() if "time constant 0.5" in x]
+    assert len(speed_lines) == 1 and speed_lines[0].startswith("# Speed loop")
+    speed = json.loads((tmp_path / "id.json").read_text())["speed"]
+    assert speed["time_constant_s"] == pytest.approx(0.5, rel=1e-3)
+    assert speed["dead_time_s"] == pytest.approx(0.02, rel=1e-2)
+    # identifying again from its own output replaces the values and the header in place
+    first = out.read_text()
     assert identify_cli.main([str(bag), "--vehicle", str(out), "--out", str(out),
                               "--no-speed"]) == 0
-    assert set(yaml.safe_load(out.read_text())["actuator"]) == {"steer_time_constant",
-                                                                 "steer_dead_time"}
+    again = out.read_text()
+    assert again.count(MARK) == 1 and "Speed loop not identified: not asked for." in again
+    assert len(again.splitlines()) == len(first.splitlines()) - 1   # one speed line fewer
+    assert yaml.safe_load(again) == tree
+
+
+def test_identified_yaml_loads_and_the_controller_models_its_actuator(tmp_path, capsys):
+    # reference values: the lag (0.3 s) and dead time (0.15 s) simulated into the bag, unlike
+    # the chassis file's (0.1 s, 0.02 s); the fit recovers noise-free values to 1e-3
+    bag = simulated_drive(tmp_path, tau=0.3, dead=0.15)
+    out = tmp_path / "vehicle_identified.yaml"
+    assert identify_cli.main([str(bag), "--vehicle", "chassis", "--out", str(out)]) == 0
+    vehicle = load_vehicle(out)
+    chassis = load_vehicle(config_dir() / "vehicle_chassis.yaml")
+    assert vehicle.steer_time_constant == pytest.approx(0.3, rel=1e-3)
+    assert vehicle.steer_dead_time == pytest.approx(0.15, rel=1e-3)
+    assert vehicle == dataclasses.replace(chassis, steer_time_constant=vehicle.steer_time_constant,
+                                          steer_dead_time=vehicle.steer_dead_time)
+    params = load_controller(config_dir() / "controller.yaml")
+    for ctl in (PathTrackingController(vehicle, params), CommandLoop(vehicle, params).controller):
+        # the wheel angle is the model's fifth state, its lag the identified one, and the
+        # prediction starts after the identified dead time
+        assert ctl.models_actuator and ctl.num_states == 5
+        assert ctl.history.time_constant == vehicle.steer_time_constant
+        assert ctl.dead_time == vehicle.steer_dead_time
+        n = ctl.schedule.num_steps
+        r = ctl.step(np.zeros(4), 4.0, np.full(n, 0.02), 0.0)  # a left bend ahead at 4 m/s
+        assert r.used_solution and r.steer > 0.0
+
+
+def test_identified_values_outside_the_schema_are_refused(tmp_path, capsys):
+    # a dead time of 0.8 s fits with --max-dead-time 1, but the vehicle schema allows 0.5 s
+    bag = simulated_drive(tmp_path, dead=0.8)
+    out = tmp_path / "v.yaml"
+    err = error_line(capsys, [str(bag), "--out", str(out), "--max-dead-time", "1"])
+    assert "outside the vehicle schema" in err and "steer_dead_time" in err and "0.5" in err
+    assert not out.exists()
 
 
 def error_line(capsys, argv) -> str:

@@ -4,18 +4,22 @@ drive, written into a copy of a vehicle YAML.
 Reads /command and /actuator_feedback (sensor_msgs/JointState, vmpc_ros/ros/interfaces.py
 convention) from the bag (vmpc_ros.identification.recording), fits a first-order lag plus dead
 time to each actuator (vmpc_ros.identification.actuator; the steering with the vehicle's rate
-and angle limits) and writes --out: the --vehicle YAML as it is, plus
+and angle limits) and writes --out: the --vehicle YAML as it is, with the vehicle schema's
+steering actuator keys (vmpc_ros.core.params, modelled by the controller) set at the top level,
+where the file had them (vmpc_ros.identification.vehicle_yaml):
 
-    actuator:
-      steer_time_constant: ...   # s
-      steer_dead_time: ...       # s
-      speed_time_constant: ...   # s (the simulator's proportional speed loop: speed_gain = 1/tau)
-      speed_dead_time: ...       # s
+    # Identified by vmpc-identify from BAG (N s): first-order lag plus dead time, ...
+    # speed loop (not modelled by the controller): time constant ... s, dead time ... s
+    steer_time_constant: ...          # s, +- ... (1 sigma)
+    steer_dead_time: ...              # s, +- ... (1 sigma)
 
-(the speed keys only when the drive moved the speed command enough). Prints each value with
-its 1-sigma uncertainty; --json FILE writes them as JSON too.
+The speed loop (identified when the drive moved the speed command enough; the simulator's
+proportional loop has speed_gain = 1 / time constant) is no vehicle key: it is written as
+comment lines of the header only, and printed. Prints each value with its 1-sigma
+uncertainty; --json FILE writes them as JSON too.
 Exit code 0 when written; 2 with one line for a missing or unreadable bag, missing topics, a
-drive with too little steering excitation, a bad vehicle YAML or an unwritable output.
+drive with too little steering excitation, a bad vehicle YAML, identified values outside the
+vehicle schema's ranges or an unwritable output.
 """
 
 from __future__ import annotations
@@ -50,9 +54,19 @@ def describe(name: str, fit, unit: str) -> str:
             f"{fit.rms_residual:.2g} {unit}, fit {fit.fit_percent:.1f} %)")
 
 
-def load_vehicle_text(prog: str, name: str, section: str):
-    """(text, VehicleParams) of --vehicle: 'sedan', 'chassis' or a file; an actuator section
-    already in it (an earlier identification) is left out of the check."""
+def speed_comment(result) -> str:
+    """The header's speed-loop lines (the controller does not model the speed loop)."""
+    fit = result.speed
+    if fit is None:
+        return f"Speed loop not identified: {result.speed_reason}."
+    return (f"Speed loop (no vehicle key: the controller does not model it): time constant "
+            f"{fit.time_constant:.4g} +- {fit.time_constant_std:.2g} s\n"
+            f"(speed_gain = 1 / time constant), dead time {fit.dead_time:.4g} "
+            f"+- {fit.dead_time_std:.2g} s.")
+
+
+def load_vehicle_text(prog: str, name: str):
+    """(path, text, VehicleParams) of --vehicle: 'sedan', 'chassis' or a file."""
     import yaml
 
     from vmpc_ros.core.params import ConfigError, config_dir, vehicle_from_mapping
@@ -69,8 +83,7 @@ def load_vehicle_text(prog: str, name: str, section: str):
     if not isinstance(tree, dict):
         fail(prog, f"--vehicle {path}: expected a mapping at the top level")
     try:
-        vehicle = vehicle_from_mapping({k: v for k, v in tree.items() if k != section},
-                                       str(path))
+        vehicle = vehicle_from_mapping(tree, str(path))
     except ConfigError as exc:
         fail(prog, str(exc))
     return path, text, vehicle
@@ -96,13 +109,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.out.is_dir():
         fail(PROG, f"--out {args.out} is a directory (a YAML file is written)")
 
+    import yaml
+
     from vmpc_ros.bags.reader import BagError
+    from vmpc_ros.core.params import ConfigError, vehicle_from_mapping
     from vmpc_ros.identification.actuator import IdentificationError
     from vmpc_ros.identification.drive import identify_drive
     from vmpc_ros.identification.recording import read_actuator_recording
-    from vmpc_ros.identification.vehicle_yaml import SECTION, KeyValue, with_actuator_keys
+    from vmpc_ros.identification.vehicle_yaml import MARK, KeyValue, with_actuator_keys
 
-    vehicle_path, text, vehicle = load_vehicle_text(PROG, args.vehicle, SECTION)
+    vehicle_path, text, vehicle = load_vehicle_text(PROG, args.vehicle)
     try:
         rec = read_actuator_recording(args.bag, args.command_topic, args.feedback_topic)
         result = identify_drive(rec, vehicle, args.max_dead_time, speed=not args.no_speed)
@@ -115,17 +131,18 @@ def main(argv: list[str] | None = None) -> int:
                        result.steer.time_constant_std, "s"),
               KeyValue("steer_dead_time", result.steer.dead_time, result.steer.dead_time_std,
                        "s")]
-    if result.speed is not None:
-        values += [KeyValue("speed_time_constant", result.speed.time_constant,
-                            result.speed.time_constant_std, "s"),
-                   KeyValue("speed_dead_time", result.speed.dead_time,
-                            result.speed.dead_time_std, "s")]
-    header = (f"Identified by vmpc-identify from {args.bag.resolve().name} "
+    header = (f"{MARK} from {args.bag.resolve().name} "
               f"({result.steer.excitation.duration:.0f} s): first-order lag plus dead time,\n"
-              "command -> measured (actuator_feedback); the speed loop's "
-              "speed_gain = 1 / speed_time_constant.")
+              f"command -> measured (actuator_feedback), +- 1 sigma.\n{speed_comment(result)}")
     try:
-        out_text = with_actuator_keys(text, values, header, SECTION)
+        out_text = with_actuator_keys(text, values, header)
+    except ValueError as exc:
+        fail(PROG, f"cannot write {args.out}: {exc}")
+    try:  # the written file must load as a vehicle (the schema's ranges)
+        vehicle_from_mapping(yaml.safe_load(out_text), str(args.out))
+    except ConfigError as exc:
+        fail(PROG, f"identified values outside the vehicle schema, nothing written: {exc}")
+    try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(out_text)
         if args.json is not None:
@@ -134,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                       "speed": fit_record(result.speed) if result.speed else None,
                       "speed_reason": result.speed_reason, "skipped_messages": rec.skipped}
             args.json.write_text(json.dumps(record, indent=2) + "\n")
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         fail(PROG, f"cannot write {args.out}: {exc}")
     print(f"{PROG}: {describe('steering', result.steer, 'rad')}")
     if result.speed is not None:
@@ -144,8 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     if rec.skipped:
         print(f"{PROG}: warning: {rec.skipped} message(s) could not be decoded and were skipped",
               file=sys.stderr)
-    where = f"under {SECTION}:" if SECTION else "at the top level"
-    print(f"{PROG}: wrote {args.out} ({', '.join(v.key for v in values)} {where})")
+    print(f"{PROG}: wrote {args.out} ({', '.join(v.key for v in values)} at the top level; "
+          f"the speed loop as a comment only)")
     return 0
 
 
