@@ -5,6 +5,8 @@ Reference values: closed-form first-order step responses (y = A (1 - exp(-(t - d
 a rate-limited step solved independently with scipy's solve_ivp; fits on signals simulated
 with known (tau, d), noise-free (recovered to 1e-3) and with white noise (within 4 sigma of the
 reported uncertainty, and the reported sigma within a factor 3 of the spread over noise seeds).
+The vehicle YAML vmpc-identify writes loads with the vehicle schema, and a controller built from
+it models the identified actuator.
 """
 
 from __future__ import annotations

@@ -41,7 +41,9 @@ def test_identify_recovers_the_emulated_actuator_within_10_percent(tmp_path):
     assert abs(speed["time_constant_s"] - 1.0 / SPEED_GAIN) < 0.25 / SPEED_GAIN, speed
     assert speed["dead_time_s"] < 0.1, speed
     assert bench["chassis_sim"].get("dropped_steps") == "0", bench["chassis_sim"]
-    # the written vehicle YAML has the identified values under actuator:
-    import yaml
-    act = yaml.safe_load((out / "vehicle_identified.yaml").read_text())["actuator"]
-    assert abs(act["steer_time_constant"] - steer["time_constant_s"]) < 1e-3
+    # the written vehicle YAML loads as a vehicle with the identified steering values (to the
+    # 4 digits written); the speed loop is no key of it
+    from vmpc_ros.core.params import load_vehicle
+    vehicle = load_vehicle(out / "vehicle_identified.yaml")
+    assert abs(vehicle.steer_time_constant - steer["time_constant_s"]) < 1e-3
+    assert abs(vehicle.steer_dead_time - steer["dead_time_s"]) < 1e-3
