@@ -7,11 +7,10 @@
     vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
     controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
     schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
-    # timer: a tick every 0.02 s; odom: a tick on each odometry (the command follows the
-    # odometry it answers), the 0.02 s timer as the watchdog for missing odometry (not the
-    # default yet: vmpc-rerun cannot match a recorded tick to its odometry when the bag holds
-    # the odometry's stamp several times, which odom-triggered ticks hit under load)
-    trigger: timer
+    # odom (the default): a tick on each odometry (the command follows the odometry it
+    # answers), the 0.02 s timer as the watchdog for missing odometry; timer: a tick every
+    # 0.02 s (the odometry waits up to a period)
+    trigger: odom
     # lockstep: with chassis_sim in lockstep (vmpc-bringup / vmpc-demo set it): tick on the
     # odometry stamped at each 0.02 s instant once /clock is there, command stamped with it
     lockstep: false

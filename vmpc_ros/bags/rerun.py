@@ -203,23 +203,47 @@ def read_recording(reader) -> _Recorded:
     return rec
 
 
+def _odom_offsets(rec: _Recorded, statuses) -> list[int | None]:
+    """Per tick, the offset from the node's odometry receipt number `odom_index` to the bag's
+    position of that odometry: learnt from the ticks whose odometry stamp the bag holds once,
+    and taken for every other tick from the nearest such tick before it (else the first after
+    it: an odometry-triggered node that starts while the bag holds repeated stamps)."""
+    learnt: list[int | None] = []
+    for st in statuses:
+        v = st.values
+        positions = rec.odom_positions.get(int(v["odom_stamp_ns"])) \
+            if v.get("odom_stamp_ns") else None
+        learnt.append(positions[0] - int(v["odom_index"])
+                      if positions and len(positions) == 1 and v.get("odom_index") else None)
+    out, last = [], None
+    for o in learnt:
+        last = o if o is not None else last
+        out.append(last)
+    nxt = None
+    for i in range(len(out) - 1, -1, -1):
+        nxt = learnt[i] if learnt[i] is not None else nxt
+        if out[i] is None:
+            out[i] = nxt
+    return out
+
+
 def _odometry_of(rec: _Recorded, values: dict, offset: int | None, where):
     """The recorded odometry a tick used: by its stamp, and where the bag holds that stamp
-    several times by the node's receipt number `odom_index` (its offset to the bag's order is
-    learnt from the ticks whose stamp is unique). -> (sample, offset, unambiguous)."""
+    several times by the node's receipt number `odom_index` and the tick's `offset` to the
+    bag's order (_odom_offsets). -> (sample, unambiguous)."""
     stamp = int(values["odom_stamp_ns"])
     positions = rec.odom_positions.get(stamp)
     if not positions:
         raise RerunError(f"{where}: the odometry stamped {stamp} ns that tick "
                          f"{values.get('tick')} used is not in the bag (/odom)")
-    index = int(values["odom_index"]) if values.get("odom_index") else None
     if len(positions) == 1:
-        if index is not None:
-            offset = positions[0] - index
-        return rec.odoms[positions[0]], offset, True
+        return rec.odoms[positions[0]], True
+    index = int(values["odom_index"]) if values.get("odom_index") else None
     if index is not None and offset is not None and index + offset in positions:
-        return rec.odoms[index + offset], offset, True
-    return rec.odoms[positions[-1]], offset, False
+        return rec.odoms[index + offset], True
+    if all(rec.odoms[p] == rec.odoms[positions[0]] for p in positions):
+        return rec.odoms[positions[0]], True  # the same odometry repeated: no choice to make
+    return rec.odoms[positions[-1]], False
 
 
 def rerun(reader, params_values: dict | None = None, params_source: str = "",
@@ -283,8 +307,8 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     applied = 0
     recorded, rerun_cmds, tick_numbers, times = [], [], [], []
     refused = []
-    offset, ambiguous = None, 0
-    for command, status in pairs:
+    offsets, ambiguous = _odom_offsets(rec, [st for _, st in pairs]), 0
+    for (command, status), offset in zip(pairs, offsets):
         v = status.values
         while applied < len(changes) and changes[applied].stamp_ns <= command.stamp_ns:
             _apply_change(loop, changes[applied].changed,
@@ -307,7 +331,7 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
                              f"refused now: {exc}")
         odom = None
         if v.get("odom_stamp_ns"):
-            odom, offset, exact = _odometry_of(rec, v, offset, reader.path)
+            odom, exact = _odometry_of(rec, v, offset, reader.path)
             ambiguous += not exact
         age = math.inf if v.get("stop_reason", "").startswith(WATCHDOG_REASON) else 0.0
         result = loop.tick(command.stamp_ns, odom, age)

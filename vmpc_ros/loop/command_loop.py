@@ -203,7 +203,7 @@ def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
 
 # the node's read-only parameters that choose the configuration, with their defaults
 STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc",
-                       "trigger": "timer"}
+                       "trigger": "odom"}
 
 
 def load_configs(vehicle_file: str, controller_file: str,

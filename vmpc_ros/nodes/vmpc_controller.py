@@ -14,14 +14,14 @@ odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanose
 recording).
 
 When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
-- `trigger: odom`: on each odometry message, at most one per half period, so the
+- `trigger: odom` (the default): on each odometry message, at most one per half period, so the
   command follows the odometry it answers without waiting; a timer at T on the node clock is
   the watchdog: 1.5 T without an odometry tick, it ticks (the loop's odometry timeout then
   stops the vehicle). The first tick comes with the first odometry or the first timer period of
   the clock (with use_sim_time: the first /clock), whichever is first: until odometry and path
   are valid the command is a stand-still (or a controlled stop of a vehicle already driven) and
   the diagnostics give the reason.
-- `trigger: timer` (the default): every T on the node clock (the odometry waits up to a
+- `trigger: timer`: every T on the node clock (the odometry waits up to a
   period).
 - `lockstep: true` (with a simulator in lockstep, use_sim_time): the tick of time t_n runs on
   the odometry stamped t_n, t_n a multiple of T, once `/clock` has reached t_n (an odometry
@@ -77,9 +77,9 @@ STRUCTURAL = (
           "controller YAML (empty: config/controller.yaml)", read_only=True),
     Param("schedule", _D["schedule"],
           "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", _D["trigger"], "timer: a tick every control period (the odometry waits up "
-          "to a period); odom: a tick on each odometry message, at most one per half period, "
-          "with the timer as a watchdog when odometry is missing", read_only=True),
+    Param("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
+          "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
+          "every control period (the odometry waits up to a period)", read_only=True),
     Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
           "period once /clock has reached it, the command stamped with it (a simulator in "
           "lockstep, use_sim_time); trigger is then not used", read_only=True),
@@ -149,6 +149,9 @@ class VmpcControllerNode(Node):
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
+        # the command message, built once: each tick sets its stamp and two numbers in place
+        # (publish serializes it at once, so the next tick may change it)
+        self._cmd_msg = ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))
         self.pub_pred = self.create_publisher(Path, ifc.TOPIC_PREDICTED_PATH, ifc.QOS_LATEST)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
@@ -158,7 +161,7 @@ class VmpcControllerNode(Node):
         self._clock_ns = -1                  # lockstep: the newest /clock received
         self._grid_odom: _Odom | None = None  # lockstep: odometry of t_n waiting for its tick
         self._answered_ns = -1               # lockstep: the newest t_n answered
-        self._answer: JointState | None = None
+        self._answer: JointState | None = None  # the command message once t_n is answered
         self._odom_missing = False           # lockstep: the /clock watchdog answers
         self._wait_reported = -math.inf      # lockstep: the last "waiting for the path" (s)
         self._started = time.monotonic()
@@ -345,7 +348,10 @@ class VmpcControllerNode(Node):
         if received_age is None:
             received_age = 0.0 if odom is None else t_start - odom.received
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
-        msg = ifc.command_to_msg(ifc.Command(tick.steer, tick.speed), _to_stamp(now_ns))
+        msg = self._cmd_msg
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(now_ns, NS)
+        msg.position[0], msg.velocity[1] = float(tick.steer), float(tick.speed)
         self.pub_cmd.publish(msg)
         if self.lockstep:
             self._answered_ns, self._answer = now_ns, msg

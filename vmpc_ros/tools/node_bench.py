@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     # wall-clock latencies: the free-running graph, not the lockstep simulation
     parser.set_defaults(plant="st", road="double_lane", speed_kmh=50.0, free_running=True)
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
-    parser.add_argument("--trigger", default="timer", choices=("timer", "odom"),
+    parser.add_argument("--trigger", default="odom", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
