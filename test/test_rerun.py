@@ -130,3 +130,28 @@ def test_vmpc_analyze_of_the_drive_uses_the_ground_truth(drive, tmp_path):
     assert record["simulated_s"] > 0.8 * SIM_SECONDS
     assert analyze_cli.main([str(drive), "--out", str(tmp_path / "out")]) == 0
     assert len(list((tmp_path / "out").glob("*.png"))) == 6
+
+
+def test_a_repeated_odometry_stamp_is_resolved_by_the_receipt_number_across_missed_messages():
+    """Pure, no bag: the bag holds /odom stamped 10, 20, 20, 25, 26, 30, 30, 40 ns (each pose
+    x = its position in the bag) and the node missed the two at positions 3 and 4 (its receipt
+    numbers of positions 0, 1, 2, 5, 6, 7 are 1..6), so position - odom_index is -1 before the
+    miss and +1 after it. The ticks of the unique stamps 10 (first) and 40 (last) give those
+    offsets; a tick of a repeated stamp has one of the two, and only one of them lands on a
+    position with its stamp: stamp 20 with receipt 3 is position 2, stamp 30 with receipt 4
+    position 5."""
+    from types import SimpleNamespace
+
+    from vmpc_ros.bags.rerun import _odom_offsets, _odometry_of, _Recorded
+    from vmpc_ros.loop.command_loop import OdomSample
+    rec = _Recorded()
+    for pos, stamp in enumerate((10, 20, 20, 25, 26, 30, 30, 40)):
+        rec.odom_positions[stamp].append(pos)
+        rec.odoms.append(OdomSample(stamp, float(pos), 0.0, 0.0, 1.0, 0.0, 0.0))
+    ticks = [SimpleNamespace(values={"odom_stamp_ns": str(s), "odom_index": str(i), "tick": str(k)})
+             for k, (s, i) in enumerate(((20, 3), (10, 1), (20, 3), (30, 4), (40, 6)), 1)]
+    offsets = _odom_offsets(rec, ticks)
+    assert offsets == [(None, -1), (-1, -1), (-1, 1), (-1, 1), (1, 1)]
+    found = [_odometry_of(rec, t.values, o, "bag") for t, o in zip(ticks, offsets)]
+    assert [sample.x for sample, _ in found] == [2.0, 0.0, 2.0, 5.0, 7.0]
+    assert all(exact for _, exact in found)

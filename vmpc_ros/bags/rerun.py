@@ -203,11 +203,12 @@ def read_recording(reader) -> _Recorded:
     return rec
 
 
-def _odom_offsets(rec: _Recorded, statuses) -> list[int | None]:
-    """Per tick, the offset from the node's odometry receipt number `odom_index` to the bag's
-    position of that odometry: learnt from the ticks whose odometry stamp the bag holds once,
-    and taken for every other tick from the nearest such tick before it (else the first after
-    it: an odometry-triggered node that starts while the bag holds repeated stamps)."""
+def _odom_offsets(rec: _Recorded, statuses) -> list[tuple[int | None, int | None]]:
+    """Per tick, the offsets from the node's odometry receipt number `odom_index` to the bag's
+    position of that odometry learnt from the ticks whose odometry stamp the bag holds once:
+    that of the nearest such tick before it and after it. The offset changes where the node
+    or the recorder missed an odometry (a full queue under load), so a tick between two such
+    ticks has one of the two."""
     learnt: list[int | None] = []
     for st in statuses:
         v = st.values
@@ -215,21 +216,20 @@ def _odom_offsets(rec: _Recorded, statuses) -> list[int | None]:
             if v.get("odom_stamp_ns") else None
         learnt.append(positions[0] - int(v["odom_index"])
                       if positions and len(positions) == 1 and v.get("odom_index") else None)
-    out, last = [], None
+    before, last = [], None
     for o in learnt:
         last = o if o is not None else last
-        out.append(last)
-    nxt = None
-    for i in range(len(out) - 1, -1, -1):
+        before.append(last)
+    after, nxt = [None] * len(learnt), None
+    for i in range(len(learnt) - 1, -1, -1):
         nxt = learnt[i] if learnt[i] is not None else nxt
-        if out[i] is None:
-            out[i] = nxt
-    return out
+        after[i] = nxt
+    return list(zip(before, after))
 
 
-def _odometry_of(rec: _Recorded, values: dict, offset: int | None, where):
+def _odometry_of(rec: _Recorded, values: dict, offsets: tuple[int | None, int | None], where):
     """The recorded odometry a tick used: by its stamp, and where the bag holds that stamp
-    several times by the node's receipt number `odom_index` and the tick's `offset` to the
+    several times by the node's receipt number `odom_index` and the tick's `offsets` to the
     bag's order (_odom_offsets). -> (sample, unambiguous)."""
     stamp = int(values["odom_stamp_ns"])
     positions = rec.odom_positions.get(stamp)
@@ -239,11 +239,14 @@ def _odometry_of(rec: _Recorded, values: dict, offset: int | None, where):
     if len(positions) == 1:
         return rec.odoms[positions[0]], True
     index = int(values["odom_index"]) if values.get("odom_index") else None
-    if index is not None and offset is not None and index + offset in positions:
-        return rec.odoms[index + offset], True
-    if all(rec.odoms[p] == rec.odoms[positions[0]] for p in positions):
-        return rec.odoms[positions[0]], True  # the same odometry repeated: no choice to make
-    return rec.odoms[positions[-1]], False
+    candidates = positions
+    if index is not None:
+        fit = [p for p in positions if any(o is not None and index + o == p for o in offsets)]
+        candidates = fit or positions
+    first = rec.odoms[candidates[0]]
+    if all(rec.odoms[p] == first for p in candidates):
+        return first, True  # one candidate, or the same odometry repeated: no choice to make
+    return rec.odoms[candidates[-1]], False
 
 
 def rerun(reader, params_values: dict | None = None, params_source: str = "",
