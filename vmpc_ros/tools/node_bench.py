@@ -8,8 +8,11 @@ every tick, and reports for `--seconds` of driving:
   tick_cpu: the same tick's CPU time (what is left once preemption by the other processes of
         the graph on the same cores is taken out);
   odom_to_command: receipt of the odometry a command was computed from -> that command
-        published (with a 50 Hz timer this includes waiting for the next tick).
-Median, p99 and max of each; `--json FILE` writes them.
+        published (with `--trigger timer` this includes waiting for the next tick);
+  step: the controller core's build + solve time of the same ticks (the part of the tick that
+        is PathTrackingController.step's QP; it grows on ticks that re-linearize).
+Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
+step, each with median_s, p99_s, max_s, samples).
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from vmpc_ros.ros import interfaces as ifc
-    ticks, cpu, latencies = [], [], []
+    ticks, cpu, latencies, steps = [], [], [], []
 
     def on_diag(m):
         for st in m.status:
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                 if v.get("status"):
                     ticks.append(float(v["tick_time_s"]))
                     cpu.append(float(v["tick_cpu_time_s"]))
+                    steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
 
@@ -69,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         ticks.clear()
         cpu.clear()
         latencies.clear()
+        steps.clear()
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -82,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     if len(ticks) < 10:
         raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen (see out/node_bench/logs)")
     result = {}
-    for name, values in (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies)):
+    for name, values in (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies),
+                         ("step", steps)):
         a = np.array(values)
         result[name] = {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
                         "max_s": float(np.max(a)), "samples": int(len(a))}
