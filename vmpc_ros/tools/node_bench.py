@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from vmpc_ros.ros import interfaces as ifc
     ticks, cpu, latencies, steps = [], [], [], []
+    triggers: dict[str, int] = {}
 
     def on_diag(m):
         for st in m.status:
@@ -58,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                     ticks.append(float(v["tick_time_s"]))
                     cpu.append(float(v["tick_cpu_time_s"]))
                     steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
+                    triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
 
@@ -74,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         cpu.clear()
         latencies.clear()
         steps.clear()
+        triggers.clear()
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -95,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: {name:<16} median {1e3 * result[name]['median_s']:.3f} ms  "
               f"p99 {1e3 * result[name]['p99_s']:.3f} ms  max {1e3 * result[name]['max_s']:.3f} ms"
               f"  ({len(a)} ticks)")
+    print(f"{PROG}: ticks by trigger: "
+          + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items())))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
