@@ -9,7 +9,9 @@ be published every tick while recording: `diagnostics_every: 1`):
 - now: the header stamp of the k-th /command (the node stamps it with the tick's clock read;
   the tick's /diagnostics status carries the same `tick_ns`, which pairs the two);
 - the odometry: the /odom message whose header stamp is the diagnostics' `odom_stamp_ns`
-  (empty: none yet);
+  (empty: none yet); where the bag holds that stamp several times, the one at the bag position
+  `odom_index` (the node's receipt number) + offset, the offset (bag position - receipt
+  number) learnt from the nearest ticks before and after whose stamp the bag holds once;
 - the path: the /path + /path_profile pair whose stamp is `path_stamp_ns`, handed to
   `CommandLoop.set_path` when it changes (a republished path is no new path, as in the node);
 - the wall-clock odometry watchdog: not recorded; taken as not fired unless the recorded stop
