@@ -143,7 +143,7 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
 
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
-from vmpc_ros.nodes.localization_bridge import UNESTIMATED_VARIANCE  # noqa: E402
+from vmpc_ros.estimation.localizer import UNESTIMATED_VARIANCE  # noqa: E402
 
 
 @pytest.mark.timeout(120)

@@ -155,3 +155,9 @@ def test_a_repeated_odometry_stamp_is_resolved_by_the_receipt_number_across_miss
     found = [_odometry_of(rec, t.values, o, "bag") for t, o in zip(ticks, offsets)]
     assert [sample.x for sample, _ in found] == [2.0, 0.0, 2.0, 5.0, 7.0]
     assert all(exact for _, exact in found)
+    # without a receipt number (or with both offsets fitting) the node's odom_key, the
+    # odometry's x, y, v_x exactly, picks it
+    from vmpc_ros.loop.command_loop import odom_key
+    keyed = {"odom_stamp_ns": "30", "odom_key": odom_key(rec.odoms[6]), "tick": "6"}
+    assert _odometry_of(rec, keyed, (None, None), "bag") == (rec.odoms[6], True)
+    assert _odometry_of(rec, keyed | {"odom_key": ""}, (None, None), "bag") == (rec.odoms[6], False)

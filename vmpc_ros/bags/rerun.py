@@ -11,7 +11,8 @@ be published every tick while recording: `diagnostics_every: 1`):
 - the odometry: the /odom message whose header stamp is the diagnostics' `odom_stamp_ns`
   (empty: none yet); where the bag holds that stamp several times, the one at the bag position
   `odom_index` (the node's receipt number) + offset, the offset (bag position - receipt
-  number) learnt from the nearest ticks before and after whose stamp the bag holds once;
+  number) learnt from the nearest ticks before and after whose stamp the bag holds once,
+  and among those left the one whose x, y, v_x are the diagnostics' `odom_key`;
 - the path: the /path + /path_profile pair whose stamp is `path_stamp_ns`, handed to
   `CommandLoop.set_path` when it changes (a republished path is no new path, as in the node);
 - the wall-clock odometry watchdog: not recorded; taken as not fired unless the recorded stop
@@ -39,7 +40,7 @@ import yaml
 
 from vmpc_ros.bags import decode
 from vmpc_ros.loop.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
-                                        loop_from_parameters)
+                                        loop_from_parameters, odom_key)
 from vmpc_ros.core.params import RETUNABLE
 from vmpc_ros.loop.params_file import read_ros_parameters
 
@@ -245,6 +246,11 @@ def _odometry_of(rec: _Recorded, values: dict, offsets: tuple[int | None, int | 
     if index is not None:
         fit = [p for p in positions if any(o is not None and index + o == p for o in offsets)]
         candidates = fit or positions
+    key = values.get("odom_key")
+    if key:
+        same = [p for p in candidates
+                if rec.odoms[p] is not None and odom_key(rec.odoms[p]) == key]
+        candidates = same or candidates
     first = rec.odoms[candidates[0]]
     if all(rec.odoms[p] == first for p in candidates):
         return first, True  # one candidate, or the same odometry repeated: no choice to make

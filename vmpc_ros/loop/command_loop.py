@@ -190,6 +190,12 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
                       position_std, velocity_std)
 
 
+def odom_key(odom: OdomSample) -> str:
+    """x, y (m) and v_x (m/s) of `odom` exactly (repr round-trips a float): the node's
+    diagnostics name with it which of several odometries of one stamp a tick used."""
+    return f"{odom.x!r} {odom.y!r} {odom.v_x!r}"
+
+
 def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
     """Why the loop refuses this odometry by its standard deviations ("" if it does not)."""
     if not odom.position_std <= settings.max_odom_position_std:

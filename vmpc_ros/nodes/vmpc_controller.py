@@ -9,7 +9,8 @@ time), and every `diagnostics_every` ticks (and whenever the stop reason changes
 tick says why the vehicle stands) the predicted trajectory (`predicted_path`) and `diagnostics`
 (status, build/solve time, iterations, e_y, e_phi, slack, stop reason, what triggered the tick;
 and the inputs of the tick: its time `tick_ns` and tick number, the header stamp of the
-odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, so that
+odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, and
+`odom_key` (its x, y, v_x exactly, for a stamp that came several times), so that
 `vmpc-rerun` can replay a recorded drive tick by tick; that needs `diagnostics_every: 1` while
 recording).
 
@@ -61,7 +62,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
                                         LoopSettings, OdomSample, PathRefused, TickResult,
-                                        load_configs, odom_sample, stamp_ns)
+                                        load_configs, odom_key, odom_sample, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
@@ -386,6 +387,8 @@ class VmpcControllerNode(Node):
                   ("tick_ns", str(tick.now_ns)),
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
                   ("odom_index", "" if odom is None else str(odom.index)),
+                  ("odom_key",
+                   "" if odom is None or odom.sample is None else odom_key(odom.sample)),
                   ("trigger", trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         if result is not None:
