@@ -9,7 +9,10 @@ be published every tick while recording: `diagnostics_every: 1`):
 - now: the header stamp of the k-th /command (the node stamps it with the tick's clock read;
   the tick's /diagnostics status carries the same `tick_ns`, which pairs the two);
 - the odometry: the /odom message whose header stamp is the diagnostics' `odom_stamp_ns`
-  (empty: none yet);
+  (empty: none yet); where the bag holds that stamp several times, the one at the bag position
+  `odom_index` (the node's receipt number) + offset, the offset (bag position - receipt
+  number) learnt from the nearest ticks before and after whose stamp the bag holds once,
+  and among those left the one whose x, y, v_x are the diagnostics' `odom_key`;
 - the path: the /path + /path_profile pair whose stamp is `path_stamp_ns`, handed to
   `CommandLoop.set_path` when it changes (a republished path is no new path, as in the node);
 - the wall-clock odometry watchdog: not recorded; taken as not fired unless the recorded stop
@@ -37,7 +40,7 @@ import yaml
 
 from vmpc_ros.bags import decode
 from vmpc_ros.loop.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
-                                        loop_from_parameters)
+                                        loop_from_parameters, odom_key)
 from vmpc_ros.core.params import RETUNABLE
 from vmpc_ros.loop.params_file import read_ros_parameters
 
@@ -203,23 +206,55 @@ def read_recording(reader) -> _Recorded:
     return rec
 
 
-def _odometry_of(rec: _Recorded, values: dict, offset: int | None, where):
+def _odom_offsets(rec: _Recorded, statuses) -> list[tuple[int | None, int | None]]:
+    """Per tick, the offsets from the node's odometry receipt number `odom_index` to the bag's
+    position of that odometry learnt from the ticks whose odometry stamp the bag holds once:
+    that of the nearest such tick before it and after it. The offset changes where the node
+    or the recorder missed an odometry (a full queue under load), so a tick between two such
+    ticks has one of the two."""
+    learnt: list[int | None] = []
+    for st in statuses:
+        v = st.values
+        positions = rec.odom_positions.get(int(v["odom_stamp_ns"])) \
+            if v.get("odom_stamp_ns") else None
+        learnt.append(positions[0] - int(v["odom_index"])
+                      if positions and len(positions) == 1 and v.get("odom_index") else None)
+    before, last = [], None
+    for o in learnt:
+        last = o if o is not None else last
+        before.append(last)
+    after, nxt = [None] * len(learnt), None
+    for i in range(len(learnt) - 1, -1, -1):
+        nxt = learnt[i] if learnt[i] is not None else nxt
+        after[i] = nxt
+    return list(zip(before, after))
+
+
+def _odometry_of(rec: _Recorded, values: dict, offsets: tuple[int | None, int | None], where):
     """The recorded odometry a tick used: by its stamp, and where the bag holds that stamp
-    several times by the node's receipt number `odom_index` (its offset to the bag's order is
-    learnt from the ticks whose stamp is unique). -> (sample, offset, unambiguous)."""
+    several times by the node's receipt number `odom_index` and the tick's `offsets` to the
+    bag's order (_odom_offsets). -> (sample, unambiguous)."""
     stamp = int(values["odom_stamp_ns"])
     positions = rec.odom_positions.get(stamp)
     if not positions:
         raise RerunError(f"{where}: the odometry stamped {stamp} ns that tick "
                          f"{values.get('tick')} used is not in the bag (/odom)")
-    index = int(values["odom_index"]) if values.get("odom_index") else None
     if len(positions) == 1:
-        if index is not None:
-            offset = positions[0] - index
-        return rec.odoms[positions[0]], offset, True
-    if index is not None and offset is not None and index + offset in positions:
-        return rec.odoms[index + offset], offset, True
-    return rec.odoms[positions[-1]], offset, False
+        return rec.odoms[positions[0]], True
+    index = int(values["odom_index"]) if values.get("odom_index") else None
+    candidates = positions
+    if index is not None:
+        fit = [p for p in positions if any(o is not None and index + o == p for o in offsets)]
+        candidates = fit or positions
+    key = values.get("odom_key")
+    if key:
+        same = [p for p in candidates
+                if rec.odoms[p] is not None and odom_key(rec.odoms[p]) == key]
+        candidates = same or candidates
+    first = rec.odoms[candidates[0]]
+    if all(rec.odoms[p] == first for p in candidates):
+        return first, True  # one candidate, or the same odometry repeated: no choice to make
+    return rec.odoms[candidates[-1]], False
 
 
 def rerun(reader, params_values: dict | None = None, params_source: str = "",
@@ -283,8 +318,8 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     applied = 0
     recorded, rerun_cmds, tick_numbers, times = [], [], [], []
     refused = []
-    offset, ambiguous = None, 0
-    for command, status in pairs:
+    offsets, ambiguous = _odom_offsets(rec, [st for _, st in pairs]), 0
+    for (command, status), offset in zip(pairs, offsets):
         v = status.values
         while applied < len(changes) and changes[applied].stamp_ns <= command.stamp_ns:
             _apply_change(loop, changes[applied].changed,
@@ -307,7 +342,7 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
                              f"refused now: {exc}")
         odom = None
         if v.get("odom_stamp_ns"):
-            odom, offset, exact = _odometry_of(rec, v, offset, reader.path)
+            odom, exact = _odometry_of(rec, v, offset, reader.path)
             ambiguous += not exact
         age = math.inf if v.get("stop_reason", "").startswith(WATCHDOG_REASON) else 0.0
         result = loop.tick(command.stamp_ns, odom, age)

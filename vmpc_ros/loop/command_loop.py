@@ -203,6 +203,12 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
                       position_std, velocity_std)
 
 
+def odom_key(odom: OdomSample) -> str:
+    """x, y (m) and v_x (m/s) of `odom` exactly (repr round-trips a float): the node's
+    diagnostics name with it which of several odometries of one stamp a tick used."""
+    return f"{odom.x!r} {odom.y!r} {odom.v_x!r}"
+
+
 def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
     """Why the loop refuses this odometry by its standard deviations ("" if it does not)."""
     if not odom.position_std <= settings.max_odom_position_std:
@@ -218,7 +224,7 @@ def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
 # schedule is the one config/controller.yaml's `schedule:` names: `vmpc-eval --controller
 # default`)
 STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc_speed",
-                       "trigger": "timer"}
+                       "trigger": "odom"}
 
 
 def load_configs(vehicle_file: str, controller_file: str,

@@ -12,20 +12,22 @@ time), and every `diagnostics_every` ticks (and whenever the stop reason changes
 tick says why the vehicle stands) the predicted trajectory (`predicted_path`) and `diagnostics`
 (status, build/solve time, iterations, e_y, e_phi, slack, stop reason, what triggered the tick;
 the command rate `command_rate_hz` and the largest gap between two commands `command_max_gap_s`
-over the last 5 s of the node's clock; and the inputs of the tick: its time `tick_ns` and tick number, the header stamp of the
-odometry it used `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, so that
+over the last 5 s of the node's clock; and the inputs of the tick: its time `tick_ns` and tick
+number, the header stamp of the odometry it used `odom_stamp_ns` and of the path
+`path_stamp_ns`, integer nanoseconds, and `odom_key` (its x, y, v_x exactly, for a stamp that
+came several times), so that
 `vmpc-rerun` can replay a recorded drive tick by tick; that needs `diagnostics_every: 1` while
 recording).
 
 When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
-- `trigger: odom`: on each odometry message, at most one per half period, so the
+- `trigger: odom` (the default): on each odometry message, at most one per half period, so the
   command follows the odometry it answers without waiting; a timer at T on the node clock is
   the watchdog: 1.5 T without an odometry tick, it ticks (the loop's odometry timeout then
   stops the vehicle). The first tick comes with the first odometry or the first timer period of
   the clock (with use_sim_time: the first /clock), whichever is first: until odometry and path
   are valid the command is a stand-still (or a controlled stop of a vehicle already driven) and
   the diagnostics give the reason.
-- `trigger: timer` (the default): every T on the node clock (the odometry waits up to a
+- `trigger: timer`: every T on the node clock (the odometry waits up to a
   period).
 - `lockstep: true` (with a simulator in lockstep, use_sim_time): the tick of time t_n runs on
   the odometry stamped t_n, t_n a multiple of T, once `/clock` has reached t_n (an odometry
@@ -68,7 +70,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
                                         LoopSettings, OdomSample, TickResult, load_configs,
-                                        odom_sample, stamp_ns)
+                                        odom_key, odom_sample, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
@@ -85,9 +87,9 @@ STRUCTURAL = (
           "controller YAML (empty: config/controller.yaml)", read_only=True),
     Param("schedule", _D["schedule"],
           "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", _D["trigger"], "timer: a tick every control period (the odometry waits up "
-          "to a period); odom: a tick on each odometry message, at most one per half period, "
-          "with the timer as a watchdog when odometry is missing", read_only=True),
+    Param("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
+          "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
+          "every control period (the odometry waits up to a period)", read_only=True),
     Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
           "period once /clock has reached it, the command stamped with it (a simulator in "
           "lockstep, use_sim_time); trigger is then not used", read_only=True),
@@ -158,6 +160,9 @@ class VmpcControllerNode(Node):
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
+        # the command message, built once: each tick sets its stamp and two numbers in place
+        # (publish serializes it at once, so the next tick may change it)
+        self._cmd_msg = ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))
         self.pub_pred = self.create_publisher(Path, ifc.TOPIC_PREDICTED_PATH, ifc.QOS_LATEST)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
@@ -167,7 +172,7 @@ class VmpcControllerNode(Node):
         self._clock_ns = -1                  # lockstep: the newest /clock received
         self._grid_odom: _Odom | None = None  # lockstep: odometry of t_n waiting for its tick
         self._answered_ns = -1               # lockstep: the newest t_n answered
-        self._answer: JointState | None = None
+        self._answer: JointState | None = None  # the command message once t_n is answered
         self._odom_missing = False           # lockstep: the /clock watchdog answers
         self._wait_reported = -math.inf      # lockstep: the last "waiting for the path" (s)
         self._started = time.monotonic()
@@ -349,7 +354,10 @@ class VmpcControllerNode(Node):
         if received_age is None:
             received_age = 0.0 if odom is None else t_start - odom.received
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
-        msg = ifc.command_to_msg(ifc.Command(tick.steer, tick.speed), _to_stamp(now_ns))
+        msg = self._cmd_msg
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(now_ns, NS)
+        msg.position[0], msg.velocity[1] = float(tick.steer), float(tick.speed)
         self.pub_cmd.publish(msg)
         if self.lockstep:
             self._answered_ns, self._answer = now_ns, msg
@@ -403,6 +411,8 @@ class VmpcControllerNode(Node):
                   ("tick_ns", str(tick.now_ns)),
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
                   ("odom_index", "" if odom is None else str(odom.index)),
+                  ("odom_key",
+                   "" if odom is None or odom.sample is None else odom_key(odom.sample)),
                   ("trigger", trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         rate, gap = self._command_rate()
