@@ -114,6 +114,7 @@ from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
+from vmpc_ros.sim.sensed_loop import seconds
 from vmpc_ros.sim.sensors import (ImuConfig, Imu as ImuSensor, LidarConfig, LidarPoseSensor,
                                   sensor_generators)
 
@@ -263,7 +264,7 @@ class ChassisSim(Node):
 
         # simulation state
         self._state: PlantState = state       # last good plant state
-        self._steps = 0                       # steps since start: sim time = steps * sim_step
+        self._steps = 0                       # steps since start: sim time = steps * sim_step_ns
         self._failure = ""
         self._failure_time = math.nan
         self._command = Command(0.0, v["initial_speed"])
@@ -525,7 +526,7 @@ class ChassisSim(Node):
         if self._queued:
             self._take_due_command()
         self._steps += 1
-        sim_time = self._steps * self._step
+        sim_time = seconds(self._steps * self._step_ns)  # as sensed_loop: exact ns, read once
         if not self._failure:
             c = self._command
             try:
