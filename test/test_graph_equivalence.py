@@ -12,12 +12,14 @@ plus the overrides bringup gives on the command line (initial state, plant, comm
 on the path and speed profile path_server loads from its own params file (`load_road`), for
 the same simulated time.
 
-Tolerance: both sides run the same arithmetic in the same order on the same float64 inputs
-(parameters pass as repr() strings, exact for a float64; messages carry float64; stamps are
-integer nanoseconds on both sides), so the trajectories must be bit-identical. TOL = 1e-9 m /
-1e-9 rad / 1e-9 m/s is only headroom for a last-bit difference of a library call (e.g. OSQP's
-own floating point), far below any physical effect: a single sensor sample shifted by one step
-or one command applied one tick late moves the pose by more than 1e-6 m within a second here.
+Tolerance: none, the trajectories are bit-identical (measured: every compared pose and command
+equal to the last bit). Both sides run the same arithmetic in the same order on the same float64
+inputs: parameters pass as repr() strings (exact for a float64), messages carry float64, stamps
+are integer nanoseconds read as sec + nanosec 1e-9 on both sides, chassis_sim and sensed_loop
+form the sensors' time the same way (`seconds(n * h_ns)`), and sensed_loop passes a lidar yaw
+through its message's quaternion round trip (`message_yaw`). A difference of one ulp anywhere
+(e.g. the yaw read without the round trip: steering commands then differed by up to 1e-15 rad
+from 7 s on) means the two loops are not the same loop, so the test allows none.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from vmpc_ros.tools.bringup import load_road as bringup_road
 SPEED = 50 / 3.6
 ROAD = "double_lane"
 DRIVE = 8.0      # s of simulated time compared (the approach and the start of the lane change)
-TOL = 1e-9       # m, rad, m/s (module docstring)
+TOL = 0.0        # m, rad, m/s: bit-identical (module docstring)
 NS = 1_000_000_000
 
 
@@ -102,7 +104,9 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
 
             def done():
                 assert graph.dead() is None, logs()
-                return end_ns in truth and end_ns in commands
+                # by stamp, not the message of end_ns itself (the probe may miss one)
+                return (bool(truth) and max(truth) >= end_ns and bool(commands)
+                        and max(commands) >= end_ns)
 
             # lockstep: 8 s simulated take about 3 s idle; the bound allows a host ~50x slower
             # (the graph test measured 27 s simulated in 150 s at load average 20)
@@ -118,10 +122,10 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
     ticks = np.rint(trace.time * NS).astype(np.int64)
     assert ticks[0] == 0 and ticks[-1] == end_ns and len(ticks) == round(DRIVE / 0.02) + 1
     # the probe may lose a message (reliable, depth 10: a probe starved by a busy host misses
-    # some of a burst); every tick recorded on both topics is compared, the last one always
-    # (done() waited for it): a difference at any tick persists to the end in this loop
+    # some of a burst); every tick recorded on both topics is compared,
+    # at least half of them and one in the last second: a difference at any tick persists
     kept = np.array([t in truth and t in commands for t in ticks])
-    assert kept[-1] and kept.sum() >= 0.5 * len(ticks), f"{kept.sum()} of {len(ticks)} ticks"
+    assert kept.sum() >= 0.5 * len(ticks) and kept[-50:].any(), f"{kept.sum()} of {len(ticks)}"
     ticks = ticks[kept]
     graph_pose = np.array([truth[t] for t in ticks])
     graph_cmd = np.array([commands[t] for t in ticks])

@@ -12,7 +12,8 @@ integer nanoseconds (n * h_ns, never accumulated); seconds are formed as a ROS s
 For n = 0, 1, 2, ...:
 1. the plant state at t_n (t_0: the initial state, wheels straight);
 2. the sensors are offered state(t_n): the lidar poses released at t_n (oldest first), then the
-   IMU sample, if one is due;
+   IMU sample, if one is due (a pose's yaw through the quaternion round trip of its message,
+   `message_yaw`);
 3. the Localizer fuses the poses, then the IMU sample, and gives one odometry stamped t_n
    (always; an unusable one is marked by its covariance) after every IMU sample (formed when a
    tick reads it: the output is a pure function of the filter after that sample);
@@ -74,6 +75,18 @@ def seconds(ns: int) -> float:
     """A time in integer nanoseconds as seconds, exactly as a ROS stamp is read
     (sec + nanosec * 1e-9)."""
     return ns // NS + (ns % NS) * 1e-9
+
+
+def message_yaw(yaw: float) -> float:
+    """A lidar yaw as the graph's filter gets it: written as the quaternion
+    (0, 0, sin(yaw / 2), cos(yaw / 2)) of a geometry_msgs/Pose, read back normalized with
+    yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)), the same operations in the same order
+    (the round trip changes the last bit of some yaws and wraps them to (-pi, pi])."""
+    half = 0.5 * yaw
+    quat = (0.0, 0.0, math.sin(half), math.cos(half))
+    norm = math.sqrt(sum(c * c for c in quat))
+    x, y, w, z = quat[0] / norm, quat[1] / norm, quat[3] / norm, quat[2] / norm
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _odometry_sample(odom, stamp_ns: int) -> OdomSample:
@@ -138,7 +151,7 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
         for m in lidar.update(truth):
             cov = (np.diag([m.sigma_xy ** 2, m.sigma_xy ** 2, m.sigma_yaw ** 2])
                    if sensing.use_pose_covariance else None)
-            localizer.add_pose(PoseInput(m.stamp, m.x, m.y, m.yaw, cov), t)
+            localizer.add_pose(PoseInput(m.stamp, m.x, m.y, message_yaw(m.yaw), cov), t)
         sample = imu.update(truth)
         if sample is not None and localizer.add_imu(
                 ImuInput(sample.stamp, sample.yaw_rate, sample.accel_x, sample.accel_y),
