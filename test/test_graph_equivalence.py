@@ -70,16 +70,17 @@ def _in_process(spec: GraphSpec):
 @pytest.mark.timeout(300)
 def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
     domain = new_domain_id()
-    spec = GraphSpec(road=ROAD, speed=SPEED, plant="st", real_time_factor=0.0, lockstep=True)
+    # gate_subscribers: the start waits for this probe's ground_truth subscription (whole record)
+    spec = GraphSpec(road=ROAD, speed=SPEED, plant="st", real_time_factor=0.0, lockstep=True,
+                     gate_subscribers=1)
     graph = Graph(spec, env=graph_env(domain), log_dir=tmp_path / "logs")
-    truth: dict[int, tuple[float, float, float, float]] = {}
+    truth: dict[int, tuple[float, float]] = {}  # stamp ns -> (x, y)
     commands: dict[int, tuple[float, float]] = {}
     sim = {}
 
     def on_truth(m):
         t = m.header.stamp.sec * NS + m.header.stamp.nanosec
-        truth[t] = (m.pose.pose.position.x, m.pose.pose.position.y,
-                    ifc.quaternion_to_yaw(m.pose.pose.orientation), m.twist.twist.linear.x)
+        truth[t] = (m.pose.pose.position.x, m.pose.pose.position.y)
 
     def on_command(m):
         c = ifc.command_from_msg(m)
@@ -92,8 +93,6 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
             DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
             lambda m: sim.update({kv.key: kv.value for kv in m.status[0].values})
             if m.status[0].name.startswith("chassis_sim") else None, ifc.QOS_DEFAULT)
-        # the start gate waits for this probe's ground_truth subscription: the record is whole
-        spec.gate_subscribers = 1
         graph.start()
         try:
             def logs():
@@ -122,8 +121,8 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
     ticks = np.rint(trace.time * NS).astype(np.int64)
     assert ticks[0] == 0 and ticks[-1] == end_ns and len(ticks) == round(DRIVE / 0.02) + 1
     # the probe may lose a message (reliable, depth 10: a probe starved by a busy host misses
-    # some of a burst); every tick recorded on both topics is compared,
-    # at least half of them and one in the last second: a difference at any tick persists
+    # some of a burst): every tick recorded on both topics is compared, at least half of them
+    # and one in the last second (a difference at any tick persists to the end)
     kept = np.array([t in truth and t in commands for t in ticks])
     assert kept.sum() >= 0.5 * len(ticks) and kept[-50:].any(), f"{kept.sum()} of {len(ticks)}"
     ticks = ticks[kept]
@@ -146,3 +145,24 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
     travelled = np.sum(np.hypot(np.diff(graph_pose[:, 0]), np.diff(graph_pose[:, 1])))
     assert travelled > 0.8 * DRIVE * SPEED, travelled
     assert np.max(np.abs(graph_cmd[:, 0])) > 1e-3
+
+
+def test_message_yaw_is_the_yaw_localization_bridge_reads_from_a_lidar_pose():
+    """sensed_loop.message_yaw against the graph's own path: chassis_sim's quaternion, read by
+    localization_bridge.pose_input_from_msg; equal to the last bit (reference: the node code)."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from vmpc_ros.nodes.localization_bridge import pose_input_from_msg
+    from vmpc_ros.sim.sensed_loop import message_yaw
+
+    yaws = np.concatenate([np.linspace(-2 * np.pi, 2 * np.pi, 2001),
+                           np.random.default_rng(1).uniform(-4.0, 4.0, 2000)])
+    changed = 0
+    for yaw in yaws:
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = ifc.MAP_FRAME
+        msg.pose.pose.orientation = ifc.yaw_to_quaternion(float(yaw))
+        read = pose_input_from_msg(msg, ifc.MAP_FRAME, False).yaw
+        assert message_yaw(float(yaw)) == read, yaw
+        changed += read != yaw
+    assert changed > 0  # the round trip does change some yaws (wrapping, last bits)
