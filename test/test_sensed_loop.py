@@ -166,11 +166,33 @@ MAIN_SBEND_40_MB = {
 }
 
 
+def _as_at_71c0c5c(tmp_path):
+    """(vehicle file, controller file) of main at 71c0c5c: the sedan without the optional
+    actuator keys (the 4-state model) and controller.yaml with R = 1000."""
+    vehicle = tmp_path / "sedan_4_state.yaml"
+    optional = ("steer_time_constant:", "steer_dead_time:", "max_lateral_accel:",
+                "max_lateral_jerk:")
+    vehicle.write_text("".join(
+        line for line in (CONFIG / "vehicle_sedan.yaml").read_text().splitlines(keepends=True)
+        if not line.startswith(optional)))
+    controller = tmp_path / "controller_r1000.yaml"
+    text = (CONFIG / "controller.yaml").read_text()
+    lines = [("  steer_increment: 1000.0\n" if line.lstrip().startswith("steer_increment:")
+              else line) for line in text.splitlines(keepends=True)]
+    assert sum(line.lstrip().startswith("steer_increment:") for line in lines) == 1
+    controller.write_text("".join(lines))
+    return vehicle, controller
+
+
 def test_ideal_sensing_reproduces_the_evaluation_before_the_sensed_loop(tmp_path):
+    """The same vehicle, weights and road as at 71c0c5c (the road used as it stands: CSV roads
+    are conditioned by default since then) give the same figures to 1e-12."""
     out = tmp_path / "out"
+    vehicle, controller = _as_at_71c0c5c(tmp_path)
     rc = evaluate.main(["--path-file", str(sbend_csv(tmp_path)), "--speed-kmh", "40",
                         "--plant", "mb", "--controller", "vmpc", "--controller", "mpc",
-                        "--sensing", "ideal", "--out", str(out), "--quiet"])
+                        "--vehicle", str(vehicle), "--controller-config", str(controller),
+                        "--no-condition", "--sensing", "ideal", "--out", str(out), "--quiet"])
     assert rc == 0
     runs = {r["controller"]: r for r in json.loads((out / "metrics.json").read_text())}
     for controller, reference in MAIN_SBEND_40_MB.items():
@@ -180,7 +202,8 @@ def test_ideal_sensing_reproduces_the_evaluation_before_the_sensed_loop(tmp_path
 
 def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(sedan):
     """REALISTIC_MB_SUBSTEP (2 ms) against the plant's default 1 ms, ideal loop, the highway's
-    first bend at 100 km/h (16 s)."""
+    first bend at 100 km/h (16 s). Measured: 1.0e-5 m with R = 1000, 6.3e-5 m with the default
+    R = 200; the bound, 1e-4 m, is still 1 % of the realistic loop's centimetre errors."""
     road = built_in("highway")
     (params,) = resolve_controllers("test", None, ["vmpc"])
     traces = [run_closed_loop(PathTrackingController(sedan, params),
@@ -193,7 +216,7 @@ def test_the_realistic_plant_substep_changes_the_lateral_error_by_micrometres(se
     diff = float(np.max(np.abs(a.lateral_error[:n] - b.lateral_error[:n])))
     print(f"max |e_y(1 ms) - e_y(2 ms)| = {diff:.2e} m, "
           f"max |e_y| {np.max(np.abs(a.lateral_error)):.4f} m")
-    assert diff < 5e-5
+    assert diff < 1e-4
     assert np.max(np.abs(a.lateral_error)) > 1e-3  # the bend is driven (not a trivial run)
 
 
