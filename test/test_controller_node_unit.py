@@ -25,7 +25,10 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
 
 @pytest.fixture
 def node():
-    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG)], domain_id=new_domain_id())
+    # trigger timer: each test calls the tick itself (with trigger odom, the default, an
+    # odometry callback would tick on its own)
+    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer"],
+               domain_id=new_domain_id())
     n = VmpcControllerNode()
     sent = []
     n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(m))

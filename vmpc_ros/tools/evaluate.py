@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         notes = [f"Plant: {'CommonRoad multi-body' if args.plant == 'mb' else 'CommonRoad single-track'}"
                  f" ({vehicle.name}); roads: "
                  + ", ".join(f"{sc.name} ({sc.path.length:.0f} m)"
-                             for sc in dict.fromkeys(c[0] for c in conditions))
+                             for sc in {id(c[0]): c[0] for c in conditions}.values())
                  + ("; sensing: ideal (ground truth into the controller core)"
                     if sensing is None else
                     f"; sensing: realistic (simulated lidar + IMU, seed {sensing.seed}, "
