@@ -136,7 +136,7 @@ def test_eval_writes_metrics_report_and_figures(tmp_path):
      "'fast' is neither seconds"),
     (["--scenario", "highway", "--workers", "0"], "--workers 0 is out of range"),
     (["--sweep", "--scenario", "highway"], "--sweep runs the paper's five conditions"),
-    ([], "one of --scenario, --path-file or --sweep is required"),
+    ([], "one of --scenario, --path-file, --map or --sweep is required"),
 ])
 def test_eval_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
     out = tmp_path / "out"
@@ -176,7 +176,7 @@ def test_actuator_grid_metrics_do_not_depend_on_the_worker_count(tmp_path):
             "sweep_default_completed.png", "sweep_default_max_ey.png"]
         report = (out / "report.md").read_text()
         assert "| default | 0.1 | 0.04 | 0.1 / 0.02 | 1/1 |" in report
-    timing = {"solve_time_mean_s", "solve_time_p99_s", "solve_time_max_s", "wall_s"}
+    timing = {"solve_time_mean_s", "solve_time_p99_s", "solve_time_max_s", "wall_s", "cpu_s"}
     for a, b in zip(runs[1], runs[2], strict=True):
         assert {k: v for k, v in a.items() if k not in timing} == \
             {k: v for k, v in b.items() if k not in timing}
