@@ -12,6 +12,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import rclpy
 
 from ros_graph import BIN, graph_env, new_domain_id, wait_for
 from vmpc_ros.nodes import localization_bridge, path_server, vmpc_controller
@@ -33,7 +34,14 @@ def start_up_in_process(main, *ros_args: str, capfd):
     """The same through the node's main() in this process (no interpreter start-up to pay;
     an uncaught exception fails the test): (exit code, stderr lines that are not empty)."""
     capfd.readouterr()
-    code = main(["node", "--ros-args", *ros_args])
+    # a node that does start would spin until the test's timeout: shut its context down after
+    # 30 s instead (main() then returns 0 and the test fails on the exit code)
+    guard = threading.Timer(30.0, rclpy.try_shutdown)
+    guard.start()
+    try:
+        code = main(["node", "--ros-args", *ros_args])
+    finally:
+        guard.cancel()
     return code, [line for line in capfd.readouterr().err.splitlines() if line.strip()]
 
 

@@ -109,6 +109,13 @@ def test_bad_schedule_is_named(segments, words):
         assert w in str(exc.value)
 
 
+def test_a_bad_schedule_is_named_when_another_one_is_picked():
+    """Every entry of `schedules` is checked: the file is refused whichever one is picked."""
+    tree = controller_tree()
+    tree["schedules"]["vmpc"][0]["count"] = 0
+    with pytest.raises(ConfigError, match=r"schedules\.vmpc\[0\]: count = 0 is out of range"):
+        controller_from_mapping(tree, "mpc")
+
 def test_a_schedule_may_carry_its_own_control_horizon(controller_file):
     c = load_controller(controller_file, "vmpc_nc16")
     assert c.control_horizon == 16 and c.schedule == load_controller(controller_file, "vmpc").schedule

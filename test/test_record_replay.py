@@ -273,7 +273,7 @@ def test_replay_from_an_offset_keeps_the_latched_path(tmp_path):
         node.create_subscription(String, "/x", lambda m: got.append(m.data), RELIABLE)
         # rate 0.2: the 0.5 s of the bag after the offset last 2.5 s, time for a late joiner
         replay = subprocess.Popen([str(BIN / "vmpc-replay"), str(bag), "--start-offset", "0.5",
-                                   "--delay", "2.0", "--rate", "0.2"], env=graph_env(domain),
+                                   "--delay", "5.0", "--rate", "0.2"], env=graph_env(domain),
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             assert wait_for(lambda: got, 20.0)

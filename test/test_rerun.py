@@ -1,7 +1,7 @@
-"""vmpc-rerun on a real recorded drive: the whole graph (chassis_sim with the single-track plant
-at 2x real time, localization_bridge, path_server, vmpc_controller with diagnostics every tick)
-on the double-lane road at 50 km/h, recorded by vmpc-record over real DDS into a real rosbag2
-bag, then re-run offline through CommandLoop.
+"""vmpc-rerun on a real recorded drive: the whole graph in lockstep (chassis_sim with the
+single-track plant at most 2x real time, localization_bridge, path_server, vmpc_controller with
+diagnostics every tick) on the double-lane road at 50 km/h, recorded by vmpc-record over real
+DDS into a real rosbag2 bag, then re-run offline through CommandLoop.
 
 Reference values: with the same code and params file the re-run must reproduce every recorded
 command bit for bit (max |diff| exactly 0); with R (weight_steer_increment) x 4 the steering
@@ -41,13 +41,14 @@ def drive(tmp_path_factory):
     recorder = NodeProcess("vmpc-record", domain, tmp, args=("--out", str(bag)))
     assert wait_for(lambda: "writing" in recorder.log(), 20.0), recorder.log()
     sim_time = ["-p", "use_sim_time:=true"]
-    # the car starts at rest: until the controller hears the new /clock (DDS discovery of the
-    # simulator's process takes a few wall seconds here) it stands instead of drifting off
+    # in lockstep (the simulator advances only once the controller has answered, at most 2x
+    # real time) the drive does not depend on the host's load; the car starts at rest
     spec = GraphSpec(road="double_lane", speed=50 / 3.6, plant="st", real_time_factor=2.0,
-                     extra={"chassis_sim": ["-p", "initial_speed:=0.0"]})
+                     lockstep=True, extra={"chassis_sim": ["-p", "initial_speed:=0.0"]})
     nodes = Graph(GraphSpec(road=spec.road, speed=spec.speed, sim=False, extra={
-        "path_server": sim_time, "localization_bridge": sim_time,
-        "vmpc_controller": sim_time + ["-p", "diagnostics_every:=1"]}),
+        "path_server": sim_time,
+        "localization_bridge": sim_time + ["-p", "odom_trigger:=imu"],
+        "vmpc_controller": sim_time + ["-p", "lockstep:=true", "-p", "diagnostics_every:=1"]}),
         env=graph_env(domain), log_dir=tmp / "logs")
     sim = None
     clock = [0.0]

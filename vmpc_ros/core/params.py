@@ -343,20 +343,8 @@ def schedule_from_list(items: Any, where: str) -> Schedule:
     return Schedule(tuple(steps))
 
 
-def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None = None,
-                            where: str = "controller") -> ControllerParams:
-    known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish",
-                                              "reference", "reference.heading_error",
-                                              "weights.outputs"}
-    schedules = tree.get("schedules")
-    if not isinstance(schedules, Mapping) or not schedules:
-        raise ConfigError(f"{where}: missing key schedules (a mapping name -> list of segments)")
-    known |= {f"schedules.{k}" for k in schedules}
-    _check_unknown({k: v for k, v in tree.items() if k != "schedules"}, known, where)
-    name = schedule_name if schedule_name is not None else tree.get("schedule")
-    if name not in schedules:
-        raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
-    entry, here = schedules[name], f"{where}: schedules.{name}"
+def _schedule_entry(entry: Any, here: str) -> tuple[Schedule, int | None, list[SpeedBand]]:
+    """One entry of `schedules`: (its schedule, its own N_c or None, its speed bands)."""
     horizon_override = None
     bands: list[SpeedBand] = []
     if isinstance(entry, Mapping) and set(entry) == {"by_speed"}:
@@ -383,6 +371,27 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         horizon_override = _SPEC_BY_KEY["control_horizon"].check(entry["control_horizon"], here)
         entry = entry["steps"]
     schedule = bands[0].schedule if bands else schedule_from_list(entry, here)
+    return schedule, horizon_override, bands
+
+
+def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None = None,
+                            where: str = "controller") -> ControllerParams:
+    known = _known_keys(CONTROLLER_FIELDS) | {"schedule", "schedules", "solver.polish",
+                                              "reference", "reference.heading_error",
+                                              "weights.outputs"}
+    schedules = tree.get("schedules")
+    if not isinstance(schedules, Mapping) or not schedules:
+        raise ConfigError(f"{where}: missing key schedules (a mapping name -> list of segments)")
+    known |= {f"schedules.{k}" for k in schedules}
+    _check_unknown({k: v for k, v in tree.items() if k != "schedules"}, known, where)
+    name = schedule_name if schedule_name is not None else tree.get("schedule")
+    if name not in schedules:
+        raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
+    # every schedule of the file is checked, not only the one picked: a broken entry is an
+    # error whichever schedule a params file or `-p schedule:=` selects later
+    parsed = {key: _schedule_entry(entry, f"{where}: schedules.{key}")
+              for key, entry in schedules.items()}
+    schedule, horizon_override, bands = parsed[name]
     v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:

@@ -145,8 +145,10 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
             seen = diags[n_diags:]
             last = seen[-1] if seen else {}
             figures["controller_command_rate_hz"] = float(last.get("command_rate_hz", "nan"))
+            # tick diagnostics only: a refused path's diagnostic carries no command figures
             figures["controller_command_max_gap_s"] = max(
-                (float(d.get("command_max_gap_s", "nan")) for d in seen), default=float("nan"))
+                (float(d["command_max_gap_s"]) for d in seen if "command_max_gap_s" in d),
+                default=float("nan"))
             figures["messages"] = sorted({d["message"] for d in seen})
             figures["last_path_stamp_ns"] = last.get("path_stamp_ns", "")
             figures["last_sent_stamp_ns"] = str(stamp[0])
