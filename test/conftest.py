@@ -1,13 +1,18 @@
 """Shared fixtures: the project's own config files (config/) are the reference parameters."""
 
 import dataclasses
+import os
 from pathlib import Path
 
 import pytest
 
+from ros_graph import worker_default_domain_id
 from vmpc_ros.core.params import load_vehicle
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+# this pytest process's own domain (per xdist worker) for nodes made in the test process
+os.environ["ROS_DOMAIN_ID"] = str(worker_default_domain_id())
 
 
 @pytest.fixture(scope="session")

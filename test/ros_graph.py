@@ -26,9 +26,27 @@ BIN = Path(sys.executable).parent
 _ids = itertools.count()
 
 
+def _worker() -> tuple[int, int]:
+    """(this pytest-xdist worker's index, the number of workers); (0, 1) without xdist."""
+    name = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    return (int(name[2:]) if name.startswith("gw") else 0), max(1, count)
+
+
+def worker_default_domain_id() -> int:
+    """The ROS_DOMAIN_ID of this pytest process itself (conftest sets it): 101, 100, ... one
+    per xdist worker, outside new_domain_id's range, so in-process nodes of two workers never
+    meet."""
+    return 101 - _worker()[0]
+
+
 def new_domain_id() -> int:
-    """A domain id unique to this test (pytest process and call), in 1..100."""
-    return 1 + (os.getpid() * 7 + next(_ids)) % 100
+    """A domain id unique to this test among the running tests, in 1..96: each xdist worker
+    (of up to 4) cycles through its own residue class; ids repeat only after 24 or more graphs
+    of that worker, long ended."""
+    index, count = _worker()
+    per_worker = 96 // max(count, 1)
+    return 1 + index + count * ((os.getpid() + next(_ids)) % per_worker)
 
 
 def graph_env(domain_id: int) -> dict[str, str]:
