@@ -123,7 +123,10 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     assert wait_for(lambda: any("path refused" in d.message for d in h.diags[n:]), 5.0)
     count = len(h.commands)
     assert wait_for(lambda: len(h.commands) > count + 10, 5.0)
-    assert h.commands[-1][1].speed == pytest.approx(SPEED, abs=0.05)
+    # at the path's speed (a busy test process whose odometry stalls past odom_timeout makes
+    # the controller slow down for a moment and come back at max_accel: waited for)
+    assert wait_for(lambda: h.commands[-1][1].speed == pytest.approx(SPEED, abs=0.05), 5.0), \
+        h.commands[-1]
 
     # odometry stops: within odom_timeout (0.2 s) + one tick the speed command starts to fall
     # at the deceleration limit (3 m/s^2 -> 0.06 m/s a tick) and the steering is held

@@ -482,19 +482,20 @@ def test_node_fuses_late_poses_and_imu_over_dds(tmp_path):
         rc = proc.stop()
     assert rc == 0, proc.log()
 
-    # rate: odom receipts while tracking (wall clock of the test process)
+    # rate: odometry while tracking
     stamps = np.array([ifc.stamp_to_seconds(m.header.stamp) for _, m in odoms]) - t0
     recv = np.array([t for t, _ in odoms])
     tracking = (stamps > 0.5) & (stamps < drive)
     n = int(tracking.sum())
-    rate = (n - 1) / (recv[tracking][-1] - recv[tracking][0])
+    rate = (n - 1) / (stamps[tracking][-1] - stamps[tracking][0])
     print(f"odom: {n} messages at {rate:.2f} Hz while tracking")
-    # nominal 50 Hz (config): the timer period, and the delivered rate. Measured 50.00 Hz on an
-    # idle machine; a CPU-starved node skips timer periods (rclpy does not catch up): 48.5-50 Hz
-    # with five other DDS test processes on the 2 cores (load 4.5). Allowance: 2 skipped periods
-    # in the 2 s window, plus the receipt jitter at its ends.
-    assert np.median(np.diff(recv[tracking])) == pytest.approx(0.02, abs=0.001)
-    assert rate >= 48.0, rate
+    # nominal 50 Hz (config): the timer period, and the rate in the node's own stamps (the
+    # wall time of each tick; the receipt times add this process's own scheduling). Measured
+    # 50.00 Hz on an idle machine; a CPU-starved node skips timer periods (rclpy does not
+    # catch up): 47.4-50 Hz at load 5-8 (two xdist workers, a qemu VM and a helper's runs on
+    # the 2 cores). Allowance: 5 skipped periods in the 2 s window.
+    assert np.median(np.diff(stamps[tracking])) == pytest.approx(0.02, abs=0.001)
+    assert rate >= 45.0, rate
     assert np.max(np.diff(recv[tracking])) < 0.1
 
     # the first odometry comes once the speed has converged (max_velocity_std 0.5 m/s in the

@@ -5,7 +5,8 @@ rcl refuses (a missing or malformed params file), a parameter value its declarat
 (named with the params file or `-p` it came from, the key, the value and the range), a
 configuration file the node reads (`ConfigError`: file, key, value, range) and the node's own
 `setup_errors`. A params file key that is no parameter of the node is warned about, with the
-file and the key, and the node starts.
+file and the key, and the node starts. A signal that ends the context while a callback runs
+ends the node cleanly too (exit code 0).
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # Ctrl-C / SIGTERM shut the context down while a callback was publishing: that
+        # callback's "context is invalid" is the shutdown, not an error
+        if rclpy.ok():
+            raise
     except ParameterError as exc:
         print(f"{label}: {describe_refusal(exc, overrides)}", file=sys.stderr)
         return 1
