@@ -1,5 +1,5 @@
 """Actuator identification (vmpc_ros/identification, vmpc-identify) on synthetic signals with
-known values, and the MCU emulator's dead time (pure: no rclpy, no DDS).
+known values (pure: no rclpy, no DDS; the MCU emulator's servo is test/test_mcu_model.py).
 
 Reference values: closed-form first-order step responses (y = A (1 - exp(-(t - d) / tau)));
 a rate-limited step solved independently with scipy's solve_ivp; fits on signals simulated
@@ -22,8 +22,6 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from scipy.integrate import solve_ivp
 
-from vmpc_ros.can.codec import ActuatorRequest
-from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import config_dir, load_controller, load_vehicle, vehicle_from_mapping
 from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
@@ -194,24 +192,6 @@ def test_a_dead_time_beyond_the_search_is_refused():
     with pytest.raises(IdentificationError, match="dead time 0.3 s is at the search bound"):
         fit_first_order(cmd, y, FitOptions(rate_limit=0.8, output_limit=0.45,
                                            max_dead_time=0.3), LIMITS)
-
-
-# -- MCU emulator's dead time ---------------------------------------------------------------
-
-def test_mcu_model_dead_time_and_exact_lag():
-    tau, d, dt, a = 0.2, 0.1, 0.02, 0.1
-    m = McuModel(McuModelParams(steer_time_constant=tau, steer_dead_time=d, max_steer_rate=5.0))
-    angles = []
-    for i in range(60):
-        m.on_command(ActuatorRequest(a, 0.0, True, True, False), i)
-        m.step(dt)
-        angles.append(m.steer)
-    # the target taken at the first step (t = dt) is released at the step t = dt + d, which
-    # integrates the lag over the step before it (from t = d): from then on the servo is the
-    # exact first-order step response from t = d (the lag integrated exactly per step)
-    t = dt * np.arange(1, 61)
-    expected = np.where(t > dt + d - 1e-9, a * (1.0 - np.exp(-(t - d) / tau)), 0.0)
-    assert np.max(np.abs(np.array(angles) - expected)) < 1e-12
 
 
 # -- the vehicle YAML -----------------------------------------------------------------------

@@ -8,12 +8,19 @@ good frame):
 - SteerEnable / DriveEnable 0: that actuator is not driven (steering stays where it is, the
   drive coasts down at `coast_decel`); mode "standby" when neither is enabled;
 - otherwise mode "auto": the targets are taken.
-Actuators, advanced by `step(dt)`:
-- steering servo: the target reaches the servo `steer_dead_time` after the step that took it
-  (a delay line of the steps' targets, released at the step nearest to that time), then a first-order lag with time constant
-  `steer_time_constant` towards it, integrated exactly over a step
-  (delta += (target - delta)(1 - exp(-dt / tau))), its rate limited to `max_steer_rate`, the
-  angle to +-`max_steer`;
+Actuators, advanced by `step(dt)` (the model's time t is the sum of the steps; a step takes
+the targets of the last good command at its end t_k):
+- steering servo: an exact first-order lag plus dead time on the step grid. The target taken
+  at t_k reaches the servo at t_k + `steer_dead_time` (a delay line; at once for a dead time 0,
+  i.e. from the start of the next step, the first one it can act on) and holds until the next
+  target reaches it; the servo follows it as
+  delta' = clip((target - delta) / `steer_time_constant`, +-`max_steer_rate`), the target
+  clipped to +-`max_steer`, integrated in closed form (vmpc_ros.identification.lag) piece by
+  piece between the releases, so that a step of any length (and a dead time that is no
+  multiple of it) gives the continuous solution at the step's end. A step response taken at
+  t_k is therefore delta(t) = a (1 - exp(-(t - t_k - d) / tau)) for t >= t_k + d (below the
+  rate limit). A target of "not driven" (steering disabled) stops the servo at once and empties
+  the delay line;
 - drive: the speed setpoint moves towards its target within `max_accel` / `stop_decel`; when
   a plant reports its real speed (`measure_speed`), the feedback carries that instead, and the
   setpoint starts from the first one.
@@ -28,6 +35,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from vmpc_ros.can.codec import ActuatorRequest, McuFeedback
+from vmpc_ros.identification.lag import advance
 
 
 @dataclass(frozen=True)
@@ -104,25 +112,27 @@ class McuModel:
         return steer, speed, mode
 
     def step(self, dt: float) -> None:
-        self._since_command += dt
-        self._time += dt
-        steer_target, speed_target, _ = self.targets()
         p = self.p
-        if steer_target is not None and p.steer_dead_time > 0.0:
-            self._steer_line.append((self._time + p.steer_dead_time, steer_target))
-            while self._steer_line and self._steer_line[0][0] <= self._time + 0.5 * dt:
-                self._delayed_steer = self._steer_line.popleft()[1]
-            steer_target = self.steer if self._delayed_steer is None else self._delayed_steer
-        elif steer_target is None:
-            self._steer_line.clear()
+        start = self._time
+        self._time += max(dt, 0.0)
+        self._since_command += dt
+        t, end, line = start, self._time, self._steer_line
+        while True:  # the servo over (start, end], piece by piece between the releases
+            released = bool(line) and line[0][0] <= end
+            until = max(line[0][0], t) if released else end
+            if self._delayed_steer is not None:
+                self.steer = advance(self.steer, self._delayed_steer, until - t,
+                                     p.steer_time_constant, p.max_steer_rate)
+            t = until
+            if not released:
+                break
+            self._delayed_steer = min(max(line.popleft()[1], -p.max_steer), p.max_steer)
+        steer_target, speed_target, _ = self.targets()   # taken at the step's end
+        if steer_target is None:
+            line.clear()
             self._delayed_steer = None
-        if steer_target is not None and dt > 0.0:
-            wanted = min(max(steer_target, -p.max_steer), p.max_steer)
-            gain = 1.0 if p.steer_time_constant <= 0.0 else \
-                -math.expm1(-dt / p.steer_time_constant)
-            rate = (wanted - self.steer) * gain / dt
-            rate = min(max(rate, -p.max_steer_rate), p.max_steer_rate)
-            self.steer += rate * dt
+        else:
+            line.append((self._time + p.steer_dead_time, steer_target))
         r = self._request
         driven = r is not None and r.drive_enable
         if driven:

@@ -56,6 +56,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from vmpc_ros.identification.lag import advance
+
 MIN_TIME_CONSTANT = 1e-3   # s
 MAX_TIME_CONSTANT = 5.0    # s
 
@@ -133,22 +135,6 @@ class FirstOrderFit:
 
 # -- model ----------------------------------------------------------------------------------
 
-def _advance(y: float, u: float, h: float, tau: float, rate: float) -> float:
-    """y after h s of y' = clip((u - y) / tau, +-rate) (closed form)."""
-    if h <= 0.0:
-        return y
-    e = u - y
-    band = rate * tau
-    if abs(e) > band:
-        ramp = (abs(e) - band) / rate
-        step = math.copysign(rate, e)
-        if h <= ramp:
-            return y + step * h
-        h -= ramp
-        e = math.copysign(band, e)
-    return u - e * math.exp(-h / tau)
-
-
 def simulate(command: Series, t_out: np.ndarray, time_constant: float, dead_time: float,
              y0: float, rate_limit: float = math.inf,
              output_limit: float = math.inf) -> np.ndarray:
@@ -168,10 +154,10 @@ def simulate(command: Series, t_out: np.ndarray, time_constant: float, dead_time
     y = float(y0)
     for k, tk in enumerate(t_out.tolist()):
         while j < n and te[j] <= tk:
-            y = _advance(y, target, te[j] - t, tau, rate)
+            y = advance(y, target, te[j] - t, tau, rate)
             t, target = te[j], u[j]
             j += 1
-        y = _advance(y, target, tk - t, tau, rate)
+        y = advance(y, target, tk - t, tau, rate)
         t = tk
         out[k] = y
     return out
