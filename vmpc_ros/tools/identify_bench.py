@@ -39,10 +39,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from vmpc_ros.tools.bringup import executable
 from vmpc_ros.tools.cli import fail
 
 PROG = "vmpc-identify-bench"
+VEHICLE = "vehicle_chassis.yaml"
 MULTICAST_GROUP = "239.74.163.2"   # python-can's udp_multicast default IPv4 group
 # s: the bridge's and the emulated MCU's command timeout (0.2 s and 0.1 s by default). On a
 # busy 2-core host the excitation's publisher sometimes stalls 0.1-0.3 s; with the defaults
@@ -53,6 +56,9 @@ COMMAND_TIMEOUT = 1.0
 # asks for a stop and the emulated MCU brakes the rolling chassis; the lead-in lets the speed
 # loop settle back (5 time constants at the default speed gain) before the profile starts.
 LEAD_IN = 3.0
+# s: the excitation's command period, on purpose no divisor of the bridge's and the MCU's
+# 20 ms cycles (see the module docstring)
+EXCITE_PERIOD = 0.017
 
 
 def prepare_loopback_multicast() -> str | None:
@@ -93,9 +99,49 @@ def last_status(bag: Path, name: str) -> dict[str, str]:
     return values
 
 
+def measure_chain(args, bag: Path):
+    """The chain's delays (vmpc_ros.identification.chain) from the bag's /command,
+    /actuator_command (the emulator's steps) and /actuator_feedback, and the median of the
+    bridge's command-to-frame latency medians in its diagnostics (s, nan if none)."""
+    from vmpc_ros.bags import decode
+    from vmpc_ros.bags.reader import BagReader
+    from vmpc_ros.can.mcu_model import McuModelParams
+    from vmpc_ros.core.params import config_file, load_vehicle
+    from vmpc_ros.identification.chain import chain_delays
+    rows: dict[str, list] = {"/command": [], "/actuator_command": [], "/actuator_feedback": []}
+    bridge: list[float] = []
+    with BagReader(bag) as reader:
+        for m in reader.messages([*rows, "/diagnostics"]):
+            msg = reader.deserialize(m)
+            if m.topic == "/diagnostics":
+                for st in decode.diagnostics(msg):
+                    value = float(st.values.get("command_to_frame_median_s", "nan"))
+                    if st.name == "can_bridge" and math.isfinite(value):
+                        bridge.append(value)
+                continue
+            try:
+                c = decode.command(msg)
+            except decode.DecodeError:
+                continue
+            rows[m.topic].append((c.stamp_ns, c.steer))
+    cmd, steps, fb = (np.array(sorted(rows[t]), dtype=float).reshape(-1, 2) for t in rows)
+    if len(cmd) < 2:
+        raise ValueError(f"{len(cmd)} commands in the bag")
+    t0 = cmd[0, 0]
+    vehicle = load_vehicle(config_file(VEHICLE))
+    params = McuModelParams(max_steer=vehicle.max_steer_angle,
+                            max_steer_rate=vehicle.max_steer_rate,
+                            steer_time_constant=args.steer_time_constant,
+                            steer_dead_time=args.steer_dead_time, command_timeout=math.inf)
+    delays = chain_delays(params, (cmd[:, 0] - t0) * 1e-9, cmd[:, 1],
+                          (steps[:, 0] - t0) * 1e-9, steps[:, 1], (fb[:, 0] - t0) * 1e-9,
+                          start=LEAD_IN - 0.5)
+    return delays, float(np.median(bridge)) if bridge else math.nan
+
+
 def node_commands(args, channel: str, bag: Path) -> dict[str, list[str]]:
     """The graph's processes but the excitation: name -> command line."""
-    vehicle = "vehicle_chassis.yaml"
+    vehicle = VEHICLE
     can = ["-p", f"interface:={args.can_interface}", "-p", f"channel:={channel}",
            "-p", f"vehicle_file:={vehicle}"]
     return {
@@ -114,7 +160,8 @@ def node_commands(args, channel: str, bag: Path) -> dict[str, list[str]]:
         "can_bridge": [executable("vmpc_can_bridge"), "--ros-args", *can,
                        "-p", "max_speed:=10.0", "-p", f"command_timeout:={COMMAND_TIMEOUT}"],
         "record": [executable("vmpc-record"), "--out", str(bag), "--storage", args.storage,
-                   "--topics", "/command", "/actuator_feedback", "/diagnostics"],
+                   "--topics", "/command", "/actuator_feedback", "/actuator_command",
+                   "/diagnostics"],
     }
 
 
@@ -151,7 +198,7 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
             start(name, cmd)
         excite = start("excite", [executable("vmpc-excite"), "--seconds", str(args.seconds),
                                   "--seed", str(args.seed), "--speed", str(args.speed),
-                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2",
+                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2", "--period", str(EXCITE_PERIOD),
                                   "--wait-timeout", "60"])
         limit = time.monotonic() + 2.0 * args.seconds + 180.0  # a slow VM starts nodes slowly
         while excite.poll() is None and time.monotonic() < limit:
@@ -171,22 +218,25 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
     return failed
 
 
-def compare(args, found: dict) -> list[dict]:
+def compare(args, found: dict, chain_dead_time: float) -> list[dict]:
     """Rows of true vs identified values, printed as a table."""
+    steer = found["steer"]
     rows = [("steering time constant", args.steer_time_constant,
-             found["steer"]["time_constant_s"], found["steer"]["time_constant_std_s"]),
-            ("steering dead time", args.steer_dead_time, found["steer"]["dead_time_s"],
-             found["steer"]["dead_time_std_s"])]
+             steer["time_constant_s"], steer["time_constant_std_s"]),
+            ("steering dead time (emulator)", args.steer_dead_time, steer["dead_time_s"],
+             steer["dead_time_std_s"]),
+            ("steering dead time (chain)", chain_dead_time, steer["dead_time_s"],
+             steer["dead_time_std_s"])]
     if found["speed"]:
         rows += [("speed time constant (1/k)", 1.0 / args.speed_gain,
                   found["speed"]["time_constant_s"], found["speed"]["time_constant_std_s"]),
                  ("speed dead time (sampling)", None, found["speed"]["dead_time_s"],
                   found["speed"]["dead_time_std_s"])]
-    print(f"{'':28s} {'true':>8s} {'identified':>11s} {'1 sigma':>8s} {'error':>8s}")
+    print(f"{'':30s} {'true':>8s} {'identified':>11s} {'1 sigma':>8s} {'error':>8s}")
     table = []
     for name, t, v, s in rows:
         err = None if not t else 100.0 * (v - t) / t
-        print(f"{name:28s} {('%.4f' % t) if t is not None else '-':>8s} {v:11.4f} {s:8.4f} "
+        print(f"{name:30s} {('%.4f' % t) if t is not None else '-':>8s} {v:11.4f} {s:8.4f} "
               f"{('%+.1f %%' % err) if err is not None else '-':>8s}")
         table.append({"name": name, "true": t, "identified": v, "std": s,
                       "error_percent": err})
@@ -246,16 +296,33 @@ def main(argv: list[str] | None = None) -> int:
         return code
     found = json.loads((out / "identify.json").read_text())
     sim = last_status(bag, "chassis_sim: simulation")
+    from vmpc_ros.bags.reader import BagError
+    try:
+        delays, bridge = measure_chain(args, bag)
+    except (ValueError, BagError) as exc:
+        print(f"{PROG}: error: cannot time the chain: {exc}", file=sys.stderr)
+        return 1
+    chain = dict(delays.summary(), bridge_command_to_frame_median_s=bridge)
     print(f"{PROG}: {args.seconds:g} s drive through CAN ({args.can_interface} {channel}), "
           f"{wall:.0f} s wall")
-    table = compare(args, found)
+    print(f"{PROG}: chain: wait for the emulator's step {1e3 * delays.step_wait:.2f} ms "
+          f"(steps of {1e3 * delays.step_period:.1f} ms), command -> emulator "
+          f"{1e3 * delays.command_delay:.2f} ms (replayed servo within "
+          f"{1e3 * delays.command_delay_residual:.3f} mrad mean; the bridge's command -> frame "
+          f"median {1e3 * bridge:.2f} ms), step -> feedback stamp "
+          f"{1e3 * delays.feedback_delay:.2f} ms (median; p95 "
+          f"{1e3 * delays.feedback_delay_p95:.2f}): "
+          f"+{1e3 * delays.added_dead_time:.1f} ms")
+    chain_dead_time = args.steer_dead_time + delays.added_dead_time
+    table = compare(args, found, chain_dead_time)
     true = {"steer_time_constant_s": args.steer_time_constant,
             "steer_dead_time_s": args.steer_dead_time,
+            "steer_chain_dead_time_s": chain_dead_time,
             "speed_time_constant_s": 1.0 / args.speed_gain}
     (out / "bench.json").write_text(json.dumps(
         {"seconds": args.seconds, "seed": args.seed, "wall_s": wall,
          "can_interface": args.can_interface, "true": true, "identify": found,
-         "chassis_sim": sim, "rows": table}, indent=2) + "\n")
+         "chassis_sim": sim, "chain": chain, "rows": table}, indent=2) + "\n")
     print(f"{PROG}: chassis_sim: {sim.get('steps', '?')} steps, "
           f"{sim.get('dropped_steps', '?')} dropped, real-time factor "
           f"{sim.get('real_time_factor', '?')}")
