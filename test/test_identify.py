@@ -22,11 +22,14 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from scipy.integrate import solve_ivp
 
+from vmpc_ros.can.codec import ActuatorRequest
+from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import config_dir, load_controller, load_vehicle, vehicle_from_mapping
 from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
                                               IdentificationError, Series, count_moves,
                                               fit_first_order, simulate)
+from vmpc_ros.identification.chain import chain_delays
 from vmpc_ros.identification.excitation import ExcitationSpec, make_profile
 from vmpc_ros.identification.vehicle_yaml import MARK, KeyValue, with_actuator_keys
 from vmpc_ros.loop.command_loop import CommandLoop
@@ -362,3 +365,53 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert "--max-dead-time" in error_line(capsys, [str(flat), "--out", out,
                                                     "--max-dead-time", "nan"])
     assert not (tmp_path / "v.yaml").exists()
+
+
+# -- the chain's dead time (vmpc_ros/identification/chain.py) --------------------------------
+
+def emulated_chain(period: float, phase: float, delay: float, stamp_delay: float,
+                   jitter: float, seed: int = 1):
+    """A drive through the MCU model without processes: commands of the excitation every
+    `period` s, the emulator's steps every 20 ms from `phase` (+- `jitter` s uniform), each
+    taking the latest command stamped `delay` s before its end, its feedback stamped
+    `stamp_delay` s after it: (commands, servo at the steps, feedback stamps)."""
+    params = McuModelParams(max_steer=0.45, max_steer_rate=0.8, steer_time_constant=0.15,
+                            steer_dead_time=0.08, command_timeout=math.inf)
+    profile = make_profile(ExcitationSpec(seconds=20.0, seed=seed, lead_in=1.0))
+    tc = np.arange(0.0, profile.end, period)
+    uc = np.array([profile.at(t)[0] for t in tc])
+    rng = np.random.default_rng(seed)
+    n = int(profile.end / 0.02) - 1
+    ts = phase + 0.02 * np.arange(1, n + 1) + rng.uniform(-jitter, jitter, n)
+    m = McuModel(params)
+    servo = []
+    for j, t in enumerate(ts.tolist()):
+        i = int(np.searchsorted(tc, t - delay, side="right")) - 1
+        m.on_command(ActuatorRequest(float(uc[max(i, 0)]), 0.0, True, True, False), j)
+        m.step(t - (ts[j - 1] if j else 0.0))
+        servo.append(m.steer)
+    return Series.of(tc, uc, "command"), Series.of(ts, servo, "servo"), ts + stamp_delay
+
+
+@pytest.mark.parametrize("period, phase, jitter", [(0.017, 0.0, 0.001),   # phases spread
+                                                   (0.02, 0.005, 0.0),    # one fixed phase
+                                                   (0.02, 0.017, 0.0)])
+def test_chain_delays_predict_the_fitted_dead_time(period, phase, jitter):
+    """The chain's delay measured on the emulator's servo with its true lag (c) plus the
+    feedback's stamp delay (f) is the dead time vmpc-identify fits on the feedback: a command
+    that reaches the emulator `delay` after its stamp waits for the next 20 ms step, at a
+    random phase W = 10 ms on average, at one fixed phase that phase."""
+    delay, stamp_delay = 0.003, 0.0005
+    command, servo, feedback_t = emulated_chain(period, phase, delay, stamp_delay, jitter)
+    chain = chain_delays(command, servo, feedback_t, 0.08, 0.15, 0.8, 0.45, start=0.5)
+    assert chain.feedback_delay == pytest.approx(stamp_delay, abs=1e-9)
+    if period == 0.017:
+        assert chain.step_wait == pytest.approx(0.01, abs=2e-4)
+        assert chain.command_delay == pytest.approx(chain.step_wait + delay, abs=5e-4)
+    else:  # the age of the command each step takes, (phase - delay) mod 20 ms, plus delay
+        assert chain.command_delay == pytest.approx((phase - delay) % period + delay,
+                                                    abs=1e-4)
+    fit = fit_first_order(command, Series.of(feedback_t, servo.value, "feedback"),
+                          FitOptions(rate_limit=0.8, output_limit=0.45), LIMITS)
+    assert fit.time_constant == pytest.approx(0.15, abs=1e-3)
+    assert fit.dead_time == pytest.approx(0.08 + chain.added_dead_time, abs=5e-4)

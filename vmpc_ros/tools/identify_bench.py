@@ -5,8 +5,9 @@ Real processes over DDS: vmpc-excite -> `command` -> can_bridge (vmpc_can_bridge
 mcu_emulator (its servo: --steer-time-constant, --steer-dead-time) -> `actuator_command` ->
 chassis_sim (single-track plant of the chassis; proportional speed loop --speed-gain) ->
 `ground_truth` -> mcu_emulator -> CAN -> can_bridge -> `actuator_feedback`; vmpc-record records
-/command and /actuator_feedback into DIR/bag; vmpc-identify writes DIR/vehicle_identified.yaml
-and DIR/identify.json; DIR/bench.json holds true and identified values.
+/command, /actuator_feedback, /actuator_command and /diagnostics into DIR/bag; vmpc-identify
+writes DIR/vehicle_identified.yaml and DIR/identify.json; DIR/bench.json holds true and
+identified values and the chain's delays.
 
 CAN bus (--can-interface): `udp_multicast` (python-can's bus between processes on one host, as
 UDP multicast on the loopback device; this machine's kernel has no CAN): the tool must then
@@ -15,14 +16,26 @@ run in a network namespace of its own (scripts/run-isolated), where it enables m
 `socketcan` with --can-channel vcan0: a real (v)can interface (make test-vcan's VM, or a
 kernel with CAN).
 
-True values: the steering's are the emulator's parameters. The speed loop's time constant is
-1 / speed_gain (a = k (v_ref - v)); its dead time is only the loop's sampling (the MCU's 20 ms
-feedback cycle, the plant's 10 ms step), reported as measured. The emulator's acceleration
-limits are set to 20 m/s^2 so that its ramp does not hide the speed loop, both command
-timeouts to COMMAND_TIMEOUT, and chassis_sim catches up every step it is late (on a busy
-machine it would otherwise drop steps, and the plant's time, hence its speed loop, would run
-slower than the wall clock the MCU's servo runs on); the last diagnostics of chassis_sim
-(dropped steps, real-time factor) are printed. Exit 0 when the
+True values: the steering lag is the emulator's. Its dead time d is the emulator's; what
+vmpc-identify fits is the whole chain's from the command's stamp to the feedback's stamp,
+d + c + f (vmpc_ros/identification/chain.py): c from the command's stamp to the emulator's
+servo target (the wait for the emulator's next 20 ms step, 10 ms on average, and the transport
+over DDS, the bridge and the CAN bus), measured on the servo angle the emulator publishes on
+/actuator_command (recorded too) with its true lag; f from the emulator's step to the
+feedback's stamp; both printed, the chain's dead time as a second reference. The excitation's
+command period is 17 ms (EXCITE_PERIOD), which puts the commands at 20 phases 1 ms apart of
+the bridge's and the MCU's 20 ms cycles: with 20 ms the bridge's frame timer, restarted at
+each frame, falls due as the next command arrives and sometimes sends first (the command then
+waits half a period), and the emulator samples the commands at one phase that jitter moves by
+a step now and then; a 30 s fit came out bimodal then (0.096 s or 0.105 s over its
+jackknife blocks). The speed
+loop's time constant is 1 / speed_gain (a = k (v_ref - v)); its dead time is only the loop's
+sampling (the MCU's 20 ms feedback cycle, the plant's 10 ms step), reported as measured. The
+emulator's acceleration limits are set to 20 m/s^2 so that its ramp does not hide the speed
+loop, both command timeouts to COMMAND_TIMEOUT, and chassis_sim catches up every step it is
+late (on a busy machine it would otherwise drop steps, and the plant's time, hence its speed
+loop, would run slower than the wall clock the MCU's servo runs on); the last diagnostics of
+chassis_sim (dropped steps, real-time factor) are printed. Exit 0 when the
 drive was recorded and identified (whatever the errors; the figures say how close), 1 when a
 process failed, 2 on bad arguments or when the namespace cannot be prepared.
 """
@@ -56,8 +69,8 @@ COMMAND_TIMEOUT = 1.0
 # asks for a stop and the emulated MCU brakes the rolling chassis; the lead-in lets the speed
 # loop settle back (5 time constants at the default speed gain) before the profile starts.
 LEAD_IN = 3.0
-# s: the excitation's command period, on purpose no divisor of the bridge's and the MCU's
-# 20 ms cycles (see the module docstring)
+# s: the excitation's command period, on purpose not the 20 ms of the bridge's and the MCU's
+# cycles (see the module docstring)
 EXCITE_PERIOD = 0.017
 
 
@@ -105,8 +118,8 @@ def measure_chain(args, bag: Path):
     bridge's command-to-frame latency medians in its diagnostics (s, nan if none)."""
     from vmpc_ros.bags import decode
     from vmpc_ros.bags.reader import BagReader
-    from vmpc_ros.can.mcu_model import McuModelParams
     from vmpc_ros.core.params import config_file, load_vehicle
+    from vmpc_ros.identification.actuator import Series
     from vmpc_ros.identification.chain import chain_delays
     rows: dict[str, list] = {"/command": [], "/actuator_command": [], "/actuator_feedback": []}
     bridge: list[float] = []
@@ -125,17 +138,15 @@ def measure_chain(args, bag: Path):
                 continue
             rows[m.topic].append((c.stamp_ns, c.steer))
     cmd, steps, fb = (np.array(sorted(rows[t]), dtype=float).reshape(-1, 2) for t in rows)
-    if len(cmd) < 2:
-        raise ValueError(f"{len(cmd)} commands in the bag")
+    if len(cmd) < 2 or len(steps) < 2:
+        raise ValueError(f"{len(cmd)} commands, {len(steps)} emulator steps in the bag")
     t0 = cmd[0, 0]
     vehicle = load_vehicle(config_file(VEHICLE))
-    params = McuModelParams(max_steer=vehicle.max_steer_angle,
-                            max_steer_rate=vehicle.max_steer_rate,
-                            steer_time_constant=args.steer_time_constant,
-                            steer_dead_time=args.steer_dead_time, command_timeout=math.inf)
-    delays = chain_delays(params, (cmd[:, 0] - t0) * 1e-9, cmd[:, 1],
-                          (steps[:, 0] - t0) * 1e-9, steps[:, 1], (fb[:, 0] - t0) * 1e-9,
-                          start=LEAD_IN - 0.5)
+    delays = chain_delays(
+        Series.of((cmd[:, 0] - t0) * 1e-9, cmd[:, 1], "/command"),
+        Series.of((steps[:, 0] - t0) * 1e-9, steps[:, 1], "/actuator_command"),
+        (fb[:, 0] - t0) * 1e-9, args.steer_dead_time, args.steer_time_constant,
+        vehicle.max_steer_rate, vehicle.max_steer_angle, start=LEAD_IN - 0.5)
     return delays, float(np.median(bridge)) if bridge else math.nan
 
 
@@ -198,7 +209,8 @@ def record_drive(args, nodes: dict[str, list[str]], logs: Path) -> str:
             start(name, cmd)
         excite = start("excite", [executable("vmpc-excite"), "--seconds", str(args.seconds),
                                   "--seed", str(args.seed), "--speed", str(args.speed),
-                                  "--lead-in", str(LEAD_IN), "--wait-subscribers", "2", "--period", str(EXCITE_PERIOD),
+                                  "--lead-in", str(LEAD_IN), "--period", str(EXCITE_PERIOD),
+                                  "--wait-subscribers", "2",
                                   "--wait-timeout", "60"])
         limit = time.monotonic() + 2.0 * args.seconds + 180.0  # a slow VM starts nodes slowly
         while excite.poll() is None and time.monotonic() < limit:
@@ -305,14 +317,12 @@ def main(argv: list[str] | None = None) -> int:
     chain = dict(delays.summary(), bridge_command_to_frame_median_s=bridge)
     print(f"{PROG}: {args.seconds:g} s drive through CAN ({args.can_interface} {channel}), "
           f"{wall:.0f} s wall")
-    print(f"{PROG}: chain: wait for the emulator's step {1e3 * delays.step_wait:.2f} ms "
-          f"(steps of {1e3 * delays.step_period:.1f} ms), command -> emulator "
-          f"{1e3 * delays.command_delay:.2f} ms (replayed servo within "
-          f"{1e3 * delays.command_delay_residual:.3f} mrad mean; the bridge's command -> frame "
-          f"median {1e3 * bridge:.2f} ms), step -> feedback stamp "
+    print(f"{PROG}: chain: command stamp -> the emulator's servo target "
+          f"{1e3 * delays.command_delay:.2f} ms (of it the wait for its step "
+          f"{1e3 * delays.step_wait:.2f} ms, steps of {1e3 * delays.step_period:.1f} ms; the "
+          f"bridge's command -> frame median {1e3 * bridge:.2f} ms), step -> feedback stamp "
           f"{1e3 * delays.feedback_delay:.2f} ms (median; p95 "
-          f"{1e3 * delays.feedback_delay_p95:.2f}): "
-          f"+{1e3 * delays.added_dead_time:.1f} ms")
+          f"{1e3 * delays.feedback_delay_p95:.2f} ms): +{1e3 * delays.added_dead_time:.1f} ms")
     chain_dead_time = args.steer_dead_time + delays.added_dead_time
     table = compare(args, found, chain_dead_time)
     true = {"steer_time_constant_s": args.steer_time_constant,
