@@ -318,8 +318,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{PROG}: {args.seconds:g} s drive through CAN ({args.can_interface} {channel}), "
           f"{wall:.0f} s wall")
     print(f"{PROG}: chain: command stamp -> the emulator's servo target "
-          f"{1e3 * delays.command_delay:.2f} ms (of it the wait for its step "
-          f"{1e3 * delays.step_wait:.2f} ms, steps of {1e3 * delays.step_period:.1f} ms; the "
+          f"{1e3 * delays.command_delay:.2f} ms (the mean wait for the emulator's step from a "
+          f"random time {1e3 * delays.step_wait:.2f} ms, steps of "
+          f"{1e3 * delays.step_period:.1f} ms; the "
           f"bridge's command -> frame median {1e3 * bridge:.2f} ms), step -> feedback stamp "
           f"{1e3 * delays.feedback_delay:.2f} ms (median; p95 "
           f"{1e3 * delays.feedback_delay_p95:.2f} ms): +{1e3 * delays.added_dead_time:.1f} ms")
