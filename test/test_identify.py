@@ -1,5 +1,6 @@
 """Actuator identification (vmpc_ros/identification, vmpc-identify) on synthetic signals with
-known values (pure: no rclpy, no DDS; the MCU emulator's servo is test/test_mcu_model.py).
+known values, and the chain's dead time reference of vmpc-identify-bench on drives through the
+MCU model (pure: no rclpy, no DDS; the MCU emulator's servo is test/test_mcu_model.py).
 
 Reference values: closed-form first-order step responses (y = A (1 - exp(-(t - d) / tau)));
 a rate-limited step solved independently with scipy's solve_ivp; fits on signals simulated
