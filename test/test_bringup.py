@@ -41,7 +41,9 @@ def test_ctrl_c_stops_the_whole_graph(tmp_path):
     time.sleep(3.0)
     assert all(alive(p) for p in pids.values())
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(20) == 0, text()
+    # each node gets SIGINT, then 10 s before SIGKILL (Graph.stop); nodes still starting on
+    # a busy host (load 7) took more than 20 s to be gone
+    assert proc.wait(45) == 0, text()
     assert "stopped" in text()
     assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)
 

@@ -461,10 +461,12 @@ def test_wall_clock_mode_stamps_with_the_node_clock(tmp_path):
                        for _, _, m in items], dtype=np.int64)
         stamps = (ns - ns[0]) * 1e-9  # (absolute seconds as a float lose 0.2 us)
         published = np.array([p for _, p, _ in items], dtype=np.int64)
-        # the stamps are the node's system time: each within a few ms of its publication
-        # (median; the sim catches up after a late timer), advancing at wall-clock rate
+        # the stamps are the node's system time: each shortly before its publication (the sim
+        # catches up after a late timer), advancing at wall-clock rate
         lag = (published - ns) * 1e-9
-        assert 0.0 <= np.median(lag) < 0.02, np.median(lag)
+        # (a few ms idle; on a busy host the catch-up runs up to max_catchup_steps (10) steps
+        # late, 0.029 s median measured at load 7)
+        assert 0.0 <= np.median(lag) < 10 * STEP, np.median(lag)
         assert np.polyfit((published - published[0]) * 1e-9, stamps, 1)[0] == pytest.approx(
             1.0, rel=0.05)
         assert np.median(np.diff(stamps)) == pytest.approx(STEP, abs=1e-6)
