@@ -482,7 +482,7 @@ def test_wall_clock_mode_stamps_with_the_node_clock(tmp_path):
 def test_plant_failure_freezes_the_simulation_without_crashing(tmp_path):
     domain = new_domain_id()
     proc = start_sim(domain, tmp_path, "plant:=mb", "initial_speed:=0.6",
-                     "publish_clock:=true", "real_time_factor:=5.0", "diagnostics_period:=0.2")
+                     "publish_clock:=true", f"real_time_factor:={RTF}", "diagnostics_period:=0.2")
     try:
         with test_node(domain, "probe_failure") as node:
             gt = Recorder(node, Odometry, "ground_truth", QOS_DEFAULT)
@@ -502,7 +502,7 @@ def test_plant_failure_freezes_the_simulation_without_crashing(tmp_path):
                 pub.publish(command_to_msg(Command(0.0, 0.0), seconds_to_stamp(0.0)))
                 return errors()
 
-            # v = 0.6 exp(-t): below 0.25 m/s after 0.88 s of sim time (0.18 s wall)
+            # v = 0.6 exp(-t): below 0.25 m/s after 0.88 s of sim time (0.44 s wall)
             assert wait_for(stop_until_it_fails, 10.0), proc.log()
             n_lidar = len(lidar.snapshot())
             time.sleep(0.5)

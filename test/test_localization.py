@@ -541,7 +541,10 @@ def test_node_fuses_late_poses_and_imu_over_dds(tmp_path):
                                   "poses_invalid", "imu_rate_hz", "time_since_pose_s",
                                   "pose_latency_s", "imu_invalid")})
     assert values["filter_status"] == "lost"
-    assert int(values["poses_fused"]) >= 20 and values["poses_fused"] == values["poses_late"]
+    # every pose arrives after newer IMU samples (80 ms late), except where this process
+    # stalled and then published its backlog (1 of 25 at load 11)
+    fused, late = int(values["poses_fused"]), int(values["poses_late"])
+    assert fused >= 20 and fused - 2 <= late <= fused, (fused, late)
     assert int(values["poses_invalid"]) == 3 and int(values["imu_invalid"]) == 1
     assert int(values["poses_rejected"]) == int(values["poses_dropped"]) == 0
     assert float(values["imu_rate_hz"]) == pytest.approx(100.0, rel=0.1)
