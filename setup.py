@@ -2,8 +2,7 @@
 import glob
 import os
 
-from setuptools import find_packages
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = 'vmpc_ros'
 

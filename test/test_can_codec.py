@@ -5,8 +5,8 @@ here from the CRC-8/SAE-J1850 definition, independent of crccheck (test/can_fram
 import math
 
 import pytest
-from can_frames import command_bytes, crc8_j1850, feedback_bytes, heartbeat_bytes
 
+from can_frames import command_bytes, crc8_j1850, feedback_bytes, heartbeat_bytes
 from vmpc_ros.can.codec import ActuatorRequest, DbcError, FrameError, McuCodec, McuFeedback
 from vmpc_ros.core.params import config_dir
 

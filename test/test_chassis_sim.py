@@ -23,8 +23,7 @@ import pytest
 
 from vmpc_ros.core.params import config_dir, load_vehicle
 from vmpc_ros.sim.plant import PlantState, SingleTrackPlant
-from vmpc_ros.sim.sensors import (Imu, ImuConfig, LidarConfig, LidarPoseSensor,
-                                  sensor_generators)
+from vmpc_ros.sim.sensors import Imu, ImuConfig, LidarConfig, LidarPoseSensor, sensor_generators
 
 CONFIG = config_dir() / "chassis_sim.yaml"
 
@@ -191,8 +190,15 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu as ImuMsg, JointState  # noqa: E402
 
 from ros_graph import NodeProcess, new_domain_id, test_node, wait_for  # noqa: E402
-from vmpc_ros.ros.interfaces import (QOS_DEFAULT, QOS_IMU, Command, command_to_msg,  # noqa: E402
-                                     quaternion_to_yaw, seconds_to_stamp, stamp_to_seconds)
+from vmpc_ros.ros.interfaces import (  # noqa: E402
+    QOS_DEFAULT,
+    QOS_IMU,
+    Command,
+    command_to_msg,
+    quaternion_to_yaw,
+    seconds_to_stamp,
+    stamp_to_seconds,
+)
 
 RTF = 2.0  # (5 made the module's test process drop /clock and IMU messages at load 8)
 STEP = 0.01

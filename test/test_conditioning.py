@@ -20,7 +20,7 @@ from vmpc_ros.core.path import PathError, ReferencePath
 from vmpc_ros.maps.conditioning import condition, min_turning_radius
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.multibody import MultiBodyPlant
-from vmpc_ros.sim.roads import road_from_segments, sparse_vertices, map_test_roads
+from vmpc_ros.sim.roads import map_test_roads, road_from_segments, sparse_vertices
 
 ROADS = map_test_roads()
 END = 15.0  # m: "away from the ends": the natural spline's curvature goes to 0 at its ends
@@ -72,6 +72,7 @@ def test_the_banded_fit_is_scipys_smoothing_spline(lam):
     # scipy's make_smoothing_spline minimises sum w_i (z_i - f(u_i))^2 + lam int f''^2, the
     # objective of step 2: an independent implementation of the same spline
     from scipy.interpolate import make_smoothing_spline
+
     from vmpc_ros.maps.conditioning import _Reinsch
     rng = np.random.default_rng(1)
     u = np.cumsum(np.r_[0.0, rng.uniform(2.0, 40.0, 30)])

@@ -36,8 +36,7 @@ from vmpc_ros.evaluation.graph_params import graph_setup, run_like_graph
 from vmpc_ros.loop.params_file import read_ros_parameters
 from vmpc_ros.nodes.path_server import PARAMS as PATH_SERVER_PARAMS, load_road
 from vmpc_ros.ros import interfaces as ifc
-from vmpc_ros.tools.bringup import Graph, GraphSpec
-from vmpc_ros.tools.bringup import load_road as bringup_road
+from vmpc_ros.tools.bringup import Graph, GraphSpec, load_road as bringup_road
 
 SPEED = 50 / 3.6
 ROAD = "double_lane"

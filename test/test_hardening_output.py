@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from test_bag_analysis import write_bag
+
 from vmpc_ros.tools import analyze, evaluate
 
 BIN = Path(sys.executable).parent

@@ -23,9 +23,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Header
 
 from ros_graph import new_domain_id
-from vmpc_ros.loop.command_loop import load_configs, CommandLoop
-from vmpc_ros.ros import cdr
-from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.loop.command_loop import CommandLoop, load_configs
+from vmpc_ros.ros import cdr, interfaces as ifc
 from vmpc_ros.ros.path_intake import PathIntake
 from vmpc_ros.tools.path_bench import _serialized_pair, _stamped, _straight, measure
 

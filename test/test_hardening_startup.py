@@ -16,8 +16,7 @@ import rclpy
 
 from ros_graph import BIN, graph_env, new_domain_id, wait_for
 from vmpc_ros.nodes import localization_bridge, path_server, vmpc_controller
-from vmpc_ros.ros.parameters import (Override, ParamsFileError, applies_to,
-                                     parameter_overrides)
+from vmpc_ros.ros.parameters import Override, ParamsFileError, applies_to, parameter_overrides
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 

@@ -27,9 +27,16 @@ from vmpc_ros.can.codec import ActuatorRequest
 from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import config_dir, load_controller, load_vehicle, vehicle_from_mapping
-from vmpc_ros.identification.actuator import (ExcitationError, ExcitationLimits, FitOptions,
-                                              IdentificationError, Series, count_moves,
-                                              fit_first_order, simulate)
+from vmpc_ros.identification.actuator import (
+    ExcitationError,
+    ExcitationLimits,
+    FitOptions,
+    IdentificationError,
+    Series,
+    count_moves,
+    fit_first_order,
+    simulate,
+)
 from vmpc_ros.identification.chain import chain_delays
 from vmpc_ros.identification.excitation import ExcitationSpec, make_profile
 from vmpc_ros.identification.vehicle_yaml import MARK, KeyValue, with_actuator_keys

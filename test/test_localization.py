@@ -41,9 +41,16 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
 from ros_graph import NodeProcess, new_domain_id, set_double_parameters, test_node, wait_for
-from vmpc_ros.estimation.pose_imu_filter import (FilterConfig, FilterStatus, ImuInput, ImuResult,
-                                                 PoseImuFilter, PoseInput, PoseResult,
-                                                 wrap_angle)
+from vmpc_ros.estimation.pose_imu_filter import (
+    FilterConfig,
+    FilterStatus,
+    ImuInput,
+    ImuResult,
+    PoseImuFilter,
+    PoseInput,
+    PoseResult,
+    wrap_angle,
+)
 from vmpc_ros.nodes.localization_bridge import PARAMS, filter_config
 from vmpc_ros.ros import interfaces as ifc
 

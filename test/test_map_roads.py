@@ -18,8 +18,13 @@ import pytest
 
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import load_controller
-from vmpc_ros.maps.reference import (RoadError, RoadSource, load_reference, with_speed_profile,
-                                     write_reference_csv)
+from vmpc_ros.maps.reference import (
+    RoadError,
+    RoadSource,
+    load_reference,
+    with_speed_profile,
+    write_reference_csv,
+)
 from vmpc_ros.maps.route import MapError, load_route, parse_route
 from vmpc_ros.maps.speed_profile import SpeedLimits, curvature_speed_profile
 from vmpc_ros.sim.closed_loop import run_closed_loop

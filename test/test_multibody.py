@@ -21,8 +21,14 @@ from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
 
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.multibody import (
-    MIN_SPEED, NUM_STATES, REFERENCE, MultiBodyPlant, cornering_stiffness, multibody_parameters,
-    static_tire_loads)
+    MIN_SPEED,
+    NUM_STATES,
+    REFERENCE,
+    MultiBodyPlant,
+    cornering_stiffness,
+    multibody_parameters,
+    static_tire_loads,
+)
 from vmpc_ros.sim.plant import SingleTrackPlant
 
 KMH = 1 / 3.6

@@ -5,10 +5,14 @@ import math
 import pytest
 import yaml
 
-from vmpc_ros.core.params import (ConfigError, controller_from_mapping, load_controller,
-                                  load_vehicle, vehicle_from_mapping)
-
 from conftest import CONFIG
+from vmpc_ros.core.params import (
+    ConfigError,
+    controller_from_mapping,
+    load_controller,
+    load_vehicle,
+    vehicle_from_mapping,
+)
 
 
 def test_table_1_sedan(sedan):

@@ -8,9 +8,9 @@ speed 100 km/h (the node's rule for speed = 0 on a built-in road); CSV roads wri
 from __future__ import annotations
 
 import math
+import pathlib
 import threading
 import time
-import pathlib
 
 import numpy as np
 import pytest
@@ -25,9 +25,14 @@ from sensor_msgs.msg import PointCloud2  # noqa: E402
 
 from ros_graph import NodeProcess, new_domain_id, test_node, wait_for  # noqa: E402
 from vmpc_ros.core.params import config_dir  # noqa: E402
-from vmpc_ros.ros.interfaces import (QOS_DEFAULT, QOS_LATCHED, path_points_from_msg,  # noqa: E402
-                                     profile_from_msg, quaternion_to_yaw)
 from vmpc_ros.core.path import wrap_to_pi  # noqa: E402
+from vmpc_ros.ros.interfaces import (  # noqa: E402
+    QOS_DEFAULT,
+    QOS_LATCHED,
+    path_points_from_msg,
+    profile_from_msg,
+    quaternion_to_yaw,
+)
 from vmpc_ros.sim.scenarios import built_in  # noqa: E402
 
 CONFIG = config_dir() / "path_server.yaml"

@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import config_dir, load_controller, load_vehicle

@@ -26,11 +26,20 @@ import numpy as np
 import pytest
 
 from vmpc_ros.core.controller import PathTrackingController
-from vmpc_ros.estimation.localizer import (UNESTIMATED_VARIANCE, GatingConfig, Localizer,
-                                           filter_config, gating_config)
+from vmpc_ros.estimation.localizer import (
+    UNESTIMATED_VARIANCE,
+    GatingConfig,
+    Localizer,
+    filter_config,
+    gating_config,
+)
 from vmpc_ros.estimation.pose_imu_filter import FilterConfig
-from vmpc_ros.evaluation.graph_params import (CHASSIS_SIM_DEFAULTS, LOCALIZATION_DEFAULTS,
-                                              graph_setup, run_like_graph)
+from vmpc_ros.evaluation.graph_params import (
+    CHASSIS_SIM_DEFAULTS,
+    LOCALIZATION_DEFAULTS,
+    graph_setup,
+    run_like_graph,
+)
 from vmpc_ros.evaluation.runner import RunSpec, run_matrix
 from vmpc_ros.loop.params_file import read_ros_parameters
 from vmpc_ros.sim.closed_loop import run_closed_loop
@@ -295,8 +304,8 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
     what the Localizer gives for the same inputs in this process (the filter's floats through
     CDR are exact; the yaw through the quaternion within 1e-12), with the covariance encoding
     of vmpc_ros.estimation.localizer."""
-    from nav_msgs.msg import Odometry
     from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu
 

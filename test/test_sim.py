@@ -15,9 +15,9 @@ import pytest
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import load_controller
 from vmpc_ros.core.path import geometric_curvature
+from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.metrics import tracking_metrics
-from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import SingleTrackPlant
 from vmpc_ros.sim.roads import Segment, curvature_profile, curved_road, road_from_segments
 

@@ -43,8 +43,14 @@ class QosFields:
     avoid_ros_namespace_conventions: bool = False
 
     def to_rosbags(self):
-        from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                        QosReliability, QosTime)
+        from rosbags.interfaces import (
+            Qos,
+            QosDurability,
+            QosHistory,
+            QosLiveliness,
+            QosReliability,
+            QosTime,
+        )
 
         def enum(cls, name: str):
             return cls.__members__.get(name.upper(), cls.UNKNOWN)

@@ -39,9 +39,15 @@ import numpy as np
 import yaml
 
 from vmpc_ros.bags import decode
-from vmpc_ros.loop.command_loop import (SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop, PathRefused,
-                                        loop_from_parameters, odom_key)
 from vmpc_ros.core.params import RETUNABLE
+from vmpc_ros.loop.command_loop import (
+    SETTINGS,
+    STRUCTURAL_DEFAULTS,
+    CommandLoop,
+    PathRefused,
+    loop_from_parameters,
+    odom_key,
+)
 from vmpc_ros.loop.params_file import read_ros_parameters
 
 NODE = "/vmpc_controller"

@@ -22,7 +22,6 @@ import yaml
 
 from vmpc_ros.core.schedule import HOLDS, Schedule, Step
 
-
 HEADING_REFERENCES = ("steady_state", "zero")
 OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 

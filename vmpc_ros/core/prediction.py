@@ -32,7 +32,6 @@ from vmpc_ros.core.model import NUM_STATES, OUTPUT_ROWS
 from vmpc_ros.core.schedule import Schedule
 
 
-
 @dataclass(frozen=True)
 class PredictionMatrices:
     """Eq. (22). Outputs are stacked per point: [e_y(1), e_phi(1), e_y(2), e_phi(2), ...]."""

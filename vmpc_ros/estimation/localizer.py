@@ -45,9 +45,17 @@ from typing import Any
 
 import numpy as np
 
-from vmpc_ros.estimation.pose_imu_filter import (IVX, Estimate, FilterConfig, FilterStatus,
-                                                 ImuInput, ImuOutcome, PoseImuFilter, PoseInput,
-                                                 PoseOutcome)
+from vmpc_ros.estimation.pose_imu_filter import (
+    IVX,
+    Estimate,
+    FilterConfig,
+    FilterStatus,
+    ImuInput,
+    ImuOutcome,
+    PoseImuFilter,
+    PoseInput,
+    PoseOutcome,
+)
 
 UNESTIMATED_VARIANCE = 1e6  # covariance diagonal of the axes (or blocks) without an estimate
 POSE_AXES = (0, 1, 5)       # x, y, rot z in a 6x6 ROS covariance

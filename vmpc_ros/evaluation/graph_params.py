@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
 from vmpc_ros.core.params import config_file, load_vehicle
 from vmpc_ros.core.path import ReferencePath
 from vmpc_ros.estimation.localizer import Localizer, filter_config, gating_config

@@ -15,8 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from vmpc_ros.core.params import VehicleParams
-from vmpc_ros.identification.actuator import (ExcitationLimits, FirstOrderFit, FitOptions,
-                                              IdentificationError, fit_first_order)
+from vmpc_ros.identification.actuator import (
+    ExcitationLimits,
+    FirstOrderFit,
+    FitOptions,
+    IdentificationError,
+    fit_first_order,
+)
 from vmpc_ros.identification.recording import ActuatorRecording
 
 STEER_LIMITS = ExcitationLimits(min_move=0.02, min_moves=4, min_samples=50)   # rad

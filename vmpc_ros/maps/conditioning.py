@@ -60,8 +60,7 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 from scipy.linalg import solveh_banded
 
-from vmpc_ros.core.path import (MIN_SEGMENT_LENGTH, PathError, ReferencePath,
-                                check_path_curvature)
+from vmpc_ros.core.path import MIN_SEGMENT_LENGTH, PathError, ReferencePath, check_path_curvature
 
 __all__ = ["DEFAULT_TOLERANCE", "DEFAULT_SPACING", "Conditioned", "condition",
            "min_turning_radius"]

@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from vmpc_ros.core.path import PathError, ReferencePath, check_path_curvature
-from vmpc_ros.maps.conditioning import (DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned,
-                                        condition)
+from vmpc_ros.maps.conditioning import DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned, condition
 from vmpc_ros.maps.route import MAP_SUFFIXES, MapError, RouteSpec, load_route
 from vmpc_ros.maps.speed_profile import SpeedLimits, curvature_speed_profile
 from vmpc_ros.sim import scenarios

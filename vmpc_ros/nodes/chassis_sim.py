@@ -106,17 +106,33 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from vmpc_ros.core.params import ConfigError, config_dir, load_vehicle
-from vmpc_ros.ros.interfaces import (BASE_FRAME, MAP_FRAME, QOS_DEFAULT, QOS_IMU, Command,
-                                     MessageError, TOPIC_COMMAND, TOPIC_DIAGNOSTICS,
-                                     TOPIC_GROUND_TRUTH, TOPIC_IMU, TOPIC_LIDAR_POSE,
-                                     command_from_msg, yaw_to_quaternion)
+from vmpc_ros.ros.interfaces import (
+    BASE_FRAME,
+    MAP_FRAME,
+    QOS_DEFAULT,
+    QOS_IMU,
+    TOPIC_COMMAND,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_GROUND_TRUTH,
+    TOPIC_IMU,
+    TOPIC_LIDAR_POSE,
+    Command,
+    MessageError,
+    command_from_msg,
+    yaw_to_quaternion,
+)
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
 from vmpc_ros.sim.sensed_loop import seconds
-from vmpc_ros.sim.sensors import (ImuConfig, Imu as ImuSensor, LidarConfig, LidarPoseSensor,
-                                  sensor_generators)
+from vmpc_ros.sim.sensors import (
+    Imu as ImuSensor,
+    ImuConfig,
+    LidarConfig,
+    LidarPoseSensor,
+    sensor_generators,
+)
 
 TOPIC_CLOCK = "/clock"
 DEFAULT_VEHICLE = "vehicle_sedan.yaml"

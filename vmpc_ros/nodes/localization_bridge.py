@@ -73,8 +73,13 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from vmpc_ros.estimation.localizer import POSE_AXES, Localizer, filter_config, gating_config
-from vmpc_ros.estimation.localizer import Odometry as LocalizerOdometry
+from vmpc_ros.estimation.localizer import (
+    POSE_AXES,
+    Localizer,
+    Odometry as LocalizerOdometry,
+    filter_config,
+    gating_config,
+)
 from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, ImuInput, PoseInput
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run

@@ -61,13 +61,24 @@ from sensor_msgs.msg import PointCloud2
 
 from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
 from vmpc_ros.core.path import ReferencePath
-from vmpc_ros.maps.conditioning import (DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned,
-                                        min_turning_radius)
+from vmpc_ros.maps.conditioning import (
+    DEFAULT_SPACING,
+    DEFAULT_TOLERANCE,
+    Conditioned,
+    min_turning_radius,
+)
 from vmpc_ros.maps.reference import RoadError, RoadSource, load_reference, with_speed_profile
 from vmpc_ros.maps.route import MapError, parse_route
 from vmpc_ros.maps.speed_profile import SpeedLimits
-from vmpc_ros.ros.interfaces import (MAP_FRAME, QOS_DEFAULT, QOS_LATCHED, TOPIC_DIAGNOSTICS,
-                                     TOPIC_PATH, TOPIC_PATH_PROFILE, path_to_msgs)
+from vmpc_ros.ros.interfaces import (
+    MAP_FRAME,
+    QOS_DEFAULT,
+    QOS_LATCHED,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_PATH,
+    TOPIC_PATH_PROFILE,
+    path_to_msgs,
+)
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.sim import scenarios

@@ -18,8 +18,13 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from vmpc_ros.core.params import ConfigError
-from vmpc_ros.ros.parameters import (ParameterError, ParamsFileError, describe_refusal,
-                                     parameter_overrides, unknown_overrides)
+from vmpc_ros.ros.parameters import (
+    ParameterError,
+    ParamsFileError,
+    describe_refusal,
+    parameter_overrides,
+    unknown_overrides,
+)
 
 
 def _rcl_message(exc: Exception) -> str:

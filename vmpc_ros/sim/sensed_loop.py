@@ -45,8 +45,7 @@ from vmpc_ros.estimation.localizer import Localizer
 from vmpc_ros.estimation.pose_imu_filter import ImuInput, PoseInput
 from vmpc_ros.loop.command_loop import NS, CommandLoop, OdomSample, odom_sample
 from vmpc_ros.sim.closed_loop import Plant, Trace, run_end
-from vmpc_ros.sim.sensors import (Imu, ImuConfig, LidarConfig, LidarPoseSensor,
-                                  sensor_generators)
+from vmpc_ros.sim.sensors import Imu, ImuConfig, LidarConfig, LidarPoseSensor, sensor_generators
 
 PATH_STAMP_NS = 1  # the stamp of the path given to the CommandLoop (any fixed value)
 

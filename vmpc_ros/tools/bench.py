@@ -28,8 +28,14 @@ from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.plant import SingleTrackPlant
 from vmpc_ros.sim.roads import curved_road, road_from_segments
-from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
-                                resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.cli import (
+    CONTROLLERS,
+    add_config_arguments,
+    fail,
+    resolve_controllers,
+    resolve_vehicle,
+    speeds_ms,
+)
 
 PROG = "vmpc-bench"
 

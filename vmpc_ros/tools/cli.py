@@ -8,8 +8,15 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from vmpc_ros.core.params import (ConfigError, ControllerParams, VehicleParams, config_dir,
-                                  load_controller, load_vehicle, schedule_names)
+from vmpc_ros.core.params import (
+    ConfigError,
+    ControllerParams,
+    VehicleParams,
+    config_dir,
+    load_controller,
+    load_vehicle,
+    schedule_names,
+)
 
 CONTROLLERS = ("default", "vmpc", "mpc", "mpc_long")  # the default set; the YAML has more
 # the controller configuration the node ships as its default: the controller YAML's `schedule:`

@@ -31,7 +31,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 PROG = "vmpc-demo"
 BAG_DIR = "bag"
 FREE_RUNNING_RTF = 2.0

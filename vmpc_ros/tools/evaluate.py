@@ -43,18 +43,29 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from vmpc_ros.evaluation import sweep
 from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
-from vmpc_ros.evaluation import sweep
 from vmpc_ros.evaluation.runner import Actuator, RunSpec, run_matrix
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.scenarios import BUILT_IN, built_in
 from vmpc_ros.sim.sensed_loop import Sensing
-from vmpc_ros.tools.cli import (CONTROLLERS, DEFAULT_CONTROLLER, add_config_arguments, fail,
-                                resolve_controllers, resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.cli import (
+    CONTROLLERS,
+    DEFAULT_CONTROLLER,
+    add_config_arguments,
+    fail,
+    resolve_controllers,
+    resolve_vehicle,
+    speeds_ms,
+)
 from vmpc_ros.tools.output import staged_output
-from vmpc_ros.tools.road_options import (add_road_arguments, profile_speeds, resolve_road,
-                                         write_tracked_reference)
+from vmpc_ros.tools.road_options import (
+    add_road_arguments,
+    profile_speeds,
+    resolve_road,
+    write_tracked_reference,
+)
 
 PROG = "vmpc-eval"
 PLANTS = ("mb", "st")

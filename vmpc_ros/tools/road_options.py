@@ -18,8 +18,14 @@ from pathlib import Path
 
 from vmpc_ros.core.params import VehicleParams
 from vmpc_ros.maps.conditioning import DEFAULT_SPACING, DEFAULT_TOLERANCE, min_turning_radius
-from vmpc_ros.maps.reference import (Reference, RoadError, RoadSource, load_reference,
-                                     with_speed_profile, write_reference_csv)
+from vmpc_ros.maps.reference import (
+    Reference,
+    RoadError,
+    RoadSource,
+    load_reference,
+    with_speed_profile,
+    write_reference_csv,
+)
 from vmpc_ros.maps.route import MAP_SUFFIXES, MapError, parse_route
 from vmpc_ros.maps.speed_profile import SpeedLimits
 from vmpc_ros.sim.scenarios import MAX_ABS_CURVATURE, Scenario, ScenarioError, built_in
