@@ -151,7 +151,8 @@ def test_dead_time_is_tracked_in_closed_loop_only_when_modelled(sedan, controlle
     assert unknown.outcome == "diverged" or np.max(np.abs(unknown.lateral_error)) > 0.5
 
 
-@pytest.mark.parametrize("tau, dead, age", [(0.1, 0.04, 0.05), (0.2, 0.0, 0.08), (0.05, 0.03, 0.013)])
+@pytest.mark.parametrize("tau, dead, age",
+                         [(0.1, 0.04, 0.05), (0.2, 0.0, 0.08), (0.05, 0.03, 0.013)])
 def test_measurement_age_is_rolled_over_the_commands_acting_then(sedan, controller_file, tau,
                                                                   dead, age):
     # compensate_delays: from the measurement (age s ago) to now, with the wheel angle the
@@ -167,13 +168,15 @@ def test_measurement_age_is_rolled_over_the_commands_acting_then(sedan, controll
     assert ahead == age and got.shape == (5,)
     model = ErrorDynamics(dataclasses.replace(vehicle, steer_time_constant=0.0)).at_speed(speed)
     n = len(sent)
-    cuts = sorted({-age, 0.0, *[dead - m * T for m in range(1, n + 1) if -age < dead - m * T < 0.0]})
+    cuts = sorted({-age, 0.0,
+                   *[dead - m * T for m in range(1, n + 1) if -age < dead - m * T < 0.0]})
     delta = actuator_wheel_angles(sent, tau, dead, [n * T - age])[0]
     z = np.append(x0, delta)
     for a, b in zip(cuts[:-1], cuts[1:]):
         u = sent[n - (math.floor((dead - 0.5 * (a + b)) / T) + 1)]  # u_{k-m} over [D-mT, D-(m-1)T)
-        z = solve_ivp(lambda t, s: np.append(model.A @ s[:4] + model.B * s[4]
-                                             + model.w_per_curvature * kappa, (u - s[4]) / tau),
+        z = solve_ivp(lambda t, s, u=u: np.append(model.A @ s[:4] + model.B * s[4]
+                                                  + model.w_per_curvature * kappa,
+                                                  (u - s[4]) / tau),
                       (a, b), z, method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
     # the wheel angle at the measurement comes from the Euler reference (0.1 ms): its error
     # carries into the state

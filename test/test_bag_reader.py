@@ -221,18 +221,25 @@ def make_rosbag2_sqlite_bag(bag: Path, n_odom: int = 4, metadata: bool = True) -
     con = sqlite3.connect(bag / name)
     con.executescript("""
         CREATE TABLE schema(schema_version INTEGER PRIMARY KEY,ros_distro TEXT NOT NULL);
-        CREATE TABLE metadata(id INTEGER PRIMARY KEY,metadata_version INTEGER NOT NULL,metadata TEXT NOT NULL);
-        CREATE TABLE topics(id INTEGER PRIMARY KEY,name TEXT NOT NULL,type TEXT NOT NULL,serialization_format TEXT NOT NULL,offered_qos_profiles TEXT NOT NULL,type_description_hash TEXT NOT NULL);
-        CREATE TABLE message_definitions(id INTEGER PRIMARY KEY,topic_type TEXT NOT NULL,encoding TEXT NOT NULL,encoded_message_definition TEXT NOT NULL,type_description_hash TEXT NOT NULL);
-        CREATE TABLE messages(id INTEGER PRIMARY KEY,topic_id INTEGER NOT NULL,timestamp INTEGER NOT NULL, data BLOB NOT NULL);
+        CREATE TABLE metadata(id INTEGER PRIMARY KEY,metadata_version INTEGER NOT NULL,
+            metadata TEXT NOT NULL);
+        CREATE TABLE topics(id INTEGER PRIMARY KEY,name TEXT NOT NULL,type TEXT NOT NULL,
+            serialization_format TEXT NOT NULL,offered_qos_profiles TEXT NOT NULL,
+            type_description_hash TEXT NOT NULL);
+        CREATE TABLE message_definitions(id INTEGER PRIMARY KEY,topic_type TEXT NOT NULL,
+            encoding TEXT NOT NULL,encoded_message_definition TEXT NOT NULL,
+            type_description_hash TEXT NOT NULL);
+        CREATE TABLE messages(id INTEGER PRIMARY KEY,topic_id INTEGER NOT NULL,
+            timestamp INTEGER NOT NULL, data BLOB NOT NULL);
         CREATE INDEX timestamp_idx ON messages (timestamp ASC);
         INSERT INTO schema (schema_version, ros_distro) VALUES (4, 'jazzy');
     """)
     for tid, (topic, msgtype, depth, dur) in enumerate(
             [("/odom", ODOM, 10, "volatile"), ("/path_note", STRING, 1, "transient_local")], 1):
-        con.execute("INSERT INTO topics(name, type, serialization_format, offered_qos_profiles, "
-                    "type_description_hash) VALUES (?, ?, ?, ?, ?)",
-                    (topic, msgtype, "cdr", QOS_V9_TEXT.format(depth=depth, durability=dur) + "\n",
+        con.execute("INSERT INTO topics(id, name, type, serialization_format, "
+                    "offered_qos_profiles, type_description_hash) VALUES (?, ?, ?, ?, ?, ?)",
+                    (tid, topic, msgtype, "cdr",
+                     QOS_V9_TEXT.format(depth=depth, durability=dur) + "\n",
                      STORE.hash_rihs01(msgtype)))
         msgdef, _ = STORE.generate_msgdef(msgtype, ros_version=2)
         con.execute("INSERT INTO message_definitions (topic_type, encoding, "

@@ -570,7 +570,8 @@ class LockstepController:
         if ns in self.skip:
             return
         self.sent.append(ns)
-        self.pub.publish(command_to_msg(Command(self.steer(ns), SPEED), seconds_to_stamp(ns * 1e-9)))
+        self.pub.publish(command_to_msg(Command(self.steer(ns), SPEED),
+                                        seconds_to_stamp(ns * 1e-9)))
 
 
 PERIOD_NS = 20_000_000
@@ -633,7 +634,8 @@ def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
                                         for _, _, m in diags.snapshot()), 5.0)
             controller.answer = False
             sent = list(controller.sent)
-            rows = [(round(stamp_to_seconds(m.header.stamp) / STEP), m) for _, _, m in gt.snapshot()]
+            rows = [(round(stamp_to_seconds(m.header.stamp) / STEP), m)
+                    for _, _, m in gt.snapshot()]
             d = [diag_values(m) for _, _, m in diags.snapshot()
                  if int(diag_values(m)["steps"]) >= 200][0]
             clock_items = clock.snapshot()

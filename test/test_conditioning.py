@@ -103,7 +103,8 @@ def test_noise_free_circle_stays_round_and_closed():
     # continuous heading across the seam: the last (shorter) step turns at the rate of any
     # other, 1/18 rad/m
     rate = np.diff(p.heading) / np.diff(p.s)
-    assert rate[-1] == pytest.approx(1 / 18, rel=0.02) and rate[0] == pytest.approx(1 / 18, rel=0.02)
+    assert (rate[-1] == pytest.approx(1 / 18, rel=0.02)
+            and rate[0] == pytest.approx(1 / 18, rel=0.02))
     assert p.heading[-1] - p.heading[0] == pytest.approx(2 * math.pi, abs=0.01)
 
 

@@ -9,8 +9,8 @@ gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, b
 load of a shared 2-core machine varies from run to run (GUIDE.md: a 50 Hz timer's p99 is
 27 ms with both cores loaded, and the harness shares the cores): under the flood and after the
 big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
-phase's largest); the big path is refused from its pose count, with the reason. The decoder and the intake are checked against
-rclpy's own serialization in-process.
+phase's largest); the big path is refused from its pose count, with the reason. The decoder and the
+intake are checked against rclpy's own serialization in-process.
 """
 
 from __future__ import annotations

@@ -54,7 +54,8 @@ def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("startup")
     vehicle = (CONFIG / "vehicle_sedan.yaml").read_text()
     controller = (CONFIG / "controller.yaml").read_text()
-    vmpc = "  vmpc:\n    - {count: 12, dt: 0.02, hold: zoh}\n    - {count: 13, dt: 0.10, hold: foh}\n"
+    vmpc = ("  vmpc:\n    - {count: 12, dt: 0.02, hold: zoh}\n"
+            "    - {count: 13, dt: 0.10, hold: foh}\n")
     assert vmpc in controller and "\nmass: 1903.0" in vehicle
     return {
         "zero_mass": write(d / "zero_mass.yaml", vehicle.replace("\nmass: 1903.0", "\nmass: 0")),
@@ -63,7 +64,8 @@ def files(tmp_path_factory):
             "{count: 12, dt: 0.02, hold: zoh}", "{count: 0, dt: 0.02, hold: zoh}", 1)),
         "malformed": write(d / "malformed.yaml", "weights: {lateral_error: 1\n  x: [\n"),
         "missing": str(d / "missing.yaml"),
-        "out_of_range": write(d / "params.yaml", "/**:\n  ros__parameters:\n    max_decel: 200.0\n"),
+        "out_of_range": write(d / "params.yaml",
+                              "/**:\n  ros__parameters:\n    max_decel: 200.0\n"),
         "typo": write(d / "typo.yaml", "/**:\n  ros__parameters:\n    max_decel: 2.0\n"
                                        "    max_decell: 2.0\n"),
     }
@@ -110,7 +112,8 @@ def test_a_real_process_prints_that_line_and_nothing_else(files):
      "(expected ',' or '}}', but got ':')"),
     ("vmpc_controller", ("--params-file", "{missing}"),
      "vmpc_controller: {missing}: cannot read the params file (No such file or directory)"),
-    ("vmpc_controller", ("-p", "max_decel:=abc"), "vmpc_controller: -p: max_decel = 'abc' is not a number"),
+    ("vmpc_controller", ("-p", "max_decel:=abc"),
+     "vmpc_controller: -p: max_decel = 'abc' is not a number"),
     ("path_server", ("-p", "min_points:=1"),
      "path_server: -p: min_points = 1 is out of range [3, 1e+07] points"),
     ("localization_bridge", ("-p", "map_frame:=3"),

@@ -145,7 +145,8 @@ def test_chassis_drives_the_routed_map_road(path, chassis, controller_file):
     # R 12 m arc of lanelet 1006 joins its straights with steps in curvature)
     ref = load_reference(RoadSource(str(path), parse_route(start=1001, goal=1007), ORIGIN),
                          1.0 / R_MIN_CHASSIS)
-    trace = run_closed_loop(PathTrackingController(chassis, load_controller(controller_file, "vmpc")),
+    trace = run_closed_loop(PathTrackingController(chassis,
+                                                   load_controller(controller_file, "vmpc")),
                             MultiBodyPlant(chassis), ref.scenario.path, 15 / 3.6)
     assert trace.completed, trace.outcome
     assert np.abs(trace.lateral_error).max() <= 0.10
@@ -154,7 +155,8 @@ def test_chassis_drives_the_routed_map_road(path, chassis, controller_file):
 def test_speed_profile_slows_before_the_bend():
     # straight 100 m, arc R 20 m for 40 m, straight 100 m; cap 15 m/s, a_lat 2 -> in the arc
     # sqrt(2 * 20) = 6.32 m/s; braking at 1.5 m/s^2 starts (15^2 - 40) / (2 * 1.5) = 61.7 m
-    # before the arc (its first sample of curvature 1/20 is at s = 100.5 m); accelerating at 1 m/s^2 back to 15 m/s takes (225 - 40) / 2 = 92.5 m
+    # before the arc (its first sample of curvature 1/20 is at s = 100.5 m); accelerating at 1 m/s^2
+    # back to 15 m/s takes (225 - 40) / 2 = 92.5 m
     path = road_from_segments([Segment(100.0, 0.0, 0.0), Segment(40.0, 0.05, 0.05),
                                Segment(100.0, 0.0, 0.0)], spacing=0.5)
     v = curvature_speed_profile(path, SpeedLimits(15.0, 2.0, 1.0, 1.5))

@@ -122,7 +122,8 @@ def test_a_bad_schedule_is_named_when_another_one_is_picked():
 
 def test_a_schedule_may_carry_its_own_control_horizon(controller_file):
     c = load_controller(controller_file, "vmpc_nc16")
-    assert c.control_horizon == 16 and c.schedule == load_controller(controller_file, "vmpc").schedule
+    assert (c.control_horizon == 16
+            and c.schedule == load_controller(controller_file, "vmpc").schedule)
     tree = controller_tree()
     tree["schedules"]["vmpc_nc16"]["control_horizon"] = 40
     with pytest.raises(ConfigError, match="control_horizon = 40 exceeds the 25 prediction steps"):
@@ -163,7 +164,8 @@ def test_actuator_keys_are_optional_and_validated(sedan_actuated):
             bare.max_lateral_jerk) == (0.0, 0.0, 0.0, 0.0)
     assert bare.steer_bounds_at(30.0) == (bare.max_steer_angle, bare.max_steer_rate)
     tree["steer_dead_time"] = 0.9
-    with pytest.raises(ConfigError, match=r"bare.yaml: steer_dead_time = 0.9 is out of range \[0, 0.5\] s"):
+    with pytest.raises(ConfigError,
+                       match=r"bare.yaml: steer_dead_time = 0.9 is out of range \[0, 0.5\] s"):
         vehicle_from_mapping(tree, "bare.yaml")
 
 
@@ -176,7 +178,8 @@ def test_speed_dependent_steering_bounds_closed_form(sedan_actuated):
     speed = 100 / 3.6
     gain = v.wheelbase / speed**2 + max(k_us, 0.0)
     angle, rate = v.steer_bounds_at(speed)
-    assert angle == pytest.approx(gain * 9.0, rel=1e-12) and angle == pytest.approx(0.0321, abs=1e-4)
+    assert (angle == pytest.approx(gain * 9.0, rel=1e-12)
+            and angle == pytest.approx(0.0321, abs=1e-4))
     assert rate == pytest.approx(gain * 50.0, rel=1e-12)
     # at walking pace the static limits bind
     assert v.steer_bounds_at(1.0) == (v.max_steer_angle, v.max_steer_rate)
@@ -188,7 +191,8 @@ def test_speed_scheduled_horizon_parses_and_checks_its_bands(controller_file):
         {"up_to": 10.0, "control_horizon": 20,
          "steps": [{"count": 25, "dt": 0.02, "hold": "zoh"}]},
         {"up_to": 45.0, "control_horizon": 16,
-         "steps": [{"count": 12, "dt": 0.02, "hold": "zoh"}, {"count": 13, "dt": 0.1, "hold": "foh"}]},
+         "steps": [{"count": 12, "dt": 0.02, "hold": "zoh"},
+                   {"count": 13, "dt": 0.1, "hold": "foh"}]},
     ]}
     c = controller_from_mapping(tree, "banded")
     assert [b.up_to for b in c.bands] == [10.0, 45.0]
@@ -198,7 +202,8 @@ def test_speed_scheduled_horizon_parses_and_checks_its_bands(controller_file):
     with pytest.raises(ConfigError, match=r"must increase and the last reach model.max_speed"):
         controller_from_mapping(tree, "banded")
     tree["schedules"]["banded"]["by_speed"][1] = {"up_to": 45.0, "steps": []}
-    with pytest.raises(ConfigError, match=r"by_speed\[1\]: expected keys up_to, control_horizon, steps"):
+    with pytest.raises(ConfigError,
+                       match=r"by_speed\[1\]: expected keys up_to, control_horizon, steps"):
         controller_from_mapping(tree, "banded")
 
 

@@ -1,4 +1,5 @@
-"""Tests of vmpc_ros.core.path: geometry, projection, tracking errors (paper eq. 3, 6, 7), resampling.
+"""Tests of vmpc_ros.core.path: geometry, projection, tracking errors (paper eq. 3, 6, 7),
+resampling.
 
 Every reference value states where it comes from; tolerances are explicit.
 """
@@ -202,8 +203,10 @@ def test_straight_line_heading_error_and_rates():
     assert err.s_dot == pytest.approx(10.0 * math.cos(0.1), abs=1e-12)    # kappa = 0
     assert err.e_phi_dot == pytest.approx(0.2, abs=1e-12)   # eq. 7 with kappa = 0
     assert err.s == pytest.approx(5.0, abs=1e-12) and err.curvature == 0.0
-    np.testing.assert_array_equal(err.state_vector(), [err.e_y, err.e_y_dot, err.e_phi, err.e_phi_dot])
-    # body lateral velocity: e_y' = v_x sin e_phi + v_y cos e_phi, s' = v_x cos e_phi - v_y sin e_phi
+    np.testing.assert_array_equal(err.state_vector(),
+                                  [err.e_y, err.e_y_dot, err.e_phi, err.e_phi_dot])
+    # body lateral velocity: e_y' = v_x sin e_phi + v_y cos e_phi,
+    # s' = v_x cos e_phi - v_y sin e_phi
     err = tracking_error(path, 5.0, 0.0, 0.1, 10.0, 1.0, 0.0)
     assert err.e_y_dot == pytest.approx(10.0 * math.sin(0.1) + math.cos(0.1), abs=1e-12)
     assert err.s_dot == pytest.approx(10.0 * math.cos(0.1) - math.sin(0.1), abs=1e-12)
@@ -315,7 +318,8 @@ def test_path_error_is_a_value_error():
 @pytest.mark.parametrize("x, y, kwargs, message", [
     ([], [], {}, "path has 0 points; at least 2 are needed"),
     ([1.0], [2.0], {}, "path has 1 point; at least 2 are needed"),
-    ([0.0, 1.0, 2.0, 3.0], [0.0] * 4, {"min_points": 5}, "path has 4 points; at least 5 are needed"),
+    ([0.0, 1.0, 2.0, 3.0], [0.0] * 4, {"min_points": 5},
+     "path has 4 points; at least 5 are needed"),
     ([0.0, 1.0, 2.0], [0.0, 1.0], {}, "x has 3 points but y has 2"),
     ([[0.0, 1.0]], [[0.0, 1.0]], {}, "x must be 1-D, got shape (1, 2)"),
     ([0.0, 1.0, 2.0, 3.0, float("nan"), 5.0], [0.0] * 6, {}, "path point 4 is not finite: x=nan"),
@@ -328,7 +332,8 @@ def test_path_error_is_a_value_error():
      "path curvature at point 1 is not finite: nan"),
     ([0.0, 1.0, 2.0, 3.0], [0.0] * 4, {"curvature": [0.0, 0.1, 0.5, 0.1], "max_abs_curvature": 0.2},
      "path curvature at point 2 is 0.5 1/m, beyond the bound +-0.2 1/m"),
-    ([0.0, 1.0, 2.0, 3.0], [0.0] * 4, {"curvature": [0.0, -0.1, -0.3, 0.1], "max_abs_curvature": 0.2},
+    ([0.0, 1.0, 2.0, 3.0], [0.0] * 4,
+     {"curvature": [0.0, -0.1, -0.3, 0.1], "max_abs_curvature": 0.2},
      "path curvature at point 2 is -0.3 1/m, beyond the bound +-0.2 1/m"),
     # geometric curvature is bounded too: the right-angle corner has 0.1414 1/m
     (L_PATH[0], L_PATH[1], {"max_abs_curvature": 0.1}, "path curvature at point 0 is 0.141421 1/m"),
@@ -395,12 +400,14 @@ def test_projection_curvature_matches_curvature_at():
 # --- resample -----------------------------------------------------------------------------------
 
 def test_linear_resample_is_uniform_and_keeps_the_end():
-    path = ReferencePath.from_points([0.0, 4.0, 10.3], [0.0, 0.0, 0.0], curvature=[0.0, 0.04, 0.103])
+    path = ReferencePath.from_points([0.0, 4.0, 10.3], [0.0, 0.0, 0.0],
+                                     curvature=[0.0, 0.04, 0.103])
     r = resample(path, 1.0)
     np.testing.assert_allclose(r.s, list(np.arange(11.0)) + [10.3], atol=1e-12)
     np.testing.assert_allclose(r.x, r.s, atol=1e-12)
     assert r.curvature_source == "given"
-    np.testing.assert_allclose(r.curvature, np.interp(r.s, [0, 4, 10.3], [0, 0.04, 0.103]), atol=1e-15)
+    np.testing.assert_allclose(r.curvature, np.interp(r.s, [0, 4, 10.3], [0, 0.04, 0.103]),
+                               atol=1e-15)
     # a remainder below spacing/1000 is merged into the last interval, not a 0.5 mm segment
     r = resample(ReferencePath.from_points([0.0, 10.0005], [0.0, 0.0]), 1.0)
     assert r.s.size == 11 and r.s[-1] == pytest.approx(10.0005, abs=1e-12)

@@ -25,7 +25,8 @@ modules = [package.__name__] + [m.name for m in pkgutil.walk_packages(package.__
 for m in modules:
     importlib.import_module(m)
 print(json.dumps({"modules": modules,
-                  "rclpy": sorted(k for k in sys.modules if k == "rclpy" or k.startswith("rclpy."))}))
+                  "rclpy": sorted(k for k in sys.modules
+                                  if k == "rclpy" or k.startswith("rclpy."))}))
 """
 
 

@@ -31,11 +31,12 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # Timing. Both the recorder (receive time = log time) and the replay (an absolute schedule:
 # message i at start + (t_i - t_0) / rate) are checked by the schedule error of every message,
 # e_i = (t_i - ref_i) - median(t - ref) (ref = publish times for the recorder, bag times / rate
-# for the replay; the median removes the constant latency). Measured here on 2 cores (a 2 s run at 50 Hz, mcap and sqlite3 runs): median
-# |e| 0.1-0.5 ms on an idle machine; with two qemu VMs of another job loading both cores, single
-# messages came 50-150 ms late (GUIDE.md section 2: a 50 Hz timer's p99 is 27 ms with both cores
-# loaded). Hence: median |e| < 5 ms (the rhythm is kept), 90 % of the messages within 30 ms,
-# none later than 250 ms (what a loaded machine gives, not a lost rhythm).
+# for the replay; the median removes the constant latency). Measured here on 2 cores (a 2 s run at
+# 50 Hz, mcap and sqlite3 runs): median |e| 0.1-0.5 ms on an idle machine; with two qemu VMs of
+# another job loading both cores, single messages came 50-150 ms late (GUIDE.md section 2: a 50 Hz
+# timer's p99 is 27 ms with both cores loaded). Hence: median |e| < 5 ms (the rhythm is kept),
+# 90 % of the messages within 30 ms, none later than 250 ms (what a loaded machine gives, not a lost
+# rhythm).
 MEDIAN_TOLERANCE_S = 0.005
 P90_TOLERANCE_S = 0.030
 MAX_TOLERANCE_S = 0.250
@@ -155,7 +156,8 @@ def test_record_then_replay_gives_the_same_bytes_and_timing(tmp_path, storage):
                                      raw=True)
             assert wait_for(lambda: late_path, 10.0), "the replayed /path is not latched"
             assert replay.wait(20) == 0, (tmp_path / "replay.log").read_text()
-            assert wait_for(lambda: len(received) >= n, 5.0), (len(received), (tmp_path / "replay.log").read_text())
+            assert wait_for(lambda: len(received) >= n, 5.0), (
+                len(received), (tmp_path / "replay.log").read_text())
         finally:
             if replay.poll() is None:
                 replay.kill()
@@ -294,7 +296,8 @@ def test_replay_from_an_offset_keeps_the_latched_path(tmp_path):
                                   "not hold (stored: /x std_msgs/msg/String x3)"),
     (("type: std_msgs/msg/String", "type: nav_msgs/msg/Odometry"),
      "it says /x is nav_msgs/msg/Odometry, the storage holds std_msgs/msg/String"),
-    (("message_count: 3", "message_count: 501"), "it says /x has 501 messages, the storage holds 3"),
+    (("message_count: 3", "message_count: 501"),
+     "it says /x has 501 messages, the storage holds 3"),
 ])
 def test_replay_refuses_a_metadata_file_that_lies_about_the_storage(tmp_path, storage, lie,
                                                                       words):

@@ -341,7 +341,7 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
                     pub_pose.publish(m)
                 pub_imu.publish(imu)
                 stamp = t0_ns + k * 10_000_000
-                assert wait_for(lambda: stamp in odoms, 10.0), (k, proc.log())
+                assert wait_for(lambda stamp=stamp: stamp in odoms, 10.0), (k, proc.log())
         assert proc.alive(), proc.log()
     finally:
         rc = proc.stop()

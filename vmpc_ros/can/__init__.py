@@ -1,1 +1,3 @@
-"""CAN side of the chassis: the MCU protocol codec, the bridge safety logic and the MCU model (no rclpy)."""
+"""CAN side of the chassis: the MCU protocol codec, the bridge safety logic and the MCU model
+(no rclpy).
+"""

@@ -8,7 +8,8 @@ u = delta_f (front wheel angle), disturbance the reference yaw rate phi_ref' = v
     A = [[0, 1,                         0,                     0                          ],
          [0, -(2C_f + 2C_r)/(m v),       (2C_f + 2C_r)/m,       (-2 l_f C_f + 2 l_r C_r)/(m v)],
          [0, 0,                         0,                     1                          ],
-         [0, (-2 l_f C_f + 2 l_r C_r)/(I v), (2 l_f C_f - 2 l_r C_r)/I, -(2 l_f^2 C_f + 2 l_r^2 C_r)/(I v)]]
+         [0, (-2 l_f C_f + 2 l_r C_r)/(I v), (2 l_f C_f - 2 l_r C_r)/I,
+             -(2 l_f^2 C_f + 2 l_r^2 C_r)/(I v)]]
     B = [0, 2 C_f / m, 0, 2 l_f C_f / I]
     W = [0, (-2 l_f C_f + 2 l_r C_r)/(m v) - v, 0, -(2 l_f^2 C_f + 2 l_r^2 C_r)/(I v)] * phi_ref'
 

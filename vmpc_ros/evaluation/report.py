@@ -2,8 +2,8 @@
 
 Per scenario and speed, one row per controller with the metrics of `vmpc_ros.sim.metrics`, then
 the relative change of each VMPC variant (controllers named vmpc*) against each baseline,
-(vmpc - baseline) / baseline (negative = VMPC smaller), for the four quantities of the paper's abstract: max |e_y|, max |e_phi|, max
-|beta| and mean solve time.
+(vmpc - baseline) / baseline (negative = VMPC smaller), for the four quantities of the paper's
+abstract: max |e_y|, max |e_phi|, max |beta| and mean solve time.
 """
 
 from __future__ import annotations

@@ -36,15 +36,15 @@ counted as `dropped_steps`, WARN diagnostic) rather than in bursts.
   it, at once.
 
 Time, lockstep (`lockstep: true`, needs `publish_clock: true`): one fixed order of events (the
-in-process closed loop follows the same), with t_n = n sim_step in integer nanoseconds and T = `control_period` (a whole
-number of steps). At each t_n the node publishes `/clock` = t_n, ground truth, the lidar poses
-released at t_n (oldest first) and the IMU sample. If t_n is a multiple of T it then waits for
-the command stamped exactly t_n (the controller's answer to the odometry of t_n) before it
-advances the plant to t_{n+1}; other steps advance at once. The wait is bounded by
-`step_timeout` of wall time: a step advanced without its command is counted (`step_timeouts`,
-WARN diagnostic) and the last command is held. The outcome depends only on the inputs, never on
-the host's load. `real_time_factor` is an upper bound here: a control period starts no earlier
-than T / real_time_factor of wall time after the previous one (100 = as fast as the graph
+in-process closed loop follows the same), with t_n = n sim_step in integer nanoseconds and
+T = `control_period` (a whole number of steps). At each t_n the node publishes `/clock` = t_n,
+ground truth, the lidar poses released at t_n (oldest first) and the IMU sample. If t_n is a
+multiple of T it then waits for the command stamped exactly t_n (the controller's answer to the
+odometry of t_n) before it advances the plant to t_{n+1}; other steps advance at once. The wait is
+bounded by `step_timeout` of wall time: a step advanced without its command is counted
+(`step_timeouts`, WARN diagnostic) and the last command is held. The outcome depends only on the
+inputs, never on the host's load. `real_time_factor` is an upper bound here: a control period starts
+no earlier than T / real_time_factor of wall time after the previous one (100 = as fast as the graph
 answers).
 
 Start gate (lockstep always; free-running with `start_gate`). DDS may link a subscription

@@ -3,18 +3,31 @@
 All topic names are relative (remap them with --ros-args -r). Frames follow REP-105: the path
 and poses are in `map`, body velocities in `base_link`.
 
-| topic          | type                                  | publisher           | QoS                   |
-|----------------|---------------------------------------|---------------------|-----------------------|
-| `lidar_pose`   | geometry_msgs/PoseWithCovarianceStamped | lidar localizer / chassis_sim | reliable, depth 10 |
-| `imu`          | sensor_msgs/Imu                       | IMU / chassis_sim   | reliable, depth 50    |
-| `odom`         | nav_msgs/Odometry                     | localization_bridge | reliable, depth 10    |
-| `path`         | nav_msgs/Path                         | path_server         | reliable, transient local, depth 1 |
-| `path_profile` | sensor_msgs/PointCloud2               | path_server         | reliable, transient local, depth 1 |
-| `command`      | sensor_msgs/JointState                | vmpc_controller     | reliable, depth 10    |
-| `predicted_path` | nav_msgs/Path                       | vmpc_controller     | reliable, depth 1     |
-| `diagnostics`  | diagnostic_msgs/DiagnosticArray       | every node          | reliable, depth 10    |
-| `ground_truth` | nav_msgs/Odometry                     | chassis_sim         | reliable, depth 10    |
-| `/clock`       | rosgraph_msgs/Clock                   | chassis_sim (optional) | reliable, depth 10 |
+| topic            | type                                    | publisher                     |
+|------------------|-----------------------------------------|-------------------------------|
+| `lidar_pose`     | geometry_msgs/PoseWithCovarianceStamped | lidar localizer / chassis_sim |
+| `imu`            | sensor_msgs/Imu                         | IMU / chassis_sim             |
+| `odom`           | nav_msgs/Odometry                       | localization_bridge           |
+| `path`           | nav_msgs/Path                           | path_server                   |
+| `path_profile`   | sensor_msgs/PointCloud2                 | path_server                   |
+| `command`        | sensor_msgs/JointState                  | vmpc_controller               |
+| `predicted_path` | nav_msgs/Path                           | vmpc_controller               |
+| `diagnostics`    | diagnostic_msgs/DiagnosticArray         | every node                    |
+| `ground_truth`   | nav_msgs/Odometry                       | chassis_sim                   |
+| `/clock`         | rosgraph_msgs/Clock                     | chassis_sim (optional)        |
+
+| topic            | QoS                                |
+|------------------|------------------------------------|
+| `lidar_pose`     | reliable, depth 10                 |
+| `imu`            | reliable, depth 50                 |
+| `odom`           | reliable, depth 10                 |
+| `path`           | reliable, transient local, depth 1 |
+| `path_profile`   | reliable, transient local, depth 1 |
+| `command`        | reliable, depth 10                 |
+| `predicted_path` | reliable, depth 1                  |
+| `diagnostics`    | reliable, depth 10                 |
+| `ground_truth`   | reliable, depth 10                 |
+| `/clock`         | reliable, depth 10                 |
 
 Command (`sensor_msgs/JointState`, one message per control tick): `header.stamp` = the tick's
 time, `header.frame_id` = `base_link`, `name` = [`front_wheel_angle`, `drive`],

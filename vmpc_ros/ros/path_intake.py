@@ -3,11 +3,11 @@
 `path` (nav_msgs/Path) and `path_profile` (sensor_msgs/PointCloud2) arrive serialized (raw
 subscriptions: the executor thread only copies bytes and reads their header stamps). A worker
 thread refuses a path of more than `max_poses` poses from its pose count alone (without
-waiting for its profile), pairs the latest of each by header stamp, decodes the pair with numpy (`vmpc_ros.ros.cdr`), and runs
-the loop's checks and geometry (`CommandLoop.prepare_path`); the result (a prepared path or
-the reason of its refusal) waits in `take()` and `deliver()` tells the control thread, which
-installs it between two ticks. A pair whose stamp was already processed (a periodic
-republish) is skipped. So the control tick never waits for a path, whatever its size or
+waiting for its profile), pairs the latest of each by header stamp, decodes the pair with numpy
+(`vmpc_ros.ros.cdr`), and runs the loop's checks and geometry (`CommandLoop.prepare_path`); the
+result (a prepared path or the reason of its refusal) waits in `take()` and `deliver()` tells the
+control thread, which installs it between two ticks. A pair whose stamp was already processed (a
+periodic republish) is skipped. So the control tick never waits for a path, whatever its size or
 rate.
 
 A path and a profile whose stamps have differed (or one of them missing) for longer than

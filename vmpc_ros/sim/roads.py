@@ -4,7 +4,8 @@ A road is a list of `Segment(length, kappa_start, kappa_end)`: along each segmen
 changes linearly with arc length (a clothoid; constant curvature is an arc, zero a straight).
 The centre line follows by integrating heading' = kappa(s), x' = cos(heading), y' = sin(heading)
 (heading exactly: it is quadratic in s within a sub-interval; position by Simpson's rule per
-sub-interval, error O(ds^5)), so the curvature of a generated road is known exactly: it is the profile itself.
+sub-interval, error O(ds^5)), so the curvature of a generated road is known exactly: it is the
+profile itself.
 """
 
 from __future__ import annotations

@@ -9,9 +9,9 @@ localization's estimate), /path + /path_profile, /command and the controller's /
   <stem>_<figure>.png  trajectory, lateral error, heading error, sideslip, front wheel angle
                 and step time, as vmpc-eval's figures
 The outputs appear in DIR only once all are written; an --out that cannot be created or written
-(read-only, full disk) ends with one line and exit code 2 and leaves nothing behind. Exit code 0 when written; 2 with a one-line
-error for a missing or corrupt bag, a bag without the needed topics or with unknown message
-types.
+(read-only, full disk) ends with one line and exit code 2 and leaves nothing behind. Exit code 0
+when written; 2 with a one-line error for a missing or corrupt bag, a bag without the needed topics
+or with unknown message types.
 """
 
 from __future__ import annotations

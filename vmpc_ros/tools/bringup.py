@@ -1,4 +1,4 @@
-"""vmpc-bringup: start the vmpc_ros graph as separate processes (ros2 launch is not available).
+r"""vmpc-bringup: start the vmpc_ros graph as separate processes (ros2 launch is not available).
 
 Nodes: path_server, localization_bridge, vmpc_controller and, unless --no-sim, chassis_sim
 (the simulated chassis). With the simulator the graph runs in lockstep by default: chassis_sim
@@ -8,22 +8,28 @@ command answering its sensor data has come (chassis_sim `lockstep`, localization
 `odom_trigger: imu`, vmpc_controller `lockstep`); --real-time-factor is then an upper bound
 (0: as fast as the graph answers) and a run's outcome does not depend on the host's load.
 --free-running runs the simulation against the wall clock instead (with --real-time-factor R
-as the time source at R x real time; 0: wall-clock time, no /clock). With --can CHANNEL the command goes through CAN:
-vmpc_controller -> can_bridge (executable vmpc_can_bridge) -> CHANNEL -> mcu_emulator ->
-`actuator_command` -> chassis_sim (its `command` remapped), the MCU's feedback back through the
-bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added; a graph
-through CAN is free-running (the MCU emulator answers in its own time). Each node gets its
-params file from config/ (or --params-dir) plus the overrides below. The graph stops cleanly on Ctrl-C / SIGTERM (exit 0), or as soon as
-one node exits (exit 1, naming it).
+as the time source at R x real time; 0: wall-clock time, no /clock). With --can CHANNEL the command
+goes through CAN: vmpc_controller -> can_bridge (executable vmpc_can_bridge) -> CHANNEL ->
+mcu_emulator -> `actuator_command` -> chassis_sim (its `command` remapped), the MCU's feedback back
+through the bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added; a
+graph through CAN is free-running (the MCU emulator answers in its own time). Each node gets its
+params file from config/ (or --params-dir) plus the overrides below. The graph stops cleanly on
+Ctrl-C / SIGTERM (exit 0), or as soon as one node exits (exit 1, naming it).
 
 Equivalent lines on a real install (one terminal each; the lockstep simulation as
 vmpc-bringup starts it, every node also with `-p use_sim_time:=true`):
 
-    ros2 run vmpc_ros path_server --ros-args --params-file <share>/config/path_server.yaml -p road:=highway
-    ros2 run vmpc_ros localization_bridge --ros-args --params-file <share>/config/localization_bridge.yaml -p odom_trigger:=imu
-    ros2 run vmpc_ros vmpc_controller --ros-args --params-file <share>/config/vmpc_controller.yaml -p lockstep:=true
-    ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml -p publish_clock:=true -p lockstep:=true -p real_time_factor:=100.0   # simulation only
-    ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file <share>/config/can_bridge.yaml   # --can
+    ros2 run vmpc_ros path_server --ros-args \
+        --params-file <share>/config/path_server.yaml -p road:=highway
+    ros2 run vmpc_ros localization_bridge --ros-args \
+        --params-file <share>/config/localization_bridge.yaml -p odom_trigger:=imu
+    ros2 run vmpc_ros vmpc_controller --ros-args \
+        --params-file <share>/config/vmpc_controller.yaml -p lockstep:=true
+    # simulation only:
+    ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml \
+        -p publish_clock:=true -p lockstep:=true -p real_time_factor:=100.0
+    # with --can:
+    ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file <share>/config/can_bridge.yaml
 """
 
 from __future__ import annotations

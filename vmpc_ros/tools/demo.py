@@ -9,10 +9,11 @@ the graph (this recorder included) is connected and advances one control period 
 command, so the same run gives the same metrics whatever the host's load; --real-time-factor
 is then an upper bound (0 = as fast as the graph answers). --free-running runs it against the
 wall clock at --real-time-factor instead. The output names the mode and the number of lockstep
-step timeouts (control periods advanced without their command; 0 in a load-independent run). This process records `ground_truth`, `command`, `path` / `path_profile` and the
-controller's `diagnostics` and computes the metrics of vmpc-eval's metrics.json: e_y and e_phi of
-the true pose against the path (eq. 3), the true sideslip, the commanded front wheel angle and
-the controller's step time (build + solve, from its diagnostics).
+step timeouts (control periods advanced without their command; 0 in a load-independent run). This
+process records `ground_truth`, `command`, `path` / `path_profile` and the controller's
+`diagnostics` and computes the metrics of vmpc-eval's metrics.json: e_y and e_phi of the true pose
+against the path (eq. 3), the true sideslip, the commanded front wheel angle and the controller's
+step time (build + solve, from its diagnostics).
 
 The run is also recorded as a rosbag2 bag, `out/demo/bag/` (mcap, with metadata.yaml), by
 vmpc-record running as one more process of the graph with use_sim_time (log times in sim time)
