@@ -6,6 +6,7 @@
 #                (PYTEST_ARGS go to the first part only)
 #   make test-vcan  the SocketCAN tests (test/vcan) on a real vcan: directly where the kernel
 #                has CAN, else in a qemu VM (scripts/vcan/run-tests; PYTEST_ARGS="-k smoke")
+#   make lint    ruff check . with the rules of ruff.toml (ruff pinned in requirements.txt)
 #   make demo    run .venv/bin/vmpc-demo  (extra arguments: ARGS="...")
 #   make demo-reliability  the demo N times, also with two busy cores: completed, max |e_y|,
 #                identical metrics (.venv/bin/vmpc-demo-reliability; ARGS="--runs 20")
@@ -41,7 +42,7 @@ sys.exit('error: console scripts missing from %s/bin: %s' % (sys.prefix, missing
 endef
 export CHECK_SCRIPTS
 
-.PHONY: venv test test-vcan demo demo-reliability bench node-bench can-bench clean distclean
+.PHONY: venv test test-vcan lint demo demo-reliability bench node-bench can-bench clean distclean
 
 venv: $(STAMP)
 
@@ -82,6 +83,10 @@ test: venv
 # CAN interface in that namespace; on the VM route it installs what it needs (root: apt).
 test-vcan: venv
 	@VCAN_PYTHON=$(abspath $(VENV_PY)) scripts/vcan/run-tests $(PYTEST_ARGS)
+
+# ruff reads ruff.toml; a finding fails the target (exit code 1)
+lint: venv
+	$(VENV)/bin/ruff check .
 
 demo: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-demo $(ARGS)

@@ -283,7 +283,8 @@ class BagReader:
                 body = pos + 9
                 if body + length > end:
                     if top:
-                        stop_reason = f"truncated at byte {pos} of {size} (a record of {length} bytes does not fit)"
+                        stop_reason = (f"truncated at byte {pos} of {size} "
+                                       f"(a record of {length} bytes does not fit)")
                     return
                 yield op, body, body + length
                 pos = body + length
@@ -334,7 +335,8 @@ class BagReader:
         except (struct.error, UnicodeDecodeError, IndexError) as exc:
             stop_reason = stop_reason or f"malformed record ({_one_line(exc)})"
         if not channels:
-            raise BagError(f"{file}: no topics readable ({why}; {stop_reason or 'no channel records'})")
+            raise BagError(f"{file}: no topics readable "
+                           f"({why}; {stop_reason or 'no channel records'})")
         messages.sort()
         counts: dict[int, int] = {}
         for _t, _o, cid, _d in messages:
@@ -388,7 +390,8 @@ class BagReader:
                     if enc == "ros2msg" and text:
                         self._msgdefs.setdefault(name, text)
         except sqlite3.Error as exc:
-            raise BagError(f"{file}: unreadable sqlite3 storage ({why}): {_one_line(exc)}") from None
+            raise BagError(
+                f"{file}: unreadable sqlite3 storage ({why}): {_one_line(exc)}") from None
         self._sqlite = conn
         for row in rows:
             r = dict(zip(cols, row))
@@ -417,7 +420,8 @@ class BagReader:
         missing = [t for t in absolute_all(topics) if t not in self.topics]
         if missing:
             raise BagError(f"{self.path}: topic{'s' if len(missing) > 1 else ''} not in the bag: "
-                           f"{', '.join(missing)} (it has {', '.join(sorted(self.topics)) or 'none'})")
+                           f"{', '.join(missing)} "
+                           f"(it has {', '.join(sorted(self.topics)) or 'none'})")
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """The messages of `topics` (all if None) in log-time order."""
@@ -542,4 +546,5 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-__all__ = ["BagError", "BagMessage", "MetadataMismatch", "BagReader", "TopicInfo", "absolute", "qos_profiles_yaml"]
+__all__ = ["BagError", "BagMessage", "MetadataMismatch", "BagReader", "TopicInfo", "absolute",
+           "qos_profiles_yaml"]

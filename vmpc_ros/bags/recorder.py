@@ -169,8 +169,8 @@ class BagWriter:
             meta = self.path / "metadata.yaml"
             if meta.is_file():
                 text = meta.read_text()
-                meta.write_text(text.replace("ros_distro: rosbags",
-                                             f"ros_distro: {os.environ.get('ROS_DISTRO', 'jazzy')}"))
+                distro = os.environ.get("ROS_DISTRO", "jazzy")
+                meta.write_text(text.replace("ros_distro: rosbags", f"ros_distro: {distro}"))
 
     def __enter__(self) -> BagWriter:
         return self

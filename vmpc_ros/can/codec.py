@@ -153,7 +153,8 @@ class _Message:
         for signal, value in values.items():
             low, high = self.ranges[signal]
             # scaled integers land within half a quantum of the bounds
-            if (low is not None and value < low - 1e-9) or (high is not None and value > high + 1e-9):
+            if ((low is not None and value < low - 1e-9)
+                    or (high is not None and value > high + 1e-9)):
                 raise FrameError(f"{self.name}.{signal} = {value:g} outside [{low}, {high}]")
 
 

@@ -109,7 +109,8 @@ class ErrorDynamics:
 
     def at_speed(self, speed: float) -> ErrorModel:
         if not (math.isfinite(speed) and speed > 0.0):
-            raise ValueError(f"the error model needs a positive finite speed, got v_x = {speed!r} m/s")
+            raise ValueError(
+                f"the error model needs a positive finite speed, got v_x = {speed!r} m/s")
         inv_v = 1.0 / speed
         A = np.array([
             [0.0, 1.0, 0.0, 0.0],

@@ -62,10 +62,14 @@ class FieldSpec:
 VEHICLE_FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("mass", "kg", 1.0, 1e5, "total vehicle mass m", low_inclusive=False),
     FieldSpec("yaw_inertia", "kg m^2", 0.1, 1e6, "yaw moment of inertia I_z"),
-    FieldSpec("cg_to_front_axle", "m", 0.05, 10.0, "distance l_f from the centre of mass to the front axle"),
-    FieldSpec("cg_to_rear_axle", "m", 0.05, 10.0, "distance l_r from the centre of mass to the rear axle"),
-    FieldSpec("cornering_stiffness_front", "N/rad", 100.0, 1e6, "cornering stiffness C_af of ONE front tire"),
-    FieldSpec("cornering_stiffness_rear", "N/rad", 100.0, 1e6, "cornering stiffness C_ar of ONE rear tire"),
+    FieldSpec("cg_to_front_axle", "m", 0.05, 10.0,
+              "distance l_f from the centre of mass to the front axle"),
+    FieldSpec("cg_to_rear_axle", "m", 0.05, 10.0,
+              "distance l_r from the centre of mass to the rear axle"),
+    FieldSpec("cornering_stiffness_front", "N/rad", 100.0, 1e6,
+              "cornering stiffness C_af of ONE front tire"),
+    FieldSpec("cornering_stiffness_rear", "N/rad", 100.0, 1e6,
+              "cornering stiffness C_ar of ONE rear tire"),
     FieldSpec("track_width_front", "m", 0.1, 5.0, "front track width"),
     FieldSpec("track_width_rear", "m", 0.1, 5.0, "rear track width"),
     FieldSpec("cg_height", "m", 0.0, 5.0, "height of the centre of mass above ground"),
@@ -140,21 +144,26 @@ class VehicleParams:
 
 
 CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
-    FieldSpec("control_period", "s", 0.001, 1.0, "period of the control loop (one step() per tick)"),
-    FieldSpec("control_horizon", "moves", 1, 200, "N_c: number of free steering increments", integer=True),
+    FieldSpec("control_period", "s", 0.001, 1.0,
+              "period of the control loop (one step() per tick)"),
+    FieldSpec("control_horizon", "moves", 1, 200,
+              "N_c: number of free steering increments", integer=True),
     FieldSpec("weights.lateral_error", "1/m^2", 0.0, 1e9, "Q weight on e_y"),
     FieldSpec("weights.heading_error", "1/rad^2", 0.0, 1e9, "Q weight on e_phi"),
-    FieldSpec("weights.steer_increment", "1/rad^2", 0.0, 1e12, "R weight on each steering increment",
-              low_inclusive=False),
+    FieldSpec("weights.steer_increment", "1/rad^2", 0.0, 1e12,
+              "R weight on each steering increment", low_inclusive=False),
     FieldSpec("weights.slack", "1", 0.0, 1e12, "rho: weight on the squared relaxation factor",
               low_inclusive=False),
     FieldSpec("limits.steer_angle", "rad", 0.001, 1.2, "|front wheel angle| bound used by the QP"),
-    FieldSpec("limits.steer_rate", "rad/s", 0.001, 10.0, "|front wheel angle rate| bound (du <= rate * dt)"),
+    FieldSpec("limits.steer_rate", "rad/s", 0.001, 10.0,
+              "|front wheel angle rate| bound (du <= rate * dt)"),
     FieldSpec("limits.lateral_error", "m", 0.001, 100.0, "soft bound on predicted |e_y|"),
     FieldSpec("limits.heading_error", "rad", 0.001, math.pi, "soft bound on predicted |e_phi|"),
-    FieldSpec("limits.slack_max", "1", 0.0, 1e6, "upper bound of the relaxation factor (fraction of the output bounds)"),
+    FieldSpec("limits.slack_max", "1", 0.0, 1e6,
+              "upper bound of the relaxation factor (fraction of the output bounds)"),
     FieldSpec("model.min_speed", "m/s", 0.1, 10.0, "the model is evaluated at max(v_x, min_speed)"),
-    FieldSpec("model.max_speed", "m/s", 1.0, 100.0, "speeds above this are rejected (status speed_out_of_range)"),
+    FieldSpec("model.max_speed", "m/s", 1.0, 100.0,
+              "speeds above this are rejected (status speed_out_of_range)"),
     FieldSpec("model.relinearize_speed_change", "1", 0.0, 0.2,
               "re-linearize when the speed moved by more than this fraction since the last build"),
     FieldSpec("solver.eps_abs", "1", 1e-10, 1.0, "OSQP absolute tolerance"),
@@ -247,8 +256,8 @@ class ControllerParams:
             raise ConfigError(f"{self.name}: by_speed up_to = {ups} must increase and the last "
                               f"reach model.max_speed = {self.max_speed} m/s")
         if self.min_model_speed >= self.max_speed:
-            raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} must be below "
-                              f"model.max_speed = {self.max_speed}")
+            raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} "
+                              f"must be below model.max_speed = {self.max_speed}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -385,7 +394,8 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
     _check_unknown({k: v for k, v in tree.items() if k != "schedules"}, known, where)
     name = schedule_name if schedule_name is not None else tree.get("schedule")
     if name not in schedules:
-        raise ConfigError(f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
+        raise ConfigError(
+            f"{where}: schedule = {name!r} is not one of {', '.join(map(str, schedules))}")
     # every schedule of the file is checked, not only the one picked: a broken entry is an
     # error whichever schedule a params file or `-p schedule:=` selects later
     parsed = {key: _schedule_entry(entry, f"{where}: schedules.{key}")
@@ -432,7 +442,8 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
 
 
 def load_controller(path: str | Path, schedule_name: str | None = None) -> ControllerParams:
-    """Load config/controller.yaml; `schedule_name` picks one of its schedules (default: `schedule`)."""
+    """Load config/controller.yaml; `schedule_name` picks one of its schedules (default:
+    `schedule`)."""
     tree, where = _read_yaml(path)
     return controller_from_mapping(tree, schedule_name, where)
 

@@ -318,14 +318,15 @@ class ReferencePath:
             bad = np.flatnonzero(~np.isfinite(arrays[name]))
             if bad.size:
                 i = int(bad[0])
-                raise PathError(f"path {name} at point {i} is not finite: {float(arrays[name][i])!r}")
+                raise PathError(
+                    f"path {name} at point {i} is not finite: {float(arrays[name][i])!r}")
         _check_curvature(arrays["curvature"], None)
         ds = np.diff(arrays["s"])
         if arrays["s"][0] != 0.0 or np.any(ds <= 0.0):
             raise PathError("path arc length s must start at 0 and increase strictly")
         if self.curvature_source not in CURVATURE_SOURCES:
-            raise PathError(
-                f"curvature_source must be one of {CURVATURE_SOURCES}, got {self.curvature_source!r}")
+            raise PathError(f"curvature_source must be one of {CURVATURE_SOURCES}, "
+                            f"got {self.curvature_source!r}")
         for name, a in arrays.items():
             object.__setattr__(self, name, _readonly(a))
         dx, dy = np.diff(x), np.diff(y)
@@ -358,7 +359,8 @@ class ReferencePath:
         else:
             kappa, source = _as_1d("curvature", curvature), "given"
             if kappa.shape != x.shape:
-                raise PathError(f"curvature has {kappa.size} values but the path has {x.size} points")
+                raise PathError(
+                    f"curvature has {kappa.size} values but the path has {x.size} points")
         _check_curvature(kappa, max_abs_curvature)
         if max_abs_curvature is not None and source == "given":
             _check_geometry(x, y, max_abs_curvature, kappa)

@@ -40,7 +40,8 @@ class PredictionMatrices:
     theta: np.ndarray   # (2 Np, Nc): response to the increments
     gamma: np.ndarray   # (2 Np, Np): response to the previewed curvature
 
-    def outputs(self, x0: np.ndarray, u_prev: float, du: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    def outputs(self, x0: np.ndarray, u_prev: float, du: np.ndarray,
+                kappa: np.ndarray) -> np.ndarray:
         return self.psi @ np.append(x0, u_prev) + self.theta @ du + self.gamma @ kappa
 
 

@@ -168,7 +168,8 @@ class TrackingQp:
 
     def set_limits(self, limits: QpLimits) -> None:
         if limits.increment.shape != (self.nc,):
-            raise ValueError(f"increment bounds need shape ({self.nc},), got {limits.increment.shape}")
+            raise ValueError(
+                f"increment bounds need shape ({self.nc},), got {limits.increment.shape}")
         self.limits = limits
         nc = self.nc
         # the solver works in scaled increments du = D v, D = diag(increment bounds), |v| <= 1
@@ -180,7 +181,8 @@ class TrackingQp:
         self._A[nc:2 * nc, :nc] = np.tril(np.ones((nc, nc))) * self._scale
         self._l[-1] = 0.0
         self._u[-1] = limits.slack_max
-        self._inv_bound = 1.0 / np.tile([limits.lateral_error, limits.heading_error], self.n_out // 2)
+        self._inv_bound = 1.0 / np.tile([limits.lateral_error, limits.heading_error],
+                                        self.n_out // 2)
 
     # -- per tick -------------------------------------------------------------------------------
 

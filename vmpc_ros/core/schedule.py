@@ -32,7 +32,8 @@ class Step:
 
     def __post_init__(self) -> None:
         if not (self.dt > 0.0 and np.isfinite(self.dt)):
-            raise ValueError(f"step length dt = {self.dt!r} must be a positive finite number of seconds")
+            raise ValueError(
+                f"step length dt = {self.dt!r} must be a positive finite number of seconds")
         if self.hold not in HOLDS:
             raise ValueError(f"hold = {self.hold!r} is not one of {HOLDS}")
 

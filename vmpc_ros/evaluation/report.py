@@ -44,8 +44,9 @@ def render(records: list[dict], title: str, notes: list[str]) -> str:
     for (scenario, _), rows in groups.items():
         for r in rows:
             cells = [c[3].format(r[c[0]] * c[2]) for c in COLUMNS]
+            done = "yes" if r["completed"] else "NO: " + r.get("outcome", "")
             out.append(f"| {scenario} | {_speed(r['speed_kmh'])} | {r['controller']} | "
-                       + " | ".join(cells) + f" | {'yes' if r['completed'] else 'NO: ' + r.get('outcome', '')} |")
+                       + " | ".join(cells) + f" | {done} |")
     out += ["", "## VMPC against the baselines", "",
             "Relative change (vmpc - baseline) / baseline; negative means VMPC is smaller. "
             "The paper's best-case claims against its MPC: " +

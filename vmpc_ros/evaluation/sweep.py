@@ -122,7 +122,8 @@ def heat_maps(records: list[dict], controller: str, directory: Path, title: str)
 def table(records: list[dict], controllers: list[str]) -> str:
     """Markdown: per controller and cell, conditions completed and max |e_y| over them."""
     out = ["| controller | lag [s] | dead time [s] | model lag / dead [s] | completed | "
-           "max abs e_y [m] | worst condition | mean step [ms] |", "|---|---|---|---|---|---|---|---|"]
+           "max abs e_y [m] | worst condition | mean step [ms] |",
+           "|---|---|---|---|---|---|---|---|"]
     for name in controllers:
         for (lag, dead), rs in sorted(cells(records, name).items()):
             ok = [r for r in rs if r["completed"]]

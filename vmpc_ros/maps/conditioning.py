@@ -176,7 +176,8 @@ class _Reinsch:
         return self.p - lam * qg / self.w[:, None]
 
 
-def _smooth(u: np.ndarray, p: np.ndarray, tolerance: float, core: slice) -> tuple[np.ndarray, float]:
+def _smooth(u: np.ndarray, p: np.ndarray, tolerance: float,
+            core: slice) -> tuple[np.ndarray, float]:
     """Fitted values g (n x 2) and lam (step 3); deviations are measured on `core` vertices."""
     if u.size < 3:
         return p.copy(), 0.0

@@ -94,7 +94,8 @@ def road_kind(road: str) -> str:
 
 
 def _conditioned(name: str, x, y, source: RoadSource, bound: float | None,
-                 speed: np.ndarray | None, raw_s: np.ndarray | None) -> tuple[Scenario, Conditioned]:
+                 speed: np.ndarray | None,
+                 raw_s: np.ndarray | None) -> tuple[Scenario, Conditioned]:
     c = condition(x, y, tolerance=source.tolerance, spacing=source.spacing,
                   max_abs_curvature=bound)
     profile = None

@@ -84,7 +84,8 @@ def parse_route(lanelets: str = "", start: int | str | None = None,
     return RouteSpec(ids, one(start, "route start"), one(goal, "route goal"))
 
 
-def join_centre_lines(lines: list[np.ndarray], ids: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+def join_centre_lines(lines: list[np.ndarray],
+                      ids: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Concatenate per-lanelet centre lines (each n x 2), dropping the repeated joint vertex;
     MapError if a lanelet does not start where the previous one ended."""
     parts = [np.asarray(lines[0], float)]

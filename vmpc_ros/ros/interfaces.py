@@ -137,7 +137,8 @@ def command_from_msg(msg: JointState) -> Command:
     try:
         i_steer, i_drive = names.index(STEER_JOINT), names.index(DRIVE_JOINT)
     except ValueError:
-        raise MessageError(f"command joints {names} lack {STEER_JOINT!r} or {DRIVE_JOINT!r}") from None
+        raise MessageError(
+            f"command joints {names} lack {STEER_JOINT!r} or {DRIVE_JOINT!r}") from None
     if len(msg.position) <= i_steer or len(msg.velocity) <= i_drive:
         raise MessageError("command has no position for the steering joint or no velocity "
                            "for the drive joint")

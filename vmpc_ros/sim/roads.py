@@ -41,7 +41,8 @@ def road_from_segments(segments: list[Segment], spacing: float = 0.5, x0: float 
                        y0: float = 0.0, heading0: float = 0.0) -> ReferencePath:
     s, kappa = curvature_profile(segments, spacing)
     # heading by the trapezoid rule is exact for piecewise-linear curvature
-    heading = heading0 + np.concatenate(([0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s))))
+    heading = heading0 + np.concatenate(
+        ([0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s))))
     # position: Simpson's rule per interval with the midpoint heading (heading is quadratic)
     ds = np.diff(s)
     h_mid = heading[:-1] + ds * (3.0 * kappa[:-1] + kappa[1:]) / 8.0

@@ -49,7 +49,8 @@ def figures(step: np.ndarray, build: np.ndarray, solve: np.ndarray, rebuilds: in
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--ticks", type=int, default=2000, help="control ticks per controller (>= 100)")
+    parser.add_argument("--ticks", type=int, default=2000,
+                        help="control ticks per controller (>= 100)")
     parser.add_argument("--rounds", type=int, default=3,
                         help="interleaved rounds of --ticks ticks per controller (default 3)")
     parser.add_argument("--speed-kmh", type=float, default=50.0, help="reference speed (km/h)")
@@ -70,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     one_lap = road_from_segments(curved_road()).length
     laps = int(np.ceil((args.ticks + 50) * period * speed / one_lap)) + 1
     path = road_from_segments(curved_road() * laps)
-    print(f"{PROG}: {args.rounds} x {args.ticks} ticks per controller at {args.speed_kmh:g} km/h on "
+    print(f"{PROG}: {args.rounds} x {args.ticks} ticks per controller "
+          f"at {args.speed_kmh:g} km/h on "
           f"{path.length:.0f} m of curved road; {platform.python_version()}, "
           f"{os.cpu_count()} cpus")
     print(f"{'controller':<10} {'mode':<11} {'median ms':>9} {'p99 ms':>8} {'max ms':>8} "

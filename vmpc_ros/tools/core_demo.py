@@ -32,7 +32,8 @@ PROG = "vmpc-demo"  # run as `vmpc-demo --core-only ...`
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--controller", action="append", default=None,
-                        help=f"controller schedule to run (repeatable; default: {', '.join(CONTROLLERS)})")
+                        help="controller schedule to run "
+                             f"(repeatable; default: {', '.join(CONTROLLERS)})")
     parser.add_argument("--speed-kmh", type=float, action="append", default=None,
                         help="reference speed in km/h (repeatable; default 50)")
     parser.add_argument("--lateral-offset", type=float, default=0.0,

@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=300.0,
                         help="give up after this many wall seconds")
     parser.add_argument("--core-only", action="store_true",
-                        help="no ROS: the controller core in an in-process loop (vmpc-demo --core-only --help)")
+                        help="no ROS: the controller core in an in-process loop "
+                             "(vmpc-demo --core-only --help)")
     args = parser.parse_args(argv)
     if args.real_time_factor is None:
         args.real_time_factor = FREE_RUNNING_RTF if args.free_running else 0.0

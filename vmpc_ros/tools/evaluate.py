@@ -94,14 +94,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     road = parser.add_mutually_exclusive_group()
     road.add_argument("--scenario", help=f"built-in road: {', '.join(BUILT_IN)}")
-    road.add_argument("--path-file", type=Path, help="road from a CSV file (columns x, y[, kappa, v])")
+    road.add_argument("--path-file", type=Path,
+                      help="road from a CSV file (columns x, y[, kappa, v])")
     add_road_arguments(parser, road)
     parser.add_argument("--speed-kmh", type=float, action="append", default=None,
                         help="speed in km/h (repeatable; default: the paper's speeds for a "
                              "built-in road, the file's v column for a CSV road)")
     parser.add_argument("--controller", action="append", default=None,
                         help=f"controller (repeatable; default: {', '.join(CONTROLLERS)})")
-    parser.add_argument("--plant", default="mb", help="mb (multi-body, default) or st (single-track)")
+    parser.add_argument("--plant", default="mb",
+                        help="mb (multi-body, default) or st (single-track)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--sensing", default="realistic",
                         help="realistic (default: sensors, localization filter and the node's "
@@ -207,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         records = [r.record() for r in results]
         names = list(dict.fromkeys(r.spec.label for r in results))
         figures = 0
-        notes = [f"Plant: {'CommonRoad multi-body' if args.plant == 'mb' else 'CommonRoad single-track'}"
+        plant_label = "CommonRoad multi-body" if args.plant == "mb" else "CommonRoad single-track"
+        notes = [f"Plant: {plant_label}"
                  f" ({vehicle.name}); roads: "
                  + ", ".join(f"{sc.name} ({sc.path.length:.0f} m)"
                              for sc in {id(c[0]): c[0] for c in conditions}.values())

@@ -176,8 +176,10 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     print(f"{prog}: {outcome}: {record['simulated_s']:.1f} s simulated in {wall:.1f} s wall "
           f"({record['simulated_s'] / wall:.1f}x real time), {record['mode'] or 'unknown mode'}, "
           f"{record['step_timeouts']} lockstep step timeout(s)")
-    print(f"{prog}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, rms e_y {m.rms_lateral_error_m:.4f} m, "
-          f"max|e_phi| {m.max_abs_heading_error_rad:.4f} rad, max|beta| {m.max_abs_sideslip_rad:.4f} rad, "
+    print(f"{prog}: max|e_y| {m.max_abs_lateral_error_m:.4f} m, "
+          f"rms e_y {m.rms_lateral_error_m:.4f} m, "
+          f"max|e_phi| {m.max_abs_heading_error_rad:.4f} rad, "
+          f"max|beta| {m.max_abs_sideslip_rad:.4f} rad, "
           f"steer {m.steer_min_rad:.4f}..{m.steer_max_rad:.4f} rad, "
           f"rms steer rate {m.rms_steer_rate_rad_s:.4f} rad/s, "
           f"step mean {1e3 * m.solve_time_mean_s:.3f} ms, p99 {1e3 * m.solve_time_p99_s:.3f} ms")

@@ -78,7 +78,8 @@ def accuracy(truth, path) -> tuple[float, float, float]:
     inner = (s > 15.0) & (s < truth.length - 15.0)
     err = np.abs(k - k_true)[inner]
     curved = inner & (np.abs(k_true) > 0.01)
-    rel = float(np.max(np.abs(k - k_true)[curved] / np.abs(k_true[curved]))) if curved.any() else 0.0
+    rel = (float(np.max(np.abs(k - k_true)[curved] / np.abs(k_true[curved])))
+           if curved.any() else 0.0)
     return dist, rel, float(err.max())
 
 

@@ -177,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                 skipped.add(topic)
                 continue
             offers = [i.qos_profile for i in infos]
-            type_hash = next((h for h in (type_hash_text(i.topic_type_hash) for i in infos) if h), "")
+            type_hash = next(
+                (h for h in (type_hash_text(i.topic_type_hash) for i in infos) if h), "")
             try:
                 writer.add_topic(topic, msgtype, type_hash, [qos_fields(o) for o in offers])
             except BagError as exc:  # e.g. a type without a known hash: the rest goes on

@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.bags.reader import BagError, BagReader
     try:
         reader = BagReader(args.bag)
-        topics = sorted(reader.topics) if args.topics is None else [absolute(t) for t in args.topics]
+        topics = (sorted(reader.topics) if args.topics is None
+                  else [absolute(t) for t in args.topics])
         reader.require(topics)
     except BagError as exc:
         fail(PROG, str(exc))

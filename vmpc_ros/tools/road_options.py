@@ -46,7 +46,8 @@ def add_road_arguments(parser: argparse.ArgumentParser, road_group) -> None:
     g.add_argument("--no-condition", action="store_true",
                    help="use a CSV or map road as it stands (default: conditioned)")
     g.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
-                   help=f"conditioning: largest vertex deviation, m (default {DEFAULT_TOLERANCE:g})")
+                   help="conditioning: largest vertex deviation, m "
+                        f"(default {DEFAULT_TOLERANCE:g})")
     g.add_argument("--spacing", type=float, default=DEFAULT_SPACING,
                    help=f"conditioning: point spacing, m (default {DEFAULT_SPACING:g})")
     g.add_argument("--speed-profile", default="constant", choices=("constant", "curvature"),
