@@ -23,8 +23,7 @@ import pytest
 
 from vmpc_ros.core.params import config_dir, load_vehicle
 from vmpc_ros.sim.plant import PlantState, SingleTrackPlant
-from vmpc_ros.sim.sensors import (Imu, ImuConfig, LidarConfig, LidarPoseSensor,
-                                  sensor_generators)
+from vmpc_ros.sim.sensors import Imu, ImuConfig, LidarConfig, LidarPoseSensor, sensor_generators
 
 CONFIG = config_dir() / "chassis_sim.yaml"
 
@@ -191,8 +190,15 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu as ImuMsg, JointState  # noqa: E402
 
 from ros_graph import NodeProcess, new_domain_id, test_node, wait_for  # noqa: E402
-from vmpc_ros.ros.interfaces import (QOS_DEFAULT, QOS_IMU, Command, command_to_msg,  # noqa: E402
-                                     quaternion_to_yaw, seconds_to_stamp, stamp_to_seconds)
+from vmpc_ros.ros.interfaces import (  # noqa: E402
+    QOS_DEFAULT,
+    QOS_IMU,
+    Command,
+    command_to_msg,
+    quaternion_to_yaw,
+    seconds_to_stamp,
+    stamp_to_seconds,
+)
 
 RTF = 2.0  # (5 made the module's test process drop /clock and IMU messages at load 8)
 STEP = 0.01
@@ -564,7 +570,8 @@ class LockstepController:
         if ns in self.skip:
             return
         self.sent.append(ns)
-        self.pub.publish(command_to_msg(Command(self.steer(ns), SPEED), seconds_to_stamp(ns * 1e-9)))
+        self.pub.publish(command_to_msg(Command(self.steer(ns), SPEED),
+                                        seconds_to_stamp(ns * 1e-9)))
 
 
 PERIOD_NS = 20_000_000
@@ -627,7 +634,8 @@ def test_lockstep_gate_command_latency_and_step_timeout(tmp_path):
                                         for _, _, m in diags.snapshot()), 5.0)
             controller.answer = False
             sent = list(controller.sent)
-            rows = [(round(stamp_to_seconds(m.header.stamp) / STEP), m) for _, _, m in gt.snapshot()]
+            rows = [(round(stamp_to_seconds(m.header.stamp) / STEP), m)
+                    for _, _, m in gt.snapshot()]
             d = [diag_values(m) for _, _, m in diags.snapshot()
                  if int(diag_values(m)["steps"]) >= 200][0]
             clock_items = clock.snapshot()

@@ -32,7 +32,6 @@ from vmpc_ros.core.model import NUM_STATES, OUTPUT_ROWS
 from vmpc_ros.core.schedule import Schedule
 
 
-
 @dataclass(frozen=True)
 class PredictionMatrices:
     """Eq. (22). Outputs are stacked per point: [e_y(1), e_phi(1), e_y(2), e_phi(2), ...]."""
@@ -41,7 +40,8 @@ class PredictionMatrices:
     theta: np.ndarray   # (2 Np, Nc): response to the increments
     gamma: np.ndarray   # (2 Np, Np): response to the previewed curvature
 
-    def outputs(self, x0: np.ndarray, u_prev: float, du: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    def outputs(self, x0: np.ndarray, u_prev: float, du: np.ndarray,
+                kappa: np.ndarray) -> np.ndarray:
         return self.psi @ np.append(x0, u_prev) + self.theta @ du + self.gamma @ kappa
 
 

@@ -22,7 +22,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 SWEEP_LAGS = (0.05, 0.1, 0.2, 0.3)             # s
@@ -123,7 +122,8 @@ def heat_maps(records: list[dict], controller: str, directory: Path, title: str)
 def table(records: list[dict], controllers: list[str]) -> str:
     """Markdown: per controller and cell, conditions completed and max |e_y| over them."""
     out = ["| controller | lag [s] | dead time [s] | model lag / dead [s] | completed | "
-           "max abs e_y [m] | worst condition | mean step [ms] |", "|---|---|---|---|---|---|---|---|"]
+           "max abs e_y [m] | worst condition | mean step [ms] |",
+           "|---|---|---|---|---|---|---|---|"]
     for name in controllers:
         for (lag, dead), rs in sorted(cells(records, name).items()):
             ok = [r for r in rs if r["completed"]]

@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from vmpc_ros.core.path import PathError, ReferencePath, check_path_curvature
-from vmpc_ros.maps.conditioning import (DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned,
-                                        condition)
+from vmpc_ros.maps.conditioning import DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned, condition
 from vmpc_ros.maps.route import MAP_SUFFIXES, MapError, RouteSpec, load_route
 from vmpc_ros.maps.speed_profile import SpeedLimits, curvature_speed_profile
 from vmpc_ros.sim import scenarios
@@ -95,7 +94,8 @@ def road_kind(road: str) -> str:
 
 
 def _conditioned(name: str, x, y, source: RoadSource, bound: float | None,
-                 speed: np.ndarray | None, raw_s: np.ndarray | None) -> tuple[Scenario, Conditioned]:
+                 speed: np.ndarray | None,
+                 raw_s: np.ndarray | None) -> tuple[Scenario, Conditioned]:
     c = condition(x, y, tolerance=source.tolerance, spacing=source.spacing,
                   max_abs_curvature=bound)
     profile = None

@@ -36,15 +36,15 @@ counted as `dropped_steps`, WARN diagnostic) rather than in bursts.
   it, at once.
 
 Time, lockstep (`lockstep: true`, needs `publish_clock: true`): one fixed order of events (the
-in-process closed loop follows the same), with t_n = n sim_step in integer nanoseconds and T = `control_period` (a whole
-number of steps). At each t_n the node publishes `/clock` = t_n, ground truth, the lidar poses
-released at t_n (oldest first) and the IMU sample. If t_n is a multiple of T it then waits for
-the command stamped exactly t_n (the controller's answer to the odometry of t_n) before it
-advances the plant to t_{n+1}; other steps advance at once. The wait is bounded by
-`step_timeout` of wall time: a step advanced without its command is counted (`step_timeouts`,
-WARN diagnostic) and the last command is held. The outcome depends only on the inputs, never on
-the host's load. `real_time_factor` is an upper bound here: a control period starts no earlier
-than T / real_time_factor of wall time after the previous one (100 = as fast as the graph
+in-process closed loop follows the same), with t_n = n sim_step in integer nanoseconds and
+T = `control_period` (a whole number of steps). At each t_n the node publishes `/clock` = t_n,
+ground truth, the lidar poses released at t_n (oldest first) and the IMU sample. If t_n is a
+multiple of T it then waits for the command stamped exactly t_n (the controller's answer to the
+odometry of t_n) before it advances the plant to t_{n+1}; other steps advance at once. The wait is
+bounded by `step_timeout` of wall time: a step advanced without its command is counted
+(`step_timeouts`, WARN diagnostic) and the last command is held. The outcome depends only on the
+inputs, never on the host's load. `real_time_factor` is an upper bound here: a control period starts
+no earlier than T / real_time_factor of wall time after the previous one (100 = as fast as the graph
 answers).
 
 Start gate (lockstep always; free-running with `start_gate`). DDS may link a subscription
@@ -106,17 +106,33 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from vmpc_ros.core.params import ConfigError, config_dir, load_vehicle
-from vmpc_ros.ros.interfaces import (BASE_FRAME, MAP_FRAME, QOS_DEFAULT, QOS_IMU, Command,
-                                     MessageError, TOPIC_COMMAND, TOPIC_DIAGNOSTICS,
-                                     TOPIC_GROUND_TRUTH, TOPIC_IMU, TOPIC_LIDAR_POSE,
-                                     command_from_msg, yaw_to_quaternion)
+from vmpc_ros.ros.interfaces import (
+    BASE_FRAME,
+    MAP_FRAME,
+    QOS_DEFAULT,
+    QOS_IMU,
+    TOPIC_COMMAND,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_GROUND_TRUTH,
+    TOPIC_IMU,
+    TOPIC_LIDAR_POSE,
+    Command,
+    MessageError,
+    command_from_msg,
+    yaw_to_quaternion,
+)
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
 from vmpc_ros.sim.sensed_loop import seconds
-from vmpc_ros.sim.sensors import (ImuConfig, Imu as ImuSensor, LidarConfig, LidarPoseSensor,
-                                  sensor_generators)
+from vmpc_ros.sim.sensors import (
+    Imu as ImuSensor,
+    ImuConfig,
+    LidarConfig,
+    LidarPoseSensor,
+    sensor_generators,
+)
 
 TOPIC_CLOCK = "/clock"
 DEFAULT_VEHICLE = "vehicle_sedan.yaml"

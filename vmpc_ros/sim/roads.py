@@ -4,7 +4,8 @@ A road is a list of `Segment(length, kappa_start, kappa_end)`: along each segmen
 changes linearly with arc length (a clothoid; constant curvature is an arc, zero a straight).
 The centre line follows by integrating heading' = kappa(s), x' = cos(heading), y' = sin(heading)
 (heading exactly: it is quadratic in s within a sub-interval; position by Simpson's rule per
-sub-interval, error O(ds^5)), so the curvature of a generated road is known exactly: it is the profile itself.
+sub-interval, error O(ds^5)), so the curvature of a generated road is known exactly: it is the
+profile itself.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def road_from_segments(segments: list[Segment], spacing: float = 0.5, x0: float 
                        y0: float = 0.0, heading0: float = 0.0) -> ReferencePath:
     s, kappa = curvature_profile(segments, spacing)
     # heading by the trapezoid rule is exact for piecewise-linear curvature
-    heading = heading0 + np.concatenate(([0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s))))
+    heading = heading0 + np.concatenate(
+        ([0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s))))
     # position: Simpson's rule per interval with the midpoint heading (heading is quadratic)
     ds = np.diff(s)
     h_mid = heading[:-1] + ds * (3.0 * kappa[:-1] + kappa[1:]) / 8.0

@@ -17,8 +17,14 @@ from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.sim.closed_loop import run_closed_loop
 from vmpc_ros.sim.plant import SingleTrackPlant
 from vmpc_ros.sim.roads import curved_road, road_from_segments
-from vmpc_ros.tools.cli import (CONTROLLERS, add_config_arguments, fail, resolve_controllers,
-                                resolve_vehicle, speeds_ms)
+from vmpc_ros.tools.cli import (
+    CONTROLLERS,
+    add_config_arguments,
+    fail,
+    resolve_controllers,
+    resolve_vehicle,
+    speeds_ms,
+)
 
 PROG = "vmpc-demo"  # run as `vmpc-demo --core-only ...`
 
@@ -26,7 +32,8 @@ PROG = "vmpc-demo"  # run as `vmpc-demo --core-only ...`
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--controller", action="append", default=None,
-                        help=f"controller schedule to run (repeatable; default: {', '.join(CONTROLLERS)})")
+                        help="controller schedule to run "
+                             f"(repeatable; default: {', '.join(CONTROLLERS)})")
     parser.add_argument("--speed-kmh", type=float, action="append", default=None,
                         help="reference speed in km/h (repeatable; default 50)")
     parser.add_argument("--lateral-offset", type=float, default=0.0,

@@ -18,8 +18,14 @@ from pathlib import Path
 
 from vmpc_ros.core.params import VehicleParams
 from vmpc_ros.maps.conditioning import DEFAULT_SPACING, DEFAULT_TOLERANCE, min_turning_radius
-from vmpc_ros.maps.reference import (Reference, RoadError, RoadSource, load_reference,
-                                     with_speed_profile, write_reference_csv)
+from vmpc_ros.maps.reference import (
+    Reference,
+    RoadError,
+    RoadSource,
+    load_reference,
+    with_speed_profile,
+    write_reference_csv,
+)
 from vmpc_ros.maps.route import MAP_SUFFIXES, MapError, parse_route
 from vmpc_ros.maps.speed_profile import SpeedLimits
 from vmpc_ros.sim.scenarios import MAX_ABS_CURVATURE, Scenario, ScenarioError, built_in
@@ -40,7 +46,8 @@ def add_road_arguments(parser: argparse.ArgumentParser, road_group) -> None:
     g.add_argument("--no-condition", action="store_true",
                    help="use a CSV or map road as it stands (default: conditioned)")
     g.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
-                   help=f"conditioning: largest vertex deviation, m (default {DEFAULT_TOLERANCE:g})")
+                   help="conditioning: largest vertex deviation, m "
+                        f"(default {DEFAULT_TOLERANCE:g})")
     g.add_argument("--spacing", type=float, default=DEFAULT_SPACING,
                    help=f"conditioning: point spacing, m (default {DEFAULT_SPACING:g})")
     g.add_argument("--speed-profile", default="constant", choices=("constant", "curvature"),
