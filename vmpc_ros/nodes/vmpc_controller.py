@@ -53,7 +53,9 @@ rejected with its reason and the old value kept), and so can the speed and watch
 
 from __future__ import annotations
 
+import cProfile
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -103,6 +105,10 @@ LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for 
 )
 NODE_ONLY = ("diagnostics_every",)
 COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is reported
+# benchmarks only (vmpc-node-bench --profile): a file name in this environment variable makes
+# the node profile its executor thread with cProfile from start-up to shutdown and write the
+# statistics there (pstats format)
+PROFILE_ENV = "VMPC_CONTROLLER_PROFILE"
 
 
 def tuning_params(defaults) -> tuple[Param, ...]:
@@ -207,6 +213,10 @@ class VmpcControllerNode(Node):
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
             self.create_timer(self.period, self._on_timer)
+        self._profile_file = os.environ.get(PROFILE_ENV, "")
+        self._profiler = cProfile.Profile() if self._profile_file else None
+        if self._profiler is not None:
+            self._profiler.enable()  # this thread: the one that spins the executor
         self.get_logger().info(
             f"{params.name}: {params.schedule.num_steps} steps over {params.schedule.horizon:.2f} s, "
             f"N_c = {params.control_horizon}, period {self.period} s, vehicle {vehicle.name}")
@@ -281,6 +291,10 @@ class VmpcControllerNode(Node):
                                    f"{self.loop.path.length:.1f} m")
 
     def destroy_node(self):
+        if self._profiler is not None:
+            self._profiler.disable()
+            self._profiler.dump_stats(self._profile_file)
+            self._profiler = None
         self._intake.stop()
         return super().destroy_node()
 

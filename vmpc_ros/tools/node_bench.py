@@ -13,12 +13,20 @@ every tick, and reports for `--seconds` of driving:
         is PathTrackingController.step's QP; it grows on ticks that re-linearize).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
 step, each with median_s, p99_s, max_s, samples).
+
+`--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
+vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
+with the most time, per tick (cProfile's own overhead inflates Python-heavy parts: compare
+the parts with each other, not with the timings above).
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import os
+import pstats
 import sys
 import time
 from pathlib import Path
@@ -38,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trigger", default="odom", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--profile", type=Path, default=None,
+                        help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
     if not 2.0 <= args.seconds <= 600.0:
         raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
@@ -63,7 +73,13 @@ def main(argv: list[str] | None = None) -> int:
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
 
-    graph = Graph(spec, log_dir=Path("out/node_bench/logs"))
+    env = None
+    if args.profile is not None:
+        from vmpc_ros.nodes.vmpc_controller import PROFILE_ENV
+        args.profile.parent.mkdir(parents=True, exist_ok=True)
+        args.profile.unlink(missing_ok=True)
+        env = {**os.environ, PROFILE_ENV: str(args.profile.resolve())}
+    graph = Graph(spec, env=env, log_dir=Path("out/node_bench/logs"))
     rclpy.init()
     node = rclpy.create_node("vmpc_node_bench")
     node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
@@ -103,7 +119,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
+    if args.profile is not None:
+        if not args.profile.is_file():
+            raise SystemExit(f"{PROG}: error: the controller wrote no profile to {args.profile}")
+        print_profile(args.profile)
     return 0
+
+
+def print_profile(path: Path, top: int = 30) -> None:
+    """The functions with the most cumulative and own time in a cProfile statistics file."""
+    for order in ("cumulative", "tottime"):
+        out = io.StringIO()
+        pstats.Stats(str(path), stream=out).strip_dirs().sort_stats(order).print_stats(top)
+        print(f"{PROG}: profile by {order} time ({path})")
+        print(out.getvalue().split("\n", 5)[-1].rstrip())  # without pstats' own header
 
 
 if __name__ == "__main__":
