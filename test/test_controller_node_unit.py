@@ -147,10 +147,12 @@ def test_a_path_and_profile_that_never_pair_are_a_warn_after_the_timeout(node):
     every = node.settings["diagnostics_every"]
     for _ in range(every):
         node._tick()
+    node.publish_reports()  # the guard condition's callback, after the commands
     assert diags[-1].level == DiagnosticStatus.WARN and diags[-1].message == "stopping: no path"
     time.sleep(node._intake.pair_timeout + 0.1)
     for _ in range(every):
         node._tick()
+    node.publish_reports()
     st = diags[-1]
     values = {kv.key: kv.value for kv in st.values}
     assert st.level == DiagnosticStatus.WARN and st.message.startswith(
@@ -158,3 +160,30 @@ def test_a_path_and_profile_that_never_pair_are_a_warn_after_the_timeout(node):
     assert values["path_pairing"].endswith("(path 10.000000000 s, profile 11.000000000 s): "
                                            "no pair to use")
     assert float(values["command_rate_hz"]) > 0.0 and float(values["command_max_gap_s"]) >= 0.0
+
+
+def test_the_command_rate_and_largest_gap_match_their_direct_computation(node):
+    """The diagnostics' command_rate_hz and command_max_gap_s (kept as a sliding-window
+    maximum) against numpy on the commands within the last COMMAND_WINDOW s: irregular gaps,
+    a long one leaving the window, equal times, and a clock that jumps back."""
+    from vmpc_ros.nodes.vmpc_controller import COMMAND_WINDOW
+    rng = np.random.default_rng(3)
+    gaps = np.concatenate((rng.integers(5, 40, 300), [900], rng.integers(0, 30, 400),
+                           [2000], rng.integers(10, 25, 300))) * 1_000_000
+    times = np.cumsum(gaps).tolist()
+    times[600:] = [t - 30_000_000_000 for t in times[600:]]  # back by 30 s: starts over
+    node._command_times.clear()
+    node._gaps.clear()
+    start = 0
+    for i, t in enumerate(times):
+        if i == 600:
+            start = 600
+        node._note_command(t)
+        window = np.array(times[start:i + 1])
+        window = window[t - window <= COMMAND_WINDOW * 1e9]
+        rate, gap = node._command_rate()
+        if len(window) < 2:
+            assert np.isnan(rate) and np.isnan(gap)
+            continue
+        assert gap == float(np.max(np.diff(window))) / 1e9
+        assert rate == (len(window) - 1) / ((window[-1] - window[0]) / 1e9)

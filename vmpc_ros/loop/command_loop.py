@@ -454,13 +454,18 @@ class CommandLoop:
         return min(v_profile, v_lat)
 
     def prediction_points(self, s: float, speed: float, result: StepResult) -> np.ndarray:
-        """(N, 3) map poses [x, y, yaw] of the predicted trajectory of `result` (the reference
-        points the vehicle reaches at `speed`, offset by the predicted e_y and e_phi)."""
-        path = self.path
-        schedule = self.controller.schedule
-        times = schedule.start_times + schedule.dts
-        s_pred = np.clip(s + speed * times, 0.0, path.length)
-        xr, yr = np.interp(s_pred, path.s, path.x), np.interp(s_pred, path.s, path.y)
-        hr = np.interp(s_pred, path.s, path.heading)
-        e_y, e_phi = result.predicted_outputs[:, 0], result.predicted_outputs[:, 1]
-        return np.column_stack((xr - e_y * np.sin(hr), yr + e_y * np.cos(hr), hr + e_phi))
+        """`prediction_points` on the loop's path and the controller's current schedule."""
+        return prediction_points(self.path, self.controller.schedule, s, speed, result)
+
+
+def prediction_points(path: ReferencePath, schedule, s: float, speed: float,
+                      result: StepResult) -> np.ndarray:
+    """(N, 3) map poses [x, y, yaw] of the predicted trajectory of `result`, a step on `path`
+    with `schedule` (the reference points the vehicle reaches at `speed` by the end of each
+    step, offset by the predicted e_y and e_phi)."""
+    times = schedule.start_times + schedule.dts
+    s_pred = np.clip(s + speed * times, 0.0, path.length)
+    xr, yr = np.interp(s_pred, path.s, path.x), np.interp(s_pred, path.s, path.y)
+    hr = np.interp(s_pred, path.s, path.heading)
+    e_y, e_phi = result.predicted_outputs[:, 0], result.predicted_outputs[:, 1]
+    return np.column_stack((xr - e_y * np.sin(hr), yr + e_y * np.cos(hr), hr + e_phi))

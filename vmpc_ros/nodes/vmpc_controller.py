@@ -8,7 +8,9 @@ than 1 s is a WARN in the diagnostics). Each tick runs
 one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
 command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
-time), and every `diagnostics_every` ticks (and whenever the stop reason changes, so the first
+time) first; what the reports need is kept with the tick, and a guard condition's callback
+publishes them after it (the executor serves a pending odometry before a guard condition, so
+the reports never delay a command): every `diagnostics_every` ticks (and whenever the stop reason changes, so the first
 tick says why the vehicle stands) the predicted trajectory (`predicted_path`) and `diagnostics`
 (status, build/solve time, iterations, e_y, e_phi, slack, stop reason, what triggered the tick;
 the command rate `command_rate_hz` and the largest gap between two commands `command_max_gap_s`
@@ -59,6 +61,7 @@ import os
 import time
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -72,7 +75,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
                                         LoopSettings, OdomSample, TickResult, load_configs,
-                                        odom_key, odom_sample, stamp_ns)
+                                        odom_key, odom_sample, prediction_points, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
@@ -126,6 +129,24 @@ class _Odom:
     received: float      # perf_counter at receipt
     index: int           # 1-based receipt number among all odometry messages (corrupt included)
     grid_ns: int = -1    # lockstep: the control instant t_n it is stamped with
+
+
+@dataclass
+class _Report:
+    """What a tick's diagnostics and predicted path need, kept when the command is out."""
+    tick: TickResult
+    trigger: str
+    odom: _Odom | None
+    number: int              # the tick's number (1-based)
+    tick_time: float         # s, wall time of the tick up to the command published
+    tick_cpu_time: float     # s, its CPU time
+    odom_latency: float      # s, odometry receipt -> command published (NaN: none)
+    speed_command: float | None
+    rebuilds: int
+    monotonic: float         # time.monotonic() at the tick (the path pairing check's time)
+    path: Any                # the ReferencePath the tick used
+    schedule: Any            # the controller's schedule of the tick
+    rate: tuple[float, float]  # (command rate Hz, largest gap s) at the tick
 
 
 # lockstep: an odometry stamp this close to a multiple of the period is that instant (a stamp
@@ -189,6 +210,12 @@ class VmpcControllerNode(Node):
         self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT)
         # the path topics raw: decoded and checked off this thread (vmpc_ros.ros.path_intake)
         self._path_ready = self.create_guard_condition(self._on_path_ready)
+        # a tick's diagnostics and predicted path, published after its command
+        self._reports: deque[_Report] = deque()
+        self._reports_ready = self.create_guard_condition(self.publish_reports)
+        self._diag_values: dict[str, KeyValue] = {}  # one KeyValue per key, its value set
+        self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
+        self._pred_msg.header.frame_id = ifc.MAP_FRAME
         self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
         self._intake.start()
         self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
@@ -196,6 +223,9 @@ class VmpcControllerNode(Node):
         self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
                                  self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
         self._command_times: deque[int] = deque()   # node-clock ns of the recent commands
+        # (end time ns, gap ns) of the gaps between them, gaps decreasing: the first is the
+        # largest gap within the window (a sliding-window maximum)
+        self._gaps: deque[tuple[int, int]] = deque()
         self._odom: _Odom | None = None
         self._odom_count = 0
         self._ticks = 0
@@ -272,9 +302,11 @@ class VmpcControllerNode(Node):
         if sample is None or no_estimate(msg):
             return  # a corrupt odometry is ignored: the odom timeout stops the vehicle
         self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
-        if self.trigger_on_odom and self._now() - self._last_tick >= 0.5 * self.period:
-            self._tick()
-            self._last_odom_tick = self._last_tick
+        if self.trigger_on_odom:
+            now_ns = self.get_clock().now().nanoseconds
+            if now_ns * 1e-9 - self._last_tick >= 0.5 * self.period:
+                self._tick(now_ns)
+                self._last_odom_tick = self._last_tick
 
     def _on_path_ready(self) -> None:
         """A pair prepared by the intake: installed here, between two ticks."""
@@ -377,28 +409,52 @@ class VmpcControllerNode(Node):
             self._answered_ns, self._answer = now_ns, msg
         self._note_command(now_ns)
         t_end = time.perf_counter()
-        self.tick_times.append(t_end - t_start)
-        self.tick_cpu_times.append(time.thread_time() - cpu_start)
-        if odom is not None and tick.step is not None:
-            self.odom_latencies.append(t_end - odom.received)
-        del self.tick_times[:-5000], self.tick_cpu_times[:-5000], self.odom_latencies[:-5000]
+        tick_time, cpu_time = t_end - t_start, time.thread_time() - cpu_start
+        latency = t_end - odom.received if odom is not None and tick.step is not None else None
+        self.tick_times.append(tick_time)
+        self.tick_cpu_times.append(cpu_time)
+        if latency is not None:
+            self.odom_latencies.append(latency)
+        if len(self.tick_times) > 10000:
+            del self.tick_times[:-5000], self.tick_cpu_times[:-5000], self.odom_latencies[:-5000]
         self.last_tick = tick
         self._ticks += 1
         if (self._ticks % self.settings["diagnostics_every"] == 0
                 or tick.stop_reason != self._last_reason):
             self._last_reason = tick.stop_reason
-            self._publish_tick_diag(tick, trigger, odom)
-            if tick.step is not None and tick.step.predicted_outputs.size:
-                self._publish_prediction(tick, odom)
+            loop = self.loop
+            self._reports.append(_Report(
+                tick, trigger, odom, self._ticks, tick_time, cpu_time,
+                math.nan if latency is None else latency, loop.speed_command,
+                self.controller.rebuilds, time.monotonic(), loop.path, self.controller.schedule,
+                self._command_rate()))
+            self._reports_ready.trigger()
+
+    def publish_reports(self) -> None:
+        """Publish the diagnostics and predicted paths of the ticks since the last call (the
+        guard condition's callback, after the commands)."""
+        while self._reports:
+            r = self._reports.popleft()
+            self._publish_tick_diag(r)
+            if r.tick.step is not None and r.tick.step.predicted_outputs.size:
+                self._publish_prediction(r)
 
     def _note_command(self, now_ns: int) -> None:
         """Remember when a command went out (node clock), for the rate in the diagnostics."""
-        times = self._command_times
+        times, gaps = self._command_times, self._gaps
         if times and now_ns < times[-1]:
             times.clear()        # the clock jumped back (sim time restarted)
+            gaps.clear()
+        if times:
+            gap = now_ns - times[-1]
+            while gaps and gaps[-1][1] <= gap:
+                gaps.pop()
+            gaps.append((now_ns, gap))
         times.append(now_ns)
         while now_ns - times[0] > COMMAND_WINDOW * NS:
             times.popleft()
+        while gaps and gaps[0][0] <= times[0]:
+            gaps.popleft()   # the gap ending at the oldest command began before the window
 
     def _command_rate(self) -> tuple[float, float]:
         """(commands per second, largest gap between two commands in s) over the last
@@ -406,36 +462,37 @@ class VmpcControllerNode(Node):
         times = self._command_times
         if len(times) < 2:
             return math.nan, math.nan
-        t = np.fromiter(times, dtype=np.int64, count=len(times))
-        return (len(t) - 1) / ((t[-1] - t[0]) / NS), float(np.max(np.diff(t))) / NS
+        return (len(times) - 1) / ((times[-1] - times[0]) / NS), float(self._gaps[0][1]) / NS
 
     # -- outputs ----------------------------------------------------------------------------
 
-    def _publish_tick_diag(self, tick: TickResult, trigger: str, odom: _Odom | None) -> None:
+    def _publish_tick_diag(self, r: _Report) -> None:
+        tick, odom = r.tick, r.odom
         result, err, reason = tick.step, tick.error, tick.stop_reason
-        values = [("tick_time_s", f"{self.tick_times[-1]:.6f}"),
-                  ("tick_cpu_time_s", f"{self.tick_cpu_times[-1]:.6f}"),
+        values = [("tick_time_s", f"{r.tick_time:.6f}"),
+                  ("tick_cpu_time_s", f"{r.tick_cpu_time:.6f}"),
                   ("odom_to_command_s",
-                   f"{self.odom_latencies[-1]:.6f}" if self.odom_latencies and result else "nan"),
-                  ("speed_command_m_s", f"{self.loop.speed_command or 0.0:.3f}"),
+                   f"{r.odom_latency:.6f}" if result and not math.isnan(r.odom_latency)
+                   else "nan"),
+                  ("speed_command_m_s", f"{r.speed_command or 0.0:.3f}"),
                   ("steer_command_rad", f"{tick.steer:.5f}"),
                   ("odom_age_s", f"{tick.odom_age:.3f}"),
                   ("stop_reason", reason),
-                  ("tick", str(self._ticks)),
+                  ("tick", str(r.number)),
                   ("tick_ns", str(tick.now_ns)),
                   ("odom_stamp_ns", "" if tick.odom_stamp_ns is None else str(tick.odom_stamp_ns)),
                   ("odom_index", "" if odom is None else str(odom.index)),
                   ("odom_key",
                    "" if odom is None or odom.sample is None else odom_key(odom.sample)),
-                  ("trigger", trigger),
+                  ("trigger", r.trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
-        rate, gap = self._command_rate()
+        rate, gap = r.rate
         values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}")]
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),
                        ("solve_time_s", f"{result.solve_time:.6f}"),
                        ("iterations", str(result.iterations)), ("slack", f"{result.slack:.4f}"),
-                       ("relinearizations", str(self.controller.rebuilds))]
+                       ("relinearizations", str(r.rebuilds))]
         if err is not None:
             values += [("e_y_m", f"{err.e_y:.4f}"), ("e_phi_rad", f"{err.e_phi:.4f}"),
                        ("s_m", f"{err.s:.2f}")]
@@ -447,7 +504,7 @@ class VmpcControllerNode(Node):
             level, message = DiagnosticStatus.WARN, f"holding steering: {result.status}"
         else:
             level, message = DiagnosticStatus.OK, "tracking"
-        pairing = self._intake.pairing_problem()
+        pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))
             if level != DiagnosticStatus.ERROR:
@@ -459,24 +516,35 @@ class VmpcControllerNode(Node):
         arr.header.stamp = _to_stamp(now_ns)
         st = DiagnosticStatus(level=level, name="vmpc_controller", message=message,
                               hardware_id="vmpc_ros")
-        st.values = [KeyValue(key=k, value=v) for k, v in values]
+        cache = self._diag_values
+        kvs = []
+        for k, v in values:
+            kv = cache.get(k)
+            if kv is None:
+                kv = cache[k] = KeyValue(key=k)
+            kv.value = v
+            kvs.append(kv)
+        st.values = kvs
         arr.status = [st]
-        self.pub_diag.publish(arr)
+        self.pub_diag.publish(arr)  # serialized here: the KeyValues may change afterwards
 
-    def _publish_prediction(self, tick: TickResult, odom: _Odom) -> None:
-        odom = odom.sample
-        points = self.loop.prediction_points(tick.error.s, max(odom.v_x, 0.0), tick.step)
-        msg = Path()
+    def _publish_prediction(self, r: _Report) -> None:
+        tick = r.tick
+        points = prediction_points(r.path, r.schedule, tick.error.s,
+                                   max(r.odom.sample.v_x, 0.0), tick.step)
+        msg = self._pred_msg
         msg.header.stamp = _to_stamp(tick.now_ns)
-        msg.header.frame_id = ifc.MAP_FRAME
-        for x, y, yaw in points:
-            ps = PoseStamped()
-            ps.header = msg.header
-            ps.pose.position.x = float(x)
-            ps.pose.position.y = float(y)
-            ps.pose.orientation = ifc.yaw_to_quaternion(float(yaw))
-            msg.poses.append(ps)
-        self.pub_pred.publish(msg)
+        poses = msg.poses
+        if len(poses) != len(points):
+            poses = [PoseStamped() for _ in range(len(points))]
+            msg.poses = poses
+        header = msg.header
+        for ps, (x, y, yaw) in zip(poses, points.tolist()):
+            ps.header = header
+            position, q = ps.pose.position, ps.pose.orientation
+            position.x, position.y = x, y
+            q.z, q.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)  # as ifc.yaw_to_quaternion
+        self.pub_pred.publish(msg)  # serialized here: the poses may change afterwards
 
 
 def main(args=None) -> int:
