@@ -269,7 +269,7 @@ class PathTrackingController:
         self.actuation_delay = min(max(extra, 0.0), MAX_COMPENSATED_DELAY)
         x0 = self._full_state(error_state, -age)  # the wheel angle at the measurement
         if (x0 is None or age <= 0.0 or not math.isfinite(curvature)
-                or not (isinstance(speed, Real) and math.isfinite(speed) and speed > 0.0)):
+                or not (_is_real(speed) and math.isfinite(speed) and speed > 0.0)):
             return np.asarray(error_state, dtype=float), 0.0
         try:
             self._prediction_at(min(max(speed, self.params.min_model_speed),
@@ -289,7 +289,10 @@ class PathTrackingController:
         x0 = _as_real_vector(error_state, (NUM_STATES,))
         if x0 is None or n == NUM_STATES:
             return x0
-        return np.append(x0, self.history.wheel_angle(t, self.dead_time))
+        x = np.empty(n)
+        x[:NUM_STATES] = x0
+        x[NUM_STATES] = self.history.wheel_angle(t, self.dead_time)
+        return x
 
     def _roll(self, x: np.ndarray, t_a: float, t_b: float, curvature: float) -> np.ndarray:
         """x at t_a rolled to t_b over the commands acting then (exact ZOH steps of eq. 18 of
@@ -333,14 +336,15 @@ class PathTrackingController:
         status = self._check_previous_steer(previous_steer)
         if status is not None:
             previous_steer = self._last_steer
-        if isinstance(speed, Real):
+        real_speed = _is_real(speed)
+        if real_speed:
             self._select_horizon(float(speed))
         x0 = self._full_state(error_state)
         kappa = _as_real_vector(curvature_preview, (self.schedule.num_steps,))
         if status is None:
             if x0 is None:
                 status = "invalid_state"
-            elif not (isinstance(speed, Real) and math.isfinite(speed)
+            elif not (real_speed and math.isfinite(speed)
                       and 0.0 < speed <= self.params.max_speed):
                 status = "speed_out_of_range"
             elif kappa is None:
@@ -439,6 +443,11 @@ class PathTrackingController:
                           objective=math.nan, slack=math.nan, build_time=t1 - t0,
                           solve_time=t2 - t1, model_speed=model_speed,
                           predicted_outputs=_EMPTY_OUT, predicted_steer=_EMPTY_U)
+
+
+def _is_real(value) -> bool:
+    """isinstance(value, numbers.Real), a float without the ABC's check."""
+    return type(value) is float or isinstance(value, Real)
 
 
 # error states and curvatures beyond this magnitude (SI units) are taken as corrupt: they would

@@ -353,19 +353,21 @@ class CommandLoop:
         now = now_ns * 1e-9
         path, cfg = self.path, self.settings
         reason = None
+        if odom is not None:
+            stamp = odom.stamp_ns * 1e-9   # OdomSample.stamp
         if path is None:
             reason = "no path"
         elif odom is None:
             reason = "no odometry"
-        elif now - odom.stamp > cfg.odom_timeout:
-            reason = f"odometry {now - odom.stamp:.3f} s old (timeout {cfg.odom_timeout} s)"
-        elif odom.stamp > now + cfg.odom_timeout:
-            reason = f"odometry stamped {odom.stamp - now:.3f} s in the future (another clock?)"
+        elif now - stamp > cfg.odom_timeout:
+            reason = f"odometry {now - stamp:.3f} s old (timeout {cfg.odom_timeout} s)"
+        elif stamp > now + cfg.odom_timeout:
+            reason = f"odometry stamped {stamp - now:.3f} s in the future (another clock?)"
         elif odom_received_age > max(cfg.odom_timeout, 5 * self.period):
             # received long ago by the wall clock, whatever its stamp says
             reason = f"no odometry received for {odom_received_age:.3f} s"
-        elif odom_refusal(odom, cfg):
-            reason = odom_refusal(odom, cfg)
+        elif refusal := odom_refusal(odom, cfg):
+            reason = refusal
         elif (speed_problem := self._odom_speed_problem(odom)) is not None:
             reason = speed_problem
         elif self.latched is not None:
@@ -413,7 +415,7 @@ class CommandLoop:
         return TickResult(now_ns=now_ns, steer=self.steer, speed=speed, stop_reason=reason or "",
                           latched=self.latched, step=result, error=err,
                           odom_stamp_ns=None if odom is None else odom.stamp_ns,
-                          odom_age=math.nan if odom is None else now - odom.stamp,
+                          odom_age=math.nan if odom is None else now - stamp,
                           path_stamp_ns=self.path_stamp_ns,
                           speed_command_set=self.speed_command is not None)
 
@@ -449,7 +451,7 @@ class CommandLoop:
     def _speed_target(self, s: float, kappa: np.ndarray) -> float:
         path = self.path
         v_profile = float(np.interp(s, path.s, self._speed_profile))
-        k_max = float(np.max(np.abs(kappa)))
+        k_max = float(max(kappa.max(), -kappa.min()))  # max |kappa|, without a temporary
         v_lat = math.sqrt(self.settings.max_lateral_accel / k_max) if k_max > 1e-9 else math.inf
         return min(v_profile, v_lat)
 

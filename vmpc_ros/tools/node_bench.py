@@ -14,6 +14,17 @@ every tick, and reports for `--seconds` of driving:
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
 step, each with median_s, p99_s, max_s, samples).
 
+`--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same
+params files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
+chassis_sim.yaml and localization_bridge.yaml, single-track plant). One drive of the in-process
+sensed loop (`vmpc_ros.sim.sensed_loop`, `--seconds` of simulated time on `--road` at
+`--speed-kmh`) records every tick's inputs; each tick time is then moved a uniform 0-3 ms
+(seed 0) after its control instant, as the node's ticks come after the odometry's stamp (on the
+grid, the delay compensation's exact ZOH step of the odometry's age would come from a cache,
+which it never does in the node), and `--rounds` fresh loops replay the ticks, each timed by
+wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
+layout).
+
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
 with the most time, per tick (cProfile's own overhead inflates Python-heavy parts: compare
@@ -46,11 +57,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trigger", default="odom", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--in-process", action="store_true",
+                        help="time CommandLoop.tick alone, without ROS (no graph)")
+    parser.add_argument("--rounds", type=int, default=3, help="--in-process: replays timed")
     parser.add_argument("--profile", type=Path, default=None,
                         help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
     if not 2.0 <= args.seconds <= 600.0:
         raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
+    if args.in_process:
+        if not 1 <= args.rounds <= 100:
+            raise SystemExit(f"{PROG}: error: --rounds {args.rounds} is out of range [1, 100]")
+        try:
+            result = in_process(args)
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"{PROG}: error: {exc}") from None
+        report(result)
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+        return 0
     spec = spec_from_args(args, True, 0.0)
     spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1", "-p", f"trigger:={args.trigger}"]
 
@@ -105,15 +131,10 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     if len(ticks) < 10:
         raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen (see out/node_bench/logs)")
-    result = {}
-    for name, values in (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies),
-                         ("step", steps)):
-        a = np.array(values)
-        result[name] = {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
-                        "max_s": float(np.max(a)), "samples": int(len(a))}
-        print(f"{PROG}: {name:<16} median {1e3 * result[name]['median_s']:.3f} ms  "
-              f"p99 {1e3 * result[name]['p99_s']:.3f} ms  max {1e3 * result[name]['max_s']:.3f} ms"
-              f"  ({len(a)} ticks)")
+    result = {name: figures(values) for name, values in
+              (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies),
+               ("step", steps))}
+    report(result)
     print(f"{PROG}: ticks by trigger: "
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items())))
     if args.json is not None:
@@ -124,6 +145,59 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{PROG}: error: the controller wrote no profile to {args.profile}")
         print_profile(args.profile)
     return 0
+
+
+def figures(values) -> dict:
+    a = np.array(values)
+    return {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+            "max_s": float(np.max(a)), "samples": int(len(a))}
+
+
+def report(result: dict) -> None:
+    for name, f in result.items():
+        print(f"{PROG}: {name:<22} median {1e3 * f['median_s']:.3f} ms  "
+              f"p99 {1e3 * f['p99_s']:.3f} ms  max {1e3 * f['max_s']:.3f} ms"
+              f"  ({f['samples']} ticks)")
+
+
+def in_process(args) -> dict:
+    """CommandLoop.tick's wall and CPU time on recorded inputs (module docstring)."""
+    from vmpc_ros.core.params import config_dir
+    from vmpc_ros.evaluation.graph_params import graph_setup
+    from vmpc_ros.sim.sensed_loop import PATH_STAMP_NS, run_sensed_loop
+    from vmpc_ros.tools.bringup import load_road
+    pdir = args.params_dir or config_dir()
+    setup = graph_setup(pdir / "chassis_sim.yaml", pdir / "localization_bridge.yaml",
+                        pdir / "vmpc_controller.yaml",
+                        {"chassis_sim": {"plant": "st"},
+                         **({"vmpc_controller": {"schedule": args.schedule}}
+                            if args.schedule else {})})
+    path = load_road(args.road).path
+    speeds = np.full(path.x.shape, args.speed_kmh / 3.6)
+    loop, inputs = setup.make_loop(), []
+    tick = loop.tick
+
+    def recording(now_ns, odom, age=0.0):
+        inputs.append((now_ns, odom, age))
+        return tick(now_ns, odom, age)
+
+    loop.tick = recording
+    run_sensed_loop(loop, setup.make_localizer(), setup.make_plant(), path, speeds,
+                    sensing=setup.sensing, max_time=args.seconds)
+    offsets = np.random.default_rng(0).integers(0, 3_000_000, len(inputs))
+    inputs = [(n + int(d), o, a) for (n, o, a), d in zip(inputs, offsets)]
+    wall, cpu = [], []
+    clock, cpu_clock = time.perf_counter, time.thread_time
+    for _ in range(args.rounds):
+        loop = setup.make_loop()
+        loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speeds)
+        for now_ns, odom, age in inputs:
+            t0, c0 = clock(), cpu_clock()
+            loop.tick(now_ns, odom, age)
+            c1, t1 = cpu_clock(), clock()
+            wall.append(t1 - t0)
+            cpu.append(c1 - c0)
+    return {"command_loop_tick": figures(wall), "command_loop_tick_cpu": figures(cpu)}
 
 
 def print_profile(path: Path, top: int = 30) -> None:
