@@ -9,17 +9,16 @@ one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, de
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
 command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
 time) first; what the reports need is kept with the tick, and a guard condition's callback
-publishes them after it (the executor serves a pending odometry before a guard condition, so
-the reports never delay a command): every `diagnostics_every` ticks (and whenever the stop reason changes, so the first
-tick says why the vehicle stands) the predicted trajectory (`predicted_path`) and `diagnostics`
-(status, build/solve time, iterations, e_y, e_phi, slack, stop reason, what triggered the tick;
-the command rate `command_rate_hz` and the largest gap between two commands `command_max_gap_s`
-over the last 5 s of the node's clock; and the inputs of the tick: its time `tick_ns` and tick
-number, the header stamp of the odometry it used `odom_stamp_ns` and of the path
-`path_stamp_ns`, integer nanoseconds, and `odom_key` (its x, y, v_x exactly, for a stamp that
-came several times), so that
-`vmpc-rerun` can replay a recorded drive tick by tick; that needs `diagnostics_every: 1` while
-recording).
+publishes them after it (the executor serves a pending odometry before a guard condition, so the
+reports never delay a command): every `diagnostics_every` ticks (and whenever the stop reason
+changes, so the first tick says why the vehicle stands) the predicted trajectory
+(`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
+stop reason, what triggered the tick; the command rate `command_rate_hz` and the largest gap
+between two commands `command_max_gap_s` over the last 5 s of the node's clock; and the inputs
+of the tick: its time `tick_ns` and tick number, the header stamp of the odometry it used
+`odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, and `odom_key` (its x, y,
+v_x exactly, for a stamp that came several times), so that `vmpc-rerun` can replay a recorded
+drive tick by tick; that needs `diagnostics_every: 1` while recording).
 
 When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
 - `trigger: odom` (the default): on each odometry message, at most one per half period, so the
