@@ -321,3 +321,42 @@ def test_a_path_with_non_physical_coordinates_is_refused_at_arrival(index, axis)
     # a path far from the origin but on Earth (UTM-like, 5e6 m) is taken
     assert loop.set_path(3, "map", path.x + 5e5, path.y + 5e6, path.curvature,
                          np.full(len(x), 8.0))
+
+
+def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys):
+    """vmpc-node-bench --in-process (a small version): 2 s of simulated driving at the 0.02 s
+    period of config/controller.yaml are 100 ticks a round, each timed by wall clock and CPU;
+    the JSON keeps the layout of the graph's figures (median_s, p99_s, max_s, samples)."""
+    import json
+
+    from vmpc_ros.tools import node_bench
+    out = tmp_path / "bench.json"
+    assert node_bench.main(["--in-process", "--seconds", "2", "--rounds", "2",
+                            "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert set(result) == {"command_loop_tick", "command_loop_tick_cpu"}
+    for f in result.values():
+        assert f["samples"] == 2 * 100
+        assert 0.0 < f["median_s"] <= f["p99_s"] <= f["max_s"] < 1.0
+    assert "command_loop_tick_cpu" in capsys.readouterr().out
+
+
+def test_node_bench_prints_a_profile(tmp_path, capsys):
+    """--profile's report: the functions of a cProfile statistics file, by cumulative and by
+    own time."""
+    import cProfile
+
+    from vmpc_ros.core.path import tracking_error
+    from vmpc_ros.sim.scenarios import built_in
+    from vmpc_ros.tools import node_bench
+    path = built_in("double_lane").path
+    profiler = cProfile.Profile()
+    profiler.enable()
+    tracking_error(path, float(path.x[5]), float(path.y[5]), float(path.heading[5]), 5.0, 0.0, 0.0)
+    profiler.disable()
+    stats = tmp_path / "p.pstats"
+    profiler.dump_stats(stats)
+    node_bench.print_profile(stats)
+    text = capsys.readouterr().out
+    assert "profile by cumulative time" in text and "profile by own time" in text
+    assert text.count("(tracking_error)") == 2

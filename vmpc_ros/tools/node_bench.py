@@ -67,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
     if args.in_process:
         if not 1 <= args.rounds <= 100:
-            raise SystemExit(f"{PROG}: error: --rounds {args.rounds} is out of range [1, 100]")
+            parser.error(f"--rounds {args.rounds} is out of range [1, 100]")
         try:
             result = in_process(args)
-        except (OSError, ValueError) as exc:
-            raise SystemExit(f"{PROG}: error: {exc}") from None
+        except (OSError, ValueError) as exc:  # a params file or road that cannot be used
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return 2
         report(result)
         if args.json is not None:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -202,10 +203,10 @@ def in_process(args) -> dict:
 
 def print_profile(path: Path, top: int = 30) -> None:
     """The functions with the most cumulative and own time in a cProfile statistics file."""
-    for order in ("cumulative", "tottime"):
+    for order, label in (("cumulative", "cumulative time"), ("tottime", "own time")):
         out = io.StringIO()
         pstats.Stats(str(path), stream=out).strip_dirs().sort_stats(order).print_stats(top)
-        print(f"{PROG}: profile by {order} time ({path})")
+        print(f"{PROG}: profile by {label} ({path})")
         print(out.getvalue().split("\n", 5)[-1].rstrip())  # without pstats' own header
 
 
