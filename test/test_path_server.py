@@ -279,13 +279,19 @@ def test_publish_period_republishes_the_same_pair(server):
     try:
         assert wait_for(lambda: path_sub.msgs, 5.0)
         assert set_params(client, publish_period=0.1).successful
-        assert wait_for(lambda: len(path_sub.msgs) >= 6, 3.0)
+        assert wait_for(lambda: len(path_sub.msgs) >= 6, 10.0)
         assert len({stamp_ns(m) for m in path_sub.all()}) == 1  # same path, same stamp
         assert set_params(client, publish_period=0.0).successful
-        time.sleep(0.15)
-        n = len(path_sub.all())
-        time.sleep(0.5)
-        assert len(path_sub.all()) == n  # 0: latched only
+        # 0: latched only. Waited for as 0.6 s (six periods) without a message: a busy host
+        # can still deliver a republish sent just before the change (load 12-13)
+        seen = [len(path_sub.all()), time.monotonic()]
+
+        def quiet() -> bool:
+            n = len(path_sub.all())
+            if n != seen[0]:
+                seen[:] = [n, time.monotonic()]
+            return time.monotonic() - seen[1] >= 0.6
+        assert wait_for(quiet, 5.0), seen
     finally:
         node.destroy_subscription(path_sub.sub)
 
