@@ -21,7 +21,9 @@ dead time x controller; the controller is told the plant's values unless `--mode
 `--sweep` is the grid lag {0.05, 0.1, 0.2, 0.3} s x dead time {0, 0.04, 0.08, 0.12} s on the
 paper's five conditions (double_lane 15/50/70 km/h, highway 100/120 km/h), with the `default`
 controller unless --controller is given. Runs go to `--workers N` local processes (default: all
-cores); the metrics, timings aside, do not depend on N. A grid of more than one cell writes,
+cores), or with `--scheduler ADDRESS` to a Dask cluster (vmpc_ros.evaluation.cluster; a scheduler
+that does not answer within 10 s is an error, exit code 2); the metrics, timings aside, depend
+on neither. A grid of more than one cell writes,
 instead of the figure sets, sweep_<controller>_completed.png and sweep_<controller>_max_ey.png
 (heat maps) and the per-cell table in report.md; metrics.json then holds every run with
 steer_lag_s, dead_time_s, model_steer_lag_s and model_dead_time_s.
@@ -34,6 +36,7 @@ the first two end with one line and exit code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
@@ -45,7 +48,7 @@ from pathlib import Path
 
 from vmpc_ros.evaluation.plots import plot_set
 from vmpc_ros.evaluation.report import render
-from vmpc_ros.evaluation import sweep
+from vmpc_ros.evaluation import cluster, sweep
 from vmpc_ros.evaluation.runner import Actuator, RunSpec, run_matrix
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.scenarios import BUILT_IN, built_in
@@ -177,11 +180,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: run {i + 1}/{len(specs)} {spec.label} {spec.scenario.name} {speed}: "
               f"{100 * frac:3.0f} %", file=sys.stderr, flush=True)
 
+    remote = contextlib.ExitStack()
+    if args.scheduler is not None:
+        try:
+            pool = remote.enter_context(cluster.executor(scheduler=args.scheduler))
+        except cluster.ClusterError as exc:
+            fail(PROG, str(exc))
     started = time.perf_counter()
-    with staged_output(PROG, args.out) as staging:
+    with remote, staged_output(PROG, args.out) as staging:
         results = []
-        for res in run_matrix(specs, vehicle, make_plant, progress, sensing=sensing,
-                              workers=args.workers):
+        for res in (run_matrix(specs, vehicle, make_plant, progress, sensing=sensing,
+                               workers=args.workers) if args.scheduler is None else
+                    cluster.run_on(pool, specs, vehicle, make_plant, sensing, progress)):
             results.append(res)
             if not args.quiet:
                 m, a = res.metrics, res.spec.actuator
@@ -235,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{PROG}: wrote {args.out}/metrics.json, report.md{written} and {figures} figures; "
           f"{len(results)} runs, {simulated:.0f} s simulated in {table:.0f} s of run time "
           f"({simulated / table:.1f}x real time; {cpu:.0f} s of CPU time, "
-          f"{simulated / cpu:.1f}x), {wall:.0f} s wall on {args.workers} workers")
+          f"{simulated / cpu:.1f}x), {wall:.0f} s wall on "
+          + (f"{args.workers} workers" if args.scheduler is None else args.scheduler))
     return 0 if all(r.metrics.completed for r in results) else 1
 
 
@@ -255,6 +266,9 @@ def add_actuator_arguments(parser: argparse.ArgumentParser) -> None:
                              "x the paper's five conditions")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run on the Dask cluster of this scheduler (e.g. "
+                             "tcp://127.0.0.1:8786) instead of local workers")
 
 
 def actuator_grid(args) -> list[Actuator | None]:
