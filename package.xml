@@ -48,7 +48,7 @@
        rosdistro (neither python3-<name> nor a -pip key), so they cannot be listed
        here without breaking `rosdep install`. Install them with pip; see README.md
        "Deployment on the chassis computer". -->
-  <!-- dask, distributed (vmpc-eval / vmpc-tune --scheduler) and optuna (vmpc-tune) have no
+  <!-- dask, distributed (the scheduler option of vmpc-eval and vmpc-tune) and optuna (vmpc-tune) have no
        rosdep key in rosdistro rosdep/python.yaml (no python3-dask, python3-distributed,
        python3-optuna nor -pip keys), and the nodes do not use them: install them with pip on
        the machines that evaluate or tune (README.md "Deployment on the chassis computer"). -->
