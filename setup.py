@@ -26,6 +26,7 @@ CONSOLE_SCRIPTS = [
     'vmpc-excite = vmpc_ros.tools.excite:main',
     'vmpc-identify-bench = vmpc_ros.tools.identify_bench:main',
     'vmpc-path-bench = vmpc_ros.tools.path_bench:main',
+    'vmpc-tune = vmpc_ros.tools.tune:main',
     # ROS 2 nodes (ros2 run vmpc_ros <name>)
     'localization_bridge = vmpc_ros.nodes.localization_bridge:main',
     'path_server = vmpc_ros.nodes.path_server:main',

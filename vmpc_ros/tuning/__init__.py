@@ -1,0 +1,1 @@
+"""Controller tuning studies (pure: no rclpy)."""
