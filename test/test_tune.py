@@ -105,3 +105,15 @@ def test_pareto_front_and_choice():
     assert study.choose(trials, 1.25).number == 1
     assert study.choose(trials, 2.0).number == 2
     assert study.choose([row(0, 0.1, 1.0, failed=2, start=True)], 1.25) is None
+
+
+def test_tuning_package_imports_no_rclpy():
+    # a fresh interpreter (this one may have rclpy from other tests): the tuning layer and the
+    # cluster executor are pure, as test_pure_layers.py checks for the other pure packages
+    probe = ("import sys, vmpc_ros.tuning.study, vmpc_ros.tuning.report, "
+             "vmpc_ros.evaluation.cluster; "
+             "print(sorted(k for k in sys.modules if k.split('.')[0] == 'rclpy'))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
