@@ -76,7 +76,7 @@ def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--trials", "0"], "--trials 0 is out of range"),
+    (["--trials", "-1"], "--trials -1 is out of range"),
     (["--trials", "2", "--scenario", "rally"], "unknown scenario 'rally'"),
     (["--trials", "2", "--speed-kmh", "400"], "--speed-kmh 400 is out of range"),
     (["--trials", "2", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),

@@ -45,7 +45,8 @@ PROG = "vmpc-tune"
 
 def parse(argv):
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, required=True, help="trials to add (1..10000)")
+    parser.add_argument("--trials", type=int, required=True, help="trials to add (0..10000; 0: only re-choose and "
+                             "rewrite the outputs of the study in --out)")
     parser.add_argument("--out", type=Path, required=True, help="study directory")
     parser.add_argument("--scenario", action="append", default=None,
                         help=f"built-in road to tune on (repeatable: {', '.join(BUILT_IN)})")
@@ -104,8 +105,8 @@ def suite(args, controller_max_speed: float) -> tuple[list, list[Actuator | None
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
-    if not 1 <= args.trials <= 10000:
-        fail(PROG, f"--trials {args.trials} is out of range [1, 10000]")
+    if not 0 <= args.trials <= 10000:
+        fail(PROG, f"--trials {args.trials} is out of range [0, 10000]")
     if not 1 <= args.workers <= 256:
         fail(PROG, f"--workers {args.workers} is out of range [1, 256]")
     if not (math.isfinite(args.steer_rate_ratio) and args.steer_rate_ratio >= 1.0):

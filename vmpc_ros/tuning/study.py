@@ -114,7 +114,7 @@ def run_trials(study, n_trials: int, tree: Mapping[str, Any], space: SearchSpace
                on_trial: Callable[[int, dict, Score], None] | None = None) -> None:
     """`n_trials` more trials; the first trial of a new study is the starting point's weights.
     `evaluate(controller)` returns the records of every run of the suite."""
-    if not study.trials:
+    if not study.trials and n_trials > 0:
         study.enqueue_trial(start_weights(tree), user_attrs={"start": True})
 
     def objective(trial):
@@ -127,7 +127,8 @@ def run_trials(study, n_trials: int, tree: Mapping[str, Any], space: SearchSpace
             on_trial(trial.number, weights, s)
         return s.max_abs_lateral_error_m, s.rms_steer_rate_rad_s
 
-    study.optimize(objective, n_trials=n_trials, catch=())
+    if n_trials > 0:
+        study.optimize(objective, n_trials=n_trials, catch=())
 
 
 @dataclass(frozen=True)
