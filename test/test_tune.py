@@ -82,6 +82,9 @@ def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
     (["--trials", "2", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),
     (["--trials", "2", "--plant", "abc"], "unknown plant 'abc'"),
     (["--trials", "2", "--controller-config", "/nonexistent.yaml"], "nonexistent.yaml"),
+    # nothing listens on port 9 of loopback (discard; no server of the tests uses it)
+    (["--trials", "2", "--scenario", "double_lane", "--scheduler", "tcp://127.0.0.1:9"],
+     "scheduler tcp://127.0.0.1:9 does not answer"),
 ])
 def test_tune_bad_input_exits_2_with_one_line(tmp_path, args, words):
     out = tmp_path / "out"

@@ -129,9 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     sensing = None if args.sensing == "ideal" else Sensing(seed=args.seed)
     conditions, grid, suite_text = suite(args, start.max_speed)
     make_plant = make_plant_factory(args.plant, args.sensing)
+    remote = cluster.executor(args.workers, args.scheduler)
+    try:
+        pool = remote.__enter__()
+    except cluster.ClusterError as exc:
+        fail(PROG, str(exc))
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
+        remote.__exit__(None, None, None)
         fail(PROG, f"cannot create --out {args.out}: {exc.strerror}")
     st = study.create_study(str(args.out / "study.db"), args.seed)
     recorded = st.user_attrs.get("suite")
@@ -140,14 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         st.set_user_attr("suite", suite_text)
         st.set_user_attr("controller_config", config_text)
     elif recorded != suite_text or st.user_attrs.get("controller_config") != config_text:
+        remote.__exit__(None, None, None)
         fail(PROG, f"{args.out / 'study.db'} holds a study of another suite or starting "
                    f"controller ({recorded}): use another --out")
 
-    remote = cluster.executor(args.workers, args.scheduler)
-    try:
-        pool = remote.__enter__()
-    except cluster.ClusterError as exc:
-        fail(PROG, str(exc))
     started = time.perf_counter()
 
     def evaluate(controller):
