@@ -7,7 +7,6 @@ be identical, bit for bit, and the runs come back in the same order.
 """
 
 import json
-import os
 import socket
 import subprocess
 import sys

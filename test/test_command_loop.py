@@ -12,12 +12,18 @@ import math
 import numpy as np
 import pytest
 
-from vmpc_ros.loop.command_loop import (CommandLoop, LoopSettings, OdomSample, PathRefused,
-                                        load_configs, loop_from_parameters, odom_sample)
+from conftest import table_1_sedan
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.path import ReferencePath
-
-from conftest import table_1_sedan
+from vmpc_ros.loop.command_loop import (
+    CommandLoop,
+    LoopSettings,
+    OdomSample,
+    PathRefused,
+    load_configs,
+    loop_from_parameters,
+    odom_sample,
+)
 
 MS = 1_000_000
 T0 = 100 * 1_000_000_000   # ns

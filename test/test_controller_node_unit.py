@@ -104,7 +104,7 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     send_path(node, path, 7.0)
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
     # the good path is tracked: a command at the profile speed, 0.5 m left of it steers right
-    for k in range(5):
+    for _ in range(5):
         node._on_odom(odom(node, path, offset=0.5))
         node._tick()
     assert [c.speed for c in node.sent] == pytest.approx([5.0] * 5, abs=1e-12)

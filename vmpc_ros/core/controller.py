@@ -165,7 +165,8 @@ class PathTrackingController:
             return
         i = self._band
         low = self._band_tops[i - 1] if i > 0 else -math.inf
-        if low * (1.0 - HORIZON_HYSTERESIS) < speed <= self._band_tops[i] * (1.0 + HORIZON_HYSTERESIS):
+        upper = self._band_tops[i]
+        if low * (1.0 - HORIZON_HYSTERESIS) < speed <= upper * (1.0 + HORIZON_HYSTERESIS):
             return
         j = next((k for k, top in enumerate(self._band_tops) if speed <= top), len(self._bands) - 1)
         self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
@@ -404,7 +405,8 @@ class PathTrackingController:
         """Prediction matrices at `v_model`; rebuilt (model, discretization, rolling, QP matrix
         refresh) only when the speed moved by more than the re-linearization tolerance."""
         pm, v_built = self._prediction, self._prediction_speed
-        if pm is not None and abs(v_model - v_built) <= self.params.relinearize_speed_change * v_built:
+        if pm is not None and abs(v_model - v_built) <= (
+                self.params.relinearize_speed_change * v_built):
             return pm
         model = self.dynamics.at_speed(v_model)
         pm = self.predictor.matrices([discretize(model, st) for st in self._distinct])

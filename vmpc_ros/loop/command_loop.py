@@ -57,8 +57,14 @@ from typing import Any
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController, StepResult
-from vmpc_ros.core.params import (RETUNABLE, ControllerParams, VehicleParams, config_file,
-                                  load_controller, load_vehicle)
+from vmpc_ros.core.params import (
+    RETUNABLE,
+    ControllerParams,
+    VehicleParams,
+    config_file,
+    load_controller,
+    load_vehicle,
+)
 from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused

@@ -71,10 +71,21 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
-from vmpc_ros.loop.command_loop import (NS, SETTINGS, STRUCTURAL_DEFAULTS, CommandLoop,
-                                        LoopSettings, OdomSample, TickResult, load_configs,
-                                        odom_key, odom_sample, prediction_points, stamp_ns)
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
+from vmpc_ros.loop.command_loop import (
+    NS,
+    SETTINGS,
+    STRUCTURAL_DEFAULTS,
+    CommandLoop,
+    LoopSettings,
+    OdomSample,
+    TickResult,
+    load_configs,
+    odom_key,
+    odom_sample,
+    prediction_points,
+    stamp_ns,
+)
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
@@ -235,7 +246,8 @@ class VmpcControllerNode(Node):
         self.odom_latencies: list[float] = []
         self.trigger_on_odom = s["trigger"] == "odom"
         self._last_tick = -math.inf       # node-clock time of the last tick (s)
-        self._last_odom_tick = -math.inf  # ... of the last tick on an odometry message
+        self._last_odom_tick = -math.inf  # ... of the last tick on an odometry
+                                          # message
         if self.lockstep:
             self._start_timer = self.create_timer(0.1, self._on_start_wait,
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -246,8 +258,9 @@ class VmpcControllerNode(Node):
         if self._profiler is not None:
             self._profiler.enable()  # this thread: the one that spins the executor
         self.get_logger().info(
-            f"{params.name}: {params.schedule.num_steps} steps over {params.schedule.horizon:.2f} s, "
-            f"N_c = {params.control_horizon}, period {self.period} s, vehicle {vehicle.name}")
+            f"{params.name}: {params.schedule.num_steps} steps over "
+            f"{params.schedule.horizon:.2f} s, N_c = {params.control_horizon}, "
+            f"period {self.period} s, vehicle {vehicle.name}")
 
     # -- parameters -------------------------------------------------------------------------
 

@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     if len(ticks) < 10:
-        raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen (see out/node_bench/logs)")
+        raise SystemExit(f"{PROG}: error: only {len(ticks)} controller ticks seen "
+                         "(see out/node_bench/logs)")
     result = {name: figures(values) for name, values in
               (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies),
                ("step", steps))}

@@ -45,8 +45,9 @@ PROG = "vmpc-tune"
 
 def parse(argv):
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, required=True, help="trials to add (0..10000; 0: only re-choose and "
-                             "rewrite the outputs of the study in --out)")
+    parser.add_argument("--trials", type=int, required=True,
+                        help="trials to add (0..10000; 0: only re-choose and rewrite the outputs "
+                             "of the study in --out)")
     parser.add_argument("--out", type=Path, required=True, help="study directory")
     parser.add_argument("--scenario", action="append", default=None,
                         help=f"built-in road to tune on (repeatable: {', '.join(BUILT_IN)})")
