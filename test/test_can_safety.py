@@ -108,6 +108,201 @@ def test_stop_faults(sup):
     assert sup.decide(0.02).state == "tracking"
 
 
+# -- stop faults, one by one and combined (which rule wins) ---------------------------------
+
+def _fb(faults=(), mode="auto", steer=0.05, steer_enabled=True, drive_enabled=True):
+    return McuFeedback(steer, 3.0, mode, steer_enabled, drive_enabled, tuple(faults), 0)
+
+
+def _tracking(sup, steer=0.2, until=1.0):
+    """Track a command of `steer` rad at 5 m/s every 20 ms up to `until` s."""
+    n = round(until / 0.02)
+    for i in range(n + 1):
+        sup.on_feedback(FB_OK, i * 0.02)
+        sup.on_command(steer, 5.0, i * 0.02)
+        d = sup.decide(i * 0.02)
+    assert d.state == "tracking"
+    return d
+
+
+@pytest.mark.parametrize("fault", ["SteerFault", "DriveFault", "EmergencyStop"])
+def test_each_stop_fault_stops(sup, fault):
+    # the default stop_faults of SafetyLimits: the bridge's own rules, not a test's list
+    _tracking(sup)
+    sup.on_feedback(_fb([fault], "fault"), 1.0)
+    sup.on_command(0.2, 5.0, 1.0)
+    d = sup.decide(1.02)
+    assert (d.state, d.reason) == ("error", f"MCU fault: {fault}")
+    # rule 4: stop, speed 0, steering held at the last target (0.2 rad), drive enabled
+    assert d.request == ActuatorRequest(pytest.approx(0.2), 0.0, True, True, True)
+    sup.on_feedback(_fb(), 1.04)
+    assert sup.decide(1.04).state == "tracking"  # the fault cleared: not latched
+
+
+@pytest.mark.parametrize("fault", ["CommandTimeout", "CommandChecksumError"])
+def test_report_only_faults_do_not_stop(sup, fault):
+    sup.on_command(0.0, 5.0, 0.0)
+    sup.on_feedback(_fb([fault]), 0.0)
+    assert sup.decide(0.0).state == "tracking"
+
+
+def test_combined_stop_faults_all_named(sup):
+    sup.on_command(0.0, 5.0, 0.0)
+    sup.on_feedback(_fb(["SteerFault", "DriveFault", "EmergencyStop", "CommandTimeout"],
+                        "fault"), 0.0)
+    d = sup.decide(0.0)
+    assert (d.state, d.reason) == ("error", "MCU fault: SteerFault, DriveFault, EmergencyStop")
+    assert d.request.stop_request and d.request.speed == 0.0
+
+
+def test_fault_beats_stale_command(sup):
+    # rule 4 before rule 5: a fault with a stale command is "error", not "stopping"
+    sup.on_command(0.0, 5.0, 0.0)
+    sup.on_feedback(_fb(["EmergencyStop"], "fault"), 0.5)
+    d = sup.decide(0.5)
+    assert (d.state, d.reason) == ("error", "MCU fault: EmergencyStop")
+
+
+def test_silent_feedback_beats_fault(sup):
+    # rule 3 before rule 4: the last feedback had a fault, and it is 0.15 s old: silent wins,
+    # so the drive is disabled (a silent MCU's braking cannot be relied on)
+    sup.on_command(0.0, 5.0, 0.15)
+    sup.on_feedback(_fb(["SteerFault"], "fault"), 0.0)
+    d = sup.decide(0.15)
+    assert (d.state, d.reason) == ("error", "MCU feedback silent for 0.150 s")
+    assert not d.request.drive_enable and d.request.stop_request
+
+
+def test_take_over_beats_fault(sup):
+    # rule 2 before rule 4: a driver take-over with a fault bit enables nothing
+    sup.on_command(0.0, 5.0, 0.0)
+    sup.on_feedback(_fb(["DriveFault"], "manual_override", steer_enabled=False,
+                        drive_enabled=False), 0.0)
+    d = sup.decide(0.0)
+    assert d.state == "disengaged"
+    assert d.request == ActuatorRequest(pytest.approx(0.05), 0.0, False, False, True)
+
+
+# -- driver take-over and lost enables -------------------------------------------------------
+
+def test_manual_override_disengages_until_engage(sup):
+    _tracking(sup)
+    override = _fb(mode="manual_override", steer=-0.1, steer_enabled=False,
+                   drive_enabled=False)
+    sup.on_feedback(override, 1.02)
+    sup.on_command(0.2, 5.0, 1.02)
+    d = sup.decide(1.04)
+    assert (d.state, d.reason) == ("disengaged", "MCU in manual_override (driver take-over)")
+    # nothing enabled, stop requested, the target at the measured angle (the driver's)
+    assert d.request == ActuatorRequest(pytest.approx(-0.1), 0.0, False, False, True)
+    assert sup.disengagement.cause == "take_over" and not sup.engaged
+    assert sup.engage(1.04) == "MCU still in manual_override"
+    # the driver lets go: the MCU is in standby, commands keep coming, feedback is fresh:
+    # the bridge stays disengaged (never by itself), for as long as nobody engages
+    standby = _fb(mode="standby", steer=-0.1, steer_enabled=False, drive_enabled=False)
+    for i in range(100):
+        t = 1.06 + i * 0.02
+        sup.on_feedback(standby, t)
+        sup.on_command(0.2, 5.0, t)
+        assert sup.decide(t).state == "disengaged"
+    t = 3.1
+    sup.on_feedback(standby, t)
+    assert sup.engage(t) is None and sup.engaged
+    sup.on_command(0.2, 5.0, t)
+    d = sup.decide(t)
+    assert d.state == "tracking"
+    # the steering starts from the measured -0.1 rad (not the 0.2 rad sent before the
+    # take-over) and moves 0.8 rad/s x the time since the last frame (3.04 s)
+    assert d.request.steer == pytest.approx(-0.1 + 0.8 * 0.06, abs=1e-12)
+    d = sup.decide(t + 0.02)
+    assert d.request.steer == pytest.approx(-0.1 + 0.8 * 0.08, abs=1e-12)
+    # the MCU raises its enables within enable_timeout (0.5 s): no disengage
+    sup.on_feedback(_fb(steer=-0.08), t + 0.04)
+    assert sup.decide(t + 0.04).state == "tracking" and sup.engaged
+
+
+@pytest.mark.parametrize("lost", ["steer", "drive"])
+def test_enable_lost_disengages(sup, lost):
+    _tracking(sup)  # both enables asked for since t = 0
+    fb = _fb(steer_enabled=lost != "steer", drive_enabled=lost != "drive")
+    sup.on_feedback(fb, 1.02)
+    d = sup.decide(1.04)
+    signal = {"steer": "SteerEnabled", "drive": "DriveEnabled"}[lost]
+    assert (d.state, d.reason) == ("disengaged", f"MCU reports {signal} 0 although asked for "
+                                   "1.020 s")
+    assert sup.disengagement.cause == "enable_lost"
+    assert not (d.request.steer_enable or d.request.drive_enable) and d.request.speed == 0.0
+    sup.on_feedback(FB_OK, 1.06)      # the enable is back: still disengaged
+    assert sup.decide(1.06).state == "disengaged"
+
+
+def test_enable_off_within_enable_timeout_is_not_lost():
+    # after the first feedback the bridge asks for both enables; the MCU's feedback still
+    # shows them off for up to 0.5 s (its state before it saw the request): no disengage
+    s = CommandSupervisor(LIMITS)
+    standby = _fb(mode="standby", steer_enabled=False, drive_enabled=False)
+    s.on_feedback(standby, 0.0)
+    s.on_command(0.0, 5.0, 0.0)
+    assert s.decide(0.0).state == "tracking"       # asked for since 0.0
+    s.on_feedback(standby, 0.5)
+    assert s.engaged
+    s.on_feedback(standby, 0.52)                    # 0.52 s > enable_timeout
+    assert not s.engaged and s.disengagement.reason == \
+        "MCU reports SteerEnabled 0 although asked for 0.520 s"
+
+
+def test_drive_disabled_by_the_bridge_is_not_lost(sup):
+    # the bridge itself disabled the drive (silent MCU): the MCU's "drive off" afterwards is
+    # its answer, not a lost enable; the timer restarts when the bridge asks again
+    _tracking(sup)
+    d = sup.decide(1.2)                             # feedback 0.2 s old: drive disabled
+    assert not d.request.drive_enable
+    sup.on_feedback(_fb(drive_enabled=False), 1.22)
+    assert sup.decide(1.22).request.drive_enable    # asked again from 1.22
+    sup.on_feedback(_fb(drive_enabled=False), 1.7)  # 0.48 s later: within enable_timeout
+    assert sup.engaged
+
+
+def test_engage_refused_without_fresh_feedback():
+    s = CommandSupervisor(LIMITS, engaged=False)
+    assert s.engage(0.0) == "no MCU feedback yet"
+    s.on_feedback(_fb(mode="standby", steer_enabled=False, drive_enabled=False), 0.0)
+    d = s.decide(0.0)
+    assert (d.state, d.reason) == ("disengaged", "not engaged at start (call engage)")
+    assert s.engage(0.2) == "MCU feedback silent for 0.200 s"
+    assert s.engage(0.05) is None and s.engaged
+
+
+def test_disengage_on_request(sup):
+    _tracking(sup)
+    sup.disengage(1.0)
+    d = sup.decide(1.02)
+    assert (d.state, d.reason) == ("disengaged", "disengage requested")
+    assert sup.disengagement.cause == "request"
+
+
+# -- the stop frames of a leaving bridge -----------------------------------------------------
+
+def test_stop_request_of_a_leaving_bridge(sup, codec):
+    from can_frames import command_bytes
+    _tracking(sup, steer=0.2)
+    r = sup.stop_request()
+    assert r == ActuatorRequest(pytest.approx(0.2), 0.0, True, True, True)
+    # the bytes the node sends (its codec): 0.2 rad = 2000 x 0.0001, speed 0,
+    # SteerEnable | DriveEnable | StopRequest
+    assert codec.encode_command(r, 5).data == command_bytes(2000, 0, 0b111, 5)
+
+
+def test_stop_request_before_feedback_and_when_disengaged(sup):
+    assert CommandSupervisor(LIMITS).stop_request() == \
+        ActuatorRequest(0.0, 0.0, False, False, True)
+    _tracking(sup, steer=0.2)
+    sup.on_feedback(_fb(mode="manual_override", steer=-0.1, steer_enabled=False,
+                        drive_enabled=False), 1.02)
+    # the driver has the vehicle: a leaving bridge must not enable (and brake) anything
+    assert sup.stop_request() == ActuatorRequest(pytest.approx(-0.1), 0.0, False, False, True)
+
+
 def test_limits_validated():
     with pytest.raises(ValueError, match="command_timeout = 0.0 must be finite and > 0"):
         SafetyLimits(0.45, 0.8, 20.0, 0.0, 0.1)
@@ -183,6 +378,31 @@ def test_link_virtual_round_trip_and_reopen():
     assert not bad.send(Frame(1, b"")) and bad.failures == 2
     assert "open no-such-interface:x" in bad.status().last_error
     a.close(), b.close()
+
+
+def test_mcu_model_manual_override_and_dropped_enable():
+    m = McuModel()
+    go = ActuatorRequest(0.2, 2.0, True, True, False)
+    for i in range(50):
+        m.on_command(go, i)
+        m.step(0.02)
+    steer, speed = m.steer, m.speed
+    m.set_manual_override(True)
+    for i in range(50, 60):  # 0.2 s: the frames still ask for 0.2 rad and 2 m/s
+        m.on_command(ActuatorRequest(0.3, 2.0, True, True, False), i)
+        m.step(0.02)
+    fb = m.feedback(0)
+    assert (fb.mode, fb.steer_enabled, fb.drive_enabled) == ("manual_override", False, False)
+    assert m.steer == steer                                   # not driven by the host
+    assert m.speed == pytest.approx(speed - 10 * 0.02 * 0.5)  # coasting at 0.5 m/s^2
+    m.set_manual_override(False)
+    m.drop_enables({"drive"})
+    m.on_command(go, 60)
+    m.step(0.02)
+    fb = m.feedback(1)
+    assert (fb.mode, fb.steer_enabled, fb.drive_enabled) == ("auto", True, False)
+    with pytest.raises(ValueError, match="unknown actuator"):
+        m.drop_enables({"brake"})
 
 
 def test_mcu_model_takes_over_a_rolling_vehicle():

@@ -19,6 +19,10 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_SFF_MASK = 0x000007FF
 CAN_EFF_MASK = 0x1FFFFFFF
+# linux/socket.h (asm-generic): SO_TIMESTAMPNS, and its control message SCM_TIMESTAMPNS, a
+# struct timespec of two 64-bit words on 64-bit kernels (x86-64, arm64); CLOCK_REALTIME
+SOL_SOCKET, SO_TIMESTAMPNS = socket.SOL_SOCKET, 35
+TIMESPEC = struct.Struct("=qq")
 
 
 @dataclass(frozen=True)
@@ -64,10 +68,13 @@ class RawCanSocket:
     its own, or, with `filters` (pairs (can_id, can_mask) of `struct can_filter`, e.g. from
     exact_id_filter), those whose id matches one of them: received_id & mask == can_id & mask."""
 
-    def __init__(self, interface: str, filters: list[tuple[int, int]] | None = None):
+    def __init__(self, interface: str, filters: list[tuple[int, int]] | None = None,
+                 timestamps: bool = False):
         self.interface = interface
         self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
         try:
+            if timestamps:
+                self.sock.setsockopt(SOL_SOCKET, SO_TIMESTAMPNS, 1)
             if filters is not None:
                 packed = b"".join(struct.pack("=II", i, m) for i, m in filters)
                 self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, packed)
@@ -96,6 +103,22 @@ class RawCanSocket:
         if len(raw) != CAN_FRAME.size:
             raise OSError(f"read {len(raw)} bytes from {self.interface}, not a classic CAN frame")
         return raw
+
+    def recv_stamped(self, timeout: float) -> tuple[float, RawFrame] | None:
+        """The next frame with the kernel's receive time (CLOCK_REALTIME seconds, taken when
+        the frame entered the receive path: for a vcan, during the sender's send call), or
+        None. Needs `timestamps=True`."""
+        ready, _, _ = select.select([self.sock], [], [], timeout)
+        if not ready:
+            return None
+        raw, ancillary, _, _ = self.sock.recvmsg(CAN_FRAME.size, socket.CMSG_SPACE(TIMESPEC.size))
+        if len(raw) != CAN_FRAME.size:
+            raise OSError(f"read {len(raw)} bytes from {self.interface}, not a classic CAN frame")
+        for level, kind, data in ancillary:
+            if level == SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                sec, nsec = TIMESPEC.unpack(data[:TIMESPEC.size])
+                return sec + nsec * 1e-9, unpack_frame(raw)
+        raise OSError(f"no SCM_TIMESTAMPNS with a frame from {self.interface}")
 
     def recv(self, timeout: float) -> RawFrame | None:
         raw = self.recv_raw(timeout)

@@ -10,16 +10,25 @@ road at 15 km/h (the paper's Section 5 speed) starts straight, and the graph wit
 it within a few cm (test/test_graph.py: 25-30 mm at 50 km/h); 0.10 m allows for the extra
 servo lag of the emulated MCU. Measured: 2.1-9.4 mm over 6 s of sim time (94-99 s of wall
 time).
+
+Then the controller dies (SIGKILL) and the graph must end in the MCU's stop: the bridge, still
+running, sends stop frames once the last command is older than its command timeout, and the
+MCU brakes its drive to 0; then the graph is stopped as vmpc-bringup stops it when a node has
+died (SIGINT to the others), and the bridge's last frames are stop frames too. (A bridge that
+dies itself leaves the stop to the MCU's own command timeout: test_can_bridge.py.)
 """
 
 from __future__ import annotations
 
 import time
 
+from can_frames import COMMAND_ID
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from ros_graph import graph_env, new_domain_id, test_node, wait_for
 from sensor_msgs.msg import JointState
+from vcan.bus import Frames
+from vcan.raw_socket import exact_id_filter
 
 from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.ros import interfaces as ifc
@@ -27,13 +36,18 @@ from vmpc_ros.tools.bringup import Graph, GraphSpec, load_road
 
 SPEED = 15 / 3.6
 SIM_SECONDS = 6.0
+COMMAND_TIMEOUT = 1.0   # s, the bridge's here (module docstring)
+COMMAND_PERIOD = 0.2    # s of wall time: the controller's 0.02 s of sim time at 0.1x
+PERIOD = 0.02           # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
+SLACK = 0.1             # s: a thread's lateness in the VM (test_can_bridge.py)
+STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 
 
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
                      can_channel=can_interface,
-                     extra={"can_bridge": ["-p", "command_timeout:=1.0",
+                     extra={"can_bridge": ["-p", f"command_timeout:={COMMAND_TIMEOUT}",
                                            "-p", "diagnostics_period:=0.5"]})
     road = load_road("double_lane")
     ref = ReferencePath.from_points(road.path.x, road.path.y)
@@ -48,7 +62,9 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
                                         ifc.quaternion_to_yaw(m.pose.pose.orientation),
                                         m.twist.twist.linear.x)), ifc.QOS_DEFAULT)
             node.create_subscription(JointState, ifc.TOPIC_ACTUATOR_COMMAND,
-                                     lambda m: actuator.append(m), ifc.QOS_DEFAULT)
+                                     lambda m: actuator.append((time.monotonic(),
+                                                                m.velocity[1])),
+                                     ifc.QOS_DEFAULT)
 
             def on_diag(msg: DiagnosticArray):
                 for st in msg.status:
@@ -64,13 +80,49 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             wall = time.monotonic() - started
             assert graph.dead() is None, graph.dead()
             states = bridge.get("state"), bridge.get("mcu_mode")
+            frames_sent, malformed = bridge["frames_sent"], bridge["malformed_frames"]
+            # the controller dies
+            frames = Frames(can_interface, [exact_id_filter(COMMAND_ID)])
+            assert wait_for(lambda: len(frames.frames) >= 5, 5.0)
+            speed_at_kill = actuator[-1][1]
+            n_truth = len(truth)
+            graph.procs["vmpc_controller"].kill()
+            t_kill = time.monotonic()
+            stops = lambda: [t for t, f in frames.of(COMMAND_ID, t_kill)  # noqa: E731
+                             if f.data[4] & 0b100]
+            assert wait_for(stops, 10.0), bridge
+            first_stop = stops()[0]
+            assert wait_for(lambda: actuator[-1][0] > first_stop and actuator[-1][1] == 0.0,
+                            10.0), actuator[-3:]
+            t_rest = next(t for t, v in actuator if t > first_stop and v == 0.0)
+            assert wait_for(lambda: bridge.get("state") == "stopping", 5.0), bridge
+            stopping = bridge.get("state"), bridge.get("reason")
+            graph.stop()  # as vmpc-bringup does when a node died: SIGINT to the others
+            exit_code = graph.procs["can_bridge"].returncode
+            frames.stop()
     finally:
         graph.stop()
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
+    truth = truth[:n_truth]  # tracking is judged up to the controller's death
     print(f"{truth[-1][0]:.1f} s simulated in {wall:.0f} s wall; bridge: {bridge}")
     assert states == ("tracking", "auto"), (states, logs.get("can_bridge.log"))
-    assert int(bridge["frames_sent"]) > 100 and bridge["malformed_frames"] == "0"
-    assert len(actuator) > 100  # the emulator drove the plant
+    assert int(frames_sent) > 100 and malformed == "0"
+    # the controller's death: its last command came at most a command period before the
+    # kill; the stop frames start a command timeout after it (within a frame period and the
+    # send thread's lateness)
+    print(f"controller killed at {speed_at_kill:.2f} m/s: stop frames after "
+          f"{first_stop - t_kill:.3f} s, the MCU's drive at 0 after {t_rest - first_stop:.3f} s")
+    assert COMMAND_TIMEOUT - COMMAND_PERIOD - SLACK <= first_stop - t_kill \
+        <= COMMAND_TIMEOUT + PERIOD + SLACK
+    assert all(f.data[4] & 0b100 for t, f in frames.of(COMMAND_ID, first_stop))
+    # the MCU brakes its drive setpoint at stop_decel (plus the DDS hop of actuator_command)
+    assert t_rest - first_stop <= speed_at_kill / STOP_DECEL + PERIOD + SLACK + 0.2
+    assert stopping[0] == "stopping" and "s old (timeout 1.0 s)" in stopping[1], stopping
+    # the bridge's goodbye on SIGINT: its last frames are stop frames, speed 0
+    assert exit_code == 0, logs.get("can_bridge.log")
+    last = [f.data for _, f in frames.of(COMMAND_ID)[-2:]]
+    assert all(d[2:4] == b"\x00\x00" and d[4] & 0b111 == 0b111 for d in last), last
+    assert len([a for a in actuator if a[0] < t_kill]) > 100  # the emulator drove the plant
     errors = [abs(tracking_error(ref, x, y, yaw, v, 0.0, 0.0).e_y)
               for _, x, y, yaw, v in truth if _ >= 1.0]
     print(f"max |e_y| {max(errors):.4f} m over {len(errors)} poses, final speed "

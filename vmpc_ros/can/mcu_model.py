@@ -19,6 +19,11 @@ Actuators, advanced by `step(dt)`:
   setpoint starts from the first one.
 Faults for tests: `inject_fault(name)` sets a fault bit (e.g. "SteerFault"); a set
 EmergencyStop stops like a StopRequest.
+Driver take-over for tests: `set_manual_override(True)`: mode "manual_override", neither
+enable reported, neither actuator driven by the host (steering stays, drive coasts) whatever
+the frames ask, until `set_manual_override(False)`; then the frames apply again.
+`drop_enables({"steer"})` / `{"drive"}`: the MCU drops that enable (reports it 0 and does not
+drive that actuator) although the frames ask for it.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ class McuModel:
         self._since_command = math.inf
         self._bad_command = False
         self._faults: set[str] = set()
+        self.manual_override = False
+        self._dropped: frozenset[str] = frozenset()
         self.commands = self.dropped = 0
         self._time = 0.0                                       # s, sum of the steps
         self._steer_line: deque[tuple[float, float]] = deque()  # (release time, target)
@@ -83,18 +90,39 @@ class McuModel:
     def inject_fault(self, name: str, active: bool = True) -> None:
         (self._faults.add if active else self._faults.discard)(name)
 
+    def set_manual_override(self, active: bool) -> None:
+        self.manual_override = active
+
+    def drop_enables(self, actuators) -> None:
+        """The enables the MCU drops ("steer", "drive"); empty: none."""
+        unknown = set(actuators) - {"steer", "drive"}
+        if unknown:
+            raise ValueError(f"unknown actuator(s) {sorted(unknown)} (steer, drive)")
+        self._dropped = frozenset(actuators)
+
+    def enabled(self) -> tuple[bool, bool]:
+        """(steering, drive) driven by the host's frames."""
+        r = self._request
+        if r is None or self.manual_override:
+            return False, False
+        return (r.steer_enable and "steer" not in self._dropped,
+                r.drive_enable and "drive" not in self._dropped)
+
     @property
     def timed_out(self) -> bool:
         return self._since_command > self.p.command_timeout
 
     def targets(self) -> tuple[float | None, float, str]:
         """(steering target or None = not driven, speed target, mode)."""
+        if self.manual_override:
+            return None, 0.0, "manual_override"
         r = self._request
+        steer_on, drive_on = self.enabled()
         stopping = self.timed_out or r is None or r.stop_request or "EmergencyStop" in self._faults
-        if r is None or (not r.steer_enable and not r.drive_enable):
+        if not steer_on and not drive_on:
             return None, 0.0, "fault" if self._faults - {"EmergencyStop"} else "standby"
-        steer = None if not r.steer_enable else (self.steer if stopping else r.steer)
-        speed = 0.0 if stopping or not r.drive_enable else r.speed
+        steer = None if not steer_on else (self.steer if stopping else r.steer)
+        speed = 0.0 if stopping or not drive_on else r.speed
         if self._faults - {"EmergencyStop"}:
             mode = "fault"
         elif stopping:
@@ -123,9 +151,7 @@ class McuModel:
             rate = (wanted - self.steer) * gain / dt
             rate = min(max(rate, -p.max_steer_rate), p.max_steer_rate)
             self.steer += rate * dt
-        r = self._request
-        driven = r is not None and r.drive_enable
-        if driven:
+        if self.enabled()[1]:
             up, down = p.max_accel * dt, p.stop_decel * dt
         else:
             speed_target, up, down = 0.0, 0.0, p.coast_decel * dt
@@ -134,6 +160,7 @@ class McuModel:
     def feedback(self, counter: int) -> McuFeedback:
         _, _, mode = self.targets()
         r = self._request
+        steer_on, drive_on = self.enabled()
         faults = set(self._faults)
         if self.timed_out and r is not None:
             faults.add("CommandTimeout")
@@ -141,6 +168,5 @@ class McuModel:
             faults.add("CommandChecksumError")
         speed = self.speed if self.measured_speed is None else self.measured_speed
         return McuFeedback(steer=self.steer, speed=speed, mode=mode,
-                           steer_enabled=bool(r and r.steer_enable),
-                           drive_enabled=bool(r and r.drive_enable),
+                           steer_enabled=steer_on, drive_enabled=drive_on,
                            faults=tuple(sorted(faults)), counter=counter % self._modulo)

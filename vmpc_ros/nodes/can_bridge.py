@@ -15,13 +15,21 @@ Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridg
   DBC range and the vehicle limits (max_steer_angle and max_steer_rate of `vehicle_file`,
   `max_speed`), or a stop request (speed 0, steering held) when the command is older than
   `command_timeout`, or the drive disabled when the MCU's feedback is older than
-  `feedback_timeout`.
+  `feedback_timeout`, or nothing enabled while disengaged.
+- Driver take-over (vmpc_ros.can.supervisor): an MCU in manual override, or an enable the
+  bridge asked for that the MCU reports off after `enable_timeout`, disengages the bridge: its
+  frames enable nothing (StopRequest 1, speed 0) until a deliberate re-engage, the service
+  `~/engage` (std_srvs/Trigger; refused, with the reason, while the MCU is in manual override
+  or silent). `~/disengage` (std_srvs/Trigger) disengages on request. `~/engaged`
+  (std_msgs/Bool, latched) says which, on every change. `engage_at_start` (default true): the
+  node's start is the engage.
 - A receiving thread decodes the feedback frame and publishes `actuator_feedback`
   (sensor_msgs/JointState: position of `front_wheel_angle` = measured angle [rad], velocity of
   `drive` = measured speed [m/s], stamped at receipt with the node clock).
 - `diagnostics` (diagnostic_msgs/DiagnosticArray, status `can_bridge`) every
   `diagnostics_period` s of steady time: ERROR while the MCU is silent or reports a stopping
-  fault, or the bus is down; WARN while stopping; OK while tracking. Values: link state, opens
+  fault, or the bus is down, or an enable was lost; WARN while stopping or disengaged by a
+  take-over or a request; OK while tracking. Values: link state, opens
   and failures (reconnects), frames sent, received / feedback / unknown / malformed frames,
   counter errors, error frames, the last problem, MCU mode and fault bits, feedback and
   command age, refused commands, command-to-frame latency (median and max since the last
@@ -43,6 +51,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from vmpc_ros.can.codec import DbcError, McuCodec
 from vmpc_ros.can.foreign import ForeignFrameCounter
@@ -79,6 +89,10 @@ PARAMS = (
           read_only=True),
     Param("feedback_timeout", 0.1, "MCU feedback older than this: drive disabled, ERROR", "s",
           0.01, 5.0, read_only=True),
+    Param("enable_timeout", 0.5, "an enable asked for this long and reported off by the MCU "
+          "disengages", "s", 0.05, 5.0, read_only=True),
+    Param("engage_at_start", True, "engaged from the start (else only after ~/engage)",
+          read_only=True),
     Param("reconnect_backoff_initial", 0.1, "first wait before reopening a failed bus", "s",
           0.01, 10.0, read_only=True),
     Param("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
@@ -86,6 +100,10 @@ PARAMS = (
     Param("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
           0.05, 60.0, read_only=True),
 )
+
+
+# HostState of the heartbeat per supervisor state: a disengaged host is not in control ("init")
+HEARTBEAT_STATES = {"disengaged": "init"}
 
 
 class CanBridgeNode(Node):
@@ -103,11 +121,12 @@ class CanBridgeNode(Node):
             max_steer=min(vehicle.max_steer_angle, -low, high),
             max_steer_rate=vehicle.max_steer_rate,
             max_speed=min(p["max_speed"], self.codec.speed_range[1]),
-            command_timeout=p["command_timeout"], feedback_timeout=p["feedback_timeout"])
+            command_timeout=p["command_timeout"], feedback_timeout=p["feedback_timeout"],
+            enable_timeout=p["enable_timeout"])
         self.period = self.codec.command.period(p["command_period"])
         self.heartbeat_period = self.codec.heartbeat.period(p["heartbeat_period"])
         self.send_on_command = p["send_on_command"]
-        self.supervisor = CommandSupervisor(limits)
+        self.supervisor = CommandSupervisor(limits, engaged=p["engage_at_start"])
         self.monitor = ReceiveMonitor(self.codec)
         bus_options = {"receive_own_messages": False}
         self.foreign = None
@@ -134,6 +153,7 @@ class CanBridgeNode(Node):
         self._thread_errors = 0
         self._last_thread_error = ""
         self._last_frame_sent = -float("inf")
+        self._engaged_published: bool | None = None
 
         self.pub_feedback = self.create_publisher(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
                                                   ifc.QOS_DEFAULT)
@@ -141,6 +161,10 @@ class CanBridgeNode(Node):
                                               ifc.QOS_DEFAULT)
         self.create_subscription(JointState, ifc.TOPIC_COMMAND, self._on_command,
                                  ifc.QOS_DEFAULT)
+        self.pub_engaged = self.create_publisher(Bool, "~/engaged", ifc.QOS_LATCHED)
+        self.create_service(Trigger, "~/engage", self._on_engage)
+        self.create_service(Trigger, "~/disengage", self._on_disengage)
+        self._publish_engaged()
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._threads = [threading.Thread(target=self._send_loop, name="can_send", daemon=True),
@@ -172,6 +196,34 @@ class CanBridgeNode(Node):
         if self.send_on_command:
             self._wake.set()
 
+    def _on_engage(self, request, response):
+        with self._lock:
+            refused = self.supervisor.engage(time.monotonic())
+        response.success = refused is None
+        response.message = f"engage refused: {refused}" if refused else "engaged"
+        self.get_logger().info(response.message)
+        self._publish_engaged()
+        return response
+
+    def _on_disengage(self, request, response):
+        with self._lock:
+            self.supervisor.disengage(time.monotonic())
+        response.success, response.message = True, "disengaged"
+        self.get_logger().info("disengaged on request")
+        self._publish_engaged()
+        return response
+
+    def _publish_engaged(self) -> None:
+        with self._lock:
+            engaged = self.supervisor.engaged
+            changed = engaged != self._engaged_published
+            self._engaged_published = engaged
+            why = self.supervisor.disengagement
+        if changed:
+            self.pub_engaged.publish(Bool(data=engaged))
+            if why is not None and why.cause != "request":
+                self.get_logger().warn(f"disengaged: {why.reason}")
+
     # -- CAN side ---------------------------------------------------------------------------
 
     def _send_frame(self, now: float) -> None:
@@ -180,11 +232,13 @@ class CanBridgeNode(Node):
             fresh, self._fresh_since = self._fresh_since, None
             self._decision = decision
         frame = self.codec.encode_command(decision.request, self._counter)
-        if self.link.send(frame):
+        sent = self.link.send(frame)
+        self._last_frame = time.monotonic()  # the end of the send: the spacing rule's origin
+        if sent:
             self._counter += 1
-            self._last_frame_sent = time.monotonic()
+            self._last_frame_sent = self._last_frame
             if fresh is not None and decision.state == "tracking":
-                latency = time.monotonic() - fresh
+                latency = self._last_frame - fresh
                 with self._lock:
                     self._latencies.append(latency)
                     del self._latencies[:-10000]
@@ -218,13 +272,15 @@ class CanBridgeNode(Node):
                 self._next_frame = min(self._next_frame, self._last_frame + 0.5 * self.period)
         if now >= self._next_frame:
             self._send_frame(now)
-            self._last_frame = now
             self._next_frame += self.period
             if self._next_frame <= now:  # late by more than a period: do not burst
                 self._next_frame = now + self.period
+            # on the wire no two frames closer than half a period, however late this ran
+            self._next_frame = max(self._next_frame, self._last_frame + 0.5 * self.period)
         if now >= self._next_heartbeat:
             with self._lock:
                 state = self._decision.state if self._decision else "init"
+            state = HEARTBEAT_STATES.get(state, state)
             if self.link.send(self.codec.encode_heartbeat(state, self._hb_counter)):
                 self._hb_counter += 1
             self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_period, now)
@@ -241,13 +297,19 @@ class CanBridgeNode(Node):
             self._next_drain = now + 0.05
         if msg is None:
             return
+        # the frame's arrival on the monotonic clock: python-can's timestamp is the kernel's
+        # receive time (SO_TIMESTAMP, CLOCK_REALTIME), so a frame that waited in the socket
+        # while this thread was not scheduled is not taken for a newer one
+        queued = time.time() - msg.timestamp
+        received = now - queued if 0.0 <= queued <= 1.0 else now
         with self._lock:
             feedback = self.monitor.on_frame(msg.arbitration_id, bytes(msg.data),
                                              msg.is_extended_id, msg.is_error_frame)
             if feedback is not None:
-                self.supervisor.on_feedback(feedback, now)
+                self.supervisor.on_feedback(feedback, received)
                 self._feedback = feedback
         if feedback is not None:
+            self._publish_engaged()
             out = JointState()
             out.header.stamp = self.get_clock().now().to_msg()
             out.header.frame_id = ifc.BASE_FRAME
@@ -268,6 +330,7 @@ class CanBridgeNode(Node):
             command_age = self.supervisor.command_age(now)
             feedback_age = self.supervisor.feedback_age(now)
             refused, refusal = self._refused, self._last_refusal
+            disengagement = self.supervisor.disengagement
         state = decision.state if decision else "init"
         reason = decision.reason if decision else "starting"
         frame_age = now - self._last_frame_sent
@@ -283,6 +346,12 @@ class CanBridgeNode(Node):
             level, message = DiagnosticStatus.ERROR, reason
         elif state == "tracking":
             level, message = DiagnosticStatus.OK, "tracking"
+        elif state == "disengaged":
+            # an enable lost without a take-over is the MCU's unexplained act: ERROR; a
+            # driver take-over or a requested disengage is a state of the vehicle: WARN
+            level = DiagnosticStatus.ERROR if disengagement and \
+                disengagement.cause == "enable_lost" else DiagnosticStatus.WARN
+            message = f"disengaged: {reason}; call ~/engage to resume"
         else:
             level, message = DiagnosticStatus.WARN, f"stopping: {reason}"
         values = {
@@ -290,6 +359,8 @@ class CanBridgeNode(Node):
             "link_opens": str(link.opens), "link_failures": str(link.failures),
             "last_link_error": link.last_error, "frames_sent": str(link.frames_sent),
             "state": state, "reason": reason,
+            "engaged": str(disengagement is None),
+            "disengage_cause": disengagement.cause if disengagement else "",
             "frames_received": str(counters.frames), "feedback_frames": str(counters.feedback),
             "unknown_frames": str(counters.unknown + (self.foreign.count if self.foreign else 0)),
             "malformed_frames": str(counters.malformed),

@@ -12,6 +12,10 @@ vmpc_controller -> can_bridge -> CAN -> mcu_emulator -> chassis_sim.
   remapped to it, and reports the speed of `ground_truth` (nav_msgs/Odometry twist.linear.x).
 - `faults` (string, live): comma-separated fault bits to report (e.g. "DriveFault"), for tests.
 - `mute` (bool, live): stop sending feedback (the MCU falls silent), for tests.
+- `manual_override` (bool, live): the driver takes over (McuMode manual_override, no enable
+  reported, the host's frames not applied), for tests.
+- `drop_enables` (string, live): "steer", "drive" or "steer,drive": the MCU drops those
+  enables although the frames ask for them, for tests.
 """
 
 from __future__ import annotations
@@ -62,6 +66,10 @@ PARAMS = (
           "out, ground_truth speed in)", read_only=True),
     Param("faults", "", "fault bits to report, comma-separated (tests)"),
     Param("mute", False, "send no feedback (tests)"),
+    Param("manual_override", False, "driver take-over: McuMode manual_override, the host's "
+          "frames not applied (tests)"),
+    Param("drop_enables", "", "enables the MCU drops although asked for: steer, drive, "
+          "comma-separated (tests)"),
 )
 
 
@@ -87,6 +95,10 @@ class McuEmulatorNode(Node):
         self.link = CanLink(p["interface"], p["channel"], receive_own_messages=False)
         self._mute = p["mute"]
         self._set_faults(p["faults"])
+        self.model.set_manual_override(p["manual_override"])
+        reason = self._set_dropped(p["drop_enables"])
+        if reason:
+            raise ConfigError(f"drop_enables = {p['drop_enables']!r}: {reason}")
         self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -112,12 +124,27 @@ class McuEmulatorNode(Node):
             self.model.inject_fault(name, name in names)
         return None
 
+    def _set_dropped(self, text: str) -> str | None:
+        try:
+            self.model.drop_enables({n.strip() for n in text.split(",") if n.strip()})
+        except ValueError as exc:
+            return str(exc)
+        return None
+
     def _apply(self, changes: dict) -> str | None:
         if "faults" in changes:
             with self._lock:
                 reason = self._set_faults(changes["faults"])
             if reason:
                 return reason
+        if "drop_enables" in changes:
+            with self._lock:
+                reason = self._set_dropped(changes["drop_enables"])
+            if reason:
+                return reason
+        if "manual_override" in changes:
+            with self._lock:
+                self.model.set_manual_override(changes["manual_override"])
         if "mute" in changes:
             self._mute = changes["mute"]
         return None
