@@ -12,6 +12,7 @@ service that could step the realtime clock during a test).
 
 from __future__ import annotations
 
+import bisect
 import socket
 import statistics
 import struct
@@ -32,6 +33,26 @@ COMMAND_TIMEOUT_BIT = 0b1000   # MCU_FEEDBACK byte 5: SteerFault 1, DriveFault 2
                                # EmergencyStop 4, CommandTimeout 8, CommandChecksumError 16
 
 
+def periodic(period: float, stop: threading.Event):
+    """Yields every `period` s on an absolute schedule (a late iteration does not shift the
+    next ones; one late by more than a period restarts the schedule, no burst) until `stop`."""
+    t_next = time.monotonic()
+    while True:
+        t_next += period
+        if stop.wait(max(0.0, t_next - time.monotonic())):
+            return
+        now = time.monotonic()
+        if now - t_next > period:
+            t_next = now
+        yield now
+
+
+def until(predicate, timeout: float) -> bool:
+    """wait_for at 10 Hz: the tests' predicates scan frames, and polling them at 50 Hz took
+    guest CPU the bridge needed."""
+    return wait_for(predicate, timeout, interval=0.1)
+
+
 class FakeMcu:
     """The MCU's feedback frames at 50 Hz, packed by hand, from a raw socket."""
 
@@ -45,7 +66,7 @@ class FakeMcu:
 
     def _run(self):
         counter = 0
-        while not self._stop.wait(0.02):
+        for _ in periodic(0.02, self._stop):
             try:
                 self.sock.send(FEEDBACK_ID, feedback_bytes(self.steer_raw, 0, 1, 0b11, 0,
                                                            counter % 16))
@@ -74,6 +95,12 @@ class Frames:
             self.sock.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 << 20)
         self.offset = time.time() - time.monotonic()
         self.frames: list[tuple[float, object]] = []
+        # per id: the frames' times and the frames, in arrival order (kernel stamps of one
+        # socket's queue increase), so that a window is found by bisection: a test polling
+        # for frames must not copy a list of thousands each time (it shares the guest's CPU
+        # with the bridge)
+        self._times: dict[int, list[float]] = {}
+        self._by_id: dict[int, list[object]] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -86,10 +113,21 @@ class Frames:
                 time.sleep(0.05)
                 continue
             if got is not None:
-                self.frames.append((got[0] - self.offset, got[1]))
+                t, f = got[0] - self.offset, got[1]
+                self.frames.append((t, f))
+                self._by_id.setdefault(f.can_id, []).append(f)
+                self._times.setdefault(f.can_id, []).append(t)
 
     def of(self, can_id: int, since: float = -float("inf"), until: float = float("inf")):
-        return [(t, f) for t, f in list(self.frames) if f.can_id == can_id and since <= t <= until]
+        times, frames = self._times.get(can_id, []), self._by_id.get(can_id, [])
+        n = min(len(times), len(frames))  # the reading thread appends times last
+        lo = bisect.bisect_left(times, since, 0, n)
+        hi = bisect.bisect_right(times, until, lo, n)
+        return list(zip(times[lo:hi], frames[lo:hi]))
+
+    def count(self, can_id: int, since: float = -float("inf")) -> int:
+        times = self._times.get(can_id, [])
+        return len(times) - bisect.bisect_left(times, since)
 
     def stop(self):
         self._stop.set()
@@ -115,7 +153,7 @@ class Commands:
         self.pub.publish(msg)
 
     def _run(self):
-        while not self._stop.wait(0.02):
+        for _ in periodic(0.02, self._stop):
             self._publish(self.speed() if callable(self.speed) else self.speed)
 
     def stop(self, last_speed: float | None = None) -> float:
