@@ -31,6 +31,14 @@ done < "$results/mounts"
 export HOME=/tmp/vcan-home
 mkdir -p "$HOME"
 export PYTHONDONTWRITEBYTECODE=1
+# The ROS wheels' ros_wheels_bootstrapper.pth re-executes every Python start once to set
+# LD_LIBRARY_PATH, unless _ROS_WHEELS_BOOTSTRAP_COMPLETE is set: a second interpreter start
+# per process (seconds each in this guest). Take the path it computes once, for every process.
+if [ -z "${_ROS_WHEELS_BOOTSTRAP_COMPLETE:-}" ] && [ -x "${VCAN_PYTHON:-}" ]; then
+    if ld_path=$("$VCAN_PYTHON" -c 'import os; print(os.environ.get("LD_LIBRARY_PATH", ""))'); then
+        export LD_LIBRARY_PATH=$ld_path _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
+    fi
+fi
 
 echo "vcan: guest up $(cut -d' ' -f1 /proc/uptime) s after kernel start" >&2
 rc=0
@@ -39,7 +47,10 @@ if ! modprobe -a can can-raw vcan; then
     rc=1
 else
     start=$(date +%s.%N)
-    VCAN_ROUTE=direct "$here/run-tests" -p no:cacheprovider "${args[@]}" || rc=$?
+    # pytest plugins the vcan tests do not use, left out: hypothesis's import alone is over a
+    # third of the CPU of collecting test/vcan (3.7 -> 2.3 s on the host without it and cov)
+    VCAN_ROUTE=direct "$here/run-tests" -p no:cacheprovider -p no:hypothesispytest \
+        -p no:pytest_cov "${args[@]}" || rc=$?
     echo "vcan: tests took $(echo "$(date +%s.%N) $start" | awk '{printf "%.1f", $1 - $2}') s in the guest (exit code $rc)" >&2
 fi
 echo "$rc" > "$results/rc"
