@@ -4,11 +4,12 @@ The bytes on the wire are read with a raw AF_CAN socket (test/vcan/raw_socket.py
 with frames packed by hand (test/can_frames.py: struct + a CRC-8/SAE-J1850 written from its
 definition), independently of the bridge's cantools codec.
 
-One bridge and one MCU emulator serve the module (a node's start costs 10-30 s in the
-software-emulated VM): the tests run in file order on them, and each one first brings the
-bridge into the state it starts from (feedback, commands, engage). The emulator is muted
-(sends no feedback) while a test plays the MCU itself from a raw socket (FakeMcu); the last
-test starts a bridge of its own, as the module's leaves in the test before.
+One bridge serves the module (a node's start costs a minute or more in the
+software-emulated VM): the tests run in file order on it, and each one first brings the bridge
+into the state it starts from (feedback, commands, engage). The first ones play the MCU
+themselves from a raw socket (FakeMcu); the MCU emulator starts when a test first needs it
+and then serves the rest; the last test starts a bridge of its own, as the module's leaves
+in the test before.
 
 Times are the kernel's timestamps of the frames, on the guest's monotonic clock
 (test/vcan/bus.py), so the test process's own scheduling (it also runs DDS) does not enter
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import subprocess
 import time
+from statistics import median
 from dataclasses import dataclass
 
 import pytest
@@ -40,6 +42,7 @@ from vcan.bus import (COMMAND_TIMEOUT_BIT, MODES, Commands, Diagnostics, FakeMcu
 from vcan.raw_socket import CAN_ERR_FLAG, CAN_FRAME, RawCanSocket
 
 from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.tools.can_bench import cpu_seconds
 
 STARTUP = 180.0     # s: a node's start in the software-emulated VM (a wait, not a bound)
 PERIOD = 0.02       # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
@@ -57,6 +60,8 @@ STEER, SPEED = 0.1234, 3.0
 STEER_RAW, SPEED_RAW = 1234, 300  # / 0.0001 rad, / 0.01 m/s (DBC scales)
 LAST_SPEED, LAST_SPEED_RAW = 3.01, 301  # the last command's speed: marks its frame
 FAKE_STEER_RAW = -1000  # FakeMcu's measured angle, -0.1 rad
+FOREIGN_ID = 0x6F0      # foreign traffic's id (vmpc-can-bench's)
+FOREIGN_PHASE = 4.0     # s of each phase, quiet and foreign
 
 
 def start_bridge(iface, domain, log_dir, *params):
@@ -85,15 +90,25 @@ class Rig:
     log_dir: object
     node: object
     bridge: NodeProcess
-    mcu: NodeProcess
     frames: Frames
     diag: Diagnostics
     engaged: list
+    mcu: NodeProcess | None = None
 
     def logs(self) -> str:
-        return self.bridge.log()[-3000:] + self.mcu.log()[-2000:]
+        return self.bridge.log()[-3000:] + (self.mcu.log()[-2000:] if self.mcu else "")
 
     def emulator(self, **values) -> None:
+        """Set parameters of the MCU emulator, started first if it is not running yet (only
+        the tests after those with FakeMcu need it: it costs guest CPU while it runs)."""
+        if self.mcu is None:
+            self.mcu = NodeProcess("mcu_emulator", self.domain, self.log_dir,
+                                   "-p", f"channel:={self.iface}")
+            client = self.node.create_client(SetParameters, "/mcu_emulator/set_parameters")
+            t0 = time.monotonic()
+            assert client.wait_for_service(timeout_sec=STARTUP), self.logs()
+            self.node.destroy_client(client)
+            print(f"emulator up {time.monotonic() - t0:.1f} s after its start")
         results = set_parameters(self.node, "mcu_emulator", **values)
         assert all(r.successful for r in results), (values, results)
 
@@ -109,27 +124,26 @@ def rig(can_interface, tmp_path_factory):
     domain, log_dir = new_domain_id(), tmp_path_factory.mktemp("can_bridge")
     frames = Frames(can_interface)
     bridge = start_bridge(can_interface, domain, log_dir)
-    mcu = NodeProcess("mcu_emulator", domain, log_dir, "-p", f"channel:={can_interface}",
-                      "-p", "mute:=true")
+    r = None
     try:
         with test_node(domain) as node:
             engaged: list[bool] = []
             node.create_subscription(Bool, "/can_bridge/engaged",
                                      lambda m: engaged.append(m.data), ifc.QOS_LATCHED)
-            r = Rig(can_interface, domain, log_dir, node, bridge, mcu, frames,
+            r = Rig(can_interface, domain, log_dir, node, bridge, frames,
                     Diagnostics(node, "can_bridge"), engaged)
             t0 = time.monotonic()
             assert until(lambda: r.diag.latest is not None, STARTUP), r.logs()
-            client = node.create_client(SetParameters, "/mcu_emulator/set_parameters")
-            assert client.wait_for_service(timeout_sec=STARTUP), r.logs()
-            node.destroy_client(client)
-            print(f"bridge and emulator up {time.monotonic() - t0:.1f} s after their start")
+            print(f"bridge up {time.monotonic() - t0:.1f} s after its start")
             yield r
     finally:
         frames.stop()
-        alive = mcu.alive()
-        logs = bridge.log()[-3000:] + mcu.log()[-2000:]
-        bridge.stop(), mcu.stop()
+        mcu = r.mcu if r is not None else None
+        alive = mcu is None or mcu.alive()
+        logs = bridge.log()[-3000:] + (mcu.log()[-2000:] if mcu else "")
+        bridge.stop()
+        if mcu is not None:
+            mcu.stop()
         assert alive, logs
 
 
@@ -290,6 +304,66 @@ def test_malformed_and_unknown_frames_counted(rig):
     assert rig.bridge.alive(), rig.logs()
 
 
+def test_foreign_traffic_filtered(rig):
+    """1 kHz of foreign frames (can-utils' cangen, id 0x6F0): counted as unknown, the commands
+    keep their frames, and the bridge's CPU time does not grow: its bus has a kernel filter
+    (only the feedback id reaches Python) and a raw socket counts the rest in batches. A
+    bridge handling every foreign frame in Python took 2.47 -> 3.77 s of CPU over 4 s (+53 %)
+    in this guest, with the filter 2.76 -> 2.57 s. Each command has a speed of its own (1.00,
+    1.01, ... m/s), so that its frame is found on the wire: the command-to-frame latency is
+    printed (vmpc-can-bench measures it; the guest's figure is no bound)."""
+    frames, diag = rig.frames, rig.diag
+    mcu = FakeMcu(rig.iface)
+    speeds = iter(range(100, 1000))
+    cmds = Commands(rig.node, STEER, lambda: next(speeds) / 100.0)
+    phases = {}
+    try:
+        assert rig.fresh("state", "tracking", 20.0), rig.logs()
+        unknown0 = int(diag.value("unknown_frames"))
+        for name in ("quiet", "foreign"):
+            generator = None
+            if name == "foreign":
+                # bursts of 20 frames every 20 ms (-c, -g), counting up (-D i)
+                generator = subprocess.Popen(
+                    ["cangen", rig.iface, "-g", "20", "-c", "20", "-I", "6F0", "-L", "8",
+                     "-D", "i"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            t0, cpu0 = time.monotonic(), cpu_seconds(rig.bridge.proc.pid)
+            time.sleep(FOREIGN_PHASE)
+            cpu, t1 = cpu_seconds(rig.bridge.proc.pid) - cpu0, time.monotonic()
+            if generator is not None:
+                generator.kill()
+                generator.wait(5)
+            phases[name] = (t0, t1, cpu)
+        assert rig.fresh("state", "tracking"), diag.latest
+        foreign = frames.count(FOREIGN_ID, phases["foreign"][0])
+        assert until(lambda: int(diag.value("unknown_frames")) >= unknown0 + foreign, 10.0), \
+            (foreign, diag.latest)
+    finally:
+        cmds.stop()
+        mcu.stop()
+    commands = command_frames(frames, phases["quiet"][0])
+    for name, (t0, t1, cpu) in phases.items():
+        sent = [(t, round(v * 100)) for t, v in cmds.sent if t0 <= t <= t1 - 0.1]
+        latencies = []
+        for t, raw in sent:
+            t_frame = next((tf for tf, f in commands if tf >= t
+                            and int.from_bytes(f.data[2:4], "little") >= raw), None)
+            if t_frame is not None:
+                latencies.append(t_frame - t)
+        n_frames = len([t for t, _ in commands if t0 <= t <= t1])
+        phases[name] = (len(sent), len(latencies), n_frames, cpu)
+        print(f"{name}: {len(sent)} commands, {len(latencies)} framed, {n_frames} frames, "
+              f"command-to-frame median {median(latencies) * 1e3:.1f} ms, max "
+              f"{max(latencies) * 1e3:.1f} ms; bridge CPU {cpu:.2f} s in {t1 - t0:.1f} s")
+        assert len(latencies) >= 0.9 * len(sent)  # the bridge frames the latest command
+    print(f"foreign frames on the bus: {foreign}")
+    assert foreign >= 0.5 * 1000 * FOREIGN_PHASE  # cangen's 1 kHz less its timer slack
+    # what the kernel filter saves (+0.2 s: the /proc tick resolution and the guest's noise)
+    assert phases["foreign"][3] <= 1.3 * phases["quiet"][3] + 0.2
+    assert phases["foreign"][2] >= 0.8 * phases["quiet"][2]  # the frames go on
+    assert rig.bridge.alive(), rig.logs()
+
+
 def test_round_trip_with_emulator_and_faults(rig):
     """bridge <-> mcu_emulator over the bus: measured steering and speed come back; a fault
     bit and a muted MCU reach the bridge's diagnostics and frames."""
@@ -298,7 +372,7 @@ def test_round_trip_with_emulator_and_faults(rig):
     sub = node.create_subscription(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
                                    lambda m: fb.append((m.position[0], m.velocity[1])),
                                    ifc.QOS_DEFAULT)
-    rig.emulator(mute=False)
+    rig.emulator(mute=False, faults="")
     cmds = Commands(node, 0.2, 2.0)
     try:
         # the emulator's feedback (this subscription is newer than any FakeMcu's)

@@ -25,9 +25,9 @@ import time
 from can_frames import COMMAND_ID
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-from ros_graph import graph_env, new_domain_id, test_node, wait_for
+from ros_graph import graph_env, new_domain_id, test_node
 from sensor_msgs.msg import JointState
-from vcan.bus import Frames
+from vcan.bus import Frames, until
 from vcan.raw_socket import exact_id_filter
 
 from vmpc_ros.core.path import ReferencePath, tracking_error
@@ -74,7 +74,7 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
                                      ifc.QOS_DEFAULT)
             graph.start()
             started = time.monotonic()
-            assert wait_for(lambda: graph.dead() is not None
+            assert until(lambda: graph.dead() is not None
                             or (truth and truth[-1][0] >= SIM_SECONDS), 400.0), \
                 (truth[-1:] if truth else "no ground truth", bridge)
             wall = time.monotonic() - started
@@ -83,19 +83,19 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             frames_sent, malformed = bridge["frames_sent"], bridge["malformed_frames"]
             # the controller dies
             frames = Frames(can_interface, [exact_id_filter(COMMAND_ID)])
-            assert wait_for(lambda: len(frames.frames) >= 5, 5.0)
+            assert until(lambda: frames.count(COMMAND_ID) >= 5, 10.0)
             speed_at_kill = actuator[-1][1]
             n_truth = len(truth)
             graph.procs["vmpc_controller"].kill()
             t_kill = time.monotonic()
             stops = lambda: [t for t, f in frames.of(COMMAND_ID, t_kill)  # noqa: E731
                              if f.data[4] & 0b100]
-            assert wait_for(stops, 10.0), bridge
+            assert until(stops, 10.0), bridge
             first_stop = stops()[0]
-            assert wait_for(lambda: actuator[-1][0] > first_stop and actuator[-1][1] == 0.0,
+            assert until(lambda: actuator[-1][0] > first_stop and actuator[-1][1] == 0.0,
                             10.0), actuator[-3:]
             t_rest = next(t for t, v in actuator if t > first_stop and v == 0.0)
-            assert wait_for(lambda: bridge.get("state") == "stopping", 5.0), bridge
+            assert until(lambda: bridge.get("state") == "stopping", 5.0), bridge
             stopping = bridge.get("state"), bridge.get("reason")
             graph.stop()  # as vmpc-bringup does when a node died: SIGINT to the others
             exit_code = graph.procs["can_bridge"].returncode

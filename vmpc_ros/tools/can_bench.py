@@ -51,7 +51,7 @@ class Phase:
     bridge_cpu: float        # s of CPU time the bridge process used during the phase
 
 
-def _cpu_seconds(pid: int) -> float:
+def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process (/proc/<pid>/stat fields 14 and 15)."""
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
@@ -201,9 +201,9 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
                 thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
                 thread.start()
             n_before = bus.foreign_seen
-            cpu0 = _cpu_seconds(bridge.pid)
+            cpu0 = cpu_seconds(bridge.pid)
             t0, t1 = publish_for(seconds)
-            cpu = _cpu_seconds(bridge.pid) - cpu0
+            cpu = cpu_seconds(bridge.pid) - cpu0
             stop.set()
             if thread:
                 thread.join(2.0)
