@@ -54,11 +54,11 @@ def until(predicate, timeout: float) -> bool:
 
 
 class FakeMcu:
-    """The MCU's feedback frames at 50 Hz, packed by hand, from a raw socket."""
+    """The MCU's feedback frames every `period`, packed by hand, from a raw socket."""
 
-    def __init__(self, iface: str, steer_raw: int = 0):
+    def __init__(self, iface: str, steer_raw: int = 0, period: float = 0.02):
         self.sock = RawCanSocket(iface)
-        self.steer_raw = steer_raw
+        self.steer_raw, self.period = steer_raw, period
         self.last_sent = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -66,7 +66,7 @@ class FakeMcu:
 
     def _run(self):
         counter = 0
-        for _ in periodic(0.02, self._stop):
+        for _ in periodic(self.period, self._stop):
             try:
                 self.sock.send(FEEDBACK_ID, feedback_bytes(self.steer_raw, 0, 1, 0b11, 0,
                                                            counter % 16))
@@ -136,11 +136,11 @@ class Frames:
 
 
 class Commands:
-    """Publishes the command at 50 Hz from the test process until stopped."""
+    """Publishes the command every `period` from the test process until stopped."""
 
-    def __init__(self, node, steer: float, speed):
+    def __init__(self, node, steer: float, speed, period: float = 0.02):
         self.pub = node.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
-        self.node, self.steer, self.speed = node, steer, speed
+        self.node, self.steer, self.speed, self.period = node, steer, speed, period
         self.sent: list[tuple[float, float]] = []  # (monotonic at publish, speed)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -153,15 +153,15 @@ class Commands:
         self.pub.publish(msg)
 
     def _run(self):
-        for _ in periodic(0.02, self._stop):
+        for _ in periodic(self.period, self._stop):
             self._publish(self.speed() if callable(self.speed) else self.speed)
 
     def stop(self, last_speed: float | None = None) -> float:
-        """Stop; with `last_speed`, one last command of that speed (a value no other command
-        has, so that the frame carrying it can be found on the wire). Returns the time of the
-        last publish."""
+        """Stop (again: no-op); with `last_speed`, one last command of that speed (a value no
+        other command has, so that the frame carrying it can be found on the wire). Returns
+        the time of the last publish."""
         self._stop.set()
-        self._thread.join(2.0)
+        self._thread.join(5.0)
         if last_speed is not None:
             self._publish(last_speed)
         return self.sent[-1][0]

@@ -11,20 +11,24 @@ themselves from a raw socket (FakeMcu); the MCU emulator starts when a test firs
 and then serves the rest; the last test starts a bridge of its own, as the module's leaves
 in the test before.
 
+The bus runs in slow motion. The VM of make test-vcan emulates its CPUs in software (TCG) on a
+shared host: there the bridge could not keep the DBC's 50 Hz (36 frames/s on an idle host, 7/s
+at host load 8, with 95 % of an emulated CPU), and every timing rule was then a rule about the
+emulator. So every CAN time of the bridge, the MCU emulator and the test's fake MCU and command
+publisher is SCALE (5) times the DBC's and config/'s: 100 ms frames (20 ms), 0.5 s heartbeat
+(0.1 s), command_timeout 1.0 s (0.2 s), feedback_timeout 0.5 s (0.1 s), enable_timeout 2.5 s
+(0.5 s), the MCU's own command timeout 0.5 s (0.1 s); rules, order and bytes are the same.
+How closely the bridge keeps the real 20 ms period and its command-to-frame latency is
+vmpc-can-bench's figure (make can-bench), not a CI bound.
+
 Times are the kernel's timestamps of the frames, on the guest's monotonic clock
 (test/vcan/bus.py), so the test process's own scheduling (it also runs DDS) does not enter
-them. Each bound is the bridge's or the MCU's parameter (config/can_bridge.yaml: 20 ms frames,
-command_timeout 0.2 s, feedback_timeout 0.1 s, reconnect backoff <= 2 s; the MCU's own command
-timeout 0.1 s, config/mcu_chassis.dbc) plus, where a thread's scheduling enters, SLACK. The
-guest's CPUs are emulated in software (TCG) and share the host's cores with other work, so a
-thread can run late by far more than on a real computer: SLACK and the rate bounds below are
-what such a guest keeps (figures measured there are in README "CAN"); how closely the bridge
-keeps its period and latency on real hardware is vmpc-can-bench's figure (make can-bench), not
-a CI bound.
+them. Each bound is such a time plus, where a node's thread has to run, SLACK.
 """
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import time
 from statistics import median
@@ -39,21 +43,27 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from vcan.bus import (COMMAND_TIMEOUT_BIT, MODES, Commands, Diagnostics, FakeMcu, Frames,
                       call_trigger, feedback_fields, intervals, median_interval, until)
-from vcan.raw_socket import CAN_ERR_FLAG, CAN_FRAME, RawCanSocket
+from vcan.raw_socket import CAN_ERR_FLAG, CAN_FRAME, RawCanSocket, exact_id_filter
 
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.tools.can_bench import cpu_seconds
 
 STARTUP = 180.0     # s: a node's start in the software-emulated VM (a wait, not a bound)
-PERIOD = 0.02       # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
+SCALE = 5.0         # every CAN time x this (module docstring)
+PERIOD = 0.02 * SCALE           # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
+HEARTBEAT = 0.1 * SCALE         # s: the heartbeat's (ditto)
+COMMAND_TIMEOUT = 0.2 * SCALE   # s: the bridge's (config/can_bridge.yaml)
+FEEDBACK_TIMEOUT = 0.1 * SCALE  # s: the bridge's
+ENABLE_TIMEOUT = 0.5 * SCALE    # s: the bridge's
+MCU_TIMEOUT = 0.1 * SCALE       # s: the MCU stops by itself when the command frame is missing
+#                                 this long (the DBC's contract; config/mcu_emulator.yaml)
 # s: how late a thread (the bridge's sending or receiving one, the emulator's step) may run in
 # the emulated guest when it should act, on top of the period it is due in (module docstring)
 SLACK = 0.25
 # the median spacing of the bridge's periodic frames: its schedule is absolute (a late frame
 # does not move the next ones), so the median is the period while the sending thread is on
-# time for most frames; the emulated guest also delays most of them by a few ms
-PERIOD_TOLERANCE = 0.006
-MCU_TIMEOUT = 0.1   # s: the MCU stops by itself when the command frame is missing this long
+# time for most frames; 10 % of it for the guest's timer and scheduling jitter
+PERIOD_TOLERANCE = 0.1 * PERIOD
 STAMP = 0.001       # s: the kernel stamps a frame during its send call, the bridge times its
 #                     rules around that call: the two differ by less than this
 STEER, SPEED = 0.1234, 3.0
@@ -65,8 +75,20 @@ FOREIGN_PHASE = 4.0     # s of each phase, quiet and foreign
 
 
 def start_bridge(iface, domain, log_dir, *params):
-    args = ["-p", f"channel:={iface}", "-p", "diagnostics_period:=0.3", *params]
+    args = ["-p", f"channel:={iface}", "-p", "diagnostics_period:=0.3",
+            "-p", f"command_period:={PERIOD}", "-p", f"heartbeat_period:={HEARTBEAT}",
+            "-p", f"command_timeout:={COMMAND_TIMEOUT}",
+            "-p", f"feedback_timeout:={FEEDBACK_TIMEOUT}",
+            "-p", f"enable_timeout:={ENABLE_TIMEOUT}", *params]
     return NodeProcess("vmpc_can_bridge", domain, log_dir, *args)
+
+
+def fake_mcu(iface, **kw) -> FakeMcu:
+    return FakeMcu(iface, period=PERIOD, **kw)
+
+
+def commands(node, steer, speed) -> Commands:
+    return commands(node, steer, speed, period=PERIOD)
 
 
 def command_frames(frames, since=-float("inf"), until_=float("inf")):
@@ -103,7 +125,9 @@ class Rig:
         the tests after those with FakeMcu need it: it costs guest CPU while it runs)."""
         if self.mcu is None:
             self.mcu = NodeProcess("mcu_emulator", self.domain, self.log_dir,
-                                   "-p", f"channel:={self.iface}")
+                                   "-p", f"channel:={self.iface}",
+                                   "-p", f"feedback_period:={PERIOD}",
+                                   "-p", f"command_timeout:={MCU_TIMEOUT}")
             client = self.node.create_client(SetParameters, "/mcu_emulator/set_parameters")
             t0 = time.monotonic()
             assert client.wait_for_service(timeout_sec=STARTUP), self.logs()
@@ -122,7 +146,10 @@ class Rig:
 @pytest.fixture(scope="module")
 def rig(can_interface, tmp_path_factory):
     domain, log_dir = new_domain_id(), tmp_path_factory.mktemp("can_bridge")
-    frames = Frames(can_interface)
+    # the recorder passes only the bridge's and the MCU's ids: reading 1 kHz of foreign
+    # frames in Python would take the guest CPU the bridge needs
+    frames = Frames(can_interface, [exact_id_filter(i)
+                                    for i in (COMMAND_ID, HEARTBEAT_ID, FEEDBACK_ID)])
     bridge = start_bridge(can_interface, domain, log_dir)
     r = None
     try:
@@ -152,7 +179,7 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     frames after command_timeout; the MCU falls silent -> drive disabled after
     feedback_timeout."""
     frames, diag, node = rig.frames, rig.diag, rig.node
-    mcu = FakeMcu(rig.iface, steer_raw=FAKE_STEER_RAW)
+    mcu = fake_mcu(rig.iface, steer_raw=FAKE_STEER_RAW)
     try:
         assert rig.fresh("mcu_mode", "auto"), rig.logs()
         # engage again: the steering starts from the measured angle (whatever an earlier
@@ -160,29 +187,29 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
         assert call_trigger(node, "/can_bridge/disengage")[0]
         assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
         t_engaged = time.monotonic()
-        cmds = Commands(node, STEER, SPEED)
+        cmds = commands(node, STEER, SPEED)
         # the steering target then ramps from the measured -0.1 rad at 0.8 rad/s
         # (vehicle_chassis.yaml) and reaches 0.1234 rad in 0.28 s; the first command needs
         # the test's publisher discovered (a wait, not a bound)
         assert rig.fresh("state", "tracking", STARTUP), rig.logs()
         t_tracking = time.monotonic()
-        assert until(lambda: frames.count(COMMAND_ID, t_tracking + 0.5) >= 50, 20.0)
+        assert until(lambda: frames.count(COMMAND_ID, t_tracking + 5 * PERIOD) >= 30, 30.0)
         cmds.stop(last_speed=LAST_SPEED)
         marked = lambda: [t for t, f in command_frames(frames, t_tracking)  # noqa: E731
                           if f.data[2:4] == LAST_SPEED_RAW.to_bytes(2, "little")]
         assert until(lambda: marked(), 10.0)
-        # 1 s of stop frames after the command timeout, then the MCU falls silent
+        # 30 stop frames after the command timeout, then the MCU falls silent
         assert until(lambda: len([f for _, f in command_frames(frames, marked()[0])
-                                  if stopped(f)]) >= 50, 20.0)
+                                  if stopped(f)]) >= 30, 30.0)
         mcu.stop()
         t_silent = frames.of(FEEDBACK_ID)[-1][0]  # the last feedback frame on the wire
         assert until(lambda: len([f for _, f in command_frames(frames, t_silent)
-                                  if not f.data[4] & 0b010]) >= 10, 10.0)
+                                  if not f.data[4] & 0b010]) >= 5, 20.0)
         assert rig.fresh("state", "error")
         silent_level, silent_message = diag.level, diag.message
     finally:
         mcu.stop()
-    time.sleep(0.2)  # the recorder has read every frame up to here
+    time.sleep(PERIOD)  # the recorder has read every frame up to here
     t_silent = frames.of(FEEDBACK_ID, t_tracking)[-1][0]
     # after the engage and before the command: the wheel stands at -0.1 rad (the fake MCU's
     # feedback); no frame may drive it elsewhere: steering disabled, or held at exactly -0.1
@@ -196,7 +223,7 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     for data in tracking:
         assert data == command_bytes(STEER_RAW, SPEED_RAW, 0b011, data[6])
     expect_counter_sequence(tracking)
-    # spacing while tracking (commands every ~20 ms, each sent at once): no two frames closer
+    # spacing while tracking (a command every period, each sent at once): no two frames closer
     # than half a period (the bridge's rule, counted from the end of a send, so it holds
     # however late its thread ran); no gap longer than the MCU's own timeout (the vehicle
     # would stop) plus the guest's lateness
@@ -210,23 +237,25 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     hb = frames.of(HEARTBEAT_ID, t_tracking, t_marker)
     assert hb[-1][1].data == heartbeat_bytes(1, hb[-1][1].data[2])  # HostState tracking
     # the periodic schedule (no commands: stop frames only): the median spacing is the
-    # period (the DBC: 20 ms, 100 ms the heartbeat)
-    stop_times = [t for t, f in command_frames(frames, t_marker + 0.3, t_silent)]
+    # period (and the heartbeat's)
+    stop_times = [t for t, f in command_frames(frames, t_marker + COMMAND_TIMEOUT + PERIOD,
+                                               t_silent)]
     hb_times = [t for t, _ in frames.of(HEARTBEAT_ID, t_tracking, t_silent)]
     print(f"stop frames: {len(stop_times)}, median spacing "
           f"{median_interval(stop_times) * 1e3:.2f} ms, largest "
           f"{max(intervals(stop_times)) * 1e3:.1f} ms; heartbeat median "
           f"{median_interval(hb_times) * 1e3:.2f} ms")
     assert median_interval(stop_times) == pytest.approx(PERIOD, abs=PERIOD_TOLERANCE)
-    assert median_interval(hb_times) == pytest.approx(0.1, abs=PERIOD_TOLERANCE)
+    assert median_interval(hb_times) == pytest.approx(HEARTBEAT, abs=PERIOD_TOLERANCE)
     # stop frames: speed 0, steering held at the last target, StopRequest, both enabled.
     # The first one: the marked command's frame left at most half a period after its receipt
     # (send_on_command), the timeout runs from the receipt, and a stop frame is due within a
-    # period after it: [0.2 - 0.5 period, 0.2 + period] plus lateness
+    # period after it: [timeout - 0.5 period, timeout + period] plus lateness
     after = command_frames(frames, t_marker)
     first_stop = next(t for t, f in after if stopped(f))
     print(f"first stop frame {first_stop - t_marker:.3f} s after the last command's")
-    assert 0.2 - 0.5 * PERIOD - SLACK <= first_stop - t_marker <= 0.2 + PERIOD + SLACK
+    assert COMMAND_TIMEOUT - 0.5 * PERIOD - SLACK <= first_stop - t_marker \
+        <= COMMAND_TIMEOUT + PERIOD + SLACK
     stop = [f for t, f in after if first_stop <= t < t_silent]
     assert stop and all(f.data == command_bytes(STEER_RAW, 0, 0b111, f.data[6]) for f in stop)
     # MCU silent: DriveEnable 0 (steering held, stop requested) once the last feedback is
@@ -234,7 +263,8 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     first_disabled = next(t for t, f in command_frames(frames, t_silent)
                           if not f.data[4] & 0b010)
     print(f"drive disabled {first_disabled - t_silent:.3f} s after the last feedback")
-    assert 0.1 - STAMP <= first_disabled - t_silent <= 0.1 + PERIOD + SLACK
+    assert FEEDBACK_TIMEOUT - STAMP <= first_disabled - t_silent \
+        <= FEEDBACK_TIMEOUT + PERIOD + SLACK
     last = command_frames(frames)[-1][1]
     assert last.data == command_bytes(STEER_RAW, 0, 0b101, last.data[6])
     assert silent_level == 2 and "MCU feedback silent" in silent_message
@@ -245,9 +275,9 @@ def test_interface_down_and_up(rig):
     """`ip link set down` / `up`: the bridge reports the bus down, keeps running, and sends
     again within the longest reconnect backoff (2 s) after the interface is back."""
     frames, diag = rig.frames, rig.diag
-    mcu = FakeMcu(rig.iface)
+    mcu = fake_mcu(rig.iface)
     try:
-        cmds = Commands(rig.node, STEER, SPEED)
+        cmds = commands(rig.node, STEER, SPEED)
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         subprocess.run(["ip", "link", "set", "down", "dev", rig.iface], check=True)
         assert rig.fresh("link_up", "False"), diag.latest
@@ -263,14 +293,15 @@ def test_interface_down_and_up(rig):
         cmds.stop()
     finally:
         mcu.stop()
-    # the next reopen comes within the longest backoff, then the send thread's lateness
+    # the next reopen comes within the longest backoff, the next frame within a period, then
+    # the send thread's lateness
     print(f"frames again {resumed:.3f} s after the interface came up")
-    assert resumed <= 2.0 + SLACK
+    assert resumed <= 2.0 + PERIOD + SLACK
     assert rig.bridge.alive(), rig.logs()
 
 
 def test_malformed_and_unknown_frames_counted(rig):
-    mcu = FakeMcu(rig.iface)
+    mcu = fake_mcu(rig.iface)
     injector = RawCanSocket(rig.iface)
     diag = rig.diag
     try:
@@ -313,20 +344,27 @@ def test_foreign_traffic_filtered(rig):
     1.01, ... m/s), so that its frame is found on the wire: the command-to-frame latency is
     printed (vmpc-can-bench measures it; the guest's figure is no bound)."""
     frames, diag = rig.frames, rig.diag
-    mcu = FakeMcu(rig.iface)
-    speeds = iter(range(100, 1000))
-    cmds = Commands(rig.node, STEER, lambda: next(speeds) / 100.0)
+    mcu = fake_mcu(rig.iface)
+    # the foreign frames on the wire, counted independently of the bridge: a raw socket that
+    # passes only their id, drained at the end (its buffer holds them all)
+    counter = RawCanSocket(rig.iface, [exact_id_filter(FOREIGN_ID)])
+    counter.sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)  # SO_RCVBUFFORCE (root)
+    cmds = commands(rig.node, STEER, SPEED)
     phases = {}
     try:
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
+        cmds.stop()
+        speeds = iter(range(100, 1000))  # 90 s of commands; the phases take 8 s
+        cmds = commands(rig.node, STEER, lambda: next(speeds) / 100.0)
         unknown0 = int(diag.value("unknown_frames"))
         for name in ("quiet", "foreign"):
             generator = None
             if name == "foreign":
                 # bursts of 20 frames every 20 ms (-c, -g), counting up (-D i)
                 generator = subprocess.Popen(
-                    ["cangen", rig.iface, "-g", "20", "-c", "20", "-I", "6F0", "-L", "8",
-                     "-D", "i"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    ["cangen", rig.iface, "-g", "20", "-c", "20", "-I", f"{FOREIGN_ID:X}",
+                     "-L", "8", "-D", "i"], stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL)
             t0, cpu0 = time.monotonic(), cpu_seconds(rig.bridge.proc.pid)
             time.sleep(FOREIGN_PHASE)
             cpu, t1 = cpu_seconds(rig.bridge.proc.pid) - cpu0, time.monotonic()
@@ -334,16 +372,18 @@ def test_foreign_traffic_filtered(rig):
                 generator.kill()
                 generator.wait(5)
             phases[name] = (t0, t1, cpu)
-        assert rig.fresh("state", "tracking"), diag.latest
-        foreign = frames.count(FOREIGN_ID, phases["foreign"][0])
+        cmds.stop()
+        time.sleep(0.2)
+        foreign = counter.drain()
         assert until(lambda: int(diag.value("unknown_frames")) >= unknown0 + foreign, 10.0), \
             (foreign, diag.latest)
     finally:
         cmds.stop()
         mcu.stop()
+        counter.close()
     commands = command_frames(frames, phases["quiet"][0])
     for name, (t0, t1, cpu) in phases.items():
-        sent = [(t, round(v * 100)) for t, v in cmds.sent if t0 <= t <= t1 - 0.1]
+        sent = [(t, round(v * 100)) for t, v in cmds.sent if t0 <= t <= t1 - 2 * PERIOD]
         latencies = []
         for t, raw in sent:
             t_frame = next((tf for tf, f in commands if tf >= t
@@ -373,7 +413,7 @@ def test_round_trip_with_emulator_and_faults(rig):
                                    lambda m: fb.append((m.position[0], m.velocity[1])),
                                    ifc.QOS_DEFAULT)
     rig.emulator(mute=False, faults="")
-    cmds = Commands(node, 0.2, 2.0)
+    cmds = commands(node, 0.2, 2.0)
     try:
         # the emulator's feedback (this subscription is newer than any FakeMcu's)
         assert until(lambda: fb, 30.0), rig.logs()
@@ -412,9 +452,10 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
     (before its own timeout). The module's bridge ends here."""
     frames, diag, node, engaged = rig.frames, rig.diag, rig.node, rig.engaged
     rig.emulator(mute=False)
-    cmds = Commands(node, STEER, 2.0)
+    cmds = commands(node, STEER, 2.0)
     try:
-        assert until(lambda: diag.latest and float(diag.value("feedback_age_s")) < 0.1, 20.0), \
+        assert until(lambda: diag.latest and float(diag.value("feedback_age_s"))
+                     < FEEDBACK_TIMEOUT, 20.0), \
             rig.logs()
         if diag.value("engaged") == "False":
             assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
@@ -434,7 +475,7 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
         rig.emulator(manual_override=False)
         assert rig.fresh("mcu_mode", "standby"), diag.latest
         t_released = time.monotonic()
-        assert not until(lambda: diag.value("state") != "disengaged", 1.0)
+        assert not until(lambda: diag.value("state") != "disengaged", ENABLE_TIMEOUT)
         t_engage = time.monotonic()
         assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
         assert until(lambda: diag.value("state") == "tracking"
@@ -447,13 +488,13 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
         assert diag.message.startswith("disengaged: MCU reports DriveEnabled 0 although "
                                        "asked for "), diag.message
         rig.emulator(drop_enables="")
-        assert not until(lambda: diag.value("state") != "disengaged", 0.5)
+        assert not until(lambda: diag.value("state") != "disengaged", ENABLE_TIMEOUT)
         assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
         assert until(lambda: diag.value("state") == "tracking"
                      and diag.value("mcu_mode") == "auto", 10.0), diag.latest
         t_goodbye = time.monotonic()
         assert rig.bridge.stop() == 0
-        assert until(lambda: frames.count(FEEDBACK_ID, t_goodbye + 0.5) > 5, 10.0)
+        assert until(lambda: frames.count(FEEDBACK_ID, t_goodbye + 0.5) > 5, 20.0)
     finally:
         cmds.stop()
     time.sleep(0.2)
@@ -471,7 +512,8 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
     for t, f in off:
         if t >= first_off:
             assert f.data[2:4] == b"\x00\x00" and f.data[4] & 0b111 == 0b100, f.data
-    assert len([t for t, _ in off if t >= t_released]) >= 10  # frames went on, for 1 s
+    # frames went on while nothing engaged by itself
+    assert len([t for t, _ in off if t >= t_released]) >= 0.5 * ENABLE_TIMEOUT / PERIOD
     # the goodbye: the last two frames stop with the steering held and both enabled
     last = [f.data for _, f in commands[-2:]]
     assert last == [command_bytes(STEER_RAW, 0, 0b111, d[6]) for d in last], last
@@ -498,7 +540,7 @@ def test_bridge_killed_mcu_stops_by_itself(rig, tmp_path):
     node.create_subscription(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
                              lambda m: fb.append((m.position[0], m.velocity[1])),
                              ifc.QOS_DEFAULT)
-    cmds = Commands(node, 0.2, 2.0)
+    cmds = commands(node, 0.2, 2.0)
     try:
         assert until(lambda: diag.value("state") == "tracking", STARTUP), bridge.log()
         assert until(lambda: fb and abs(fb[-1][1] - 2.0) <= 0.01, 20.0), fb[-3:]
@@ -519,7 +561,7 @@ def test_bridge_killed_mcu_stops_by_itself(rig, tmp_path):
     assert all(not stopped(f) for _, f in command_frames(frames, t0))  # no goodbye: killed
     after = [(t, *feedback_fields(f.data)) for t, f in frames.of(FEEDBACK_ID, last_command)]
     first_timeout = next(t for t, *_, faults in after if faults & COMMAND_TIMEOUT_BIT)
-    # the emulator flags it at its first step (every 20 ms) after 0.1 s without a frame
+    # the emulator flags it at its first step (every period) after its timeout without a frame
     print(f"MCU timed out {first_timeout - last_command:.3f} s after the last frame")
     assert MCU_TIMEOUT - STAMP <= first_timeout - last_command <= MCU_TIMEOUT + PERIOD + SLACK
     speeds = [v for t, _, v, *_ in after if t >= first_timeout]

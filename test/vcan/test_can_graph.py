@@ -1,12 +1,12 @@
 """The whole graph through CAN on a real vcan: vmpc_controller -> can_bridge -> vcan0 ->
 mcu_emulator -> actuator_command -> chassis_sim (vmpc-bringup --can), in real processes.
 
-The VM of make test-vcan emulates its CPUs in software (about 10x slower than the host), so the
+The VM of make test-vcan emulates its CPUs in software (5-20x slower than the host), so the
 graph runs in slow motion: sim time at 0.1x wall time (chassis_sim's /clock). The CAN nodes keep
-their wall-clock timing (20 ms frames), and the controller's command every 0.02 s of sim time
-comes every 0.2 s of wall time, right at the bridge's 0.2 s command timeout: the bridge gets
-1 s here. Bound on the tracking error: the double-lane
-road at 15 km/h (the paper's Section 5 speed) starts straight, and the graph without CAN tracks
+their wall-clock timing (frames every 0.1 s: the CAN side's own slow motion, SCALE), and the
+controller's command every 0.02 s of sim time comes every 0.2 s of wall time, right at the
+bridge's 0.2 s command timeout: the bridge gets 1 s here. Bound on the tracking error: the
+double-lane road at 15 km/h (the paper's Section 5 speed) starts straight, and the graph without CAN tracks
 it within a few cm (test/test_graph.py: 25-30 mm at 50 km/h); 0.10 m allows for the extra
 servo lag of the emulated MCU. Measured: 2.1-9.4 mm over 6 s of sim time (94-99 s of wall
 time).
@@ -38,17 +38,26 @@ SPEED = 15 / 3.6
 SIM_SECONDS = 6.0
 COMMAND_TIMEOUT = 1.0   # s, the bridge's here (module docstring)
 COMMAND_PERIOD = 0.2    # s of wall time: the controller's 0.02 s of sim time at 0.1x
-PERIOD = 0.02           # s: the command frame's GenMsgCycleTime (config/mcu_chassis.dbc)
-SLACK = 0.1             # s: a thread's lateness in the VM (test_can_bridge.py)
+# the CAN side in slow motion as in test_can_bridge.py (its module docstring): frames every
+# 0.1 s (the DBC's 20 ms x 5), the bridge's feedback and enable timeouts and the MCU's own
+# command timeout x 5
+SCALE = 5.0
+PERIOD = 0.02 * SCALE
+CAN_PARAMS = {
+    "can_bridge": ["-p", f"command_timeout:={COMMAND_TIMEOUT}", "-p", "diagnostics_period:=0.5",
+                   "-p", f"command_period:={PERIOD}", "-p", f"heartbeat_period:={0.1 * SCALE}",
+                   "-p", f"feedback_timeout:={0.1 * SCALE}",
+                   "-p", f"enable_timeout:={0.5 * SCALE}"],
+    "mcu_emulator": ["-p", f"feedback_period:={PERIOD}", "-p", f"command_timeout:={0.1 * SCALE}"],
+}
+SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 
 
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
-                     can_channel=can_interface,
-                     extra={"can_bridge": ["-p", f"command_timeout:={COMMAND_TIMEOUT}",
-                                           "-p", "diagnostics_period:=0.5"]})
+                     can_channel=can_interface, extra=CAN_PARAMS)
     road = load_road("double_lane")
     ref = ReferencePath.from_points(road.path.x, road.path.y)
     truth, actuator, bridge = [], [], {}
