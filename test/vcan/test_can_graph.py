@@ -6,9 +6,9 @@ graph runs in slow motion: sim time at 0.1x wall time (chassis_sim's /clock). Th
 their wall-clock timing (frames every 0.1 s: the CAN side's own slow motion, SCALE), and the
 controller's command every 0.02 s of sim time comes every 0.2 s of wall time, right at the
 bridge's 0.2 s command timeout: the bridge gets 1 s here. Bound on the tracking error: the
-double-lane road at 15 km/h (the paper's Section 5 speed) starts straight, and the graph without CAN tracks
-it within a few cm (test/test_graph.py: 25-30 mm at 50 km/h); 0.10 m allows for the extra
-servo lag of the emulated MCU. Measured: 2.1-9.4 mm over 6 s of sim time (94-99 s of wall
+double-lane road at 15 km/h (the paper's Section 5 speed) starts straight, and the graph without
+CAN tracks it within a few cm (test/test_graph.py: 25-30 mm at 50 km/h); 0.10 m allows for the
+extra servo lag of the emulated MCU. Measured: 2.1-9.4 mm over 6 s of sim time (94-99 s of wall
 time).
 
 Then the controller dies (SIGKILL) and the graph must end in the MCU's stop: the bridge, still
