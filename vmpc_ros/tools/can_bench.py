@@ -10,7 +10,9 @@ phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign t
 0x6F0; from can-utils' `cangen` where installed, else from a thread of this process, which
 costs this process CPU). The foreign frames reported are the ones counted on the bus, and the
 bridge's CPU time per phase is read from /proc.
-Prints median, p99 and max per phase, and JSON with --json.
+Prints per phase the latency's median, p99 and max, the command frames' rate and largest gap
+(the kernel's receive stamps; the DBC's period is 20 ms, the MCU stops after 100 ms without a
+frame), and JSON with --json.
 
 Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
 a VM where the kernel has none). Without it: exit 2 with the reason.
@@ -49,6 +51,8 @@ class Phase:
     max: float               # s
     foreign_frames: int
     bridge_cpu: float        # s of CPU time the bridge process used during the phase
+    frame_rate: float        # command frames per second on the wire
+    max_frame_gap: float     # s: the largest gap between two command frames (kernel stamps)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -79,7 +83,8 @@ class _Bus:
                                                      codec.heartbeat.frame_id,
                                                      codec.feedback.frame_id})
         self.codec = codec
-        self.frames: list[tuple[float, int]] = []   # (monotonic, SpeedTarget raw)
+        # (monotonic at receipt, SpeedTarget raw, the kernel's receive stamp: CLOCK_REALTIME)
+        self.frames: list[tuple[float, int, float]] = []
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=f, daemon=True)
                          for f in (self._mcu, self._listen)]
@@ -107,7 +112,8 @@ class _Bus:
             msg = self.bus.recv(0.02)
             self.counter.drain()
             if msg is not None and msg.arbitration_id == command_id:
-                self.frames.append((time.monotonic(), int.from_bytes(msg.data[2:4], "little")))
+                self.frames.append((time.monotonic(), int.from_bytes(msg.data[2:4], "little"),
+                                    msg.timestamp))
 
     @property
     def foreign_seen(self) -> int:
@@ -180,7 +186,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         # warm-up: until the bridge frames the commands (it tracks once it has both the MCU's
         # feedback and a command)
         first = 100 + k
-        while not any(r >= first for _, r in bus.frames):
+        while not any(r >= first for _, r, _ in bus.frames):
             if bridge.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
             publish_for(0.5)
@@ -218,14 +224,18 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
             for t, raw in window:
                 # the first frame that carries this command or a newer one (a command that a
                 # newer one overtook before the next frame is never framed itself)
-                t_frame = next((tf for tf, r in frames if r >= raw and tf >= t), None)
+                t_frame = next((tf for tf, r, _ in frames if r >= raw and tf >= t), None)
                 if t_frame is not None:
                     latencies.append(t_frame - t)
             if not latencies:
                 raise RuntimeError(f"no command frame matched in phase {name}")
+            stamps = [ts for tf, _, ts in frames if t0 <= tf <= t1]
+            gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+            frame_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 \
+                else 0.0
             phases.append(Phase(name, rate, len(window), len(latencies),
                                 statistics.median(latencies), _p99(latencies), max(latencies),
-                                result[0], cpu))
+                                result[0], cpu, frame_rate, max(gaps, default=float("nan"))))
         return phases
     finally:
         executor.shutdown()
@@ -272,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
               f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames "
               f"counted = {p.foreign_frames / args.seconds:.0f}/s); bridge CPU "
-              f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core")
+              f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core; command frames "
+              f"{p.frame_rate:.1f}/s, largest gap {p.max_frame_gap * 1e3:.1f} ms")
     if args.json:
         args.json.write_text(json.dumps([asdict(p) for p in phases], indent=2) + "\n")
     return 0
