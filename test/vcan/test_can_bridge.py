@@ -87,8 +87,8 @@ def fake_mcu(iface, **kw) -> FakeMcu:
     return FakeMcu(iface, period=PERIOD, **kw)
 
 
-def commands(node, steer, speed) -> Commands:
-    return commands(node, steer, speed, period=PERIOD)
+def command_publisher(node, steer, speed) -> Commands:
+    return Commands(node, steer, speed, period=PERIOD)
 
 
 def command_frames(frames, since=-float("inf"), until_=float("inf")):
@@ -187,7 +187,7 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
         assert call_trigger(node, "/can_bridge/disengage")[0]
         assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
         t_engaged = time.monotonic()
-        cmds = commands(node, STEER, SPEED)
+        cmds = command_publisher(node, STEER, SPEED)
         # the steering target then ramps from the measured -0.1 rad at 0.8 rad/s
         # (vehicle_chassis.yaml) and reaches 0.1234 rad in 0.28 s; the first command needs
         # the test's publisher discovered (a wait, not a bound)
@@ -277,7 +277,7 @@ def test_interface_down_and_up(rig):
     frames, diag = rig.frames, rig.diag
     mcu = fake_mcu(rig.iface)
     try:
-        cmds = commands(rig.node, STEER, SPEED)
+        cmds = command_publisher(rig.node, STEER, SPEED)
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         subprocess.run(["ip", "link", "set", "down", "dev", rig.iface], check=True)
         assert rig.fresh("link_up", "False"), diag.latest
@@ -349,13 +349,13 @@ def test_foreign_traffic_filtered(rig):
     # passes only their id, drained at the end (its buffer holds them all)
     counter = RawCanSocket(rig.iface, [exact_id_filter(FOREIGN_ID)])
     counter.sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)  # SO_RCVBUFFORCE (root)
-    cmds = commands(rig.node, STEER, SPEED)
+    cmds = command_publisher(rig.node, STEER, SPEED)
     phases = {}
     try:
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         cmds.stop()
         speeds = iter(range(100, 1000))  # 90 s of commands; the phases take 8 s
-        cmds = commands(rig.node, STEER, lambda: next(speeds) / 100.0)
+        cmds = command_publisher(rig.node, STEER, lambda: next(speeds) / 100.0)
         unknown0 = int(diag.value("unknown_frames"))
         for name in ("quiet", "foreign"):
             generator = None
@@ -413,7 +413,7 @@ def test_round_trip_with_emulator_and_faults(rig):
                                    lambda m: fb.append((m.position[0], m.velocity[1])),
                                    ifc.QOS_DEFAULT)
     rig.emulator(mute=False, faults="")
-    cmds = commands(node, 0.2, 2.0)
+    cmds = command_publisher(node, 0.2, 2.0)
     try:
         # the emulator's feedback (this subscription is newer than any FakeMcu's)
         assert until(lambda: fb, 30.0), rig.logs()
@@ -452,7 +452,7 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
     (before its own timeout). The module's bridge ends here."""
     frames, diag, node, engaged = rig.frames, rig.diag, rig.node, rig.engaged
     rig.emulator(mute=False)
-    cmds = commands(node, STEER, 2.0)
+    cmds = command_publisher(node, STEER, 2.0)
     try:
         assert until(lambda: diag.latest and float(diag.value("feedback_age_s"))
                      < FEEDBACK_TIMEOUT, 20.0), \
@@ -540,7 +540,7 @@ def test_bridge_killed_mcu_stops_by_itself(rig, tmp_path):
     node.create_subscription(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
                              lambda m: fb.append((m.position[0], m.velocity[1])),
                              ifc.QOS_DEFAULT)
-    cmds = commands(node, 0.2, 2.0)
+    cmds = command_publisher(node, 0.2, 2.0)
     try:
         assert until(lambda: diag.value("state") == "tracking", STARTUP), bridge.log()
         assert until(lambda: fb and abs(fb[-1][1] - 2.0) <= 0.01, 20.0), fb[-3:]
