@@ -54,3 +54,11 @@ def raw_can(can_interface):
     yield open_socket
     for s in opened:
         s.close()
+
+
+def pytest_runtest_logreport(report):
+    """A failure's report at once, not only in the summary: a VM killed at VCAN_VM_TIMEOUT
+    never prints the summary, and in the emulated guest it comes minutes later."""
+    if report.failed:
+        print(f"\n{report.nodeid} ({report.when}) FAILED:\n{report.longreprtext[-4000:]}",
+              flush=True)
