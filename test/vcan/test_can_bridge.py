@@ -136,6 +136,16 @@ class Rig:
         results = set_parameters(self.node, "mcu_emulator", **values)
         assert all(r.successful for r in results), (values, results)
 
+    def engage(self, timeout: float = 20.0) -> None:
+        """~/engage until it is accepted. It is refused while the MCU's feedback is older than
+        feedback_timeout (the supervisor's rule, test_can_safety.py); in the guest the bridge's
+        receiving thread can run that late (measured: 0.73 s against the slowed 0.5 s), so an
+        operator's retry is part of the procedure here."""
+        answers = []
+        ok = until(lambda: answers.append(call_trigger(self.node, "/can_bridge/engage"))
+                   or answers[-1] == (True, "engaged"), timeout)
+        assert ok, answers[-3:]
+
     def fresh(self, key: str, value: str, timeout: float = 10.0) -> bool:
         """The diagnostics say key = value in a status published after this call."""
         self.diag.latest = None
@@ -185,7 +195,7 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
         # engage again: the steering starts from the measured angle (whatever an earlier
         # test left as the last target)
         assert call_trigger(node, "/can_bridge/disengage")[0]
-        assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
+        rig.engage()
         t_engaged = time.monotonic()
         cmds = command_publisher(node, STEER, SPEED)
         # the steering target then ramps from the measured -0.1 rad at 0.8 rad/s
@@ -278,6 +288,9 @@ def test_interface_down_and_up(rig):
     mcu = fake_mcu(rig.iface)
     try:
         cmds = command_publisher(rig.node, STEER, SPEED)
+        assert rig.fresh("mcu_mode", "auto", 20.0), rig.logs()
+        if diag.value("engaged") == "False":
+            rig.engage()
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         subprocess.run(["ip", "link", "set", "down", "dev", rig.iface], check=True)
         assert rig.fresh("link_up", "False"), diag.latest
@@ -352,6 +365,10 @@ def test_foreign_traffic_filtered(rig):
     cmds = command_publisher(rig.node, STEER, SPEED)
     phases = {}
     try:
+        assert until(lambda: diag.latest and float(diag.value("feedback_age_s"))
+                     < FEEDBACK_TIMEOUT, 20.0), rig.logs()
+        if diag.value("engaged") == "False":
+            rig.engage()
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         cmds.stop()
         speeds = iter(range(100, 1000))  # 90 s of commands; the phases take 8 s
@@ -418,7 +435,7 @@ def test_round_trip_with_emulator_and_faults(rig):
         # the emulator's feedback (this subscription is newer than any FakeMcu's)
         assert until(lambda: fb, 30.0), rig.logs()
         if rig.fresh("engaged", "False", 2.0):
-            assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
+            rig.engage()
         # servo: 0.8 rad/s rate limit and 50 ms lag -> 0.2 rad after ~0.4 s; drive:
         # 1.5 m/s^2 -> 2 m/s after 1.33 s (config/mcu_emulator.yaml)
         at_target = lambda: fb and abs(fb[-1][0] - 0.2) <= 1e-4 \
@@ -458,7 +475,7 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
                      < FEEDBACK_TIMEOUT, 20.0), \
             rig.logs()
         if diag.value("engaged") == "False":
-            assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
+            rig.engage()
         assert until(lambda: diag.value("state") == "tracking"
                      and diag.value("mcu_mode") == "auto", 20.0), diag.latest
         assert until(lambda: engaged and engaged[-1] is True, 10.0), engaged
@@ -477,7 +494,7 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
         t_released = time.monotonic()
         assert not until(lambda: diag.value("state") != "disengaged", ENABLE_TIMEOUT)
         t_engage = time.monotonic()
-        assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
+        rig.engage()
         assert until(lambda: diag.value("state") == "tracking"
                      and diag.value("mcu_mode") == "auto", 10.0), diag.latest
         assert engaged[-1] is True
@@ -489,7 +506,7 @@ def test_driver_take_over_re_engage_and_goodbye(rig):
                                        "asked for "), diag.message
         rig.emulator(drop_enables="")
         assert not until(lambda: diag.value("state") != "disengaged", ENABLE_TIMEOUT)
-        assert call_trigger(node, "/can_bridge/engage") == (True, "engaged")
+        rig.engage()
         assert until(lambda: diag.value("state") == "tracking"
                      and diag.value("mcu_mode") == "auto", 10.0), diag.latest
         t_goodbye = time.monotonic()
