@@ -118,7 +118,8 @@ class Rig:
     mcu: NodeProcess | None = None
 
     def logs(self) -> str:
-        return self.bridge.log()[-3000:] + (self.mcu.log()[-2000:] if self.mcu else "")
+        return self.bridge.log_path.read_text()[-3000:] + \
+            (self.mcu.log_path.read_text()[-2000:] if self.mcu else "")
 
     def emulator(self, **values) -> None:
         """Set parameters of the MCU emulator, started first if it is not running yet (only
@@ -177,7 +178,9 @@ def rig(can_interface, tmp_path_factory):
         frames.stop()
         mcu = r.mcu if r is not None else None
         alive = mcu is None or mcu.alive()
-        logs = bridge.log()[-3000:] + (mcu.log()[-2000:] if mcu else "")
+        # read from the files: a test may have stopped the bridge (its log closed) already
+        logs = bridge.log_path.read_text()[-3000:] + \
+            (mcu.log_path.read_text()[-2000:] if mcu else "")
         bridge.stop()
         if mcu is not None:
             mcu.stop()
