@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from ros_graph import NodeProcess, graph_env, new_domain_id, test_node, wait_for
 
+from ros_graph import NodeProcess, graph_env, new_domain_id, test_node, wait_for
 from vmpc_ros.ros import interfaces as ifc
 
 BIN = Path(sys.executable).parent
