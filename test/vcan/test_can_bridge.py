@@ -244,7 +244,7 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     # after the engage and before the command: the wheel stands at -0.1 rad (the fake MCU's
     # feedback); no frame may drive it elsewhere: steering disabled, or held at exactly -0.1
     first_track = next(t for t, f in command_frames(frames, t_engaged) if not stopped(f))
-    for t, f in command_frames(frames, t_engaged, first_track):
+    for _t, f in command_frames(frames, t_engaged, first_track):
         if f.data[4] & 0b001:
             assert int.from_bytes(f.data[0:2], "little", signed=True) == FAKE_STEER_RAW, f.data
     t_marker = marked()[0]

@@ -145,6 +145,9 @@ class McuModel:
         self._time += max(dt, 0.0)
         self._since_command += dt
         t, end, line = start, self._time, self._steer_line
+        if self.manual_override:  # the driver has the wheel from now on: the servo is not driven
+            line.clear()
+            self._delayed_steer = None
         while True:  # the servo over (start, end], piece by piece between the releases
             released = bool(line) and line[0][0] <= end
             until = max(line[0][0], t) if released else end
