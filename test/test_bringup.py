@@ -9,20 +9,41 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from ros_graph import graph_env, new_domain_id, wait_for
 
 BIN = Path(sys.executable).parent
+_started: list[tuple[subprocess.Popen, dict[str, int]]] = []
 
 
-def start(tmp_path):
+@pytest.fixture(autouse=True)
+def _no_graph_left_behind():
+    """A failed test must not leave a graph running (one did, for an hour, using a core)."""
+    yield
+    while _started:
+        proc, pids = _started.pop()
+        for pid in [*pids.values(), proc.pid]:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        proc.wait(10)
+
+
+def start(tmp_path, ignore_sigint: bool = False):
+    """vmpc-bringup in a process; `ignore_sigint`: started with SIGINT ignored, as a
+    background job of a non-interactive shell is."""
     err = (tmp_path / "bringup.err").open("w")
     proc = subprocess.Popen([str(BIN / "vmpc-bringup"), "--road", "double_lane", "--speed-kmh",
                              "30", "--plant", "st", "--real-time-factor", "1.0"],
                             env=graph_env(new_domain_id()), stdout=subprocess.DEVNULL,
-                            stderr=err, stdin=subprocess.DEVNULL)
+                            stderr=err, stdin=subprocess.DEVNULL,
+                            preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                            if ignore_sigint else None)
+    _started.append((proc, {}))
     text = lambda: (tmp_path / "bringup.err").read_text()  # noqa: E731
     assert wait_for(lambda: "started" in text(), 20.0), text()
     pids = {name: int(pid) for name, pid in re.findall(r"(\w+) \(pid (\d+)\)", text())}
+    _started[-1] = (proc, pids)
     assert set(pids) == {"path_server", "localization_bridge", "vmpc_controller", "chassis_sim"}
     return proc, pids, text
 
@@ -37,7 +58,8 @@ def alive(pid):
 
 
 def test_ctrl_c_stops_the_whole_graph(tmp_path):
-    proc, pids, text = start(tmp_path)
+    # also when SIGINT came in ignored (Python then raises no KeyboardInterrupt of its own)
+    proc, pids, text = start(tmp_path, ignore_sigint=True)
     time.sleep(3.0)
     assert all(alive(p) for p in pids.values())
     proc.send_signal(signal.SIGINT)

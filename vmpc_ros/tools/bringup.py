@@ -266,7 +266,11 @@ def main(argv: list[str] | None = None) -> int:
                          "0 (wall-clock time) or in [0.1, 50]")
     graph = Graph(spec_from_args(args, not args.no_sim, args.real_time_factor))
     stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append("SIGTERM"))
+    # Ctrl-C and SIGTERM stop the graph; SIGINT handled here, not left to Python's default:
+    # a process started in the background of a non-interactive shell inherits SIGINT ignored
+    # (and Python then never raises KeyboardInterrupt), which left a whole graph running
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stopping.append(signal.Signals(signum).name))
     graph.start()
     print(f"{PROG}: started {', '.join(f'{n} (pid {p.pid})' for n, p in graph.procs.items())}",
           file=sys.stderr, flush=True)
