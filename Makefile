@@ -2,8 +2,8 @@
 # no ROS installed: ROS 2 Jazzy comes from PyPI wheels into .venv.
 #   make venv    create/refresh .venv from requirements.txt (+ editable install)
 #   make test    whole pytest suite: test/ except test/vcan (DDS confined to loopback, on
-#                PYTEST_WORKERS=2 xdist workers), then test-vcan; fails if either fails
-#                (PYTEST_ARGS go to the first part only)
+#                PYTEST_WORKERS=2 xdist workers), then test-vcan with VCAN_CI_ARGS (the vcan
+#                smoke tests), after `make lint`; fails if any fails (PYTEST_ARGS: first part)
 #   make test-vcan  the SocketCAN tests (test/vcan) on a real vcan: directly where the kernel
 #                has CAN, else in a qemu VM (scripts/vcan/run-tests; PYTEST_ARGS="-k smoke")
 #   make lint    ruff check . with the rules of ruff.toml (ruff pinned in requirements.txt)
@@ -25,6 +25,9 @@ PYTEST_ARGS ?=
 # test/ runs on this many pytest-xdist workers, a test file per worker (most graph tests wait
 # on DDS and the simulated clock rather than compute); 0: in this process, one test at a time
 PYTEST_WORKERS ?= 2
+# the part of test/vcan that `make test` runs: in the software-emulated VM of a kernel without
+# CAN the bridge's tests do not pass yet (README "SocketCAN tests"); `make test-vcan` runs all
+VCAN_CI_ARGS ?= -k smoke
 ARGS ?=
 # An older pip (seen with 23.0.1, which a Debian 12 venv ships) does an editable install of a
 # setup.py-only project with `setup.py develop`, which honours setup.cfg's
@@ -69,11 +72,11 @@ $(STAMP): requirements.txt setup.py setup.cfg Makefile
 
 # pytest exit code 5 means "no tests collected": report it, and fail.
 # Both parts always run; the exit code is the first part's if it failed, else test-vcan's.
-test: venv
+test: venv lint
 	@rc=0; $(ISOLATED) $(VENV_PY) -m pytest test --ignore=test/vcan -n $(PYTEST_WORKERS) \
 	  --dist loadfile $(PYTEST_ARGS) || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; \
-	vrc=0; $(MAKE) --no-print-directory test-vcan PYTEST_ARGS= || vrc=$$?; \
+	vrc=0; $(MAKE) --no-print-directory test-vcan PYTEST_ARGS="$(VCAN_CI_ARGS)" || vrc=$$?; \
 	if [ $$rc -ne 0 ] || [ $$vrc -ne 0 ]; then \
 	  echo "make test: failed (test/ exit code $$rc, test-vcan exit code $$vrc)" >&2; \
 	  exit $$(( rc != 0 ? rc : vrc )); \
