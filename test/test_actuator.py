@@ -92,16 +92,23 @@ def roll_continuous(vehicle, speed, kappa, x0, delta0, sent, tau, dead):
     return z
 
 
+def controller_with_sent_commands(sedan, controller_file, tau, dead, seed):
+    """(vehicle, MPC, commands): the sedan with the steering actuator (tau, dead), its MPC and
+    12 random commands it has already sent."""
+    vehicle = dataclasses.replace(sedan, steer_time_constant=tau, steer_dead_time=dead)
+    ctl = PathTrackingController(vehicle, load_controller(controller_file, "mpc"))
+    ctl.reset(0.0)
+    sent = list(np.random.default_rng(seed).normal(0.0, 0.02, 12))
+    for u in sent:
+        ctl.history.record(u)
+    return vehicle, ctl, sent
+
+
 @pytest.mark.parametrize("tau, dead", [(0.2, 0.08), (0.1, 0.05), (0.05, 0.02)])
 def test_state_is_rolled_over_the_commands_in_flight(sedan, controller_file, tau, dead):
     # step() starts its prediction at t + dead, when the new command starts acting: the roll
     # over the commands already sent against the continuous system
-    vehicle = dataclasses.replace(sedan, steer_time_constant=tau, steer_dead_time=dead)
-    ctl = PathTrackingController(vehicle, load_controller(controller_file, "mpc"))
-    ctl.reset(0.0)
-    sent = list(np.random.default_rng(5).normal(0.0, 0.02, 12))
-    for u in sent:
-        ctl.history.record(u)
+    vehicle, ctl, sent = controller_with_sent_commands(sedan, controller_file, tau, dead, seed=5)
     speed, kappa, x0 = 15.0, 0.004, np.array([0.2, -0.1, 0.02, 0.01])
     ctl._prediction_at(speed)
     delta0 = ctl.history.wheel_angle(0.0, dead)
@@ -157,12 +164,7 @@ def test_measurement_age_is_rolled_over_the_commands_acting_then(sedan, controll
                                                                   dead, age):
     # compensate_delays: from the measurement (age s ago) to now, with the wheel angle the
     # commands gave at the measurement, against solve_ivp over the same commands
-    vehicle = dataclasses.replace(sedan, steer_time_constant=tau, steer_dead_time=dead)
-    ctl = PathTrackingController(vehicle, load_controller(controller_file, "mpc"))
-    ctl.reset(0.0)
-    sent = list(np.random.default_rng(9).normal(0.0, 0.02, 12))
-    for u in sent:
-        ctl.history.record(u)
+    vehicle, ctl, sent = controller_with_sent_commands(sedan, controller_file, tau, dead, seed=9)
     speed, kappa, x0 = 15.0, -0.003, np.array([0.1, 0.05, -0.01, 0.02])
     got, ahead = ctl.compensate_delays(x0, speed, kappa, sent[-1], age)
     assert ahead == age and got.shape == (5,)
