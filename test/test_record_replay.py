@@ -145,7 +145,9 @@ def test_record_then_replay_gives_the_same_bytes_and_timing(tmp_path, storage):
                                  lambda d: received.append((time.monotonic(), d)), RELIABLE,
                                  raw=True)
         replay_log = (tmp_path / "replay.log").open("w")
-        replay = subprocess.Popen([str(BIN / "vmpc-replay"), str(bag), "--delay", "2.5",
+        # --delay: time for the replay's publisher to match this subscriber (2.5 s lost the
+        # first 6 messages once on an idle host)
+        replay = subprocess.Popen([str(BIN / "vmpc-replay"), str(bag), "--delay", "5.0",
                                    "--rate", str(RATE)],
                                   env=graph_env(domain), stdout=replay_log,
                                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
