@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from vmpc_ros.core.controller import PathTrackingController
 from vmpc_ros.core.params import config_dir, load_controller, load_vehicle
@@ -104,6 +104,8 @@ def test_the_command_loop_never_raises_and_every_command_is_within_the_limits(sa
 
 @PROPERTY
 @given(values=st.lists(any_float, min_size=9, max_size=9), stamp=st.integers(0, 2**63 - 1))
+# found by hypothesis: finite quaternion components whose squared norm overflows gave a NaN yaw
+@example(values=[0.0, 0.0, 4e57, 4.5e250, 3.7e291, -4.8e16, 0.0, 0.0, 0.0], stamp=0)
 def test_odometry_samples_are_finite_or_refused(values, stamp):
     s = odom_sample(stamp, *values)
     if s is not None:

@@ -195,12 +195,16 @@ def odom_sample(stamp: int, x: float, y: float, qx: float, qy: float, qz: float,
                 v_x: float, v_y: float, yaw_rate: float, pose_covariance=None,
                 twist_covariance=None) -> OdomSample | None:
     """The odometry the loop uses, from the fields of a nav_msgs/Odometry; None for a corrupt
-    one (non-finite value, zero quaternion): the node ignores it and the odom timeout stops.
+    one (non-finite value, a zero quaternion or one whose squared norm overflows): the node
+    ignores it and the odom timeout stops.
     The covariances (36 values each, row-major 6x6 over x, y, z, rot x, rot y, rot z) give the
     standard deviations of x, y and v_x (entries 0 and 7 of the pose, 0 of the twist); without
     them the standard deviations are 0 (always within the limits)."""
     values = (x, y, v_x, v_y, yaw_rate, qx, qy, qz, qw)
-    if not all(math.isfinite(v) for v in values) or qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
+    if not all(math.isfinite(v) for v in values):
+        return None
+    norm2 = qx * qx + qy * qy + qz * qz + qw * qw  # inf for components near 1e154 and above
+    if not 1e-12 <= norm2 < math.inf:
         return None
     position_std = 0.0 if pose_covariance is None else \
         max(_std(pose_covariance[0]), _std(pose_covariance[7]))
