@@ -84,7 +84,11 @@ def test_the_same_code_and_params_reproduce_every_recorded_command_exactly(drive
     # lags behind the 2x clock
     assert report.first_tick == 1
     assert report.ticks >= 250
-    assert all("at the end without" in n for n in report.notes), report.notes
+    # notes allowed: commands at the end without diagnostics (the recorder stopped between the
+    # two), and lockstep answers re-sent for a re-sent odometry (the simulator repeats its
+    # sensor data when an answer is late, as on a busy host)
+    assert all("at the end without" in n or "re-sent answers" in n for n in report.notes), \
+        report.notes
     assert report.steer.max_abs == 0.0 and report.speed.max_abs == 0.0
     assert report.first_difference is None
     assert rerun_cli.main([str(drive), "--params-file", str(CONFIG), "--tolerance", "0"]) == 0
@@ -162,3 +166,21 @@ def test_a_repeated_odometry_stamp_is_resolved_by_the_receipt_number_across_miss
     keyed = {"odom_stamp_ns": "30", "odom_key": odom_key(rec.odoms[6]), "tick": "6"}
     assert _odometry_of(rec, keyed, (None, None), "bag") == (rec.odoms[6], True)
     assert _odometry_of(rec, keyed | {"odom_key": ""}, (None, None), "bag") == (rec.odoms[6], False)
+
+
+def test_a_re_sent_lockstep_answer_is_left_out_and_a_missing_diagnostic_is_not():
+    """Pure, no bag: commands A(t=1), A(t=1) again (the node's re-sent answer to a repeated
+    odometry: same stamp and values), B(t=2), C(t=3), with diagnostics for t = 1, 2: the repeat
+    is counted and left out, C keeps None (a missing diagnostic stays visible); a command of
+    the same stamp but other values is no repeat."""
+    from collections import deque
+
+    from vmpc_ros.bags.decode import Command
+    from vmpc_ros.bags.rerun import pair_commands
+    a, b, c = Command(1, 0.1, 5.0), Command(2, 0.2, 5.0), Command(3, 0.3, 5.0)
+    paired, repeats = pair_commands([a, a, b, c], {1: deque(["d1"]), 2: deque(["d2"])})
+    assert repeats == 1
+    assert paired == [(a, "d1"), (b, "d2"), (c, None)]
+    other = Command(1, 0.15, 5.0)
+    paired, repeats = pair_commands([a, other], {1: deque(["d1"])})
+    assert repeats == 0 and paired == [(a, "d1"), (other, None)]

@@ -18,6 +18,7 @@ Reference values and their sources:
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from pathlib import Path
@@ -303,7 +304,8 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
     stop at 1 s). Every step gives exactly one odometry, stamped with its IMU message, equal to
     what the Localizer gives for the same inputs in this process (the filter's floats through
     CDR are exact; the yaw through the quaternion within 1e-12), with the covariance encoding
-    of vmpc_ros.estimation.localizer."""
+    of vmpc_ros.estimation.localizer. IMU-only probes stamped before the run come first, until
+    the bridge's odometry reaches this process."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -321,6 +323,7 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
     t0_ns = 1000 * 1_000_000_000
     steps = _lockstep_messages(np.random.default_rng(3), 200, t0_ns)
     odoms: dict[int, list] = {}
+    probes: list = []
     try:
         with test_node(domain) as node:
             pub_imu = node.create_publisher(Imu, ifc.TOPIC_IMU, ifc.QOS_IMU)
@@ -336,6 +339,19 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
             assert wait_for(lambda: pub_imu.get_subscription_count() > 0
                             and pub_pose.get_subscription_count() > 0
                             and node.count_publishers(ifc.TOPIC_ODOM) > 0, 20.0), proc.log()
+            # probes: IMU-only messages before t0 until one's odometry arrives. Seeing the
+            # bridge's odometry writer does not mean it has matched this reader yet (DDS
+            # discovery is per side); an odometry published before that is lost. The reference
+            # below gets the same probes.
+            for i in range(30):
+                probe = copy.deepcopy(steps[0][1])
+                probe.header.stamp = _stamp(t0_ns - 1_000_000_000 + i * 10_000_000)
+                probes.append(probe)
+                pub_imu.publish(probe)
+                if wait_for(lambda: len(odoms) > 0, 1.0):
+                    break
+            assert odoms, proc.log()
+            odoms.clear()
             for k, (poses, imu) in enumerate(steps):
                 for m in poses:
                     pub_pose.publish(m)
@@ -350,6 +366,9 @@ def test_bridge_in_imu_mode_gives_the_localizers_odometry_over_dds(tmp_path):
     values = {**read_ros_parameters(CONFIG / "localization_bridge.yaml", "localization_bridge"),
               **overrides}
     ref = Localizer(filter_config(values), gating_config(values))
+    for probe in probes:
+        ref.add_imu(imu_input_from_msg(probe), 1e9)
+        ref.odometry(ifc.stamp_to_seconds(probe.header.stamp))
     phases = set()
     for k, (poses, imu) in enumerate(steps):
         for m in poses:

@@ -15,6 +15,8 @@ be published every tick while recording: `diagnostics_every: 1`):
   and among those left the one whose x, y, v_x are the diagnostics' `odom_key`;
 - the path: the /path + /path_profile pair whose stamp is `path_stamp_ns`, handed to
   `CommandLoop.set_path` when it changes (a republished path is no new path, as in the node);
+- a command repeated right after itself with no diagnostics of its own is the node's re-sent
+  lockstep answer to a repeated odometry (no tick): left out, and counted in the notes;
 - the wall-clock odometry watchdog: not recorded; taken as not fired unless the recorded stop
   reason says it did;
 - parameters: from --params-file (a ROS params file of the node, `/**: ros__parameters:`
@@ -263,6 +265,24 @@ def _odometry_of(rec: _Recorded, values: dict, offsets: tuple[int | None, int | 
     return rec.odoms[candidates[-1]], False
 
 
+def pair_commands(commands: list, ticks: dict) -> tuple[list, int]:
+    """Each command with the diagnostics of its tick (None: none recorded), in bag order, and
+    the number of re-sent answers left out: in lockstep the node answers a repeated odometry
+    of the control instant it has answered with the same command again (same stamp and
+    values, no tick and no diagnostics of its own), right after the first in the bag.
+    `ticks`: the diagnostics per tick_ns, as deques; they are consumed."""
+    paired, repeats = [], 0
+    for c in commands:
+        queue = ticks.get(c.stamp_ns)
+        if queue:
+            paired.append((c, queue.popleft()))
+        elif paired and paired[-1][0] == c and paired[-1][1] is not None:
+            repeats += 1
+        else:
+            paired.append((c, None))
+    return paired, repeats
+
+
 def rerun(reader, params_values: dict | None = None, params_source: str = "",
           overrides: dict | None = None, tolerance: float = 1e-9) -> RerunReport:
     """Re-run the recorded ticks of `reader` (a BagReader). `params_values`: the node's
@@ -282,10 +302,10 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
         params_source += " + " + ", ".join(f"{k}={v}" for k, v in overrides.items())
     loop = build_loop(values, params_source or "parameters")
 
-    paired = []
-    for c in rec.commands:
-        queue = rec.ticks.get(c.stamp_ns)
-        paired.append((c, queue.popleft()) if queue else (c, None))
+    paired, repeats = pair_commands(rec.commands, rec.ticks)
+    if repeats:
+        notes.append(f"{repeats} re-sent answers (a lockstep command repeated for a repeated "
+                     "odometry) left out")
     have = [i for i, (_, st) in enumerate(paired) if st is not None]
     if not have:
         raise RerunError(f"{reader.path}: no /command has the tick's diagnostics (record with "

@@ -6,7 +6,8 @@ commands it receives (receipt times, this process's monotonic clock) in three ph
   idle     the path once, nothing else;
   flood    a new --poses-pose path/profile pair (new stamp) every 1/--rate s;
   big      one pair of --big poses (above the controller's maximum it is refused from its
-           pose count; below it, processed off the control thread).
+           pose count; below it, processed off the control thread); the phase lasts until
+           the controller has answered it, at most ANSWER_WAIT s more.
 Per phase: commands, rate (Hz, over the phase), largest and p99 gap between commands (the
 phase's start and end included), and the controller's
 own view from its diagnostics (command_rate_hz, command_max_gap_s, the last message);
@@ -29,6 +30,7 @@ import numpy as np
 PROG = "vmpc-path-bench"
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
+ANSWER_WAIT = 30.0  # s: the big phase's longest extension
 
 
 def _straight(n: int):
@@ -141,6 +143,15 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
             if pre is not None:
                 pre()
             spin_for(seconds, every, action)
+            if phase == "big":
+                # a big path takes a while through DDS on a busy host: the phase lasts until
+                # the controller has answered it (at most ANSWER_WAIT s more)
+                def answered(first: int = n_diags) -> bool:
+                    return any(d["message"].startswith("path refused")
+                               or d.get("path_stamp_ns") == str(stamp[0]) for d in diags[first:])
+                end = time.monotonic() + ANSWER_WAIT
+                while not answered() and time.monotonic() < end:
+                    spin_for(0.1)
             figures = _gaps(times, start, time.monotonic())
             seen = diags[n_diags:]
             last = seen[-1] if seen else {}
