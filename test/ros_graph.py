@@ -106,8 +106,14 @@ def test_node(domain_id: int, name: str = "test_probe"):
     stop = threading.Event()
 
     def spin():
+        from rclpy.exceptions import InvalidHandle
         while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.02)
+            try:
+                executor.spin_once(timeout_sec=0.02)
+            except InvalidHandle:
+                # the test's thread destroyed an entity (a service client, a subscription)
+                # while this one built its wait set; the next spin builds it without
+                continue
 
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()

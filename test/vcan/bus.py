@@ -159,12 +159,12 @@ class Commands:
     def stop(self, last_speed: float | None = None) -> float:
         """Stop (again: no-op); with `last_speed`, one last command of that speed (a value no
         other command has, so that the frame carrying it can be found on the wire). Returns
-        the time of the last publish."""
+        the time of the last publish (None: nothing published)."""
         self._stop.set()
         self._thread.join(5.0)
         if last_speed is not None:
             self._publish(last_speed)
-        return self.sent[-1][0]
+        return self.sent[-1][0] if self.sent else None
 
 
 class Diagnostics:

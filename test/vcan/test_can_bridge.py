@@ -244,8 +244,8 @@ def test_wire_bytes_stop_and_silent_mcu(rig):
     # after the engage and before the command: the wheel stands at -0.1 rad (the fake MCU's
     # feedback); no frame may drive it elsewhere: steering disabled, or held at exactly -0.1
     first_track = next(t for t, f in command_frames(frames, t_engaged) if not stopped(f))
-    for _t, f in command_frames(frames, t_engaged, first_track):
-        if f.data[4] & 0b001:
+    for t, f in command_frames(frames, t_engaged, first_track):
+        if t < first_track and f.data[4] & 0b001:   # `until_` is inclusive: not the first track
             assert int.from_bytes(f.data[0:2], "little", signed=True) == FAKE_STEER_RAW, f.data
     t_marker = marked()[0]
     tracking = [f.data for t, f in command_frames(frames, until_=t_marker)][-26:-1]
@@ -389,6 +389,9 @@ def test_foreign_traffic_filtered(rig):
                      < FEEDBACK_TIMEOUT, 20.0), rig.logs()
         if diag.value("engaged") == "False":
             rig.engage()
+        # tracking on this test's commands (an earlier test's last command keeps the bridge
+        # tracking for its command timeout)
+        assert until(lambda: cmds.sent, 20.0)
         assert rig.fresh("state", "tracking", 20.0), rig.logs()
         cmds.stop()
         speeds = iter(range(100, 1000))  # 90 s of commands; the phases take 8 s
@@ -434,7 +437,11 @@ def test_foreign_traffic_filtered(rig):
               f"{max(latencies) * 1e3:.1f} ms; bridge CPU {cpu:.2f} s in {t1 - t0:.1f} s")
         assert len(latencies) >= 0.9 * len(sent)  # the bridge frames the latest command
     print(f"foreign frames on the bus: {foreign}")
-    assert foreign >= 0.5 * 1000 * FOREIGN_PHASE  # cangen's 1 kHz less its timer slack
+    # cangen's 1 kHz less its timer slack: a precondition of the CPU comparison (in a guest
+    # starved by a busy host cangen made 320 frames in 4 s)
+    assert foreign >= 0.5 * 1000 * FOREIGN_PHASE, \
+        f"only {foreign} foreign frames in {FOREIGN_PHASE} s: the guest is too slow for this test"
+
     # what the kernel filter saves (+0.2 s: the /proc tick resolution and the guest's noise)
     assert phases["foreign"][3] <= 1.3 * phases["quiet"][3] + 0.2
     assert phases["foreign"][2] >= 0.8 * phases["quiet"][2]  # the frames go on
@@ -598,9 +605,12 @@ def test_bridge_killed_mcu_stops_by_itself(rig, tmp_path):
     assert all(not stopped(f) for _, f in command_frames(frames, t0))  # no goodbye: killed
     after = [(t, *feedback_fields(f.data)) for t, f in frames.of(FEEDBACK_ID, last_command)]
     first_timeout = next(t for t, *_, faults in after if faults & COMMAND_TIMEOUT_BIT)
-    # the emulator flags it at its first step (every period) after its timeout without a frame
+    # the emulator flags it at its first step (every period) after its timeout without a frame;
+    # it counts a command's age in whole steps from the step the frame arrived in
+    # (vmpc_ros.can.mcu_model), so the flag comes up to one period early (measured 0.466 s)
     print(f"MCU timed out {first_timeout - last_command:.3f} s after the last frame")
-    assert MCU_TIMEOUT - STAMP <= first_timeout - last_command <= MCU_TIMEOUT + PERIOD + SLACK
+    assert MCU_TIMEOUT - PERIOD - STAMP <= first_timeout - last_command \
+        <= MCU_TIMEOUT + PERIOD + SLACK
     speeds = [v for t, _, v, *_ in after if t >= first_timeout]
     assert all(b <= a + 1e-9 for a, b in zip(speeds, speeds[1:])), speeds  # braking only
     t_rest = next(t for t, _, v, *_ in after if v == 0.0)
