@@ -1,8 +1,8 @@
 """The pure layers never import rclpy (GUIDE rule 1: nodes are thin adapters around them).
 
-Every module of each pure sub-package is imported in a fresh interpreter, which then reports
-whether `rclpy` (or any `rclpy.*` module) was loaded. A fresh process is needed: this test
-process may already have rclpy from other tests.
+Every module of each pure sub-package (and the module `vmpc_ros.conventions`) is imported in a
+fresh interpreter, which then reports whether `rclpy` (or any `rclpy.*` module) was loaded. A
+fresh process is needed: this test process may already have rclpy from other tests.
 """
 
 from __future__ import annotations
@@ -13,15 +13,16 @@ import sys
 
 import pytest
 
-PURE = ("core", "loop", "sim", "estimation", "evaluation", "can", "bags", "identification", "maps")
+PURE = ("core", "loop", "sim", "estimation", "evaluation", "can", "bags", "identification", "maps",
+        "conventions")
 
 _PROBE = r"""
 import importlib, json, pkgutil, sys
 import vmpc_ros
 name = sys.argv[1]
 package = importlib.import_module("vmpc_ros." + name)
-modules = [package.__name__] + [m.name for m in pkgutil.walk_packages(package.__path__,
-                                                                      package.__name__ + ".")]
+modules = [package.__name__] + [m.name for m in pkgutil.walk_packages(
+    getattr(package, "__path__", []), package.__name__ + ".")]  # a module has no __path__
 for m in modules:
     importlib.import_module(m)
 print(json.dumps({"modules": modules,

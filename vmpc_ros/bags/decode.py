@@ -1,10 +1,10 @@
 """The graph's recorded messages (rosbags message objects) as numbers (pure, no rclpy).
 
-The conventions are vmpc_ros/ros/interfaces.py's (that module imports rclpy, this one must
-not): the command is a sensor_msgs/JointState with joints `front_wheel_angle` (position, rad)
-and `drive` (velocity, m/s); the path profile a sensor_msgs/PointCloud2 of little-endian
-float64 fields; stamps are integer nanoseconds (`command_loop.stamp_ns`). Every decoder raises
-DecodeError (a ValueError) naming the message and the problem.
+The conventions are vmpc_ros/conventions.py's: the command is a sensor_msgs/JointState with
+joints `front_wheel_angle` (position, rad) and `drive` (velocity, m/s); the path profile a
+sensor_msgs/PointCloud2 of little-endian float64 fields; stamps are integer nanoseconds
+(`conventions.stamp_ns`). Every decoder raises DecodeError (a ValueError) naming the message
+and the problem.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vmpc_ros.loop.command_loop import OdomSample, odom_sample, stamp_ns
+from vmpc_ros.conventions import stamp_ns
+from vmpc_ros.loop.command_loop import OdomSample, odom_sample
 
 STEER_JOINT = "front_wheel_angle"
 DRIVE_JOINT = "drive"

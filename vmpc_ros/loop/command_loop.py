@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from vmpc_ros.conventions import MAP_FRAME, yaw_of_quaternion
 from vmpc_ros.core.controller import PathTrackingController, StepResult
 from vmpc_ros.core.params import (
     RETUNABLE,
@@ -72,8 +73,6 @@ MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is ref
 # stops it); the margin keeps a standing vehicle's odometry noise from stopping it (the
 # localization's estimate at a standstill start reached -0.29 m/s in the graph tests)
 MIN_ODOM_SPEED = -1.0
-MAP_FRAME = "map"
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -173,16 +172,6 @@ class OdomSample:
     @property
     def stamp(self) -> float:
         return self.stamp_ns * 1e-9
-
-
-def stamp_ns(sec: int, nanosec: int) -> int:
-    """A ROS time stamp (sec, nanosec) as integer nanoseconds."""
-    return int(sec) * NS + int(nanosec)
-
-
-def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
-    """Yaw (rotation about z) of a quaternion; roll and pitch are ignored (planar vehicle)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _std(variance: float) -> float:

@@ -71,9 +71,9 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
+from vmpc_ros.conventions import NS, stamp_ns
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.loop.command_loop import (
-    NS,
     SETTINGS,
     STRUCTURAL_DEFAULTS,
     CommandLoop,
@@ -84,7 +84,6 @@ from vmpc_ros.loop.command_loop import (
     odom_key,
     odom_sample,
     prediction_points,
-    stamp_ns,
 )
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run

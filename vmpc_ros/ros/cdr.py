@@ -132,7 +132,7 @@ def path_points(data: bytes) -> tuple[PathHead, np.ndarray, np.ndarray]:
 
 def profile_cloud(data: bytes) -> SimpleNamespace:
     """A serialized sensor_msgs/PointCloud2 as an object with the fields
-    `vmpc_ros.ros.interfaces.profile_from_msg` reads (header.stamp_ns, frame_id, height,
+    `vmpc_ros.conventions.profile_from_msg` reads (header.stamp_ns, frame_id, height,
     width, fields, is_bigendian, point_step, row_step, data as a memoryview)."""
     r = _Reader(data, "path_profile")
     stamp, frame = r.header()

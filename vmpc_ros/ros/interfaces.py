@@ -1,20 +1,8 @@
-"""Topics, QoS profiles and message conventions of the vmpc_ros graph.
+"""The rclpy side of the graph's conventions: QoS profiles and message builders.
 
-All topic names are relative (remap them with --ros-args -r). Frames follow REP-105: the path
-and poses are in `map`, body velocities in `base_link`.
-
-| topic            | type                                    | publisher                     |
-|------------------|-----------------------------------------|-------------------------------|
-| `lidar_pose`     | geometry_msgs/PoseWithCovarianceStamped | lidar localizer / chassis_sim |
-| `imu`            | sensor_msgs/Imu                         | IMU / chassis_sim             |
-| `odom`           | nav_msgs/Odometry                       | localization_bridge           |
-| `path`           | nav_msgs/Path                           | path_server                   |
-| `path_profile`   | sensor_msgs/PointCloud2                 | path_server                   |
-| `command`        | sensor_msgs/JointState                  | vmpc_controller               |
-| `predicted_path` | nav_msgs/Path                           | vmpc_controller               |
-| `diagnostics`    | diagnostic_msgs/DiagnosticArray         | every node                    |
-| `ground_truth`   | nav_msgs/Odometry                       | chassis_sim                   |
-| `/clock`         | rosgraph_msgs/Clock                     | chassis_sim (optional)        |
+The conventions themselves (topic names, frames, joints, the command and path profile layouts,
+stamps and yaw) are vmpc_ros/conventions.py, which never imports rclpy; they are imported here
+so that a node reads them as `ifc.TOPIC_ODOM`, `ifc.command_from_msg` beside the builders.
 
 | topic            | QoS                                |
 |------------------|------------------------------------|
@@ -28,22 +16,11 @@ and poses are in `map`, body velocities in `base_link`.
 | `diagnostics`    | reliable, depth 10                 |
 | `ground_truth`   | reliable, depth 10                 |
 | `/clock`         | reliable, depth 10                 |
-
-Command (`sensor_msgs/JointState`, one message per control tick): `header.stamp` = the tick's
-time, `header.frame_id` = `base_link`, `name` = [`front_wheel_angle`, `drive`],
-`position` = [front wheel angle (rad, REP-103: positive = left), 0], `velocity` = [0, speed
-(m/s, forward)]. Receivers look the joints up by name. (ackermann_msgs is not part of
-common_interfaces; a joint command is the standard way to address two actuators.)
-
-Path profile (`sensor_msgs/PointCloud2`, one point per pose of `path`, same `header.stamp`):
-float64 fields `x`, `y` (m, map), `s` (arc length, m), `curvature` (1/m, positive = left) and
-`speed` (reference speed, m/s). A controller pairs `path` and `path_profile` by stamp.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,29 +30,33 @@ from nav_msgs.msg import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 
+from vmpc_ros.conventions import (  # noqa: F401 - re-exported: a node's one import
+    BASE_FRAME,
+    DRIVE_JOINT,
+    MAP_FRAME,
+    ODOM_FRAME,
+    PROFILE_FIELDS,
+    STEER_JOINT,
+    TOPIC_ACTUATOR_COMMAND,
+    TOPIC_ACTUATOR_FEEDBACK,
+    TOPIC_COMMAND,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_GROUND_TRUTH,
+    TOPIC_IMU,
+    TOPIC_LIDAR_POSE,
+    TOPIC_ODOM,
+    TOPIC_PATH,
+    TOPIC_PATH_PROFILE,
+    TOPIC_PREDICTED_PATH,
+    Command,
+    MessageError,
+    command_from_msg,
+    path_points_from_msg,
+    profile_from_msg,
+)
+
 if TYPE_CHECKING:  # only a type here; importing it pulls scipy into every node's start-up
     from vmpc_ros.core.path import ReferencePath
-
-TOPIC_LIDAR_POSE = "lidar_pose"
-TOPIC_IMU = "imu"
-TOPIC_ODOM = "odom"
-TOPIC_PATH = "path"
-TOPIC_PATH_PROFILE = "path_profile"
-TOPIC_COMMAND = "command"
-TOPIC_PREDICTED_PATH = "predicted_path"
-TOPIC_DIAGNOSTICS = "diagnostics"
-TOPIC_GROUND_TRUTH = "ground_truth"
-# CAN side: the measured steering angle and speed from the MCU (can_bridge), and what the MCU
-# emulator drives the simulated chassis with (JointState, the command's convention)
-TOPIC_ACTUATOR_FEEDBACK = "actuator_feedback"
-TOPIC_ACTUATOR_COMMAND = "actuator_command"
-
-MAP_FRAME = "map"
-ODOM_FRAME = "odom"
-BASE_FRAME = "base_link"
-
-STEER_JOINT = "front_wheel_angle"
-DRIVE_JOINT = "drive"
 
 QOS_DEFAULT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
@@ -86,12 +67,6 @@ QOS_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 QOS_LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
-
-_PROFILE_FIELDS = ("x", "y", "s", "curvature", "speed")
-
-
-class MessageError(ValueError):
-    """A message that cannot be used; the text names the field and the problem."""
 
 
 # -- time and angles ---------------------------------------------------------------------------
@@ -116,12 +91,6 @@ def quaternion_to_yaw(q: Quaternion) -> float:
 
 # -- command -----------------------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class Command:
-    steer: float  # rad
-    speed: float  # m/s
-
-
 def command_to_msg(command: Command, stamp: Time) -> JointState:
     msg = JointState()
     msg.header.stamp = stamp
@@ -130,22 +99,6 @@ def command_to_msg(command: Command, stamp: Time) -> JointState:
     msg.position = [float(command.steer), 0.0]
     msg.velocity = [0.0, float(command.speed)]
     return msg
-
-
-def command_from_msg(msg: JointState) -> Command:
-    names = list(msg.name)
-    try:
-        i_steer, i_drive = names.index(STEER_JOINT), names.index(DRIVE_JOINT)
-    except ValueError:
-        raise MessageError(
-            f"command joints {names} lack {STEER_JOINT!r} or {DRIVE_JOINT!r}") from None
-    if len(msg.position) <= i_steer or len(msg.velocity) <= i_drive:
-        raise MessageError("command has no position for the steering joint or no velocity "
-                           "for the drive joint")
-    steer, speed = float(msg.position[i_steer]), float(msg.velocity[i_drive])
-    if not (math.isfinite(steer) and math.isfinite(speed)):
-        raise MessageError(f"command is not finite: steer {steer}, speed {speed}")
-    return Command(steer, speed)
 
 
 # -- path --------------------------------------------------------------------------------------
@@ -167,37 +120,10 @@ def path_to_msgs(path: ReferencePath, speed: np.ndarray, stamp: Time,
     cloud.header = msg.header
     cloud.height, cloud.width = 1, len(path.x)
     cloud.fields = [PointField(name=n, offset=8 * i, datatype=PointField.FLOAT64, count=1)
-                    for i, n in enumerate(_PROFILE_FIELDS)]
+                    for i, n in enumerate(PROFILE_FIELDS)]
     cloud.is_bigendian = False
-    cloud.point_step = 8 * len(_PROFILE_FIELDS)
+    cloud.point_step = 8 * len(PROFILE_FIELDS)
     cloud.row_step = cloud.point_step * cloud.width
     cloud.is_dense = True
     cloud.data = np.ascontiguousarray(data, dtype="<f8").tobytes()
     return msg, cloud
-
-
-def profile_from_msg(cloud: PointCloud2) -> dict[str, np.ndarray]:
-    """The per-pose arrays of a path profile message, by field name."""
-    names = [f.name for f in cloud.fields]
-    for n in ("curvature", "speed"):
-        if n not in names:
-            raise MessageError(f"path profile lacks the field {n!r} (has {names})")
-    if cloud.is_bigendian:
-        raise MessageError("path profile is big-endian; little-endian float64 expected")
-    if any(f.datatype != PointField.FLOAT64 or f.count != 1 for f in cloud.fields):
-        raise MessageError("path profile fields must be single float64 values")
-    n_points = cloud.width * cloud.height
-    if cloud.point_step * n_points != len(cloud.data):
-        raise MessageError(f"path profile holds {len(cloud.data)} bytes, expected "
-                           f"{cloud.point_step * n_points}")
-    dtype = np.dtype({"names": names, "formats": ["<f8"] * len(names),
-                      "offsets": [f.offset for f in cloud.fields], "itemsize": cloud.point_step})
-    raw = np.frombuffer(bytes(cloud.data), dtype=dtype, count=n_points)
-    return {n: np.array(raw[n]) for n in names}
-
-
-def path_points_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
-    xy = np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses], dtype=float)
-    if xy.size == 0:
-        return np.zeros(0), np.zeros(0)
-    return xy[:, 0], xy[:, 1]

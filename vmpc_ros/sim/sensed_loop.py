@@ -40,10 +40,11 @@ from typing import Callable
 
 import numpy as np
 
+from vmpc_ros.conventions import NS
 from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.estimation.localizer import Localizer
 from vmpc_ros.estimation.pose_imu_filter import ImuInput, PoseInput
-from vmpc_ros.loop.command_loop import NS, CommandLoop, OdomSample, odom_sample
+from vmpc_ros.loop.command_loop import CommandLoop, OdomSample, odom_sample
 from vmpc_ros.sim.closed_loop import Plant, Trace, run_end
 from vmpc_ros.sim.sensors import Imu, ImuConfig, LidarConfig, LidarPoseSensor, sensor_generators
 
