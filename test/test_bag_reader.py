@@ -408,8 +408,8 @@ def test_unknown_message_type_is_a_bag_error(tmp_path):
 
 
 def test_default_topics_are_the_graph_topics():
-    from vmpc_ros.ros import interfaces as ifc  # imports rclpy's Python modules, no DDS
-    graph = {absolute(getattr(ifc, n)) for n in dir(ifc) if n.startswith("TOPIC_")}
+    from vmpc_ros import conventions
+    graph = {absolute(getattr(conventions, n)) for n in dir(conventions) if n.startswith("TOPIC_")}
     # left out on purpose (vmpc_ros/bags/topics.py says why); a new graph topic fails here
     # until someone decides whether it is recorded
     assert set(DEFAULT_TOPICS) - {"/parameter_events"} == graph - {"/predicted_path",

@@ -87,9 +87,44 @@ def stamp_ns(sec: int, nanosec: int) -> int:
     return int(sec) * NS + int(nanosec)
 
 
+def stamp_parts(ns: int) -> tuple[int, int]:
+    """Integer nanoseconds as a ROS time stamp (sec, nanosec), nanosec in [0, 10^9)."""
+    return divmod(int(ns), NS)
+
+
+def stamp_seconds(sec: int, nanosec: int) -> float:
+    """A ROS time stamp (sec, nanosec) in seconds, as a stamp is read: sec + nanosec 1e-9."""
+    return sec + nanosec * 1e-9
+
+
+def ns_to_seconds(ns: int) -> float:
+    """Integer nanoseconds in seconds, exactly as the stamp of these nanoseconds is read
+    (`stamp_seconds`)."""
+    return stamp_seconds(*stamp_parts(ns))
+
+
+def seconds_to_ns(t: float) -> int:
+    """Seconds as integer nanoseconds (rounded to the nearest)."""
+    return int(round(t * 1e9))
+
+
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
     """Yaw (rotation about z) of a quaternion; roll and pitch are ignored (planar vehicle)."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_of_yaw(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation by `yaw` about z."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def normalized_quaternion(x: float, y: float, z: float,
+                          w: float) -> tuple[float, float, float, float] | None:
+    """(x, y, z, w) divided by its norm; None for a zero (norm < 1e-6) or non-finite one."""
+    norm = math.sqrt(sum(c * c for c in (x, y, z, w)))
+    if not math.isfinite(norm) or norm < 1e-6:
+        return None
+    return x / norm, y / norm, z / norm, w / norm
 
 
 # -- command -----------------------------------------------------------------------------------

@@ -3,28 +3,29 @@
 The conventions are vmpc_ros/conventions.py's: the command is a sensor_msgs/JointState with
 joints `front_wheel_angle` (position, rad) and `drive` (velocity, m/s); the path profile a
 sensor_msgs/PointCloud2 of little-endian float64 fields; stamps are integer nanoseconds
-(`conventions.stamp_ns`). Every decoder raises DecodeError (a ValueError) naming the message
-and the problem.
+(`conventions.stamp_ns`); the parsers are the conventions' own. Every decoder raises
+DecodeError (= conventions.MessageError, a ValueError) naming the message and the problem.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from vmpc_ros.conventions import stamp_ns
+from vmpc_ros.conventions import (
+    MessageError,
+    command_from_msg,
+    path_points_from_msg,
+    profile_from_msg,
+    stamp_ns,
+)
 from vmpc_ros.loop.command_loop import OdomSample, odom_sample
 
-STEER_JOINT = "front_wheel_angle"
-DRIVE_JOINT = "drive"
-_FLOAT64 = 8  # sensor_msgs/PointField.FLOAT64
 _PARAMETER_FIELDS = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value"}
 
 
-class DecodeError(ValueError):
-    """A recorded message that cannot be used; the text names the field and the problem."""
+# A recorded message that cannot be used; the text names the field and the problem. The class is
+# the live graph's (a recorded message fails as the node's copy of it does).
+DecodeError = MessageError
 
 
 def header_ns(msg) -> int:
@@ -39,33 +40,8 @@ def odometry(msg) -> OdomSample | None:
                        tw.angular.z, msg.pose.covariance, msg.twist.covariance)
 
 
-def path_points(msg) -> tuple[np.ndarray, np.ndarray]:
-    """nav_msgs/Path -> x, y of its poses (m)."""
-    xy = np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses], dtype=float)
-    if xy.size == 0:
-        return np.zeros(0), np.zeros(0)
-    return xy[:, 0], xy[:, 1]
-
-
-def profile(cloud) -> dict[str, np.ndarray]:
-    """sensor_msgs/PointCloud2 path profile -> its per-pose arrays by field name."""
-    names = [f.name for f in cloud.fields]
-    for n in ("curvature", "speed"):
-        if n not in names:
-            raise DecodeError(f"path profile lacks the field {n!r} (has {names})")
-    if cloud.is_bigendian:
-        raise DecodeError("path profile is big-endian; little-endian float64 expected")
-    if any(f.datatype != _FLOAT64 or f.count != 1 for f in cloud.fields):
-        raise DecodeError("path profile fields must be single float64 values")
-    n_points = cloud.width * cloud.height
-    data = bytes(cloud.data)
-    if cloud.point_step * n_points != len(data):
-        raise DecodeError(f"path profile holds {len(data)} bytes, expected "
-                          f"{cloud.point_step * n_points}")
-    dtype = np.dtype({"names": names, "formats": ["<f8"] * len(names),
-                      "offsets": [f.offset for f in cloud.fields], "itemsize": cloud.point_step})
-    raw = np.frombuffer(data, dtype=dtype, count=n_points)
-    return {n: np.array(raw[n]) for n in names}
+path_points = path_points_from_msg  # nav_msgs/Path -> x, y of its poses (m)
+profile = profile_from_msg  # path profile (sensor_msgs/PointCloud2) -> its arrays by field name
 
 
 @dataclass(frozen=True)
@@ -77,19 +53,8 @@ class Command:
 
 def command(msg) -> Command:
     """sensor_msgs/JointState command -> stamp, front wheel angle, speed."""
-    names = list(msg.name)
-    try:
-        i_steer, i_drive = names.index(STEER_JOINT), names.index(DRIVE_JOINT)
-    except ValueError:
-        raise DecodeError(f"command joints {names} lack {STEER_JOINT!r} or {DRIVE_JOINT!r}") \
-            from None
-    if len(msg.position) <= i_steer or len(msg.velocity) <= i_drive:
-        raise DecodeError("command has no position for the steering joint or no velocity for "
-                          "the drive joint")
-    steer, speed = float(msg.position[i_steer]), float(msg.velocity[i_drive])
-    if not (math.isfinite(steer) and math.isfinite(speed)):
-        raise DecodeError(f"command is not finite: steer {steer}, speed {speed}")
-    return Command(header_ns(msg), steer, speed)
+    c = command_from_msg(msg)
+    return Command(header_ns(msg), c.steer, c.speed)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from vmpc_ros.bags.reader import BagError
 from vmpc_ros.bags.topics import absolute
+from vmpc_ros.conventions import stamp_parts
 
 INFINITE_NS = 9223372036854775807  # RMW_DURATION_INFINITE (rmw/time.h), as rclpy reports it
 
@@ -56,8 +57,7 @@ class QosFields:
             return cls.__members__.get(name.upper(), cls.UNKNOWN)
 
         def t(ns: int) -> QosTime:
-            sec, nsec = divmod(int(ns), 1_000_000_000)
-            return QosTime(sec, nsec)
+            return QosTime(*stamp_parts(ns))
 
         return Qos(enum(QosHistory, self.history), int(self.depth),
                    enum(QosReliability, self.reliability), enum(QosDurability, self.durability),

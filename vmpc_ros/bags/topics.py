@@ -1,6 +1,6 @@
 """The topics vmpc-record records by default, as absolute names.
 
-They are the graph's topics (vmpc_ros/ros/interfaces.py) that an offline analysis or an offline
+They are the graph's topics (vmpc_ros/conventions.py) that an offline analysis or an offline
 re-run of the controller needs: the controller's inputs (/odom, /path, /path_profile), its
 output (/command), every node's /diagnostics, the localization's inputs (/lidar_pose, /imu) and
 the simulator's /ground_truth (recorded when some node publishes it, i.e. in simulation) and
@@ -20,16 +20,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-# The names of vmpc_ros/ros/interfaces.py (TOPIC_*), spelled out here because that module imports
-# rclpy and this one must not; test/test_bag_reader.py checks that they agree.
-DEFAULT_TOPICS: tuple[str, ...] = (
-    "/lidar_pose", "/imu", "/odom", "/path", "/path_profile", "/command", "/diagnostics",
-    "/ground_truth", "/actuator_feedback", "/parameter_events")
+from vmpc_ros import conventions as conv
 
-# Recorded when present: a bag without them is complete (a real drive has no simulator truth,
-# a simulation without the CAN bridge no actuator feedback).
-OPTIONAL_TOPICS: frozenset[str] = frozenset({"/ground_truth", "/actuator_feedback",
-                                             "/parameter_events"})
+PARAMETER_EVENTS = "/parameter_events"
 
 
 def absolute(topic: str) -> str:
@@ -47,3 +40,14 @@ def absolute_all(topics: Iterable[str]) -> list[str]:
         if a not in out:
             out.append(a)
     return out
+
+
+DEFAULT_TOPICS: tuple[str, ...] = tuple(absolute_all((
+    conv.TOPIC_LIDAR_POSE, conv.TOPIC_IMU, conv.TOPIC_ODOM, conv.TOPIC_PATH,
+    conv.TOPIC_PATH_PROFILE, conv.TOPIC_COMMAND, conv.TOPIC_DIAGNOSTICS, conv.TOPIC_GROUND_TRUTH,
+    conv.TOPIC_ACTUATOR_FEEDBACK, PARAMETER_EVENTS)))
+
+# Recorded when present: a bag without them is complete (a real drive has no simulator truth,
+# a simulation without the CAN bridge no actuator feedback).
+OPTIONAL_TOPICS: frozenset[str] = frozenset(absolute_all((
+    conv.TOPIC_GROUND_TRUTH, conv.TOPIC_ACTUATOR_FEEDBACK, PARAMETER_EVENTS)))

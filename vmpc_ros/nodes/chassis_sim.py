@@ -105,6 +105,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
+from vmpc_ros.conventions import ns_to_seconds, seconds_to_ns, stamp_ns
 from vmpc_ros.core.params import ConfigError, config_dir, load_vehicle
 from vmpc_ros.ros.interfaces import (
     BASE_FRAME,
@@ -119,13 +120,13 @@ from vmpc_ros.ros.interfaces import (
     Command,
     MessageError,
     command_from_msg,
+    ns_to_stamp,
     yaw_to_quaternion,
 )
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
-from vmpc_ros.sim.sensed_loop import seconds
 from vmpc_ros.sim.sensors import (
     Imu as ImuSensor,
     ImuConfig,
@@ -144,7 +145,6 @@ GATE_REPORT_PERIOD = 1.0  # s of wall time between diagnostics while the start g
 FUTURE_TOLERANCE_NS = 1_000_000_000  # free-running: a command stamped this far ahead of the
                                      # simulated time is on another clock, refused (lockstep:
                                      # any command stamped ahead of it)
-_NS = 1_000_000_000
 
 PARAMS = (
     Param("plant", "st", "vehicle body model: st = CommonRoad single-track, mb = CommonRoad "
@@ -234,10 +234,6 @@ def resolve_vehicle_file(value: str) -> Path:
     return config_dir() / value if "/" not in value else Path(value).expanduser()
 
 
-def _time_msg(ns: int) -> Time:
-    return Time(sec=ns // _NS, nanosec=ns % _NS)
-
-
 def _every(rate: float, step: float) -> int:
     """Plant steps per publication at `rate` Hz (at least 1)."""
     return max(1, int(round(1.0 / (rate * step))))
@@ -260,7 +256,7 @@ class ChassisSim(Node):
                 ImuConfig(v["imu_rate"], v["imu_gyro_bias"], v["imu_gyro_sigma"],
                           v["imu_accel_sigma"]), imu_rng)
             self._lockstep = bool(v["lockstep"])
-            self._step_ns = int(round(v["sim_step"] * _NS))
+            self._step_ns = seconds_to_ns(v["sim_step"])
             self._period_steps = self._lockstep_period_steps(v)
         except (ConfigError, ValueError) as exc:
             self.get_logger().fatal(str(exc))
@@ -275,7 +271,7 @@ class ChassisSim(Node):
         self._max_catchup = v["max_catchup_steps"]
         self._gt_every = _every(v["ground_truth_rate"], self._step)
         self._diag_every = max(1, int(round(v["diagnostics_period"] / self._step)))
-        self._latency_ns = int(round(v["command_latency"] * _NS))
+        self._latency_ns = seconds_to_ns(v["command_latency"])
         self._queued = self._lockstep or self._latency_ns > 0
 
         # simulation state
@@ -455,7 +451,7 @@ class ChassisSim(Node):
         if not self._queued:
             self._command = command
             return
-        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        stamp = stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
         now_ns = self._steps * self._step_ns + self._stamp_offset_ns
         if stamp > now_ns + (0 if self._lockstep else FUTURE_TOLERANCE_NS):
             self._invalid(f"command stamped {(stamp - now_ns) * 1e-9:.3f} s after the "
@@ -542,7 +538,7 @@ class ChassisSim(Node):
         if self._queued:
             self._take_due_command()
         self._steps += 1
-        sim_time = seconds(self._steps * self._step_ns)  # as sensed_loop: exact ns, read once
+        sim_time = ns_to_seconds(self._steps * self._step_ns)  # as sensed_loop: exact ns, read once
         if not self._failure:
             c = self._command
             try:
@@ -566,11 +562,11 @@ class ChassisSim(Node):
         the IMU sample (in this order); `keep` collects /clock and IMU (re-sent at the gate)."""
         sim_ns = self._steps * self._step_ns
         if self._pub_clock is not None:
-            msg = ClockMsg(clock=_time_msg(sim_ns))
+            msg = ClockMsg(clock=ns_to_stamp(sim_ns))
             self._pub_clock.publish(msg)
             if keep is not None:
                 keep.append((self._pub_clock, msg))
-        stamp = _time_msg(sim_ns + self._stamp_offset_ns)
+        stamp = ns_to_stamp(sim_ns + self._stamp_offset_ns)
         if self._steps % self._gt_every == 0:
             self._pub_gt.publish(self._ground_truth(stamp))
         if not self._failure:
@@ -588,7 +584,7 @@ class ChassisSim(Node):
     # -- messages ------------------------------------------------------------------------------
 
     def _stamp_of(self, t: float) -> Time:
-        return _time_msg(int(round(t * _NS)) + self._stamp_offset_ns)
+        return ns_to_stamp(seconds_to_ns(t) + self._stamp_offset_ns)
 
     def _ground_truth(self, stamp: Time) -> Odometry:
         s = self._state
@@ -688,7 +684,7 @@ class ChassisSim(Node):
         }
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = _time_msg(self._steps * self._step_ns + self._stamp_offset_ns)
+        msg.header.stamp = ns_to_stamp(self._steps * self._step_ns + self._stamp_offset_ns)
         self._pub_diag.publish(msg)
 
 

@@ -73,6 +73,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
+from vmpc_ros.conventions import normalized_quaternion, yaw_of_quaternion
 from vmpc_ros.estimation.localizer import (
     POSE_AXES,
     Localizer,
@@ -149,11 +150,10 @@ def pose_input_from_msg(msg: PoseWithCovarianceStamped, map_frame: str,
         raise ifc.MessageError(f"pose frame {msg.header.frame_id!r} is not {map_frame!r}")
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     quat = (q.x, q.y, q.z, q.w)
-    norm = math.sqrt(sum(c * c for c in quat))
-    if not math.isfinite(norm) or norm < 1e-6:
+    unit = normalized_quaternion(*quat)
+    if unit is None:
         raise ifc.MessageError(f"pose quaternion {quat} is zero or not finite")
-    x, y, w, z = q.x / norm, q.y / norm, q.w / norm, q.z / norm
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    yaw = yaw_of_quaternion(*unit)
     if not (math.isfinite(p.x) and math.isfinite(p.y)):
         raise ifc.MessageError(f"pose position ({p.x}, {p.y}) is not finite")
     cov = None

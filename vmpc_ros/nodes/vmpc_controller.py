@@ -62,7 +62,6 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
@@ -71,7 +70,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
-from vmpc_ros.conventions import NS, stamp_ns
+from vmpc_ros.conventions import NS, quaternion_of_yaw, stamp_ns, stamp_parts
 from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
 from vmpc_ros.loop.command_loop import (
     SETTINGS,
@@ -172,10 +171,6 @@ def no_estimate(msg: Odometry) -> bool:
             or not tc[0] < NO_ESTIMATE_VARIANCE)
 
 
-def _to_stamp(ns: int) -> Time:
-    return Time(sec=ns // NS, nanosec=ns % NS)
-
-
 class VmpcControllerNode(Node):
     def __init__(self):
         super().__init__("vmpc_controller")
@@ -197,7 +192,7 @@ class VmpcControllerNode(Node):
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
         # the command message, built once: each tick sets its stamp and two numbers in place
         # (publish serializes it at once, so the next tick may change it)
-        self._cmd_msg = ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))
+        self._cmd_msg = ifc.command_to_msg(ifc.Command(0.0, 0.0), ifc.ns_to_stamp(0))
         self.pub_pred = self.create_publisher(Path, ifc.TOPIC_PREDICTED_PATH, ifc.QOS_LATEST)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
@@ -412,7 +407,7 @@ class VmpcControllerNode(Node):
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
         msg = self._cmd_msg
         stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = divmod(now_ns, NS)
+        stamp.sec, stamp.nanosec = stamp_parts(now_ns)
         msg.position[0], msg.velocity[1] = float(tick.steer), float(tick.speed)
         self.pub_cmd.publish(msg)
         if self.lockstep:
@@ -523,7 +518,7 @@ class VmpcControllerNode(Node):
 
     def _publish_diag(self, level: int, message: str, values, now_ns: int) -> None:
         arr = DiagnosticArray()
-        arr.header.stamp = _to_stamp(now_ns)
+        arr.header.stamp = ifc.ns_to_stamp(now_ns)
         st = DiagnosticStatus(level=level, name="vmpc_controller", message=message,
                               hardware_id="vmpc_ros")
         cache = self._diag_values
@@ -543,7 +538,7 @@ class VmpcControllerNode(Node):
         points = prediction_points(r.path, r.schedule, tick.error.s,
                                    max(r.odom.sample.v_x, 0.0), tick.step)
         msg = self._pred_msg
-        msg.header.stamp = _to_stamp(tick.now_ns)
+        msg.header.stamp = ifc.ns_to_stamp(tick.now_ns)
         poses = msg.poses
         if len(poses) != len(points):
             poses = [PoseStamped() for _ in range(len(points))]
@@ -553,7 +548,7 @@ class VmpcControllerNode(Node):
             ps.header = header
             position, q = ps.pose.position, ps.pose.orientation
             position.x, position.y = x, y
-            q.z, q.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)  # as ifc.yaw_to_quaternion
+            _, _, q.z, q.w = quaternion_of_yaw(yaw)
         self.pub_pred.publish(msg)  # serialized here: the poses may change afterwards
 
 

@@ -29,6 +29,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from vmpc_ros.conventions import stamp_ns
+
 _LE = {b"\x00\x01": 8, b"\x00\x07": 4, b"\x00\x09": 4, b"\x00\x0b": 4}  # id -> max alignment
 
 
@@ -72,7 +74,7 @@ class _Reader:
 
     def header(self) -> tuple[int, str]:
         sec, nanosec = self.take("<iI", 4)
-        return sec * 1_000_000_000 + nanosec, self.string()
+        return stamp_ns(sec, nanosec), self.string()
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,6 @@ so that a node reads them as `ifc.TOPIC_ODOM`, `ifc.command_from_msg` beside the
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,6 +52,11 @@ from vmpc_ros.conventions import (  # noqa: F401 - re-exported: a node's one imp
     command_from_msg,
     path_points_from_msg,
     profile_from_msg,
+    quaternion_of_yaw,
+    seconds_to_ns,
+    stamp_parts,
+    stamp_seconds,
+    yaw_of_quaternion,
 )
 
 if TYPE_CHECKING:  # only a type here; importing it pulls scipy into every node's start-up
@@ -72,21 +76,26 @@ QOS_LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # -- time and angles ---------------------------------------------------------------------------
 
 def stamp_to_seconds(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
+    return stamp_seconds(stamp.sec, stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    sec, nanosec = stamp_parts(ns)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def seconds_to_stamp(t: float) -> Time:
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return ns_to_stamp(seconds_to_ns(t))
 
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+    x, y, z, w = quaternion_of_yaw(yaw)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def quaternion_to_yaw(q: Quaternion) -> float:
     """Yaw (rotation about z) of a quaternion; roll and pitch are ignored (planar vehicle)."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return yaw_of_quaternion(q.x, q.y, q.z, q.w)
 
 
 # -- command -----------------------------------------------------------------------------------

@@ -8,7 +8,8 @@ in the order of the lockstep simulation (chassis_sim + localization_bridge + vmp
 
 Time: plant step h = `sim_step`, control period T (T / h an integer), t_n = n h computed in
 integer nanoseconds (n * h_ns, never accumulated); seconds are formed as a ROS stamp is read
-(sec + nanosec 1e-9), so the sensors and the filter see the floats the graph's messages carry.
+(`conventions.ns_to_seconds`: sec + nanosec 1e-9), so the sensors and the filter see the floats
+the graph's messages carry.
 For n = 0, 1, 2, ...:
 1. the plant state at t_n (t_0: the initial state, wheels straight);
 2. the sensors are offered state(t_n): the lidar poses released at t_n (oldest first), then the
@@ -40,7 +41,13 @@ from typing import Callable
 
 import numpy as np
 
-from vmpc_ros.conventions import NS
+from vmpc_ros.conventions import (
+    normalized_quaternion,
+    ns_to_seconds,
+    quaternion_of_yaw,
+    seconds_to_ns,
+    yaw_of_quaternion,
+)
 from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.estimation.localizer import Localizer
 from vmpc_ros.estimation.pose_imu_filter import ImuInput, PoseInput
@@ -71,29 +78,19 @@ class Sensing:
             raise ValueError(f"seed = {self.seed!r} must be an integer >= 0")
 
 
-def seconds(ns: int) -> float:
-    """A time in integer nanoseconds as seconds, exactly as a ROS stamp is read
-    (sec + nanosec * 1e-9)."""
-    return ns // NS + (ns % NS) * 1e-9
-
-
 def message_yaw(yaw: float) -> float:
-    """A lidar yaw as the graph's filter gets it: written as the quaternion
-    (0, 0, sin(yaw / 2), cos(yaw / 2)) of a geometry_msgs/Pose, read back normalized with
-    yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)), the same operations in the same order
-    (the round trip changes the last bit of some yaws and wraps them to (-pi, pi])."""
-    half = 0.5 * yaw
-    quat = (0.0, 0.0, math.sin(half), math.cos(half))
-    norm = math.sqrt(sum(c * c for c in quat))
-    x, y, w, z = quat[0] / norm, quat[1] / norm, quat[3] / norm, quat[2] / norm
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    """A lidar yaw as the graph's filter gets it: written as the quaternion of a
+    geometry_msgs/Pose (`conventions.quaternion_of_yaw`), read back normalized
+    (`conventions.normalized_quaternion`, `conventions.yaw_of_quaternion`): the functions of
+    chassis_sim and localization_bridge (the round trip changes the last bit of some yaws and
+    wraps them to (-pi, pi])."""
+    return yaw_of_quaternion(*normalized_quaternion(*quaternion_of_yaw(yaw)))
 
 
 def _odometry_sample(odom, stamp_ns: int) -> OdomSample:
     """The controller's OdomSample of a Localizer output, through the same numbers as the
     graph's nav_msgs/Odometry (yaw as the quaternion localization_bridge writes)."""
-    half = 0.5 * odom.yaw
-    return odom_sample(stamp_ns, odom.x, odom.y, 0.0, 0.0, math.sin(half), math.cos(half),
+    return odom_sample(stamp_ns, odom.x, odom.y, *quaternion_of_yaw(odom.yaw),
                        odom.v_x, odom.v_y, odom.yaw_rate, odom.pose_covariance.reshape(36),
                        odom.twist_covariance.reshape(36))
 
@@ -112,13 +109,13 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
     they are (fresh ones for a fresh run). `progress` is called about once per simulated
     second with the fraction of the path done."""
     period = loop.period
-    h_ns = int(round(sensing.sim_step * NS))
-    period_ns = int(round(period * NS))
+    h_ns = seconds_to_ns(sensing.sim_step)
+    period_ns = seconds_to_ns(period)
     if h_ns <= 0 or period_ns % h_ns:
         raise ValueError(f"the control period {period} s is not a whole number of "
                          f"sim_step {sensing.sim_step} s")
     ticks_every = period_ns // h_ns
-    latency_ns = int(round(sensing.command_latency * NS))
+    latency_ns = seconds_to_ns(sensing.command_latency)
     speed_profile = np.asarray(speed_profile, dtype=float)
     loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speed_profile)
     if initial_pose is None:
@@ -143,7 +140,7 @@ def run_sensed_loop(loop: CommandLoop, localizer: Localizer, plant: Plant, path:
     n = 0
     while True:
         t_ns = n * h_ns
-        t = seconds(t_ns)
+        t = ns_to_seconds(t_ns)
         if t >= max_time:
             break
         truth = replace(state, time=t)

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vmpc_ros.conventions import stamp_parts
+
 PROG = "vmpc-path-bench"
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
@@ -50,8 +52,9 @@ def _serialized_pair(n: int):
 def _stamped(data: bytearray, stamp_ns: int) -> bytes:
     """The message with its top-level header stamp replaced (bytes 4-11 of the CDR)."""
     out = bytearray(data)
-    out[4:8] = int(stamp_ns // 1_000_000_000).to_bytes(4, "little", signed=True)
-    out[8:12] = int(stamp_ns % 1_000_000_000).to_bytes(4, "little")
+    sec, nanosec = stamp_parts(stamp_ns)
+    out[4:8] = sec.to_bytes(4, "little", signed=True)
+    out[8:12] = nanosec.to_bytes(4, "little")
     return bytes(out)
 
 

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from vmpc_ros.bags.topics import absolute
+from vmpc_ros.conventions import seconds_to_ns, stamp_parts
 from vmpc_ros.tools.cli import fail
 from vmpc_ros.tools.record import message_class, split_ros_args
 
@@ -145,12 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.qos import DurabilityPolicy
     latched = {t for t, p in publishers.items()
                if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL}
-    first = reader.start_time + int(round(args.start_offset * 1e9))
+    first = reader.start_time + seconds_to_ns(args.start_offset)
     rate = args.rate
 
     def publish_clock(bag_ns: int) -> None:
         msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = divmod(max(0, bag_ns), 1_000_000_000)
+        msg.clock.sec, msg.clock.nanosec = stamp_parts(max(0, bag_ns))
         clock_pub.publish(msg)
 
     def wait_until(wall: float, wall0: float) -> None:
