@@ -8,8 +8,9 @@
                                 # mb = CommonRoad multi-body (needs >= 0.5 m/s: no standstill)
     # The E-Class sedan of the paper's Table 1 (Section 4). For the drive-by-wire platform of
     # Section 5 (15 km/h test) use `vehicle_file: vehicle_chassis.yaml` and
-    # `initial_speed: 4.1667`. A bare file name is looked up in the package's config/
-    # directory (share/vmpc_ros/config when installed); a name with a `/` is a path.
+    # `initial_speed: 4.1667`. A path (absolute, or from the working directory if the file is
+    # there), else a name in the package's config/ directory (share/vmpc_ros/config when
+    # installed); every node's *_file parameter is looked up this way.
     vehicle_file: vehicle_sedan.yaml
     mu: 1.0                     # 1, tire-road friction coefficient
     # -- actuators (vmpc_ros.sim.actuators) -------------------------------------------------

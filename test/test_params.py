@@ -1,6 +1,7 @@
 """Parameter files: the shipped YAMLs load, and every kind of bad value is named in the error."""
 
 import math
+from pathlib import Path
 
 import pytest
 import yaml
@@ -213,3 +214,26 @@ def test_node_default_schedule_is_the_controller_files_default(controller_file):
     assert STRUCTURAL_DEFAULTS["schedule"] == controller_tree()["schedule"]
     assert load_controller(controller_file, STRUCTURAL_DEFAULTS["schedule"]) == \
         load_controller(controller_file)
+
+
+def test_config_file_lookup(tmp_path, monkeypatch):
+    """The one lookup of a named config file (nodes, chassis_sim, the command-line tools)."""
+    from vmpc_ros.core.params import config_dir, config_file
+    from vmpc_ros.tools.cli import vehicle_file
+    monkeypatch.chdir(tmp_path)
+    assert config_file("", "controller.yaml") == config_dir() / "controller.yaml"
+    assert config_file("  ", "controller.yaml") == config_dir() / "controller.yaml"
+    # a bare name that is not in the working directory: the package's config/
+    assert config_file("vehicle_chassis.yaml") == config_dir() / "vehicle_chassis.yaml"
+    # one that is: the working directory's (relative, as given)
+    (tmp_path / "vehicle_chassis.yaml").write_text("x: 1\n")
+    assert config_file("vehicle_chassis.yaml") == Path("vehicle_chassis.yaml")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "v.yaml").write_text("x: 1\n")
+    assert config_file("sub/v.yaml") == Path("sub/v.yaml")
+    assert config_file(tmp_path / "sub" / "v.yaml") == tmp_path / "sub" / "v.yaml"
+    monkeypatch.setenv("HOME", str(tmp_path / "sub"))
+    assert config_file("~/v.yaml") == tmp_path / "sub" / "v.yaml"
+    # the command line's vehicle names, and any other name as a file
+    assert vehicle_file("sedan") == config_dir() / "vehicle_sedan.yaml"
+    assert vehicle_file("sub/v.yaml") == Path("sub/v.yaml")

@@ -469,10 +469,12 @@ def config_dir() -> Path:
         return Path(sys.prefix) / "share" / "vmpc_ros" / "config"
 
 
-def config_file(name: str, default: str = "") -> Path:
-    """A config file named by a node parameter: absolute, or relative to the working directory
-    if it exists there, else in config_dir(); an empty name: `default` in config_dir()."""
+def config_file(name: str | Path, default: str = "") -> Path:
+    """The one lookup of a config file a user names (a node parameter, a command-line option):
+    `~` expanded; an absolute path, or a relative one that exists from the working directory, as
+    it is; else the name in config_dir(); an empty name: `default` in config_dir()."""
+    name = str(name).strip()
     if not name:
         return config_dir() / default
-    p = Path(name)
+    p = Path(name).expanduser()
     return p if p.is_absolute() or p.exists() else config_dir() / p

@@ -93,7 +93,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -106,7 +105,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from vmpc_ros.conventions import ns_to_seconds, seconds_to_ns, stamp_ns
-from vmpc_ros.core.params import ConfigError, config_dir, load_vehicle
+from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
 from vmpc_ros.ros.interfaces import (
     BASE_FRAME,
     MAP_FRAME,
@@ -150,9 +149,9 @@ PARAMS = (
     Param("plant", "st", "vehicle body model: st = CommonRoad single-track, mb = CommonRoad "
           "multi-body (needs a speed >= 0.5 m/s, no standstill)", read_only=True),
     Param("vehicle_file", DEFAULT_VEHICLE,
-          "vehicle parameter file; a bare file name is looked up in the package's config "
-          "directory (vehicle_sedan.yaml = Table 1, vehicle_chassis.yaml = the Section 5 "
-          "platform), anything else is a path", read_only=True),
+          "vehicle parameter file: a path (absolute, or from the working directory if the file "
+          "is there), else a name in the package's config directory (vehicle_sedan.yaml = "
+          "Table 1, vehicle_chassis.yaml = the Section 5 platform)", read_only=True),
     Param("mu", 1.0, "tire-road friction coefficient", "1", 0.1, 2.0, read_only=True),
     Param("steer_time_constant", 0.05, "first-order lag of the steering servo", "s",
           0.001, 2.0, read_only=True),
@@ -227,11 +226,6 @@ PARAMS = (
 
 class SetupError(RuntimeError):
     """Start-up parameters the simulation cannot run with; the message says why."""
-
-
-def resolve_vehicle_file(value: str) -> Path:
-    value = value.strip() or DEFAULT_VEHICLE
-    return config_dir() / value if "/" not in value else Path(value).expanduser()
 
 
 def _every(rate: float, step: float) -> int:
@@ -339,7 +333,7 @@ class ChassisSim(Node):
     def _make_plant(v: dict[str, Any]):
         if v["plant"] not in PLANTS:
             raise ValueError(f"plant = {v['plant']!r} is not one of {', '.join(PLANTS)}")
-        vehicle = load_vehicle(resolve_vehicle_file(v["vehicle_file"]))
+        vehicle = load_vehicle(config_file(v["vehicle_file"], DEFAULT_VEHICLE))
         actuators = ActuatorParams(v["steer_time_constant"], v["steer_dead_time"],
                                    v["speed_gain"], v["max_accel"], v["max_decel"])
         if v["plant"] == "st":

@@ -1,4 +1,5 @@
-"""Shared command-line plumbing: config lookup, one-line errors with exit code 2."""
+"""Shared command-line plumbing: the config files named by options, one-line errors with exit code
+2."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from vmpc_ros.core.params import (
     ConfigError,
     ControllerParams,
     VehicleParams,
-    config_dir,
+    config_file,
     load_controller,
     load_vehicle,
     schedule_names,
@@ -36,8 +37,14 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
                         help="controller YAML (default: config/controller.yaml)")
 
 
+def vehicle_file(name: str) -> Path:
+    """The file of --vehicle: `sedan` and `chassis` are config/vehicle_<name>.yaml; any other
+    name is a file, looked up as a node's vehicle_file (core.params.config_file)."""
+    return config_file(f"vehicle_{name}.yaml" if name in VEHICLES else name)
+
+
 def resolve_vehicle(prog: str, name: str) -> VehicleParams:
-    path = config_dir() / f"vehicle_{name}.yaml" if name in VEHICLES else Path(name)
+    path = vehicle_file(name)
     try:
         return load_vehicle(path)
     except ConfigError as exc:
@@ -47,7 +54,7 @@ def resolve_vehicle(prog: str, name: str) -> VehicleParams:
 def resolve_controllers(prog: str, config: Path | None, names: list[str]) -> list[ControllerParams]:
     """The named schedules of the controller YAML; `default` is the one its `schedule:` picks
     (what the node runs without a `schedule` parameter), named `default`."""
-    path = config if config is not None else config_dir() / "controller.yaml"
+    path = config_file(config or "", "controller.yaml")
     try:
         known = schedule_names(path)
         unknown = [n for n in names if n not in known and n != DEFAULT_CONTROLLER]

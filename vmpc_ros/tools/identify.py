@@ -69,9 +69,9 @@ def load_vehicle_text(prog: str, name: str):
     """(path, text, VehicleParams) of --vehicle: 'sedan', 'chassis' or a file."""
     import yaml
 
-    from vmpc_ros.core.params import ConfigError, config_dir, vehicle_from_mapping
-    from vmpc_ros.tools.cli import VEHICLES
-    path = config_dir() / f"vehicle_{name}.yaml" if name in VEHICLES else Path(name)
+    from vmpc_ros.core.params import ConfigError, vehicle_from_mapping
+    from vmpc_ros.tools.cli import vehicle_file
+    path = vehicle_file(name)
     try:
         text = path.read_text()
     except OSError as exc:

@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from vmpc_ros.conventions import stamp_parts
+from vmpc_ros.core.params import config_dir
 
 PROG = "vmpc-path-bench"
-CONFIG = Path(__file__).resolve().parents[2] / "config" / "vmpc_controller.yaml"
+CONFIG = config_dir() / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
 
 

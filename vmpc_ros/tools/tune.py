@@ -31,7 +31,7 @@ from pathlib import Path
 
 import yaml
 
-from vmpc_ros.core.params import ConfigError, config_dir, load_controller
+from vmpc_ros.core.params import ConfigError, config_file, load_controller
 from vmpc_ros.evaluation import cluster
 from vmpc_ros.evaluation.runner import Actuator, RunSpec
 from vmpc_ros.sim.scenarios import BUILT_IN, built_in
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out.exists() and not args.out.is_dir():
         fail(PROG, f"--out {args.out} exists and is not a directory")
     vehicle = resolve_vehicle(PROG, args.vehicle)
-    config = args.controller_config or config_dir() / "controller.yaml"
+    config = config_file(args.controller_config or "", "controller.yaml")
     try:
         start = load_controller(config)
         tree = yaml.safe_load(Path(config).read_text())
