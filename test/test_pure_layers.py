@@ -1,8 +1,9 @@
-"""The pure layers never import rclpy (GUIDE rule 1: nodes are thin adapters around them).
+"""The pure layers never import rclpy (the nodes are thin adapters around them).
 
-Every module of each pure sub-package (and the module `vmpc_ros.conventions`) is imported in a
-fresh interpreter, which then reports whether `rclpy` (or any `rclpy.*` module) was loaded. A
-fresh process is needed: this test process may already have rclpy from other tests.
+Every module of each pure sub-package, and the modules `vmpc_ros.conventions` and
+`vmpc_ros.errors`, is imported in a fresh interpreter, which then reports whether `rclpy` (or
+any `rclpy.*` module) was loaded. A fresh process is needed: this test process may already have
+rclpy from other tests.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import sys
 import pytest
 
 PURE = ("core", "loop", "sim", "estimation", "evaluation", "can", "bags", "identification", "maps",
-        "conventions")
+        "conventions", "errors")
 
 _PROBE = r"""
 import importlib, json, pkgutil, sys

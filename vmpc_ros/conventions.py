@@ -49,6 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vmpc_ros.errors import VmpcError
+
 TOPIC_LIDAR_POSE = "lidar_pose"
 TOPIC_IMU = "imu"
 TOPIC_ODOM = "odom"
@@ -76,7 +78,7 @@ POINT_FIELD_FLOAT64 = 8  # sensor_msgs/PointField.FLOAT64
 NS = 1_000_000_000  # nanoseconds per second
 
 
-class MessageError(ValueError):
+class MessageError(VmpcError, ValueError):
     """A message that cannot be used; the text names the field and the problem."""
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from vmpc_ros.bags import decode
 from vmpc_ros.core.path import PathError, ReferencePath, tracking_error
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.sim.closed_loop import Trace
 
 REQUIRED = ("/path", "/path_profile", "/command")
@@ -42,7 +43,7 @@ DIVERGENCE = 5.0        # m of |e_y|: diverged
 SEARCH_WINDOW = 30.0    # m around the previous projection
 
 
-class AnalysisError(ValueError):
+class AnalysisError(VmpcError, ValueError):
     """A recording that cannot be analysed; one line naming the problem."""
 
 

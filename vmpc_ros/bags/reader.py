@@ -44,13 +44,14 @@ from pathlib import Path
 import yaml
 
 from vmpc_ros.bags.topics import absolute, absolute_all
+from vmpc_ros.errors import VmpcError
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 STORAGES = ("mcap", "sqlite3")
 _SUFFIX = {".mcap": "mcap", ".db3": "sqlite3"}
 
 
-class BagError(Exception):
+class BagError(VmpcError):
     """One-line message naming the problem (path, topic, type...)."""
 
 

@@ -40,6 +40,7 @@ import yaml
 
 from vmpc_ros.bags import decode
 from vmpc_ros.core.params import RETUNABLE
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.loop.command_loop import (
     SETTINGS,
     STRUCTURAL_DEFAULTS,
@@ -60,7 +61,7 @@ WATCHDOG_REASON = "no odometry received for"
 _SETTING_NAMES = frozenset(s.name for s in SETTINGS)
 
 
-class RerunError(ValueError):
+class RerunError(VmpcError, ValueError):
     """The bag or the parameters cannot be re-run; one line naming the problem."""
 
 

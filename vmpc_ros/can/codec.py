@@ -33,6 +33,8 @@ from pathlib import Path
 import cantools
 from crccheck.crc import Crc8SaeJ1850
 
+from vmpc_ros.errors import VmpcError
+
 COMMAND_SIGNALS = ("SteerAngleTarget", "SpeedTarget", "SteerEnable", "DriveEnable",
                    "StopRequest", "AliveCounter", "Checksum")
 HEARTBEAT_SIGNALS = ("HostState", "AliveCounter", "Checksum")
@@ -41,11 +43,11 @@ FEEDBACK_SIGNALS = ("SteerAngleMeasured", "VehicleSpeed", "McuMode", "SteerEnabl
 HOST_STATES = {"init": 0, "tracking": 1, "stopping": 2, "error": 3}
 
 
-class DbcError(ValueError):
+class DbcError(VmpcError, ValueError):
     """The DBC file cannot serve as the MCU protocol (unreadable, a message or signal missing)."""
 
 
-class FrameError(ValueError):
+class FrameError(VmpcError, ValueError):
     """A received frame of a known id is malformed (length, checksum or value range)."""
 
 

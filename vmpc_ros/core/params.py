@@ -21,12 +21,13 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from vmpc_ros.core.schedule import HOLDS, Schedule, Step
+from vmpc_ros.errors import VmpcError
 
 HEADING_REFERENCES = ("steady_state", "zero")
 OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 
 
-class ConfigError(ValueError):
+class ConfigError(VmpcError, ValueError):
     """A configuration file or mapping is malformed; the message names key, value and range."""
 
 

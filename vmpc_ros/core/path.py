@@ -81,6 +81,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 
+from vmpc_ros.errors import VmpcError
+
 __all__ = [
     "MIN_SEGMENT_LENGTH",
     "CURVATURE_SOURCES",
@@ -109,7 +111,7 @@ vertices, or the derivatives of a cubic spline (`resample(..., method="cubic")`)
 _TWO_PI = 2.0 * math.pi
 
 
-class PathError(ValueError):
+class PathError(VmpcError, ValueError):
     """A reference path that cannot be used; the message names the offending point or value."""
 
 

@@ -17,6 +17,7 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Callable, Iterator
 
 from vmpc_ros.core.params import VehicleParams
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.evaluation.runner import RunResult, RunSpec, run_one
 from vmpc_ros.sim.closed_loop import Plant
 from vmpc_ros.sim.sensed_loop import Sensing
@@ -24,7 +25,7 @@ from vmpc_ros.sim.sensed_loop import Sensing
 CONNECT_TIMEOUT = 10.0  # s a scheduler has to answer before `executor` gives up
 
 
-class ClusterError(RuntimeError):
+class ClusterError(VmpcError, RuntimeError):
     """A scheduler that cannot be reached or has no workers (one-line message)."""
 
 

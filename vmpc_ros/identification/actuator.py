@@ -56,13 +56,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.identification.lag import advance
 
 MIN_TIME_CONSTANT = 1e-3   # s
 MAX_TIME_CONSTANT = 5.0    # s
 
 
-class IdentificationError(ValueError):
+class IdentificationError(VmpcError, ValueError):
     """Data that cannot be identified; one line naming the problem."""
 
 

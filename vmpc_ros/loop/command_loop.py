@@ -67,6 +67,7 @@ from vmpc_ros.core.params import (
     load_vehicle,
 )
 from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
+from vmpc_ros.errors import VmpcError
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
 # m/s: odometry slower than this says the vehicle rolls backwards (a forward-only controller
@@ -250,7 +251,7 @@ def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
     return loop
 
 
-class PathRefused(ValueError):
+class PathRefused(VmpcError, ValueError):
     """A path the loop does not take (the reason names the problem); the previous one is kept."""
 
 

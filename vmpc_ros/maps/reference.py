@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from vmpc_ros.core.path import PathError, ReferencePath, check_path_curvature
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.maps.conditioning import DEFAULT_SPACING, DEFAULT_TOLERANCE, Conditioned, condition
 from vmpc_ros.maps.route import MAP_SUFFIXES, MapError, RouteSpec, load_route
 from vmpc_ros.maps.speed_profile import SpeedLimits, curvature_speed_profile
@@ -40,7 +41,7 @@ __all__ = ["RoadError", "RoadSource", "Reference", "load_reference", "with_speed
            "write_reference_csv", "road_kind"]
 
 
-class RoadError(ValueError):
+class RoadError(VmpcError, ValueError):
     """A road that cannot be used; one line naming the problem."""
 
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vmpc_ros.errors import VmpcError
+
 __all__ = ["MapError", "RouteSpec", "MapRoute", "parse_route", "load_route", "MAP_SUFFIXES",
            "join_centre_lines"]
 
@@ -24,7 +26,7 @@ MAP_SUFFIXES = (".osm", ".xml")
 JOIN_DISTANCE = 1e-3  # m: consecutive centre lines whose ends are closer are joined there
 
 
-class MapError(ValueError):
+class MapError(VmpcError, ValueError):
     """A map or a route that cannot be used; the message is one line naming the problem."""
 
 

@@ -106,6 +106,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from vmpc_ros.conventions import ns_to_seconds, seconds_to_ns, stamp_ns
 from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.ros.interfaces import (
     BASE_FRAME,
     MAP_FRAME,
@@ -224,7 +225,7 @@ PARAMS = (
 )
 
 
-class SetupError(RuntimeError):
+class SetupError(VmpcError, RuntimeError):
     """Start-up parameters the simulation cannot run with; the message says why."""
 
 

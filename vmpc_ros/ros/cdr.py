@@ -30,11 +30,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from vmpc_ros.conventions import stamp_ns
+from vmpc_ros.errors import VmpcError
 
 _LE = {b"\x00\x01": 8, b"\x00\x07": 4, b"\x00\x09": 4, b"\x00\x0b": 4}  # id -> max alignment
 
 
-class CdrError(ValueError):
+class CdrError(VmpcError, ValueError):
     """Bytes that are not the expected message; the text names what does not fit."""
 
 

@@ -28,6 +28,8 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
+from vmpc_ros.errors import VmpcError
+
 
 @dataclass(frozen=True)
 class Param:
@@ -68,7 +70,7 @@ class Param:
         return None
 
 
-class ParameterError(ValueError):
+class ParameterError(VmpcError, ValueError):
     """An override (params file, -p) that a parameter's declaration refuses (range, type)."""
 
     def __init__(self, param: Param, detail: str):
@@ -95,7 +97,7 @@ class Override:
     value: Any
 
 
-class ParamsFileError(ValueError):
+class ParamsFileError(VmpcError, ValueError):
     """A --params-file that cannot be read, is not YAML or not shaped as a params file."""
 
 

@@ -39,13 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from vmpc_ros.core.path import PathError, ReferencePath
+from vmpc_ros.errors import VmpcError
 from vmpc_ros.sim.roads import Segment, road_from_segments
 
 MIN_CSV_POINTS = 3
 MAX_ABS_CURVATURE = 1.0  # 1/m: tighter than a 1 m radius is not a road
 
 
-class ScenarioError(ValueError):
+class ScenarioError(VmpcError, ValueError):
     """A road file or scenario name is unusable; the message names the problem."""
 
 
