@@ -391,3 +391,22 @@ def test_speed_dependent_bounds_hold_in_every_command(sedan_actuated, controller
     r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), faster, np.zeros(n), u)
     assert r.used_solution and abs(u) - rate2 * 0.02 - 1e-12 <= abs(r.steer) <= abs(u)
     assert angle2 < angle
+
+
+def test_step_status_is_a_str_enum_with_the_documented_values(sedan, controller_file):
+    import json
+
+    from vmpc_ros.core.status import StepStatus
+    # the values core/status.py and core/controller.py document (diagnostics and traces carry
+    # them as text)
+    assert [s.value for s in StepStatus] == [
+        "solved", "solved_inaccurate", "invalid_state", "speed_out_of_range", "invalid_curvature",
+        "invalid_previous_steer", "primal_infeasible", "dual_infeasible", "max_iter_reached",
+        "time_limit_reached", "non_convex", "interrupted", "unsolved", "unknown", "solver_error"]
+    ctl = make(sedan, controller_file)
+    res = ctl.step(ZERO, 10.0, np.zeros(25), 0.0)
+    assert res.status is StepStatus.SOLVED and res.status.solution_used
+    assert f"holding steering: {res.status}" == "holding steering: solved"
+    assert json.dumps({"status": res.status}) == '{"status": "solved"}'
+    bad = ctl.step(np.full(4, np.nan), 10.0, np.zeros(25), 0.0)
+    assert bad.status is StepStatus.INVALID_STATE and not bad.status.solution_used

@@ -37,7 +37,7 @@ fallback (hold the previous steering, moved back inside the steering and rate li
 exception and never a NaN command. Every returned command satisfies |u| <= steer limit, and
 |u - u_prev| <= steer_rate * control_period whenever u_prev is itself within the steer limit.
 
-Statuses (`StepResult.status`):
+Statuses (`StepResult.status`, a `vmpc_ros.core.status.StepStatus`, str-valued):
     solved, solved_inaccurate  QP solution used
     invalid_state              error state not 4 finite numbers
     speed_out_of_range         speed <= 0, non-finite or above max_speed
@@ -45,7 +45,8 @@ Statuses (`StepResult.status`):
     invalid_previous_steer     previous command not a finite real, or beyond 1.5 x the steering
                                limit (the controller's own last command is used instead)
     primal_infeasible, dual_infeasible, max_iter_reached, time_limit_reached, non_convex,
-    unsolved, solver_error     the QP gave no usable solution
+    interrupted, unsolved, unknown, solver_error
+                               the QP gave no usable solution
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ from vmpc_ros.core.params import ControllerParams, VehicleParams, check_retune
 from vmpc_ros.core.prediction import PredictionMatrices, Predictor
 from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
 from vmpc_ros.core.schedule import ZOH, Step
+from vmpc_ros.core.status import StepStatus
 
 # a previous steer beyond this many times the steering limit is taken as corrupt
 CORRUPT_STEER_FACTOR = 1.5
@@ -82,7 +84,7 @@ _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move
 @dataclass(frozen=True)
 class StepResult:
     steer: float                 # front wheel angle command (rad), always finite
-    status: str
+    status: StepStatus
     used_solution: bool          # False: the fallback (hold) was returned
     iterations: int
     objective: float             # J of eq. (23) (NaN when no solution)
@@ -344,12 +346,12 @@ class PathTrackingController:
         kappa = _as_real_vector(curvature_preview, (self.schedule.num_steps,))
         if status is None:
             if x0 is None:
-                status = "invalid_state"
+                status = StepStatus.INVALID_STATE
             elif not (real_speed and math.isfinite(speed)
                       and 0.0 < speed <= self.params.max_speed):
-                status = "speed_out_of_range"
+                status = StepStatus.SPEED_OUT_OF_RANGE
             elif kappa is None:
-                status = "invalid_curvature"
+                status = StepStatus.INVALID_CURVATURE
         if status is not None:
             return self._fallback(previous_steer, status, t0)
         v_model = max(speed, self.params.min_model_speed)
@@ -374,7 +376,7 @@ class PathTrackingController:
             t2 = time.perf_counter()
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             self._prediction = None
-            return self._fallback(previous_steer, "solver_error", t0)
+            return self._fallback(previous_steer, StepStatus.SOLVER_ERROR, t0)
         v_model = self._prediction_speed
         if not sol.accepted:
             return self._fallback(previous_steer, sol.status, t0, t1=t1, t2=t2,
@@ -391,14 +393,14 @@ class PathTrackingController:
             predicted_outputs=outputs, predicted_steer=previous_steer + np.cumsum(du),
         )
 
-    def _check_previous_steer(self, previous_steer) -> str | None:
+    def _check_previous_steer(self, previous_steer) -> StepStatus | None:
         """None if usable; a corrupt value (not a finite real, or far beyond the steering
         limit, which no actuator reaches) is replaced by the controller's own last command."""
         if not (type(previous_steer) is float or isinstance(previous_steer, Real)) \
                 or not math.isfinite(previous_steer):
-            return "invalid_previous_steer"
+            return StepStatus.INVALID_PREVIOUS_STEER
         if abs(previous_steer) > CORRUPT_STEER_FACTOR * self._steer_limit:
-            return "invalid_previous_steer"
+            return StepStatus.INVALID_PREVIOUS_STEER
         return None
 
     def _prediction_at(self, v_model: float) -> PredictionMatrices:
@@ -432,8 +434,8 @@ class PathTrackingController:
         bound = min(self._steer_limit, max(self._speed_steer_limit, abs(previous) - lim))
         return min(max(steer, -bound), bound)
 
-    def _fallback(self, previous_steer: float, status: str, t0: float, *, t1: float | None = None,
-                  t2: float | None = None, iterations: int = 0,
+    def _fallback(self, previous_steer: float, status: StepStatus, t0: float, *,
+                  t1: float | None = None, t2: float | None = None, iterations: int = 0,
                   model_speed: float = math.nan) -> StepResult:
         steer = self._limit(previous_steer, previous_steer)
         self._last_steer = steer

@@ -47,20 +47,21 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from vmpc_ros.core.status import StepStatus
+
 _STATUS_NAMES = {
-    osqp.SolverStatus.OSQP_SOLVED: "solved",
-    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: "solved_inaccurate",
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: "primal_infeasible",
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: "primal_infeasible",
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: "dual_infeasible",
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: "dual_infeasible",
-    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: "max_iter_reached",
-    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: "time_limit_reached",
-    osqp.SolverStatus.OSQP_NON_CVX: "non_convex",
-    osqp.SolverStatus.OSQP_SIGINT: "interrupted",
-    osqp.SolverStatus.OSQP_UNSOLVED: "unsolved",
+    osqp.SolverStatus.OSQP_SOLVED: StepStatus.SOLVED,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: StepStatus.SOLVED_INACCURATE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: StepStatus.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: StepStatus.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: StepStatus.DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: StepStatus.DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: StepStatus.MAX_ITER_REACHED,
+    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: StepStatus.TIME_LIMIT_REACHED,
+    osqp.SolverStatus.OSQP_NON_CVX: StepStatus.NON_CONVEX,
+    osqp.SolverStatus.OSQP_SIGINT: StepStatus.INTERRUPTED,
+    osqp.SolverStatus.OSQP_UNSOLVED: StepStatus.UNSOLVED,
 }
-_ACCEPTED = {"solved", "solved_inaccurate"}
 INFINITY = 1e30  # OSQP_INFTY
 
 
@@ -86,7 +87,7 @@ class QpLimits:
 
 @dataclass(frozen=True)
 class QpSolution:
-    status: str
+    status: StepStatus
     accepted: bool
     increments: np.ndarray  # (Nc,) du; NaN-free only when accepted
     slack: float            # eps: the predicted outputs stay within b (1 + slack)
@@ -223,7 +224,7 @@ class TrackingQp:
         engine = self._engine
         if engine.update_data_vec(q=self._q, l=self._l, u=self._u) != 0:
             # OSQP refused the vectors (e.g. l > u): it would silently re-solve the old problem
-            return QpSolution(status="solver_error", accepted=False,
+            return QpSolution(status=StepStatus.SOLVER_ERROR, accepted=False,
                               increments=np.full(nc, np.nan), slack=math.nan,
                               objective=math.nan, iterations=0)
         # warm start: the previous (scaled) solution shifted by one move
@@ -234,13 +235,13 @@ class TrackingQp:
         engine.warm_start(ws, None)
         engine.solve()
         info = engine.info
-        status = _STATUS_NAMES.get(info.status_val, "unknown")
+        status = _STATUS_NAMES.get(info.status_val, StepStatus.UNKNOWN)
         v = np.array(engine.solution.x)
         finite = math.isfinite(float(v.sum()))
         # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
         # (e.g. a large initial offset) that ran out of iterations converges in the next ones
         self._v_prev = v if finite else np.zeros(nc + 1)
-        if not (finite and status in _ACCEPTED):
+        if not (finite and status.solution_used):
             return QpSolution(status=status, accepted=False, increments=np.full(nc, np.nan),
                               slack=math.nan, objective=math.nan, iterations=int(info.iter))
         return QpSolution(status=status, accepted=True, increments=v[:nc] * self._scale,
