@@ -89,7 +89,7 @@ __all__ = [
     "PathError",
     "ReferencePath",
     "Projection",
-    "TrackingError",
+    "PathErrorState",
     "geometric_curvature",
     "check_path_curvature",
     "wrap_to_pi",
@@ -450,8 +450,9 @@ class Projection:
 
 
 @dataclass(frozen=True, slots=True)
-class TrackingError:
-    """Path-tracking errors (module doc, eqs. 3, 6, 7) at the reference point.
+class PathErrorState:
+    """The vehicle's state relative to the path: the path-tracking errors (module doc, eqs. 3, 6,
+    7) at the reference point (a record, not an exception; `PathError` is the exception).
 
     s (m), e_y (m, > 0 left of the path), e_y_dot (m/s), e_phi (rad, in [-pi, pi)),
     e_phi_dot (rad/s), curvature at the reference point (1/m), s_dot (m/s).
@@ -472,7 +473,7 @@ class TrackingError:
 
 def tracking_error(path: ReferencePath, x: float, y: float, yaw: float, v_x: float, v_y: float,
                    yaw_rate: float, s_hint: Optional[float] = None,
-                   window: Optional[float] = None) -> TrackingError:
+                   window: Optional[float] = None) -> PathErrorState:
     """Errors of the vehicle centre of mass (x, y in m and yaw in rad, in the path's frame; body
     velocities v_x forward, v_y left in m/s, yaw_rate counterclockwise in rad/s) against `path`.
 
@@ -499,7 +500,7 @@ def tracking_error(path: ReferencePath, x: float, y: float, yaw: float, v_x: flo
             f"vehicle is at or beyond the centre of path curvature at s={p.s:.3f} m "
             f"(e_y={e_y:.3f} m, kappa={p.curvature:.4g} 1/m, 1 - kappa*e_y={denom:.3g})")
     s_dot = (v_x * cos_e - v_y * sin_e) / denom
-    return TrackingError(s=p.s, e_y=e_y, e_y_dot=e_y_dot, e_phi=e_phi,
+    return PathErrorState(s=p.s, e_y=e_y, e_y_dot=e_y_dot, e_phi=e_phi,
                          e_phi_dot=yaw_rate - p.curvature * s_dot, curvature=p.curvature,
                          s_dot=s_dot)
 

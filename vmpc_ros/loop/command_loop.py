@@ -66,7 +66,7 @@ from vmpc_ros.core.params import (
     load_controller,
     load_vehicle,
 )
-from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
+from vmpc_ros.core.path import PathError, PathErrorState, ReferencePath, tracking_error
 from vmpc_ros.errors import VmpcError
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
@@ -271,7 +271,7 @@ class TickResult:
     stop_reason: str                # "" while tracking
     latched: str | None             # a latched stop (ERROR) or None
     step: StepResult | None         # None when the controller did not run
-    error: TrackingError | None     # tracking error at the odometry (before delay compensation)
+    error: PathErrorState | None     # tracking error at the odometry (before delay compensation)
     odom_stamp_ns: int | None       # the odometry this tick used
     odom_age: float                 # s, now - odometry stamp (NaN without odometry)
     path_stamp_ns: int | None       # the path this tick used
@@ -419,7 +419,7 @@ class CommandLoop:
                           path_stamp_ns=self.path_stamp_ns,
                           speed_command_set=self.speed_command is not None)
 
-    def _step(self, now: float, odom: OdomSample, err: TrackingError):
+    def _step(self, now: float, odom: OdomSample, err: PathErrorState):
         cfg, controller = self.settings, self.controller
         # the odometry is (now - stamp) old and the command acts `actuation_delay` (plus the
         # vehicle's dead time) later: predict the error state to that moment

@@ -17,7 +17,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from vmpc_ros.core.controller import PathTrackingController
-from vmpc_ros.core.path import ReferencePath, TrackingError, tracking_error
+from vmpc_ros.core.path import PathErrorState, ReferencePath, tracking_error
 from vmpc_ros.sim.metrics import TrackingMetrics, tracking_metrics
 from vmpc_ros.sim.plant import PlantState
 
@@ -61,7 +61,7 @@ class Trace:
                                 self.steer, self.step_time, self.completed)
 
 
-def run_end(path: ReferencePath, err: TrackingError, end_margin: float,
+def run_end(path: ReferencePath, err: PathErrorState, end_margin: float,
             divergence_limit: float) -> str | None:
     """The outcome at this ground-truth tracking error: `completed` within `end_margin` of the
     path's end, `diverged` beyond `divergence_limit` of lateral error, else None (running)."""
