@@ -21,6 +21,7 @@ EXPECTED = {
     "vmpc_ros.can.codec.FrameError": ValueError,
     "vmpc_ros.conventions.MessageError": ValueError,
     "vmpc_ros.core.params.ConfigError": ValueError,
+    "vmpc_ros.core.osqp_engine.OsqpEngineError": RuntimeError,
     "vmpc_ros.core.path.PathError": ValueError,
     "vmpc_ros.evaluation.cluster.ClusterError": RuntimeError,
     "vmpc_ros.identification.actuator.ExcitationError": ValueError,

@@ -47,6 +47,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from vmpc_ros.core.osqp_engine import OsqpEngine
 from vmpc_ros.core.status import StepStatus
 
 _STATUS_NAMES = {
@@ -153,7 +154,7 @@ class TrackingQp:
             polishing=settings.polish, warm_starting=True, verbose=False,
             adaptive_rho_interval=25, check_termination=settings.check_termination,
         )
-        self._engine = self._solver._solver  # see solve()
+        self._engine = OsqpEngine(self._solver)  # the tick's calls (solve())
         self._v_prev = np.zeros(nz)   # last solution (scaled increments, slack)
         self._ws = np.zeros(nz)       # warm-start buffer
         self._yf_n = np.zeros(n_out)  # Y_free / b
@@ -219,10 +220,9 @@ class TrackingQp:
             steer_angle = np.maximum(steer_angle, abs(u_prev) - self._reach)
         self._l[self._r_steer] = -steer_angle - u_prev
         self._u[self._r_steer] = steer_angle - u_prev
-        # Hot path on the solver engine of osqp-python (the `OSQP` wrapper's update/solve add
-        # ~35 us a tick of argument checks, a derivative cache and a results namespace).
+        # the compiled solver (core/osqp_engine.py: the public update/solve cost ~35 us a tick)
         engine = self._engine
-        if engine.update_data_vec(q=self._q, l=self._l, u=self._u) != 0:
+        if not engine.update_vectors(self._q, self._l, self._u):
             # OSQP refused the vectors (e.g. l > u): it would silently re-solve the old problem
             return QpSolution(status=StepStatus.SOLVER_ERROR, accepted=False,
                               increments=np.full(nc, np.nan), slack=math.nan,
@@ -232,21 +232,18 @@ class TrackingQp:
         np.multiply(prev[1:nc], self._shift_ratio, out=ws[: nc - 1])
         ws[nc - 1] = 0.0
         ws[nc] = prev[nc]
-        engine.warm_start(ws, None)
-        engine.solve()
-        info = engine.info
-        status = _STATUS_NAMES.get(info.status_val, StepStatus.UNKNOWN)
-        v = np.array(engine.solution.x)
+        engine.warm_start(ws)
+        status_val, iterations, obj_val, v = engine.solve()
+        status = _STATUS_NAMES.get(status_val, StepStatus.UNKNOWN)
         finite = math.isfinite(float(v.sum()))
         # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
         # (e.g. a large initial offset) that ran out of iterations converges in the next ones
         self._v_prev = v if finite else np.zeros(nc + 1)
         if not (finite and status.solution_used):
             return QpSolution(status=status, accepted=False, increments=np.full(nc, np.nan),
-                              slack=math.nan, objective=math.nan, iterations=int(info.iter))
+                              slack=math.nan, objective=math.nan, iterations=iterations)
         return QpSolution(status=status, accepted=True, increments=v[:nc] * self._scale,
-                          slack=float(v[nc]), objective=float(info.obj_val) + const,
-                          iterations=int(info.iter))
+                          slack=float(v[nc]), objective=obj_val + const, iterations=iterations)
 
 
 def _csc_order(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,10 +3,11 @@
 A bad start-up ends with one line on stderr and exit code 1, never a traceback: ROS arguments
 rcl refuses (a missing or malformed params file), a parameter value its declaration refuses
 (named with the params file or `-p` it came from, the key, the value and the range), a
-configuration file the node reads (`ConfigError`: file, key, value, range) and the node's own
-`setup_errors`. A params file key that is no parameter of the node is warned about, with the
-file and the key, and the node starts. A signal that ends the context while a callback runs
-ends the node cleanly too (exit code 0).
+configuration file the node reads (`ConfigError`: file, key, value, range), an osqp the
+controller cannot drive (`OsqpEngineError`) and the node's own `setup_errors`. A params file
+key that is no parameter of the node is warned about, with the file and the key, and the node
+starts. A signal that ends the context while a callback runs ends the node cleanly too (exit
+code 0).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from vmpc_ros.core.osqp_engine import OsqpEngineError
 from vmpc_ros.core.params import ConfigError
 from vmpc_ros.ros.parameters import (
     ParameterError,
@@ -62,7 +64,7 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
     except ParameterError as exc:
         print(f"{label}: {describe_refusal(exc, overrides)}", file=sys.stderr)
         return 1
-    except (ConfigError, *setup_errors) as exc:
+    except (ConfigError, OsqpEngineError, *setup_errors) as exc:
         print(f"{label}: {exc}", file=sys.stderr)
         return 1
     finally:
