@@ -1,5 +1,5 @@
 # E-Class sedan of the paper's Table 1 (Meng et al.), used in the simulation study (Section 4).
-# SI units. Errata (GUIDE.md section 1): the yaw inertia is 4175 kg m^2 (the table prints N m^2);
+# SI units. Errata of the printed table: the yaw inertia is 4175 kg m^2 (the table prints N m^2);
 # the cornering stiffnesses are per tire (the model uses 2 C per axle, eq. 2).
 name: sedan
 mass: 1903.0                        # kg

@@ -1,7 +1,7 @@
 """vmpc_ros.bags.reader (and the writer of vmpc_ros.bags.recorder) on real rosbag2 files.
 
-Pure tests, no DDS. Bags are written with rosbags' own Writer (the library GUIDE.md section 2
-measured to write rosbag2 version 9), with BagWriter, and by hand in the layout `ros2 bag
+Pure tests, no DDS. Bags are written with rosbags' own Writer (which writes rosbag2 version 9,
+the Jazzy format), with BagWriter, and by hand in the layout `ros2 bag
 record` on Jazzy writes. Sources of that layout (ros2/rosbag2 repository):
 - metadata.yaml: rosbag2_storage/include/rosbag2_storage/yaml.hpp (convert<BagMetadata>::encode:
   version, storage_identifier, duration, starting_time, message_count,

@@ -1,5 +1,7 @@
 """vmpc_controller's callbacks in-process (the DDS behaviour is test_controller_node.py's):
-the review's edge cases, each checked on the commands the node publishes. Reference values:
+a latched stop and a republished path, odometry from the future, refused paths, a live
+use_sim_time change, a path and profile that never pair, the command rate and gap, each
+checked on the commands the node publishes. Reference values:
 the node's parameters (config/vmpc_controller.yaml): max_decel 3 m/s^2 and max_accel 1.5 m/s^2
 per 0.02 s tick (0.06 / 0.03 m/s), steer_rate_limit 0.6 rad/s (0.012 rad per tick), a
 steering limit of 0.5236 rad; the odometry below drives at 5 m/s on a 5 m/s path.

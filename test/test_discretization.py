@@ -46,7 +46,8 @@ def test_exact_discretization_matches_integration(sedan, speed, step):
 
 @pytest.mark.parametrize("speed", SPEEDS)
 def test_foh_input_matrices_sum_to_zoh(sedan, speed):
-    # GUIDE.md errata: B1 + B2 of an FOH step equals the ZOH input matrix of the same step.
+    # B1 = int_0^T e^{A(T-t)} (1 - t/T) dt B and B2 = int_0^T e^{A(T-t)} (t/T) dt B sum to
+    # int_0^T e^{A(T-t)} dt B, the ZOH input matrix of the same step (corrected eqs. 16-17).
     model = ErrorDynamics(sedan).at_speed(speed)
     zoh, foh = discretize(model, Step(0.1, ZOH)), discretize(model, Step(0.1, FOH))
     np.testing.assert_allclose(foh.B1 + foh.B2, zoh.B1, rtol=1e-12, atol=1e-15)

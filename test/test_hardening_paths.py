@@ -6,8 +6,8 @@ maximum. Before the path handling left the control thread, 3000-pose paths at 10
 the command rate to 28-35 Hz and a 100 000-pose path stopped the commands for 2 s (14 s on a
 loaded machine; measured with this harness on a machine with a load of 26: 1.0-1.8 Hz with
 gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, because the
-load of a shared 2-core machine varies from run to run (GUIDE.md: a 50 Hz timer's p99 is
-27 ms with both cores loaded, and the harness shares the cores): under the flood and after the
+load of a shared 2-core machine varies from run to run (a 50 Hz rclpy timer's p99 measured
+27 ms here with both cores loaded, and the harness shares the cores): under the flood and after the
 big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
 phase's largest); the big path is refused from its pose count, with the reason. The decoder and the
 intake are checked against rclpy's own serialization in-process.

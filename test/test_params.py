@@ -17,7 +17,7 @@ from vmpc_ros.core.params import (
 
 
 def test_table_1_sedan(sedan):
-    # paper Table 1 with the errata (GUIDE.md section 1)
+    # paper Table 1, the yaw inertia in kg m^2 (the table prints N m^2), stiffnesses per tire
     assert sedan.mass == 1903.0 and sedan.yaw_inertia == 4175.0
     assert sedan.cg_to_front_axle == 1.232 and sedan.cg_to_rear_axle == 1.468
     assert sedan.wheelbase == pytest.approx(2.7)

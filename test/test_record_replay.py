@@ -30,13 +30,13 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 
 # Timing. Both the recorder (receive time = log time) and the replay (an absolute schedule:
 # message i at start + (t_i - t_0) / rate) are checked by the schedule error of every message,
-# e_i = (t_i - ref_i) - median(t - ref) (ref = publish times for the recorder, bag times / rate
-# for the replay; the median removes the constant latency). Measured here on 2 cores (a 2 s run at
-# 50 Hz, mcap and sqlite3 runs): median |e| 0.1-0.5 ms on an idle machine; with two qemu VMs of
-# another job loading both cores, single messages came 50-150 ms late (GUIDE.md section 2: a 50 Hz
-# timer's p99 is 27 ms with both cores loaded). Hence: median |e| < 5 ms (the rhythm is kept),
-# 90 % of the messages within 30 ms, none later than 250 ms (what a loaded machine gives, not a lost
-# rhythm).
+# e_i = (t_i - ref_i) - median(t - ref) (ref = publish times for the recorder, bag times / rate for
+# the replay; the median removes the constant latency). Measured here on 2 cores (a 2 s run at 50
+# Hz, mcap and sqlite3 runs): median |e| 0.1-0.5 ms on an idle machine; with two qemu VMs of
+# another job loading both cores, single messages came 50-150 ms late (a 50 Hz rclpy timer's p99
+# measured 27 ms on this 2-core machine with both cores loaded). Hence: median |e| < 5 ms (the
+# rhythm is kept), 90 % of the messages within 30 ms, none later than 250 ms (what a loaded machine
+# gives, not a lost rhythm).
 MEDIAN_TOLERANCE_S = 0.005
 P90_TOLERANCE_S = 0.030
 MAX_TOLERANCE_S = 0.250

@@ -4,11 +4,12 @@ Every field is declared once in a table of `FieldSpec` (key, unit, allowed range
 loading checks every key against it and raises `ConfigError` naming the file, the key, the value
 and the allowed range. Values are SI (m, kg, rad, s) unless a key says otherwise.
 
-Vehicle parameters follow the paper's Table 1 (with the errata of GUIDE.md section 1: yaw inertia
-4175 kg m^2; cornering stiffnesses are per tire, the model of eqs. (2), (10), (11) uses 2 C per
-axle). Controller parameters follow Table 2 where the paper gives them (N_p, N_s, N_c, T_s, T_l);
-the weights, limits, output bounds and the slack bound (Table 2's 0.0148 and why it is not the
-default) are documented in config/controller.yaml.
+Vehicle parameters follow the paper's Table 1, read with two corrections to the printed table:
+the yaw inertia is 4175 kg m^2 (printed in N m^2), and the cornering stiffnesses are per tire
+(the model of eqs. (2), (10), (11) uses 2 C per axle). Controller parameters follow Table 2
+where the paper gives them (N_p, N_s, N_c, T_s, T_l); the weights, limits, output bounds and the
+slack bound (Table 2's 0.0148 and why it is not the default) are documented in
+config/controller.yaml.
 """
 
 from __future__ import annotations

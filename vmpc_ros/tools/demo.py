@@ -20,8 +20,8 @@ vmpc-record running as one more process of the graph with use_sim_time (log time
 and stopped with SIGINT with the graph: `vmpc-replay out/demo/bag --clock` plays it back, and
 `ros2 bag play` on a real install reads it too.
 
-`vmpc-demo --core-only` runs the earlier demo instead: the controller core in an in-process
-closed loop on a curved road, no ROS.
+`vmpc-demo --core-only` runs the controller core alone instead: an in-process closed loop on
+a curved road, no ROS (vmpc_ros.tools.core_demo).
 """
 
 from __future__ import annotations
