@@ -264,13 +264,10 @@ def _odometry_of(rec: _Recorded, values: dict, offsets: tuple[int | None, int | 
     return rec.odoms[candidates[-1]], False
 
 
-def rerun(reader, params_values: dict | None = None, params_source: str = "",
-          overrides: dict | None = None, tolerance: float = 1e-9) -> RerunReport:
-    """Re-run the recorded ticks of `reader` (a BagReader). `params_values`: the node's
-    parameters (a params file's values; None: the recorded start-up values, else defaults);
-    `overrides` on top."""
-    rec = read_recording(reader)
-    notes = []
+def _start_parameters(rec: _Recorded, params_values: dict | None, params_source: str,
+                      overrides: dict | None, notes: list[str]) -> tuple[dict, str]:
+    """The node's parameter values for the re-run and where they came from: `params_values`,
+    else the recorded start-up values, else the node's defaults; `overrides` on top."""
     if params_values is None:
         if rec.startup is not None:
             params_values, params_source = dict(rec.startup), "recorded at the controller's start"
@@ -281,15 +278,20 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     values = dict(STRUCTURAL_DEFAULTS) | dict(params_values) | dict(overrides or {})
     if overrides:
         params_source += " + " + ", ".join(f"{k}={v}" for k, v in overrides.items())
-    loop = build_loop(values, params_source or "parameters")
+    return values, params_source
 
+
+def _paired_ticks(rec: _Recorded, where, notes: list[str]) -> list[tuple]:
+    """(command, the tick's diagnostics status) of every recorded tick that can be re-run:
+    commands without diagnostics at the edges of the recording and the first ticks whose
+    odometry or path the recorder missed are left out (with a note); one inside is an error."""
     paired = []
     for c in rec.commands:
         queue = rec.ticks.get(c.stamp_ns)
         paired.append((c, queue.popleft()) if queue else (c, None))
     have = [i for i, (_, st) in enumerate(paired) if st is not None]
     if not have:
-        raise RerunError(f"{reader.path}: no /command has the tick's diagnostics (record with "
+        raise RerunError(f"{where}: no /command has the tick's diagnostics (record with "
                          "the controller's diagnostics_every:=1)")
     # the recorder may have subscribed to /diagnostics a little after /command, or stopped
     # between the two: unpaired commands at the edges are left out, inside they are an error
@@ -297,7 +299,7 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     pairs = paired[have[0]:have[-1] + 1]
     missing = sum(st is None for _, st in pairs)
     if missing:
-        raise RerunError(f"{reader.path}: {missing} of {len(pairs)} commands have no "
+        raise RerunError(f"{where}: {missing} of {len(pairs)} commands have no "
                          "diagnostics with the tick's inputs (record with the controller's "
                          "diagnostics_every:=1)")
     if head:
@@ -305,6 +307,7 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
     if tail:
         notes.append(f"{tail} commands at the end without the tick's diagnostics left out (the "
                      "recorder stopped between the two)")
+
     def inputs_recorded(status) -> bool:
         v = status.values
         return ((not v.get("odom_stamp_ns") or int(v["odom_stamp_ns"]) in rec.odom_positions) and
@@ -312,69 +315,115 @@ def rerun(reader, params_values: dict | None = None, params_source: str = "",
                                                 int(v["path_stamp_ns"]) in rec.profiles)))
     start = next((i for i, (_, st) in enumerate(pairs) if inputs_recorded(st)), len(pairs))
     if start == len(pairs):
-        raise RerunError(f"{reader.path}: no tick whose odometry and path are in the bag")
+        raise RerunError(f"{where}: no tick whose odometry and path are in the bag")
     if start:
         notes.append(f"{start} ticks at the start whose odometry or path the recorder missed "
                      "left out")
         pairs = pairs[start:]
-    first_tick = int(pairs[0][1].values.get("tick", "0"))
-    if first_tick != 1:
-        notes.append(f"the recording starts at the controller's tick {first_tick}, not 1: its "
-                     "state before (warm start, latches, speed ramp) is unknown")
+    return pairs
+
+
+def _take_path(loop: CommandLoop, rec: _Recorded, values: dict, refused: list[int],
+               notes: list[str], where) -> None:
+    """Give the loop the path the tick used, if it is a new one (a path the loop refuses now is
+    noted and not offered again)."""
+    path_ns = int(values["path_stamp_ns"]) if values.get("path_stamp_ns") else None
+    if path_ns is None or path_ns == loop.path_stamp_ns or path_ns in refused:
+        return
+    if path_ns not in rec.paths or path_ns not in rec.profiles:
+        raise RerunError(f"{where}: the path stamped {path_ns} ns that tick "
+                         f"{values.get('tick')} used is not in the bag (/path and "
+                         "/path_profile)")
+    x, y = decode.path_points(rec.paths[path_ns])
+    try:
+        prof = decode.profile(rec.profiles[path_ns])
+        loop.set_path(path_ns, rec.paths[path_ns].header.frame_id, x, y,
+                      prof["curvature"], prof["speed"])
+    except (PathRefused, decode.DecodeError) as exc:
+        refused.append(path_ns)
+        notes.append(f"the path stamped {path_ns} ns, taken by the recorded node, is "
+                     f"refused now: {exc}")
+
+
+@dataclass
+class _Replayed:
+    recorded: list = field(default_factory=list)   # (steer, speed) the node sent
+    rerun: list = field(default_factory=list)      # (steer, speed) of the re-run
+    tick_numbers: list = field(default_factory=list)
+    times: list = field(default_factory=list)      # command stamps, ns
+    applied: int = 0                               # live parameter changes applied
+
+
+def _replay_ticks(loop: CommandLoop, rec: _Recorded, pairs: list[tuple], notes: list[str],
+                  where) -> _Replayed:
+    """Run the loop's tick on every recorded tick's inputs, in order, with the recorded live
+    parameter changes applied before the first tick at or after their stamp."""
     changes = sorted(rec.changes, key=lambda e: e.stamp_ns)
-    applied = 0
-    recorded, rerun_cmds, tick_numbers, times = [], [], [], []
-    refused = []
+    out = _Replayed()
+    refused: list[int] = []
     offsets, ambiguous = _odom_offsets(rec, [st for _, st in pairs]), 0
     for (command, status), offset in zip(pairs, offsets):
         v = status.values
-        while applied < len(changes) and changes[applied].stamp_ns <= command.stamp_ns:
-            _apply_change(loop, changes[applied].changed,
-                          f"/parameter_events at {changes[applied].stamp_ns} ns")
-            applied += 1
-        path_ns = int(v["path_stamp_ns"]) if v.get("path_stamp_ns") else None
-        if path_ns is not None and path_ns != loop.path_stamp_ns and path_ns not in refused:
-            if path_ns not in rec.paths or path_ns not in rec.profiles:
-                raise RerunError(f"{reader.path}: the path stamped {path_ns} ns that tick "
-                                 f"{v.get('tick')} used is not in the bag (/path and "
-                                 "/path_profile)")
-            x, y = decode.path_points(rec.paths[path_ns])
-            try:
-                prof = decode.profile(rec.profiles[path_ns])
-                loop.set_path(path_ns, rec.paths[path_ns].header.frame_id, x, y,
-                              prof["curvature"], prof["speed"])
-            except (PathRefused, decode.DecodeError) as exc:
-                refused.append(path_ns)
-                notes.append(f"the path stamped {path_ns} ns, taken by the recorded node, is "
-                             f"refused now: {exc}")
+        while out.applied < len(changes) and changes[out.applied].stamp_ns <= command.stamp_ns:
+            _apply_change(loop, changes[out.applied].changed,
+                          f"/parameter_events at {changes[out.applied].stamp_ns} ns")
+            out.applied += 1
+        _take_path(loop, rec, v, refused, notes, where)
         odom = None
         if v.get("odom_stamp_ns"):
-            odom, exact = _odometry_of(rec, v, offset, reader.path)
+            odom, exact = _odometry_of(rec, v, offset, where)
             ambiguous += not exact
         age = math.inf if v.get("stop_reason", "").startswith(WATCHDOG_REASON) else 0.0
         result = loop.tick(command.stamp_ns, odom, age)
-        recorded.append((command.steer, command.speed))
-        rerun_cmds.append((result.steer, result.speed))
-        tick_numbers.append(int(v.get("tick", "0")))
-        times.append(command.stamp_ns)
+        out.recorded.append((command.steer, command.speed))
+        out.rerun.append((result.steer, result.speed))
+        out.tick_numbers.append(int(v.get("tick", "0")))
+        out.times.append(command.stamp_ns)
     if ambiguous:
         notes.append(f"{ambiguous} ticks used an odometry stamp the bag holds several times and "
                      "the receipt number could not tell which: the last one was taken")
-    if applied < len(changes):
-        notes.append(f"{len(changes) - applied} parameter changes after the last tick ignored")
-    a, b = np.array(recorded), np.array(rerun_cmds)
+    if out.applied < len(changes):
+        notes.append(f"{len(changes) - out.applied} parameter changes after the last tick "
+                     "ignored")
+    return out
+
+
+def _compare(run: _Replayed, tolerance: float
+             ) -> tuple[FieldDifference, FieldDifference, FirstDifference | None]:
+    """Steer and speed differences (re-run - recorded) and the first tick beyond `tolerance`."""
+    a, b = np.array(run.recorded), np.array(run.rerun)
     diff = b - a
     beyond = np.flatnonzero(np.any(np.abs(diff) > tolerance, axis=1))
     first = None
     if beyond.size:
         i = int(beyond[0])
-        first = FirstDifference(i, tick_numbers[i], (times[i] - times[0]) * 1e-9,
+        first = FirstDifference(i, run.tick_numbers[i], (run.times[i] - run.times[0]) * 1e-9,
                                 float(a[i, 0]), float(b[i, 0]), float(a[i, 1]), float(b[i, 1]))
 
     def stats(col: int) -> FieldDifference:
         d = diff[:, col]
         return FieldDifference(float(np.max(np.abs(d))), float(np.sqrt(np.mean(d * d))))
 
-    return RerunReport(ticks=len(pairs), steer=stats(0), speed=stats(1), tolerance=tolerance,
+    return stats(0), stats(1), first
+
+
+def rerun(reader, params_values: dict | None = None, params_source: str = "",
+          overrides: dict | None = None, tolerance: float = 1e-9) -> RerunReport:
+    """Re-run the recorded ticks of `reader` (a BagReader). `params_values`: the node's
+    parameters (a params file's values; None: the recorded start-up values, else defaults);
+    `overrides` on top."""
+    rec = read_recording(reader)
+    notes: list[str] = []
+    values, params_source = _start_parameters(rec, params_values, params_source, overrides,
+                                              notes)
+    loop = build_loop(values, params_source or "parameters")
+    pairs = _paired_ticks(rec, reader.path, notes)
+    first_tick = int(pairs[0][1].values.get("tick", "0"))
+    if first_tick != 1:
+        notes.append(f"the recording starts at the controller's tick {first_tick}, not 1: its "
+                     "state before (warm start, latches, speed ramp) is unknown")
+    run = _replay_ticks(loop, rec, pairs, notes, reader.path)
+    steer, speed, first = _compare(run, tolerance)
+    return RerunReport(ticks=len(pairs), steer=steer, speed=speed, tolerance=tolerance,
                        first_difference=first, first_tick=first_tick,
-                       parameters=params_source, live_changes=applied, notes=tuple(notes))
+                       parameters=params_source, live_changes=run.applied, notes=tuple(notes))
