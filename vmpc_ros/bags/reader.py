@@ -257,92 +257,24 @@ class BagReader:
     # -- mcap recovery -----------------------------------------------------------------------
 
     def _scan_mcap(self, file: Path, why: str) -> None:
-        from rosbags.rosbag2.errors import ReaderError
-        from rosbags.rosbag2.storage_mcap import decompress
         data = file.read_bytes()
-        size = len(data)
-        if size < 8 or data[:8] != _MCAP_MAGIC:
+        if len(data) < 8 or data[:8] != _MCAP_MAGIC:
             raise BagError(f"{file}: not an mcap file (bad magic)")
-        schemas: dict[int, tuple[str, str, str]] = {}   # id -> (name, encoding, definition)
-        channels: dict[int, tuple[str, str, dict[str, str]]] = {}  # id -> (topic, type, meta)
-        messages: list[tuple[int, int, int, bytes]] = []  # (log_time, order, channel, data)
-        stop_reason = ""
-        complete = False
-        last_chunk_end = 0
-
-        def records(buf: bytes, pos: int, end: int, top: bool):
-            """Yield (opcode, body start, body end); stops (sets stop_reason) at a record
-            that does not fit."""
-            nonlocal stop_reason
-            while pos < end:
-                if end - pos < 9:
-                    if top:
-                        stop_reason = f"truncated at byte {pos} of {size}"
-                    return
-                op = buf[pos]
-                (length,) = struct.unpack_from("<Q", buf, pos + 1)
-                body = pos + 9
-                if body + length > end:
-                    if top:
-                        stop_reason = (f"truncated at byte {pos} of {size} "
-                                       f"(a record of {length} bytes does not fit)")
-                    return
-                yield op, body, body + length
-                pos = body + length
-
-        def handle(buf: bytes, op: int, b: int, e: int) -> None:
-            if op == 0x03:
-                sid, = struct.unpack_from("<H", buf, b)
-                name, p = _mcap_str(buf, b + 2)
-                enc, p = _mcap_str(buf, p)
-                n, = struct.unpack_from("<I", buf, p)
-                schemas[sid] = (name, enc, bytes(buf[p + 4:p + 4 + n]).decode(errors="replace"))
-            elif op == 0x04:
-                cid, sid = struct.unpack_from("<HH", buf, b)
-                topic, p = _mcap_str(buf, b + 4)
-                _enc, p = _mcap_str(buf, p)
-                n, = struct.unpack_from("<I", buf, p)
-                meta, q, stop = {}, p + 4, p + 4 + n
-                while q < stop:
-                    k, q = _mcap_str(buf, q)
-                    v, q = _mcap_str(buf, q)
-                    meta[k] = v
-                channels[cid] = (topic, schemas.get(sid, ("", "", ""))[0], meta)
-            elif op == 0x05:
-                cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", buf, b)
-                messages.append((log_time, len(messages), cid, bytes(buf[b + 22:e])))
-
-        try:
-            if size < 9 or data[8] != 0x01:
-                raise BagError(f"{file}: not an mcap file (no header record)")
-            for op, b, e in records(data, 8, size, True):
-                if op == 0x06:
-                    _t0, _t1, usize, crc = struct.unpack_from("<QQQI", data, b)
-                    comp, p = _mcap_str(data, b + 28)
-                    csize, = struct.unpack_from("<Q", data, p)
-                    try:
-                        inner = decompress(data[p + 8:p + 8 + csize], comp, usize, crc)
-                    except (ReaderError, Exception) as exc:  # noqa: BLE001 - any codec error
-                        stop_reason = f"chunk at byte {b - 9} unreadable ({_one_line(exc)})"
-                        break
-                    for iop, ib, ie in records(inner, 0, len(inner), False):
-                        handle(inner, iop, ib, ie)
-                    last_chunk_end = e
-                elif op in (0x0F, 0x02):      # data end / footer: the rest is the summary
-                    complete = True
-                    break
-                else:
-                    handle(data, op, b, e)
-        except (struct.error, UnicodeDecodeError, IndexError) as exc:
-            stop_reason = stop_reason or f"malformed record ({_one_line(exc)})"
-        if not channels:
+        scan = _McapScan(file, data).run()
+        if not scan.channels:
             raise BagError(f"{file}: no topics readable "
-                           f"({why}; {stop_reason or 'no channel records'})")
-        messages.sort()
+                           f"({why}; {scan.stop_reason or 'no channel records'})")
+        scan.messages.sort()
+        self._adopt_mcap_scan(scan)
+        self.lost = f"{why}: {scan.tail()}; read {len(scan.messages)} messages before it"
+
+    def _adopt_mcap_scan(self, scan: _McapScan) -> None:
+        """The topics, message definitions, messages and times of a scan (its messages sorted);
+        a topic already known (another storage file) adds its count."""
         counts: dict[int, int] = {}
-        for _t, _o, cid, _d in messages:
+        for _t, _o, cid, _d in scan.messages:
             counts[cid] = counts.get(cid, 0) + 1
-        for cid, (topic, msgtype, meta) in channels.items():
+        for cid, (topic, msgtype, meta) in scan.channels.items():
             if topic in self.topics:
                 old = self.topics[topic]
                 self.topics[topic] = TopicInfo(topic, old.msgtype, old.count + counts.get(cid, 0),
@@ -351,21 +283,13 @@ class BagReader:
             self.topics[topic] = TopicInfo(topic, msgtype, counts.get(cid, 0),
                                            _normalized_qos(meta.get("offered_qos_profiles", "")),
                                            meta.get("topic_type_hash", ""))
-        for name, enc, text in schemas.values():
+        for name, enc, text in scan.schemas.values():
             if enc == "ros2msg" and text:
                 self._msgdefs.setdefault(name, text)
-        self._recovered_messages = [(t, o, channels[c][0], channels[c][1], d)
-                                    for t, o, c, d in messages if c in channels]
-        if messages:
-            self.start_time, self.end_time = messages[0][0], messages[-1][0]
-        tail = (f"{stop_reason}, after the last complete chunk (ending at byte {last_chunk_end})"
-                if stop_reason and last_chunk_end else stop_reason)
-        if not tail:
-            tail = ("file complete" if complete else
-                    f"no summary or footer; the last complete chunk ends at byte "
-                    f"{last_chunk_end} of {size}" if last_chunk_end
-                    else "no summary or footer")
-        self.lost = f"{why}: {tail}; read {len(messages)} messages before it"
+        self._recovered_messages = [(t, o, scan.channels[c][0], scan.channels[c][1], d)
+                                    for t, o, c, d in scan.messages if c in scan.channels]
+        if scan.messages:
+            self.start_time, self.end_time = scan.messages[0][0], scan.messages[-1][0]
 
     # -- sqlite3 recovery -----------------------------------------------------------------------
 
@@ -502,6 +426,113 @@ class BagReader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _McapScan:
+    """The records of a (possibly truncated or damaged) mcap file, read in file order: schemas,
+    channels and messages, at the top level and inside chunks, up to the first record that does
+    not fit or chunk that cannot be decompressed (`stop_reason`), or the data end / footer
+    (`complete`)."""
+
+    def __init__(self, file: Path, data: bytes):
+        self.file, self.data, self.size = file, data, len(data)
+        self.schemas: dict[int, tuple[str, str, str]] = {}   # id -> (name, encoding, definition)
+        self.channels: dict[int, tuple[str, str, dict[str, str]]] = {}  # id -> (topic, type, meta)
+        self.messages: list[tuple[int, int, int, bytes]] = []  # (log_time, order, channel, data)
+        self.stop_reason = ""
+        self.complete = False
+        self.last_chunk_end = 0
+
+    def run(self) -> _McapScan:
+        data, size = self.data, self.size
+        try:
+            if size < 9 or data[8] != 0x01:
+                raise BagError(f"{self.file}: not an mcap file (no header record)")
+            for op, b, e in self._records(data, 8, size, True):
+                if op == 0x06:
+                    if not self._chunk(b, e):
+                        break
+                elif op in (0x0F, 0x02):      # data end / footer: the rest is the summary
+                    self.complete = True
+                    break
+                else:
+                    self._handle(data, op, b, e)
+        except (struct.error, UnicodeDecodeError, IndexError) as exc:
+            self.stop_reason = self.stop_reason or f"malformed record ({_one_line(exc)})"
+        return self
+
+    def tail(self) -> str:
+        """Where and why the scan ended."""
+        stop, last = self.stop_reason, self.last_chunk_end
+        if stop:
+            return f"{stop}, after the last complete chunk (ending at byte {last})" if last \
+                else stop
+        if self.complete:
+            return "file complete"
+        return (f"no summary or footer; the last complete chunk ends at byte {last} of "
+                f"{self.size}" if last else "no summary or footer")
+
+    def _records(self, buf: bytes, pos: int, end: int, top: bool):
+        """Yield (opcode, body start, body end); stops (sets stop_reason) at a record that does
+        not fit."""
+        while pos < end:
+            if end - pos < 9:
+                if top:
+                    self.stop_reason = f"truncated at byte {pos} of {self.size}"
+                return
+            op = buf[pos]
+            (length,) = struct.unpack_from("<Q", buf, pos + 1)
+            body = pos + 9
+            if body + length > end:
+                if top:
+                    self.stop_reason = (f"truncated at byte {pos} of {self.size} "
+                                        f"(a record of {length} bytes does not fit)")
+                return
+            yield op, body, body + length
+            pos = body + length
+
+    def _chunk(self, b: int, e: int) -> bool:
+        """The records of the chunk with body [b, e); False (stop_reason set) when it cannot be
+        decompressed."""
+        from rosbags.rosbag2.errors import ReaderError
+        from rosbags.rosbag2.storage_mcap import decompress
+        data = self.data
+        _t0, _t1, usize, crc = struct.unpack_from("<QQQI", data, b)
+        comp, p = _mcap_str(data, b + 28)
+        csize, = struct.unpack_from("<Q", data, p)
+        try:
+            inner = decompress(data[p + 8:p + 8 + csize], comp, usize, crc)
+        except (ReaderError, Exception) as exc:  # noqa: BLE001 - any codec error
+            self.stop_reason = f"chunk at byte {b - 9} unreadable ({_one_line(exc)})"
+            return False
+        for iop, ib, ie in self._records(inner, 0, len(inner), False):
+            self._handle(inner, iop, ib, ie)
+        self.last_chunk_end = e
+        return True
+
+    def _handle(self, buf: bytes, op: int, b: int, e: int) -> None:
+        """A schema (0x03), channel (0x04) or message (0x05) record; others are skipped."""
+        if op == 0x03:
+            sid, = struct.unpack_from("<H", buf, b)
+            name, p = _mcap_str(buf, b + 2)
+            enc, p = _mcap_str(buf, p)
+            n, = struct.unpack_from("<I", buf, p)
+            self.schemas[sid] = (name, enc,
+                                 bytes(buf[p + 4:p + 4 + n]).decode(errors="replace"))
+        elif op == 0x04:
+            cid, sid = struct.unpack_from("<HH", buf, b)
+            topic, p = _mcap_str(buf, b + 4)
+            _enc, p = _mcap_str(buf, p)
+            n, = struct.unpack_from("<I", buf, p)
+            meta, q, stop = {}, p + 4, p + 4 + n
+            while q < stop:
+                k, q = _mcap_str(buf, q)
+                v, q = _mcap_str(buf, q)
+                meta[k] = v
+            self.channels[cid] = (topic, self.schemas.get(sid, ("", "", ""))[0], meta)
+        elif op == 0x05:
+            cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", buf, b)
+            self.messages.append((log_time, len(self.messages), cid, bytes(buf[b + 22:e])))
 
 
 def _storage_topics(file: Path, storage: str) -> list[tuple[str, str, int]]:
