@@ -45,7 +45,66 @@ def cut_at_end(ref: ReferencePath, truth: list, commands: list, steps: list):
     return truth, commands, steps
 
 
-def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
+class _Recording:
+    """What the recorder receives: ground truth, commands, the controller's step times, the
+    path, chassis_sim's status values and plant failures (rows in the messages' stamp
+    seconds)."""
+
+    def __init__(self):
+        from vmpc_ros.ros import interfaces as ifc
+        self._ifc = ifc
+        self.truth, self.commands, self.steps, self.failures = [], [], [], []
+        self.path_holder: dict = {}
+        self.sim_status: dict[str, str] = {}
+
+    def on_truth(self, m) -> None:
+        ifc = self._ifc
+        p, tw = m.pose.pose, m.twist.twist
+        self.truth.append((ifc.stamp_to_seconds(m.header.stamp), p.position.x, p.position.y,
+                           ifc.quaternion_to_yaw(p.orientation), tw.linear.x, tw.linear.y,
+                           tw.angular.z))
+
+    def on_command(self, m) -> None:
+        ifc = self._ifc
+        try:
+            c = ifc.command_from_msg(m)
+        except ifc.MessageError:
+            return
+        self.commands.append((ifc.stamp_to_seconds(m.header.stamp), c.steer, c.speed))
+
+    def on_diag(self, m) -> None:
+        for st in m.status:
+            if st.name.startswith("chassis_sim"):
+                if "plant failed" in st.message:
+                    self.failures.append(st.message)
+                self.sim_status.update({kv.key: kv.value for kv in st.values})
+            if st.name != "vmpc_controller":
+                continue
+            v = {kv.key: kv.value for kv in st.values}
+            if "build_time_s" in v:
+                self.steps.append((self._ifc.stamp_to_seconds(m.header.stamp),
+                                   float(v["build_time_s"]), float(v["solve_time_s"]),
+                                   int(v["iterations"]), v["status"]))
+
+    def on_path(self, m) -> None:
+        self.path_holder["path"] = m
+
+    def on_profile(self, m) -> None:
+        self.path_holder["profile"] = m
+
+    def reference(self) -> ReferencePath | None:
+        """The received path as a ReferencePath (None before one came)."""
+        if "path" not in self.path_holder:
+            return None
+        x, y = self._ifc.path_points_from_msg(self.path_holder["path"])
+        return ReferencePath.from_points(x, y)
+
+
+def _start(node, rec: _Recording, graph) -> float:
+    """Subscribe command, diagnostics, path and profile, start the graph, and subscribe
+    ground_truth once those have their publishers (or CONNECT_TIMEOUT passed, or a node died):
+    chassis_sim's start gate waits for the ground-truth subscriber. The wall time (monotonic)
+    the graph was started."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry, Path as PathMsg
@@ -54,125 +113,102 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
 
     from vmpc_ros.ros import interfaces as ifc
 
-    out.mkdir(parents=True, exist_ok=True)
-    graph = graph_class(spec, log_dir=out / "logs")
-    truth, commands, steps, failures = [], [], [], []
-    path_holder: dict = {}
-    sim_status: dict[str, str] = {}
-    rclpy.init()
-    node = rclpy.create_node("vmpc_demo_recorder")
-
-    def on_truth(m: Odometry):
-        p, tw = m.pose.pose, m.twist.twist
-        truth.append((ifc.stamp_to_seconds(m.header.stamp), p.position.x, p.position.y,
-                      ifc.quaternion_to_yaw(p.orientation), tw.linear.x, tw.linear.y,
-                      tw.angular.z))
-
-    def on_command(m: JointState):
-        try:
-            c = ifc.command_from_msg(m)
-        except ifc.MessageError:
-            return
-        commands.append((ifc.stamp_to_seconds(m.header.stamp), c.steer, c.speed))
-
-    def on_diag(m: DiagnosticArray):
-        for st in m.status:
-            if st.name.startswith("chassis_sim"):
-                if "plant failed" in st.message:
-                    failures.append(st.message)
-                sim_status.update({kv.key: kv.value for kv in st.values})
-            if st.name != "vmpc_controller":
-                continue
-            v = {kv.key: kv.value for kv in st.values}
-            if "build_time_s" in v:
-                steps.append((ifc.stamp_to_seconds(m.header.stamp), float(v["build_time_s"]),
-                              float(v["solve_time_s"]), int(v["iterations"]), v["status"]))
-
-    def on_path(m: PathMsg):
-        path_holder["path"] = m
-
-    def on_profile(m: PointCloud2):
-        path_holder["profile"] = m
-
     # deep reader queues: a burst of a fast lockstep run waits there while this process is busy
     deep = QoSProfile(depth=1000, reliability=ifc.QOS_DEFAULT.reliability)
-    subs = [node.create_subscription(JointState, ifc.TOPIC_COMMAND, on_command, deep),
-            node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, deep),
-            node.create_subscription(PathMsg, ifc.TOPIC_PATH, on_path, ifc.QOS_LATCHED),
-            node.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, on_profile,
+    subs = [node.create_subscription(JointState, ifc.TOPIC_COMMAND, rec.on_command, deep),
+            node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, rec.on_diag, deep),
+            node.create_subscription(PathMsg, ifc.TOPIC_PATH, rec.on_path, ifc.QOS_LATCHED),
+            node.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE, rec.on_profile,
                                      ifc.QOS_LATCHED)]
     graph.start()
     t0 = time.monotonic()
     while (time.monotonic() - t0 < CONNECT_TIMEOUT and graph.dead() is None
            and not all(sub.get_publisher_count() for sub in subs)):
         rclpy.spin_once(node, timeout_sec=0.05)
-    node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, on_truth, deep)
-    outcome, ref = "timeout", None
-    last_report = last_truth = t0
-    last_check, s_hint = -math.inf, None
-    n_truth = 0
+    node.create_subscription(Odometry, ifc.TOPIC_GROUND_TRUTH, rec.on_truth, deep)
+    return t0
+
+
+class _Watch:
+    """The run's checks every CHECK_PERIOD: a node died, the plant failed, no new ground truth
+    for STALL_TIMEOUT, the end of the path reached, |e_y| above 5 m; a progress line every 5 s."""
+
+    def __init__(self, prog: str, rec: _Recording, graph, t0: float):
+        self.prog, self.rec, self.graph = prog, rec, graph
+        self.ref: ReferencePath | None = None
+        self.last_report = self.last_truth = t0
+        self.s_hint: float | None = None
+        self.n_truth = 0
+
+    def check(self) -> str | None:
+        """The run's outcome once it has ended, else None."""
+        rec = self.rec
+        dead = self.graph.dead()
+        if dead is not None:
+            return f"node_failure: {dead[0]} exited with code {dead[1]}"
+        if self.ref is None:
+            self.ref = rec.reference()
+        if rec.failures:
+            return f"plant_failure: {rec.failures[0]}"
+        truth = rec.truth
+        if truth and len(truth) == self.n_truth:
+            if time.monotonic() - self.last_truth > STALL_TIMEOUT:
+                return (f"stalled: no new ground truth for {STALL_TIMEOUT:g} s (see "
+                        "logs/chassis_sim.log)")
+        elif truth:
+            self.n_truth, self.last_truth = len(truth), time.monotonic()
+        ref = self.ref
+        if ref is not None and truth:
+            err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7], s_hint=self.s_hint,
+                                 window=None if self.s_hint is None else 200.0)
+            self.s_hint = err.s
+            if time.monotonic() - self.last_report > 5.0:
+                self.last_report = time.monotonic()
+                print(f"{self.prog}: {truth[-1][0]:.1f} s simulated, {err.s:.0f} / "
+                      f"{ref.length:.0f} m", flush=True)
+            if err.s >= ref.length - END_MARGIN:
+                return "completed"
+            if abs(err.e_y) > 5.0:
+                return "diverged"
+        return None
+
+
+def _watch(node, watch: _Watch, t0: float, timeout: float) -> str:
+    """Spin the recorder until the run ends (`_Watch.check`), `timeout` s of wall time after t0
+    pass ("timeout") or Ctrl-C ("interrupted"); the outcome."""
+    import rclpy
+    last_check = -math.inf
     try:
         while time.monotonic() - t0 < timeout:
             rclpy.spin_once(node, timeout_sec=0.05)
             if time.monotonic() - last_check < CHECK_PERIOD:
-                continue  # messages first: the checks below every CHECK_PERIOD
+                continue  # messages first: the checks every CHECK_PERIOD
             last_check = time.monotonic()
-            dead = graph.dead()
-            if dead is not None:
-                outcome = f"node_failure: {dead[0]} exited with code {dead[1]}"
-                break
-            if ref is None and "path" in path_holder:
-                x, y = ifc.path_points_from_msg(path_holder["path"])
-                ref = ReferencePath.from_points(x, y)
-            if failures:
-                outcome = f"plant_failure: {failures[0]}"
-                break
-            if truth and len(truth) == n_truth:
-                if time.monotonic() - last_truth > STALL_TIMEOUT:
-                    outcome = (f"stalled: no new ground truth for {STALL_TIMEOUT:g} s (see "
-                               "logs/chassis_sim.log)")
-                    break
-            elif truth:
-                n_truth, last_truth = len(truth), time.monotonic()
-            if ref is not None and truth:
-                err = tracking_error(ref, *truth[-1][1:4], *truth[-1][4:7], s_hint=s_hint,
-                                     window=None if s_hint is None else 200.0)
-                s_hint = err.s
-                if time.monotonic() - last_report > 5.0:
-                    last_report = time.monotonic()
-                    print(f"{prog}: {truth[-1][0]:.1f} s simulated, {err.s:.0f} / "
-                          f"{ref.length:.0f} m", flush=True)
-                if err.s >= ref.length - END_MARGIN:
-                    outcome = "completed"
-                    break
-                if abs(err.e_y) > 5.0:
-                    outcome = "diverged"
-                    break
+            outcome = watch.check()
+            if outcome is not None:
+                return outcome
     except KeyboardInterrupt:
-        outcome = "interrupted"
-    finally:
-        graph.stop()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    wall = time.monotonic() - t0
-    if ref is None or len(truth) < 10:
-        print(f"{prog}: error: no path or no ground truth recorded ({outcome}); logs in "
-              f"{out / 'logs'}")
-        return 1
+        return "interrupted"
+    return "timeout"
+
+
+def _write_results(prog: str, spec, out: Path, rec: _Recording, ref: ReferencePath,
+                   outcome: str, wall: float) -> None:
+    """metrics.json, the figures and the summary lines of a recorded run."""
+    truth, commands, steps = rec.truth, rec.commands, rec.steps
     truth.sort(key=lambda row: row[0])
     if outcome == "completed":
         truth, commands, steps = cut_at_end(ref, truth, commands, steps)
     trace = build_trace(ref, truth, commands, steps, outcome)
-    metrics = trace.metrics()
+    m = trace.metrics()
     controller = spec.schedule or "vmpc_controller"
     record = run_record(trace, spec.road, round(spec.speed * 3.6, 6), controller, wall)
-    record["mode"] = sim_status.get("mode", "")
-    record["step_timeouts"] = int(sim_status.get("step_timeouts", "0") or 0)
+    record["mode"] = rec.sim_status.get("mode", "")
+    record["step_timeouts"] = int(rec.sim_status.get("step_timeouts", "0") or 0)
     record["command_latency_s"] = float(spec.command_latency)
     (out / "metrics.json").write_text(json.dumps([record], indent=2) + "\n")
     write_figures(trace, ref, out, f"{spec.road}_{spec.speed * 3.6:g}kmh",
                   f"graph demo: {spec.road}, {spec.speed * 3.6:g} km/h", controller)
-    m = metrics
     print(f"{prog}: {outcome}: {record['simulated_s']:.1f} s simulated in {wall:.1f} s wall "
           f"({record['simulated_s'] / wall:.1f}x real time), {record['mode'] or 'unknown mode'}, "
           f"{record['step_timeouts']} lockstep step timeout(s)")
@@ -184,4 +220,30 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
           f"rms steer rate {m.rms_steer_rate_rad_s:.4f} rad/s, "
           f"step mean {1e3 * m.solve_time_mean_s:.3f} ms, p99 {1e3 * m.solve_time_p99_s:.3f} ms")
     print(f"{prog}: wrote {out / 'metrics.json'} and 6 figures")
+
+
+def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
+    """Start the graph of `spec`, record it until the run ends, write the results to `out`;
+    0 for a completed run."""
+    import rclpy
+
+    out.mkdir(parents=True, exist_ok=True)
+    graph = graph_class(spec, log_dir=out / "logs")
+    rec = _Recording()
+    rclpy.init()
+    node = rclpy.create_node("vmpc_demo_recorder")
+    t0 = _start(node, rec, graph)
+    watch = _Watch(prog, rec, graph, t0)
+    try:
+        outcome = _watch(node, watch, t0, timeout)
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    wall = time.monotonic() - t0
+    if watch.ref is None or len(rec.truth) < 10:
+        print(f"{prog}: error: no path or no ground truth recorded ({outcome}); logs in "
+              f"{out / 'logs'}")
+        return 1
+    _write_results(prog, spec, out, rec, watch.ref, outcome, wall)
     return 0 if outcome == "completed" else 1
