@@ -94,11 +94,10 @@ def offered_qos(profiles_yaml: str):
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    own, ros_args = split_ros_args(argv)
-    args = parse_args(own)
-
+def _open_bag(args):
+    """The bag's reader, the topics to play that have messages and their message classes;
+    exits 2 with one line for an unreadable bag, a missing topic, an unknown type, no messages
+    or a start offset past the end."""
     from vmpc_ros.bags.reader import BagError, BagReader
     try:
         reader = BagReader(args.bag)
@@ -128,69 +127,94 @@ def main(argv: list[str] | None = None) -> int:
         reader.close()
         fail(PROG, f"--start-offset {args.start_offset:g} s is past the end of {args.bag} "
                    f"({duration:.3f} s long)")
+    return reader, playable, classes
+
+
+class _Player:
+    """One publisher per played topic (with the recorded offers' QoS), /clock with --clock;
+    plays the bag's messages on the wall-clock schedule of the module docstring."""
+
+    def __init__(self, node, reader, playable: list[str], classes: dict, args,
+                 stop: list[str]):
+        from rclpy.qos import DurabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        self._clock_msg = Clock
+        self.args, self.stop = args, stop
+        self.publishers = {t: node.create_publisher(
+            classes[t], args.remaps.get(t, t), offered_qos(reader.topics[t].offered_qos_profiles))
+            for t in playable}
+        self.clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
+        self.counts = dict.fromkeys(playable, 0)
+        self.latched = {t for t, p in self.publishers.items()
+                        if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL}
+        self.first = reader.start_time + seconds_to_ns(args.start_offset)
+        self.rate = args.rate
+        self.next_clock = 0.0
+
+    def publish_clock(self, bag_ns: int) -> None:
+        msg = self._clock_msg()
+        msg.clock.sec, msg.clock.nanosec = stamp_parts(max(0, bag_ns))
+        self.clock_pub.publish(msg)
+
+    def wait_until(self, wall: float, wall0: float) -> None:
+        """Sleep until the wall time `wall`, publishing /clock on the way."""
+        while not self.stop:
+            now = time.monotonic()
+            if self.clock_pub is not None and now >= self.next_clock:
+                self.publish_clock(self.first + int((now - wall0) * self.rate * 1e9))
+                self.next_clock = max(self.next_clock + 1.0 / self.args.clock, now)
+                continue
+            target = min(wall, self.next_clock) if self.clock_pub is not None else wall
+            if now >= wall:
+                return
+            time.sleep(min(max(target - now, 0.0), 0.05))
+
+    def play_once(self, reader, playable: list[str]) -> None:
+        """The bag from the start offset to its end (or a stop signal); each latched topic's
+        last message before the offset first."""
+        wall0 = time.monotonic()
+        self.next_clock = wall0
+        held = {}  # latched topics: their last message before the start offset
+        for m in reader.messages(playable):
+            if m.log_time < self.first:
+                if m.topic in self.latched:
+                    held[m.topic] = m
+                continue
+            for h in held.values():  # the latched state at the offset, at once
+                self.publishers[h.topic].publish(h.data)
+                self.counts[h.topic] += 1
+            held = {}
+            self.wait_until(wall0 + (m.log_time - self.first) / self.rate * 1e-9, wall0)
+            if self.stop:
+                break
+            self.publishers[m.topic].publish(m.data)
+            self.counts[m.topic] += 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    own, ros_args = split_ros_args(argv)
+    args = parse_args(own)
+    reader, playable, classes = _open_bag(args)
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from rosgraph_msgs.msg import Clock
+
+    from vmpc_ros.bags.reader import BagError
 
     stop: list[str] = []
     rclpy.init(args=["vmpc_replay", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, lambda *_: stop.append("SIGINT"))
     signal.signal(signal.SIGTERM, lambda *_: stop.append("SIGTERM"))
     node = rclpy.create_node("vmpc_replay")
-    publishers = {t: node.create_publisher(classes[t], args.remaps.get(t, t),
-                                           offered_qos(reader.topics[t].offered_qos_profiles))
-                  for t in playable}
-    clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
-    counts = dict.fromkeys(playable, 0)
-    from rclpy.qos import DurabilityPolicy
-    latched = {t for t, p in publishers.items()
-               if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL}
-    first = reader.start_time + seconds_to_ns(args.start_offset)
-    rate = args.rate
-
-    def publish_clock(bag_ns: int) -> None:
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = stamp_parts(max(0, bag_ns))
-        clock_pub.publish(msg)
-
-    def wait_until(wall: float, wall0: float) -> None:
-        """Sleep until the wall time `wall`, publishing /clock on the way."""
-        nonlocal next_clock
-        while not stop:
-            now = time.monotonic()
-            if clock_pub is not None and now >= next_clock:
-                publish_clock(first + int((now - wall0) * rate * 1e9))
-                next_clock = max(next_clock + 1.0 / args.clock, now)
-                continue
-            target = min(wall, next_clock) if clock_pub is not None else wall
-            if now >= wall:
-                return
-            time.sleep(min(max(target - now, 0.0), 0.05))
-
+    player = _Player(node, reader, playable, classes, args, stop)
     print(f"{PROG}: playing {args.bag}: {', '.join(args.remaps.get(t, t) for t in playable)} "
-          f"at {rate:g}x", file=sys.stderr, flush=True)
+          f"at {args.rate:g}x", file=sys.stderr, flush=True)
     time.sleep(args.delay)
     t_begin = time.monotonic()
     try:
         while not stop:
-            wall0 = time.monotonic()
-            next_clock = wall0
-            held = {}  # latched topics: their last message before the start offset
-            for m in reader.messages(playable):
-                if m.log_time < first:
-                    if m.topic in latched:
-                        held[m.topic] = m
-                    continue
-                for h in held.values():  # the latched state at the offset, at once
-                    publishers[h.topic].publish(h.data)
-                    counts[h.topic] += 1
-                held = {}
-                wait_until(wall0 + (m.log_time - first) / rate * 1e-9, wall0)
-                if stop:
-                    break
-                publishers[m.topic].publish(m.data)
-                counts[m.topic] += 1
+            player.play_once(reader, playable)
             if not args.loop:
                 break
     except BagError as exc:
@@ -202,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     wall = time.monotonic() - t_begin
+    counts = player.counts
     print(f"{PROG}: published {sum(counts.values())} messages in {wall:.1f} s ("
           + ", ".join(f"{t} {n}" for t, n in counts.items()) + ")", file=sys.stderr, flush=True)
     return 0
