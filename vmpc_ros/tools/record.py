@@ -119,6 +119,109 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+class _Recorder:
+    """Subscribes each wanted topic once a publisher of it appears and writes what arrives to
+    the bag, with this node's clock as log time (messages that arrive before the first sim time
+    are held and written with it)."""
+
+    def __init__(self, node, writer, wanted: list[str] | None):
+        self.node, self.writer, self.wanted = node, writer, wanted
+        self.clock = node.get_clock()
+        self.sim_time = node.get_parameter("use_sim_time").value
+        self.subscriptions: dict[str, object] = {}
+        self.skipped: set[str] = set()
+        self.pending: list[tuple[str, bytes]] = []   # sim time not yet received: held until it is
+
+    def on_message(self, topic: str):
+        def callback(data: bytes) -> None:
+            t = self.clock.now().nanoseconds
+            if self.sim_time and t == 0:
+                self.pending.append((topic, data))
+                return
+            if self.pending:
+                for p_topic, p_data in self.pending:
+                    self.writer.write(p_topic, t, p_data)
+                self.pending.clear()
+            self.writer.write(topic, t, data)
+        return callback
+
+    def discover(self) -> None:
+        """Subscribe the wanted topics that have publishers now and are not subscribed yet."""
+        for topic, types in self.node.get_topic_names_and_types():
+            if topic in self.subscriptions or topic in self.skipped:
+                continue
+            if self.wanted is not None and topic not in self.wanted:
+                continue
+            if self.wanted is None and topic == "/rosout":
+                continue
+            self._subscribe(topic, types[0])
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        from vmpc_ros.bags.reader import BagError
+        infos = self.node.get_publishers_info_by_topic(topic)
+        if not infos:
+            return
+        cls = message_class(msgtype)
+        if cls is None:
+            print(f"{PROG}: warning: {topic}: type {msgtype} cannot be imported; not "
+                  "recorded", file=sys.stderr, flush=True)
+            self.skipped.add(topic)
+            return
+        offers = [i.qos_profile for i in infos]
+        type_hash = next(
+            (h for h in (type_hash_text(i.topic_type_hash) for i in infos) if h), "")
+        try:
+            self.writer.add_topic(topic, msgtype, type_hash, [qos_fields(o) for o in offers])
+        except BagError as exc:  # e.g. a type without a known hash: the rest goes on
+            print(f"{PROG}: warning: {topic}: {exc}; not recorded", file=sys.stderr,
+                  flush=True)
+            self.skipped.add(topic)
+            return
+        self.subscriptions[topic] = self.node.create_subscription(
+            cls, topic, self.on_message(topic), request_qos(offers), raw=True)
+        print(f"{PROG}: recording {topic} ({msgtype}, {len(infos)} publisher"
+              f"{'s' if len(infos) > 1 else ''})", file=sys.stderr, flush=True)
+
+    def run(self, args, stop: list[str]) -> None:
+        """Discover every DISCOVERY_PERIOD_S, flush every --flush-interval, spin, until a stop
+        signal or --duration."""
+        import rclpy
+        t_start = time.monotonic()
+        next_discovery = next_flush = t_start
+        while not stop:
+            now = time.monotonic()
+            if args.duration and now - t_start >= args.duration:
+                break
+            if now >= next_discovery:
+                self.discover()
+                next_discovery = now + DISCOVERY_PERIOD_S
+            if now >= next_flush:
+                self.writer.flush()
+                next_flush = now + args.flush_interval
+            rclpy.spin_once(self.node, timeout_sec=0.02)
+
+    def close(self) -> None:
+        for sub in self.subscriptions.values():
+            self.node.destroy_subscription(sub)
+        self.writer.close()
+
+
+def _report(args, recorder: _Recorder, wall: float, cpu: float) -> None:
+    """The closing lines: messages per topic, CPU, and the wanted topics that never had a
+    publisher."""
+    writer, wanted = recorder.writer, recorder.wanted
+    total = sum(writer.counts.values())
+    per_topic = ", ".join(f"{t} {n}" for t, n in writer.counts.items())
+    print(f"{PROG}: closed {args.out}: {total} messages ({per_topic or 'no topics'}); "
+          f"CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core)",
+          file=sys.stderr, flush=True)
+    if wanted is not None:
+        never = [t for t in wanted if t not in recorder.subscriptions and t not in OPTIONAL_TOPICS]
+        if never:
+            print(f"{PROG}: warning: no publisher appeared for {', '.join(never)}",
+                  file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -139,91 +242,17 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.append("SIGINT"))
     signal.signal(signal.SIGTERM, lambda *_: stop.append("SIGTERM"))
     node = rclpy.create_node("vmpc_record")
-    clock = node.get_clock()
-    sim_time = node.get_parameter("use_sim_time").value
-    subscriptions: dict[str, object] = {}
-    skipped: set[str] = set()
-    pending: list[tuple[str, bytes]] = []   # sim time not yet received: held until it is
-
-    def on_message(topic: str):
-        def callback(data: bytes) -> None:
-            t = clock.now().nanoseconds
-            if sim_time and t == 0:
-                pending.append((topic, data))
-                return
-            if pending:
-                for p_topic, p_data in pending:
-                    writer.write(p_topic, t, p_data)
-                pending.clear()
-            writer.write(topic, t, data)
-        return callback
-
-    def discover() -> None:
-        for topic, types in node.get_topic_names_and_types():
-            if topic in subscriptions or topic in skipped:
-                continue
-            if wanted is not None and topic not in wanted:
-                continue
-            if wanted is None and topic == "/rosout":
-                continue
-            infos = node.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            msgtype = types[0]
-            cls = message_class(msgtype)
-            if cls is None:
-                print(f"{PROG}: warning: {topic}: type {msgtype} cannot be imported; not "
-                      "recorded", file=sys.stderr, flush=True)
-                skipped.add(topic)
-                continue
-            offers = [i.qos_profile for i in infos]
-            type_hash = next(
-                (h for h in (type_hash_text(i.topic_type_hash) for i in infos) if h), "")
-            try:
-                writer.add_topic(topic, msgtype, type_hash, [qos_fields(o) for o in offers])
-            except BagError as exc:  # e.g. a type without a known hash: the rest goes on
-                print(f"{PROG}: warning: {topic}: {exc}; not recorded", file=sys.stderr,
-                      flush=True)
-                skipped.add(topic)
-                continue
-            subscriptions[topic] = node.create_subscription(
-                cls, topic, on_message(topic), request_qos(offers), raw=True)
-            print(f"{PROG}: recording {topic} ({msgtype}, {len(infos)} publisher"
-                  f"{'s' if len(infos) > 1 else ''})", file=sys.stderr, flush=True)
-
+    recorder = _Recorder(node, writer, wanted)
     print(f"{PROG}: writing {args.out} ({args.storage}, flush every {args.flush_interval:g} s)",
           file=sys.stderr, flush=True)
     t_start, cpu_start = time.monotonic(), time.process_time()
-    next_discovery = next_flush = t_start
     try:
-        while not stop:
-            now = time.monotonic()
-            if args.duration and now - t_start >= args.duration:
-                break
-            if now >= next_discovery:
-                discover()
-                next_discovery = now + DISCOVERY_PERIOD_S
-            if now >= next_flush:
-                writer.flush()
-                next_flush = now + args.flush_interval
-            rclpy.spin_once(node, timeout_sec=0.02)
+        recorder.run(args, stop)
     finally:
-        for sub in subscriptions.values():
-            node.destroy_subscription(sub)
-        writer.close()
+        recorder.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    total = sum(writer.counts.values())
-    per_topic = ", ".join(f"{t} {n}" for t, n in writer.counts.items())
-    wall, cpu = time.monotonic() - t_start, time.process_time() - cpu_start
-    print(f"{PROG}: closed {args.out}: {total} messages ({per_topic or 'no topics'}); "
-          f"CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core)",
-          file=sys.stderr, flush=True)
-    if wanted is not None:
-        never = [t for t in wanted if t not in subscriptions and t not in OPTIONAL_TOPICS]
-        if never:
-            print(f"{PROG}: warning: no publisher appeared for {', '.join(never)}",
-                  file=sys.stderr, flush=True)
+    _report(args, recorder, time.monotonic() - t_start, time.process_time() - cpu_start)
     return 0
 
 
