@@ -135,6 +135,108 @@ class _Bus:
         self.counter.close()
 
 
+class _Commands:
+    """This process's command publisher: 50 Hz, each with a unique, increasing speed (1.00,
+    1.01, ... m/s, the frame's raw SpeedTarget 100, 101, ...), each send time recorded."""
+
+    def __init__(self, node, pub):
+        self.node, self.pub = node, pub
+        self.sent: list[tuple[float, int]] = []   # (monotonic at publish, raw speed)
+        self.k = 0
+
+    @property
+    def next_raw(self) -> int:
+        return 100 + self.k
+
+    def publish_for(self, duration: float) -> tuple[float, float]:
+        from vmpc_ros.ros import interfaces as ifc
+        t0 = time.monotonic()
+        t_next = t0
+        while time.monotonic() < t0 + duration:
+            t_next += 0.02
+            time.sleep(max(0.0, t_next - time.monotonic()))
+            raw = 100 + self.k                 # 1.00, 1.01, ... m/s: increasing, unique
+            self.k += 1
+            msg = ifc.command_to_msg(ifc.Command(0.0, raw / 100.0),
+                                     self.node.get_clock().now().to_msg())
+            self.sent.append((time.monotonic(), raw))
+            self.pub.publish(msg)
+        return t0, time.monotonic()
+
+
+def _start_foreign(channel: str, rate: float, bus: _Bus):
+    """Foreign traffic at `rate` frames/s: (cangen process or None, thread or None, its stop
+    event)."""
+    stop = threading.Event()
+    thread = generator = None
+    if rate > 0 and shutil.which("cangen"):
+        # can-utils' generator at little CPU cost: a burst of rate/50 frames every
+        # 20 ms (-c, -g; a 1 ms gap is stretched by timer slack), counting up (-D i)
+        burst = max(1, round(rate / 50.0))
+        generator = subprocess.Popen(
+            ["cangen", channel, "-g", f"{1e3 * burst / rate:g}", "-c", str(burst),
+             "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "i"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    elif rate > 0:
+        thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
+        thread.start()
+    return generator, thread, stop
+
+
+def _stop_foreign(generator, thread, stop: threading.Event) -> None:
+    stop.set()
+    if thread:
+        thread.join(2.0)
+    if generator:
+        generator.kill()
+        generator.wait(5)
+
+
+def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
+           commands: _Commands, bridge) -> Phase:
+    """One phase: commands for `seconds` with `rate` foreign frames/s; the figures."""
+    foreign = _start_foreign(channel, rate, bus)
+    n_before = bus.foreign_seen
+    cpu0 = cpu_seconds(bridge.pid)
+    t0, t1 = commands.publish_for(seconds)
+    cpu = cpu_seconds(bridge.pid) - cpu0
+    _stop_foreign(*foreign)
+    time.sleep(0.1)
+    foreign_frames = bus.foreign_seen - n_before
+    frames = list(bus.frames)
+    latencies = []
+    window = [(t, raw) for t, raw in commands.sent if t0 <= t <= t1 - 0.05]
+    for t, raw in window:
+        # the first frame that carries this command or a newer one (a command that a
+        # newer one overtook before the next frame is never framed itself)
+        t_frame = next((tf for tf, r, _ in frames if r >= raw and tf >= t), None)
+        if t_frame is not None:
+            latencies.append(t_frame - t)
+    if not latencies:
+        raise RuntimeError(f"no command frame matched in phase {name}")
+    stamps = [ts for tf, _, ts in frames if t0 <= tf <= t1]
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    frame_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
+    return Phase(name, rate, len(window), len(latencies), statistics.median(latencies),
+                 _p99(latencies), max(latencies), foreign_frames, cpu, frame_rate,
+                 max(gaps, default=float("nan")))
+
+
+def _start_bridge(channel: str, log):
+    exe = Path(sys.executable).parent / "vmpc_can_bridge"
+    return subprocess.Popen([str(exe), "--ros-args", "-p", f"channel:={channel}",
+                             "-p", "max_speed:=40.0"], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+
+
+def _stop_bridge(bridge) -> None:
+    bridge.send_signal(signal.SIGINT)
+    try:
+        bridge.wait(10)
+    except subprocess.TimeoutExpired:
+        bridge.kill()
+
+
 def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
               startup_timeout: float = 120.0) -> list[Phase]:
     """Both phases against a freshly started bridge; raises RuntimeError if it cannot run."""
@@ -149,104 +251,36 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
     codec = McuCodec(config_dir() / "mcu_chassis.dbc")
     bus = _Bus(channel, codec)
     log = (log_dir / "vmpc_can_bridge.log").open("w")
-    exe = Path(sys.executable).parent / "vmpc_can_bridge"
-    bridge = subprocess.Popen([str(exe), "--ros-args", "-p", f"channel:={channel}",
-                               "-p", "max_speed:=40.0"], stdout=log, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL)
+    bridge = _start_bridge(channel, log)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("can_bench", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     pub = node.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
-    sent: list[tuple[float, int]] = []
+    commands = _Commands(node, pub)
     try:
         deadline = time.monotonic() + startup_timeout
         while pub.get_subscription_count() == 0:
             if bridge.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the bridge did not come up (see {log.name})")
             executor.spin_once(timeout_sec=0.1)
-        k = 0
-
-        def publish_for(duration: float) -> tuple[float, float]:
-            nonlocal k
-            t0 = time.monotonic()
-            t_next = t0
-            while time.monotonic() < t0 + duration:
-                t_next += 0.02
-                time.sleep(max(0.0, t_next - time.monotonic()))
-                raw = 100 + k                 # 1.00, 1.01, ... m/s: increasing, unique
-                k += 1
-                msg = ifc.command_to_msg(ifc.Command(0.0, raw / 100.0),
-                                         node.get_clock().now().to_msg())
-                sent.append((time.monotonic(), raw))
-                pub.publish(msg)
-            return t0, time.monotonic()
-
         # warm-up: until the bridge frames the commands (it tracks once it has both the MCU's
         # feedback and a command)
-        first = 100 + k
+        first = commands.next_raw
         while not any(r >= first for _, r, _ in bus.frames):
             if bridge.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
-            publish_for(0.5)
-        publish_for(0.5)
-        phases = []
-        for name, rate in (("quiet", 0.0), ("foreign", foreign_rate)):
-            stop, result = threading.Event(), [0]  # result: foreign frames seen
-            thread = generator = None
-            if rate > 0 and shutil.which("cangen"):
-                # can-utils' generator at little CPU cost: a burst of rate/50 frames every
-                # 20 ms (-c, -g; a 1 ms gap is stretched by timer slack), counting up (-D i)
-                burst = max(1, round(rate / 50.0))
-                generator = subprocess.Popen(
-                    ["cangen", channel, "-g", f"{1e3 * burst / rate:g}", "-c", str(burst),
-                     "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "i"],
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            elif rate > 0:
-                thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
-                thread.start()
-            n_before = bus.foreign_seen
-            cpu0 = cpu_seconds(bridge.pid)
-            t0, t1 = publish_for(seconds)
-            cpu = cpu_seconds(bridge.pid) - cpu0
-            stop.set()
-            if thread:
-                thread.join(2.0)
-            if generator:
-                generator.kill()
-                generator.wait(5)
-            time.sleep(0.1)
-            result[0] = bus.foreign_seen - n_before
-            frames = list(bus.frames)
-            latencies = []
-            window = [(t, raw) for t, raw in sent if t0 <= t <= t1 - 0.05]
-            for t, raw in window:
-                # the first frame that carries this command or a newer one (a command that a
-                # newer one overtook before the next frame is never framed itself)
-                t_frame = next((tf for tf, r, _ in frames if r >= raw and tf >= t), None)
-                if t_frame is not None:
-                    latencies.append(t_frame - t)
-            if not latencies:
-                raise RuntimeError(f"no command frame matched in phase {name}")
-            stamps = [ts for tf, _, ts in frames if t0 <= tf <= t1]
-            gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-            frame_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 \
-                else 0.0
-            phases.append(Phase(name, rate, len(window), len(latencies),
-                                statistics.median(latencies), _p99(latencies), max(latencies),
-                                result[0], cpu, frame_rate, max(gaps, default=float("nan"))))
-        return phases
+            commands.publish_for(0.5)
+        commands.publish_for(0.5)
+        return [_phase(name, rate, channel, seconds, bus, commands, bridge)
+                for name, rate in (("quiet", 0.0), ("foreign", foreign_rate))]
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         bus.close()
-        bridge.send_signal(signal.SIGINT)
-        try:
-            bridge.wait(10)
-        except subprocess.TimeoutExpired:
-            bridge.kill()
+        _stop_bridge(bridge)
         log.close()
 
 
