@@ -93,7 +93,7 @@ def make_plant_factory(name: str, sensing: str = "ideal"):
     return SingleTrackPlant
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     road = parser.add_mutually_exclusive_group()
     road.add_argument("--scenario", help=f"built-in road: {', '.join(BUILT_IN)}")
@@ -120,8 +120,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     add_config_arguments(parser)
     add_actuator_arguments(parser)
-    args = parser.parse_args(argv)
-    grid = actuator_grid(args)
+    return parser
+
+
+def _check_mode(args) -> Sensing | None:
+    """--sweep against a road choice, --plant, --sensing; the Sensing of realistic sensing
+    (None: ideal). Exits 2 with one line on a bad choice."""
     if args.sweep:
         if args.scenario or args.path_file or args.map or args.speed_kmh:
             fail(PROG, "--sweep runs the paper's five conditions: give no --scenario, "
@@ -129,26 +133,21 @@ def main(argv: list[str] | None = None) -> int:
         args.controller = args.controller or [DEFAULT_CONTROLLER]
     elif not (args.scenario or args.path_file or args.map):
         fail(PROG, "one of --scenario, --path-file, --map or --sweep is required")
-
     if args.plant not in PLANTS:
         fail(PROG, f"unknown plant {args.plant!r} (choose from {', '.join(PLANTS)})")
     if args.sensing not in SENSING:
         fail(PROG, f"unknown sensing {args.sensing!r} (choose from {', '.join(SENSING)})")
-    sensing = None
-    if args.sensing == "realistic":
-        try:
-            sensing = Sensing(seed=args.seed, command_latency=args.command_latency)
-        except ValueError as exc:
-            fail(PROG, f"--seed / --command-latency: {exc}")
-    vehicle = resolve_vehicle(PROG, args.vehicle)
-    if args.sweep:
-        roads = {name: built_in(name) for name, _ in sweep.PAPER_CONDITIONS}
-        scenario = roads["double_lane"]
-    else:
-        scenario, _ = resolve_road(PROG, args, vehicle)
-    road_name = args.path_file or args.map or args.scenario
-    controllers = resolve_controllers(PROG, args.controller_config,
-                                      args.controller or list(CONTROLLERS))
+    if args.sensing != "realistic":
+        return None
+    try:
+        return Sensing(seed=args.seed, command_latency=args.command_latency)
+    except ValueError as exc:
+        fail(PROG, f"--seed / --command-latency: {exc}")
+
+
+def _speeds(args, scenario, road_name, controllers) -> list[float | None]:
+    """The speeds to run (km/h; None: the road's speed profile), each checked against the
+    controllers' max_speed. Exits 2 with one line when there is none or one is too fast."""
     if args.sweep:
         speeds: list[float | None] | None = [v for _, v in sweep.PAPER_CONDITIONS]
     elif (speeds := profile_speeds(args)) is not None:
@@ -172,16 +171,11 @@ def main(argv: list[str] | None = None) -> int:
             if v is not None and v / 3.6 > c.max_speed:
                 fail(PROG, f"--speed-kmh {v:g} is above the controller's max_speed "
                            f"{c.max_speed:g} m/s")
-    if args.out.exists() and not args.out.is_dir():
-        fail(PROG, f"--out {args.out} exists and is not a directory")
-    make_plant = make_plant_factory(args.plant, args.sensing)
+    return speeds
 
-    if args.sweep:
-        conditions = [(roads[name], v) for name, v in sweep.PAPER_CONDITIONS]
-    else:
-        conditions = [(scenario, v) for v in speeds]
-    specs = [RunSpec(sc, v, c, act, label=c.name) for act in grid for sc, v in conditions
-             for c in controllers]
+
+def _progress_printer(args, specs: list[RunSpec]):
+    """The runs' progress callback: a line per run at most every 2 s (none with --quiet)."""
     stamp = [time.perf_counter()]
 
     def progress(i: int, spec: RunSpec, frac: float) -> None:
@@ -192,6 +186,103 @@ def main(argv: list[str] | None = None) -> int:
         speed = "profile" if spec.speed_kmh is None else f"{spec.speed_kmh:g} km/h"
         print(f"{PROG}: run {i + 1}/{len(specs)} {spec.label} {spec.scenario.name} {speed}: "
               f"{100 * frac:3.0f} %", file=sys.stderr, flush=True)
+    return progress
+
+
+def _print_done(res) -> None:
+    m, a = res.metrics, res.spec.actuator
+    cell = "" if a is None else (f" lag {a.steer_lag:g} s dead {a.dead_time:g} s "
+                                 f"(model {a.model_steer_lag:g}/{a.model_dead_time:g})")
+    print(f"{PROG}: done {res.spec.label} {res.spec.scenario.name} "
+          f"{res.record()['speed_kmh']}{cell}: max|e_y| "
+          f"{m.max_abs_lateral_error_m:.4f} m, {res.trace.outcome}, "
+          f"{res.real_time_factor:.1f}x real time "
+          f"({res.cpu_real_time_factor:.1f}x per CPU second)", file=sys.stderr,
+          flush=True)
+
+
+def _notes(args, vehicle, conditions, sensing: Sensing | None) -> list[str]:
+    """The report's set-up note: plant, vehicle, roads, sensing, where the metrics come from."""
+    plant_label = "CommonRoad multi-body" if args.plant == "mb" else "CommonRoad single-track"
+    return [f"Plant: {plant_label}"
+            f" ({vehicle.name}); roads: "
+            + ", ".join(f"{sc.name} ({sc.path.length:.0f} m)"
+                        for sc in {id(c[0]): c[0] for c in conditions}.values())
+            + ("; sensing: ideal (ground truth into the controller core)"
+               if sensing is None else
+               f"; sensing: realistic (simulated lidar + IMU, seed {sensing.seed}, "
+               "localization filter, the node's tick, command latency "
+               f"{sensing.command_latency:g} s)")
+            + "; metrics from the plant's ground truth; step time = controller build + "
+            "solve on this machine."]
+
+
+def _write_report(args, staging: Path, results, grid, notes: list[str], scenario,
+                  vehicle) -> int:
+    """report.md, metrics.json and the figures (a figure set per road and speed, or the heat
+    maps of a grid) into `staging`; the number of figures."""
+    records = [r.record() for r in results]
+    names = list(dict.fromkeys(r.spec.label for r in results))
+    figures = 0
+    if len(grid) == 1:
+        groups = defaultdict(list)
+        for r in results:
+            groups[(r.spec.scenario.name, r.spec.speed_kmh)].append(r)
+        for (road, speed), rs in groups.items():
+            label = "profile" if speed is None else f"{speed:g}kmh"
+            title = f"{road}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
+            figures += len(plot_set([(r.spec.label, r.trace) for r in rs],
+                                    rs[0].spec.scenario.path, staging, f"{road}_{label}",
+                                    title))
+        text = render(records, f"vmpc-eval: {scenario.name if not args.sweep else 'sweep'}",
+                      notes)
+    else:
+        title = f"vmpc-eval sweep ({vehicle.name}, {args.plant} plant)"
+        for name in names:
+            figures += len(sweep.heat_maps(records, name, staging, title))
+        text = (f"# {title}\n\n" + "\n".join(notes) + "\n\n" + sweep.table(records, names))
+    (staging / "report.md").write_text(text)
+    (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
+    return figures
+
+
+def _print_summary(args, results, figures: int, reference, wall: float) -> None:
+    table = sum(r.wall_time for r in results)
+    cpu = sum(r.cpu_time for r in results)
+    simulated = sum(float(r.trace.time[-1]) for r in results)
+    written = "" if reference is None else f", {reference.name}"
+    print(f"{PROG}: wrote {args.out}/metrics.json, report.md{written} and {figures} figures; "
+          f"{len(results)} runs, {simulated:.0f} s simulated in {table:.0f} s of run time "
+          f"({simulated / table:.1f}x real time; {cpu:.0f} s of CPU time, "
+          f"{simulated / cpu:.1f}x), {wall:.0f} s wall on "
+          + (f"{args.workers} workers" if args.scheduler is None else args.scheduler))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    grid = actuator_grid(args)
+    sensing = _check_mode(args)
+    vehicle = resolve_vehicle(PROG, args.vehicle)
+    if args.sweep:
+        roads = {name: built_in(name) for name, _ in sweep.PAPER_CONDITIONS}
+        scenario = roads["double_lane"]
+    else:
+        scenario, _ = resolve_road(PROG, args, vehicle)
+    road_name = args.path_file or args.map or args.scenario
+    controllers = resolve_controllers(PROG, args.controller_config,
+                                      args.controller or list(CONTROLLERS))
+    speeds = _speeds(args, scenario, road_name, controllers)
+    if args.out.exists() and not args.out.is_dir():
+        fail(PROG, f"--out {args.out} exists and is not a directory")
+    make_plant = make_plant_factory(args.plant, args.sensing)
+
+    if args.sweep:
+        conditions = [(roads[name], v) for name, v in sweep.PAPER_CONDITIONS]
+    else:
+        conditions = [(scenario, v) for v in speeds]
+    specs = [RunSpec(sc, v, c, act, label=c.name) for act in grid for sc, v in conditions
+             for c in controllers]
+    progress = _progress_printer(args, specs)
 
     remote = contextlib.ExitStack()
     if args.scheduler is not None:
@@ -207,60 +298,11 @@ def main(argv: list[str] | None = None) -> int:
                     cluster.run_on(pool, specs, vehicle, make_plant, sensing, progress)):
             results.append(res)
             if not args.quiet:
-                m, a = res.metrics, res.spec.actuator
-                cell = "" if a is None else (f" lag {a.steer_lag:g} s dead {a.dead_time:g} s "
-                                             f"(model {a.model_steer_lag:g}/{a.model_dead_time:g})")
-                print(f"{PROG}: done {res.spec.label} {res.spec.scenario.name} "
-                      f"{res.record()['speed_kmh']}{cell}: max|e_y| "
-                      f"{m.max_abs_lateral_error_m:.4f} m, {res.trace.outcome}, "
-                      f"{res.real_time_factor:.1f}x real time "
-                      f"({res.cpu_real_time_factor:.1f}x per CPU second)", file=sys.stderr,
-                      flush=True)
-        records = [r.record() for r in results]
-        names = list(dict.fromkeys(r.spec.label for r in results))
-        figures = 0
-        plant_label = "CommonRoad multi-body" if args.plant == "mb" else "CommonRoad single-track"
-        notes = [f"Plant: {plant_label}"
-                 f" ({vehicle.name}); roads: "
-                 + ", ".join(f"{sc.name} ({sc.path.length:.0f} m)"
-                             for sc in {id(c[0]): c[0] for c in conditions}.values())
-                 + ("; sensing: ideal (ground truth into the controller core)"
-                    if sensing is None else
-                    f"; sensing: realistic (simulated lidar + IMU, seed {sensing.seed}, "
-                    "localization filter, the node's tick, command latency "
-                    f"{sensing.command_latency:g} s)")
-                 + "; metrics from the plant's ground truth; step time = controller build + "
-                 "solve on this machine."]
-        if len(grid) == 1:
-            groups = defaultdict(list)
-            for r in results:
-                groups[(r.spec.scenario.name, r.spec.speed_kmh)].append(r)
-            for (road, speed), rs in groups.items():
-                label = "profile" if speed is None else f"{speed:g}kmh"
-                title = f"{road}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
-                figures += len(plot_set([(r.spec.label, r.trace) for r in rs],
-                                        rs[0].spec.scenario.path, staging, f"{road}_{label}",
-                                        title))
-            text = render(records, f"vmpc-eval: {scenario.name if not args.sweep else 'sweep'}",
-                          notes)
-        else:
-            title = f"vmpc-eval sweep ({vehicle.name}, {args.plant} plant)"
-            for name in names:
-                figures += len(sweep.heat_maps(records, name, staging, title))
-            text = (f"# {title}\n\n" + "\n".join(notes) + "\n\n" + sweep.table(records, names))
-        (staging / "report.md").write_text(text)
-        (staging / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
+                _print_done(res)
+        figures = _write_report(args, staging, results, grid,
+                                _notes(args, vehicle, conditions, sensing), scenario, vehicle)
         reference = None if args.sweep else write_tracked_reference(staging, scenario)
-    wall = time.perf_counter() - started
-    table = sum(r.wall_time for r in results)
-    cpu = sum(r.cpu_time for r in results)
-    simulated = sum(float(r.trace.time[-1]) for r in results)
-    written = "" if reference is None else f", {reference.name}"
-    print(f"{PROG}: wrote {args.out}/metrics.json, report.md{written} and {figures} figures; "
-          f"{len(results)} runs, {simulated:.0f} s simulated in {table:.0f} s of run time "
-          f"({simulated / table:.1f}x real time; {cpu:.0f} s of CPU time, "
-          f"{simulated / cpu:.1f}x), {wall:.0f} s wall on "
-          + (f"{args.workers} workers" if args.scheduler is None else args.scheduler))
+    _print_summary(args, results, figures, reference, time.perf_counter() - started)
     return 0 if all(r.metrics.completed for r in results) else 1
 
 
