@@ -1,7 +1,7 @@
 """vmpc_ros.bags.reader (and the writer of vmpc_ros.bags.recorder) on real rosbag2 files.
 
-Pure tests, no DDS. Bags are written with rosbags' own Writer (the library GUIDE.md section 2
-measured to write rosbag2 version 9), with BagWriter, and by hand in the layout `ros2 bag
+Pure tests, no DDS. Bags are written with rosbags' own Writer (which writes rosbag2 version 9,
+the Jazzy format), with BagWriter, and by hand in the layout `ros2 bag
 record` on Jazzy writes. Sources of that layout (ros2/rosbag2 repository):
 - metadata.yaml: rosbag2_storage/include/rosbag2_storage/yaml.hpp (convert<BagMetadata>::encode:
   version, storage_identifier, duration, starting_time, message_count,
@@ -408,8 +408,8 @@ def test_unknown_message_type_is_a_bag_error(tmp_path):
 
 
 def test_default_topics_are_the_graph_topics():
-    from vmpc_ros.ros import interfaces as ifc  # imports rclpy's Python modules, no DDS
-    graph = {absolute(getattr(ifc, n)) for n in dir(ifc) if n.startswith("TOPIC_")}
+    from vmpc_ros import conventions
+    graph = {absolute(getattr(conventions, n)) for n in dir(conventions) if n.startswith("TOPIC_")}
     # left out on purpose (vmpc_ros/bags/topics.py says why); a new graph topic fails here
     # until someone decides whether it is recorded
     assert set(DEFAULT_TOPICS) - {"/parameter_events"} == graph - {"/predicted_path",

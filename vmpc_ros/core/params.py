@@ -4,11 +4,12 @@ Every field is declared once in a table of `FieldSpec` (key, unit, allowed range
 loading checks every key against it and raises `ConfigError` naming the file, the key, the value
 and the allowed range. Values are SI (m, kg, rad, s) unless a key says otherwise.
 
-Vehicle parameters follow the paper's Table 1 (with the errata of GUIDE.md section 1: yaw inertia
-4175 kg m^2; cornering stiffnesses are per tire, the model of eqs. (2), (10), (11) uses 2 C per
-axle). Controller parameters follow Table 2 where the paper gives them (N_p, N_s, N_c, T_s, T_l);
-the weights, limits, output bounds and the slack bound (Table 2's 0.0148 and why it is not the
-default) are documented in config/controller.yaml.
+Vehicle parameters follow the paper's Table 1, read with two corrections to the printed table:
+the yaw inertia is 4175 kg m^2 (printed in N m^2), and the cornering stiffnesses are per tire
+(the model of eqs. (2), (10), (11) uses 2 C per axle). Controller parameters follow Table 2
+where the paper gives them (N_p, N_s, N_c, T_s, T_l); the weights, limits, output bounds and the
+slack bound (Table 2's 0.0148 and why it is not the default) are documented in
+config/controller.yaml.
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from vmpc_ros.core.schedule import HOLDS, Schedule, Step
+from vmpc_ros.errors import VmpcError
 
 HEADING_REFERENCES = ("steady_state", "zero")
 OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 
 
-class ConfigError(ValueError):
+class ConfigError(VmpcError, ValueError):
     """A configuration file or mapping is malformed; the message names key, value and range."""
 
 
@@ -469,10 +471,12 @@ def config_dir() -> Path:
         return Path(sys.prefix) / "share" / "vmpc_ros" / "config"
 
 
-def config_file(name: str, default: str = "") -> Path:
-    """A config file named by a node parameter: absolute, or relative to the working directory
-    if it exists there, else in config_dir(); an empty name: `default` in config_dir()."""
+def config_file(name: str | Path, default: str = "") -> Path:
+    """The one lookup of a config file a user names (a node parameter, a command-line option):
+    `~` expanded; an absolute path, or a relative one that exists from the working directory, as
+    it is; else the name in config_dir(); an empty name: `default` in config_dir()."""
+    name = str(name).strip()
     if not name:
         return config_dir() / default
-    p = Path(name)
+    p = Path(name).expanduser()
     return p if p.is_absolute() or p.exists() else config_dir() / p

@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from vmpc_ros.conventions import MAP_FRAME, yaw_of_quaternion
 from vmpc_ros.core.controller import PathTrackingController, StepResult
 from vmpc_ros.core.params import (
     RETUNABLE,
@@ -65,15 +66,14 @@ from vmpc_ros.core.params import (
     load_controller,
     load_vehicle,
 )
-from vmpc_ros.core.path import PathError, ReferencePath, TrackingError, tracking_error
+from vmpc_ros.core.path import PathError, PathErrorState, ReferencePath, tracking_error
+from vmpc_ros.errors import VmpcError
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
 # m/s: odometry slower than this says the vehicle rolls backwards (a forward-only controller
 # stops it); the margin keeps a standing vehicle's odometry noise from stopping it (the
 # localization's estimate at a standstill start reached -0.29 m/s in the graph tests)
 MIN_ODOM_SPEED = -1.0
-MAP_FRAME = "map"
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -175,16 +175,6 @@ class OdomSample:
         return self.stamp_ns * 1e-9
 
 
-def stamp_ns(sec: int, nanosec: int) -> int:
-    """A ROS time stamp (sec, nanosec) as integer nanoseconds."""
-    return int(sec) * NS + int(nanosec)
-
-
-def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
-    """Yaw (rotation about z) of a quaternion; roll and pitch are ignored (planar vehicle)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _std(variance: float) -> float:
     """Standard deviation of a covariance entry; inf for a negative or non-finite one."""
     v = float(variance)
@@ -261,7 +251,7 @@ def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
     return loop
 
 
-class PathRefused(ValueError):
+class PathRefused(VmpcError, ValueError):
     """A path the loop does not take (the reason names the problem); the previous one is kept."""
 
 
@@ -281,7 +271,7 @@ class TickResult:
     stop_reason: str                # "" while tracking
     latched: str | None             # a latched stop (ERROR) or None
     step: StepResult | None         # None when the controller did not run
-    error: TrackingError | None     # tracking error at the odometry (before delay compensation)
+    error: PathErrorState | None     # tracking error at the odometry (before delay compensation)
     odom_stamp_ns: int | None       # the odometry this tick used
     odom_age: float                 # s, now - odometry stamp (NaN without odometry)
     path_stamp_ns: int | None       # the path this tick used
@@ -429,7 +419,7 @@ class CommandLoop:
                           path_stamp_ns=self.path_stamp_ns,
                           speed_command_set=self.speed_command is not None)
 
-    def _step(self, now: float, odom: OdomSample, err: TrackingError):
+    def _step(self, now: float, odom: OdomSample, err: PathErrorState):
         cfg, controller = self.settings, self.controller
         # the odometry is (now - stamp) old and the command acts `actuation_delay` (plus the
         # vehicle's dead time) later: predict the error state to that moment

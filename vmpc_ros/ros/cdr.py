@@ -29,10 +29,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from vmpc_ros.conventions import stamp_ns
+from vmpc_ros.errors import VmpcError
+
 _LE = {b"\x00\x01": 8, b"\x00\x07": 4, b"\x00\x09": 4, b"\x00\x0b": 4}  # id -> max alignment
 
 
-class CdrError(ValueError):
+class CdrError(VmpcError, ValueError):
     """Bytes that are not the expected message; the text names what does not fit."""
 
 
@@ -72,7 +75,7 @@ class _Reader:
 
     def header(self) -> tuple[int, str]:
         sec, nanosec = self.take("<iI", 4)
-        return sec * 1_000_000_000 + nanosec, self.string()
+        return stamp_ns(sec, nanosec), self.string()
 
 
 @dataclass(frozen=True)
@@ -132,7 +135,7 @@ def path_points(data: bytes) -> tuple[PathHead, np.ndarray, np.ndarray]:
 
 def profile_cloud(data: bytes) -> SimpleNamespace:
     """A serialized sensor_msgs/PointCloud2 as an object with the fields
-    `vmpc_ros.ros.interfaces.profile_from_msg` reads (header.stamp_ns, frame_id, height,
+    `vmpc_ros.conventions.profile_from_msg` reads (header.stamp_ns, frame_id, height,
     width, fields, is_bigendian, point_step, row_step, data as a memoryview)."""
     r = _Reader(data, "path_profile")
     stamp, frame = r.header()

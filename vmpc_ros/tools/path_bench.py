@@ -27,8 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vmpc_ros.conventions import stamp_parts
+from vmpc_ros.core.params import config_dir
+
 PROG = "vmpc-path-bench"
-CONFIG = Path(__file__).resolve().parents[2] / "config" / "vmpc_controller.yaml"
+CONFIG = config_dir() / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
 ANSWER_WAIT = 30.0  # s: the big phase's longest extension
 
@@ -52,8 +55,9 @@ def _serialized_pair(n: int):
 def _stamped(data: bytearray, stamp_ns: int) -> bytes:
     """The message with its top-level header stamp replaced (bytes 4-11 of the CDR)."""
     out = bytearray(data)
-    out[4:8] = int(stamp_ns // 1_000_000_000).to_bytes(4, "little", signed=True)
-    out[8:12] = int(stamp_ns % 1_000_000_000).to_bytes(4, "little")
+    sec, nanosec = stamp_parts(stamp_ns)
+    out[4:8] = sec.to_bytes(4, "little", signed=True)
+    out[8:12] = nanosec.to_bytes(4, "little")
     return bytes(out)
 
 
