@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
@@ -52,8 +53,12 @@ CAN_PARAMS = {
 }
 SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
+DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on a busy host
 
 
+# the graph's own wait is 400 s (six processes starting in the software-emulated guest):
+# pytest-timeout's 300 s default would cut it short
+@pytest.mark.timeout(480)
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
@@ -87,7 +92,9 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
                             or (truth and truth[-1][0] >= SIM_SECONDS), 400.0), \
                 (truth[-1:] if truth else "no ground truth", bridge)
             wall = time.monotonic() - started
-            assert graph.dead() is None, graph.dead()
+            dead = graph.dead()
+            assert dead is None, (dead, (tmp_path / "logs" / f"{dead[0]}.log").read_text()[-3000:]
+                                  if dead else "")
             states = bridge.get("state"), bridge.get("mcu_mode")
             frames_sent, malformed = bridge["frames_sent"], bridge["malformed_frames"]
             # the controller dies
@@ -124,8 +131,10 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
     assert COMMAND_TIMEOUT - COMMAND_PERIOD - SLACK <= first_stop - t_kill \
         <= COMMAND_TIMEOUT + PERIOD + SLACK
     assert all(f.data[4] & 0b100 for t, f in frames.of(COMMAND_ID, first_stop))
-    # the MCU brakes its drive setpoint at stop_decel (plus the DDS hop of actuator_command)
-    assert t_rest - first_stop <= speed_at_kill / STOP_DECEL + PERIOD + SLACK + 0.2
+    # the MCU brakes its drive setpoint at stop_decel; then its step thread publishes
+    # actuator_command and the message crosses DDS to this process, both in the guest
+    # (measured 1.22 s at host load 4-6 where the braking itself takes 0.013 s: DDS_HOP)
+    assert t_rest - first_stop <= speed_at_kill / STOP_DECEL + PERIOD + SLACK + DDS_HOP
     assert stopping[0] == "stopping" and "s old (timeout 1.0 s)" in stopping[1], stopping
     # the bridge's goodbye on SIGINT: its last frames are stop frames, speed 0
     assert exit_code == 0, logs.get("can_bridge.log")
