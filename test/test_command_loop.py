@@ -155,7 +155,10 @@ def test_delay_compensation_predicts_over_the_odometry_age_plus_the_actuation_de
     kappa = path.curvature_at(reference.controller.preview_arc_lengths(r.error.s + 10.0 * delay,
                                                                         10.0))
     expected = reference.controller.step(x0, 10.0, kappa, 0.0)
-    assert r.steer == expected.steer
+    # the loop's ZOH step comes from the propagator (vmpc_ros.core.propagation), the reference's
+    # from discretize's matrix exponential: the same step to rounding (1e-16 relative here,
+    # test_propagation.py bounds it by 1e-12), which moves the steering by ~1e-15 rad
+    assert r.steer == pytest.approx(expected.steer, abs=1e-12)
     off = make_loop(delay_compensation=False)
     give_path(off, path)
     assert off.tick(T0 + 80 * MS, odom).steer != r.steer

@@ -59,10 +59,11 @@ from numbers import Real
 import numpy as np
 
 from vmpc_ros.core.actuator import CommandHistory
-from vmpc_ros.core.discretization import DiscreteStep, discretize
+from vmpc_ros.core.discretization import discretize
 from vmpc_ros.core.model import NUM_STATES, ErrorDynamics
 from vmpc_ros.core.params import ControllerParams, VehicleParams, check_retune
 from vmpc_ros.core.prediction import PredictionMatrices, Predictor
+from vmpc_ros.core.propagation import ZohPropagator
 from vmpc_ros.core.qp import QpLimits, QpSettings, QpWeights, TrackingQp
 from vmpc_ros.core.schedule import ZOH, Step
 
@@ -76,7 +77,7 @@ HORIZON_HYSTERESIS = 0.03
 # the attributes that belong to one horizon (one speed band)
 _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
                   "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref",
-                  "_model", "_zoh_cache")
+                  "_model", "_propagator")
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ class PathTrackingController:
         self._free_response = np.zeros((2 * schedule.num_steps, self._free_in.size))
         self._y_ref = np.zeros(2 * schedule.num_steps)  # eta_ref: [0, e_phi_ss] per point
         self._model = None  # the error model of the last build (the roll over the dead time)
-        self._zoh_cache: dict[int, DiscreteStep] = {}
+        self._propagator: ZohPropagator | None = None  # its ZOH steps of any length
 
     def _load_horizon(self, i: int) -> None:
         for a, value in self._horizons[i].items():
@@ -256,21 +257,36 @@ class PathTrackingController:
         """The state to give `step()` for an error state measured `age` seconds ago, and the
         time (s) it is ahead of the measurement (the arc length advances by speed times that).
 
-        Without an actuator model: `predict_error_state` over age + actuation_delay, steering
-        held. With one: the state (with the wheel angle estimated from the commands) rolled
-        over the commands acting from the measurement to now; `actuation_delay` is added to the
+        Both use the model of the prediction (`_prediction_at`: the speed clamped to
+        [min_model_speed, max_speed], re-linearized as `step()` does) and its exact ZOH steps
+        of any length (`vmpc_ros.core.propagation`: no matrix exponential per tick).
+        Without an actuator model: one ZOH step over age + actuation_delay (at most 1 s),
+        steering held at `previous_steer` (`predict_error_state` at the model's speed). With
+        one: the state (with the wheel angle estimated from the commands) rolled over the
+        commands acting from the measurement to now; `actuation_delay` is added to the
         vehicle's dead time, which `step()` compensates. An unusable input is returned as it is
         (step() then reports it)."""
         age = min(max(age, 0.0), MAX_COMPENSATED_DELAY) if math.isfinite(age) else 0.0
         extra = actuation_delay if math.isfinite(actuation_delay) else 0.0
+        usable = (_is_real(speed) and math.isfinite(speed) and speed > 0.0
+                  and _is_real(curvature) and math.isfinite(curvature))
         if not self.models_actuator:
             delay = age + extra
-            return self.predict_error_state(error_state, speed, curvature, previous_steer,
-                                            delay), delay
+            x0 = _as_real_vector(error_state, (NUM_STATES,))
+            if (x0 is None or not usable or not delay > 0.0 or not _is_real(previous_steer)
+                    or not math.isfinite(previous_steer)):
+                return np.asarray(error_state, dtype=float), delay
+            try:
+                self._prediction_at(min(max(speed, self.params.min_model_speed),
+                                        self.params.max_speed))
+                return self._propagator.advance(x0, min(delay, 1.0), previous_steer,
+                                                curvature), delay
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                self._prediction = None
+                return x0, delay
         self.actuation_delay = min(max(extra, 0.0), MAX_COMPENSATED_DELAY)
         x0 = self._full_state(error_state, -age)  # the wheel angle at the measurement
-        if (x0 is None or age <= 0.0 or not math.isfinite(curvature)
-                or not (_is_real(speed) and math.isfinite(speed) and speed > 0.0)):
+        if x0 is None or age <= 0.0 or not usable:
             return np.asarray(error_state, dtype=float), 0.0
         try:
             self._prediction_at(min(max(speed, self.params.min_model_speed),
@@ -297,15 +313,10 @@ class PathTrackingController:
 
     def _roll(self, x: np.ndarray, t_a: float, t_b: float, curvature: float) -> np.ndarray:
         """x at t_a rolled to t_b over the commands acting then (exact ZOH steps of eq. 18 of
-        the current model, the path curvature held)."""
+        the current model, the path curvature held; `vmpc_ros.core.propagation`)."""
+        advance = self._propagator.advance
         for duration, command in self.history.segments(t_a, t_b, self.dead_time):
-            key = int(round(duration * 1e9))
-            d = self._zoh_cache.get(key)
-            if d is None:
-                if len(self._zoh_cache) > 16:
-                    self._zoh_cache.clear()
-                d = self._zoh_cache[key] = discretize(self._model, Step(duration, ZOH))
-            x = d.A @ x + d.B1 * command + d.W_per_curvature * curvature
+            x = advance(x, duration, command, curvature)
         return x
 
     def predict_error_state(self, error_state: np.ndarray, speed: float, curvature: float,
@@ -413,7 +424,7 @@ class PathTrackingController:
         if self.params.heading_reference == "steady_state":
             self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
         self._model = model
-        self._zoh_cache.clear()
+        self._propagator = ZohPropagator(model)
         bounds = (self._speed_steer_limit, self._speed_steer_rate)
         self._set_speed_bounds(v_model)
         if (self._speed_steer_limit, self._speed_steer_rate) != bounds:
