@@ -399,7 +399,7 @@ class PathTrackingController:
             steer=steer, status=sol.status, used_solution=True,
             iterations=sol.iterations, objective=sol.objective, slack=sol.slack,
             build_time=t1 - t0, solve_time=t2 - t1, model_speed=v_model,
-            predicted_outputs=outputs, predicted_steer=previous_steer + np.cumsum(du),
+            predicted_outputs=outputs, predicted_steer=previous_steer + du.cumsum(),
         )
 
     def _check_previous_steer(self, previous_steer) -> str | None:
@@ -466,6 +466,8 @@ def _is_real(value) -> bool:
 # error states and curvatures beyond this magnitude (SI units) are taken as corrupt: they would
 # only overflow the QP data (1e6 m of lateral error, 1e6 1/m of curvature)
 MAX_ABS_INPUT = 1e6
+_MAX_ABS_INPUT2 = MAX_ABS_INPUT * MAX_ABS_INPUT
+_dot, _max, _min = np.dot, np.maximum.reduce, np.minimum.reduce
 
 
 def _as_real_vector(values, shape: tuple[int, ...]) -> np.ndarray | None:
@@ -481,7 +483,10 @@ def _as_real_vector(values, shape: tuple[int, ...]) -> np.ndarray | None:
             return None
     if values.shape != shape:
         return None
-    # (NaN fails both comparisons; inf fails one)
-    if not (values.max() <= MAX_ABS_INPUT and values.min() >= -MAX_ABS_INPUT):
+    # sum of squares within MAX_ABS_INPUT^2: every entry is (NaN and inf fail it; the squares
+    # round monotonically); otherwise the entries one by one (NaN fails both comparisons)
+    if _dot(values, values) <= _MAX_ABS_INPUT2:
+        return values
+    if not (_max(values) <= MAX_ABS_INPUT and _min(values) >= -MAX_ABS_INPUT):
         return None
     return values

@@ -403,8 +403,8 @@ class ReferencePath:
             if not (math.isfinite(window) and window >= 0.0):
                 raise ValueError(f"window must be finite and >= 0, got {window!r} m")
             # segment k spans [s_k, s_{k+1}]; it overlaps [lo, hi] iff s_{k+1} >= lo and s_k <= hi
-            a = int(np.searchsorted(self.s, s_hint - window, "left")) - 1
-            b = int(np.searchsorted(self.s, s_hint + window, "right"))
+            a = int(self.s.searchsorted(s_hint - window, "left")) - 1
+            b = int(self.s.searchsorted(s_hint + window, "right"))
             a, b = max(a, 0), min(b, n_seg)
             if a < b:
                 lo_k, hi_k = a, b
@@ -413,11 +413,11 @@ class ReferencePath:
         dx = self._dx[lo_k:hi_k]
         dy = self._dy[lo_k:hi_k]
         t = (px * dx + py * dy) * self._inv_len2[lo_k:hi_k]
-        np.clip(t, 0.0, 1.0, out=t)
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)  # np.clip's result, fewer calls
         ex = px - t * dx
         ey = py - t * dy
         d2 = ex * ex + ey * ey
-        i = int(np.argmin(d2))
+        i = int(d2.argmin())
         k = lo_k + i
         tk = float(t[i])
         s0, h0, k0 = float(self.s[k]), float(self.heading[k]), float(self.curvature[k])

@@ -62,6 +62,7 @@ _STATUS_NAMES = {
 }
 _ACCEPTED = {"solved", "solved_inaccurate"}
 INFINITY = 1e30  # OSQP_INFTY
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
 
 @dataclass(frozen=True)
@@ -236,7 +237,7 @@ class TrackingQp:
         info = engine.info
         status = _STATUS_NAMES.get(info.status_val, "unknown")
         v = np.array(engine.solution.x)
-        finite = math.isfinite(float(v.sum()))
+        finite = math.isfinite(float(_sum(v)))
         # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
         # (e.g. a large initial offset) that ran out of iterations converges in the next ones
         self._v_prev = v if finite else np.zeros(nc + 1)

@@ -74,6 +74,7 @@ MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is ref
 MIN_ODOM_SPEED = -1.0
 MAP_FRAME = "map"
 NS = 1_000_000_000
+_max, _min = np.maximum.reduce, np.minimum.reduce  # ndarray.max/min without their wrappers
 
 
 @dataclass(frozen=True)
@@ -461,7 +462,7 @@ class CommandLoop:
     def _speed_target(self, s: float, kappa: np.ndarray) -> float:
         path = self.path
         v_profile = float(np.interp(s, path.s, self._speed_profile))
-        k_max = float(max(kappa.max(), -kappa.min()))  # max |kappa|, without a temporary
+        k_max = float(max(_max(kappa), -_min(kappa)))  # max |kappa|, without a temporary
         v_lat = math.sqrt(self.settings.max_lateral_accel / k_max) if k_max > 1e-9 else math.inf
         return min(v_profile, v_lat)
 
