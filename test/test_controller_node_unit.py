@@ -13,7 +13,8 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
 
 from ros_graph import new_domain_id
 from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
@@ -31,7 +32,9 @@ def node():
                domain_id=new_domain_id())
     n = VmpcControllerNode()
     sent = []
-    n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(m))
+    # the node publishes the command serialized (control_cdr.CommandBytes)
+    n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(deserialize_message(m,
+                                                                                   JointState)))
     n.sent = sent
     yield n
     n.destroy_node()
@@ -64,18 +67,18 @@ def send_path(n, path, stamp, frame="map"):
 def test_a_republished_path_does_not_clear_a_latched_stop(node):
     path = built_in("double_lane").path
     send_path(node, path, 100.0)
-    node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
+    node._on_odom(serialize_message(odom(node, path, offset=3.0)))  # beyond max_lateral_error (2 m)
     node._tick()
     assert node.loop.latched is not None and "beyond the bound" in node.loop.latched
     # taken over at 5 m/s and ramped down at max_decel, the steering held at 0
     assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
     send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
-    node._on_odom(odom(node, path, offset=0.0))
+    node._on_odom(serialize_message(odom(node, path, offset=0.0)))
     node._tick()
     assert node.loop.latched is not None
     assert node.sent[-1] == ifc.Command(0.0, pytest.approx(5.0 - 0.12, abs=1e-12))
     send_path(node, path, 101.0)  # a new path releases it
-    node._on_odom(odom(node, path, offset=0.0))
+    node._on_odom(serialize_message(odom(node, path, offset=0.0)))
     node._tick()
     assert node.loop.latched is None
     # tracking again: the speed rises at max_accel towards 5 m/s, the steering moves by at
@@ -89,7 +92,7 @@ def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
     path = built_in("double_lane").path
     send_path(node, path, 100.0)
     now = node.get_clock().now().nanoseconds * 1e-9
-    node._on_odom(odom(node, path, stamp=now + 100.0))
+    node._on_odom(serialize_message(odom(node, path, stamp=now + 100.0)))
     node._tick()
     assert "in the future" in node.last_tick.stop_reason
     assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
@@ -105,7 +108,7 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
     # the good path is tracked: a command at the profile speed, 0.5 m left of it steers right
     for _ in range(5):
-        node._on_odom(odom(node, path, offset=0.5))
+        node._on_odom(serialize_message(odom(node, path, offset=0.5)))
         node._tick()
     assert [c.speed for c in node.sent] == pytest.approx([5.0] * 5, abs=1e-12)
     steer = [c.steer for c in node.sent]

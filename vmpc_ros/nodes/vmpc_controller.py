@@ -1,6 +1,7 @@
 """vmpc_controller: the VMPC path-tracking controller as a ROS 2 node (thin adapter).
 
-Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link), `path` and
+Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link; taken serialized and
+read by `vmpc_ros.ros.control_cdr`), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
 and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
 `vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
@@ -8,9 +9,10 @@ than 1 s is a WARN in the diagnostics). Each tick runs
 one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
 command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
-time) first; what the reports need is kept with the tick, and a guard condition's callback
-publishes them after it (the executor serves a pending odometry before a guard condition, so the
-reports never delay a command): every `diagnostics_every` ticks (and whenever the stop reason
+time; written into its serialized bytes in place, `control_cdr.CommandBytes`) first; what the
+reports need is kept with the tick, and a guard condition's callback publishes them after it
+(the executor serves a pending odometry before a guard condition, so the reports never delay a
+command): every `diagnostics_every` ticks (and whenever the stop reason
 changes, so the first tick says why the vehicle stands) the predicted trajectory
 (`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
 stop reason, what triggered the tick; the command rate `command_rate_hz` and the largest gap
@@ -68,6 +70,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -86,7 +89,8 @@ from vmpc_ros.loop.command_loop import (
     prediction_points,
     stamp_ns,
 )
-from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.ros import control_cdr, interfaces as ifc
+from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import Param, declare_all, validator
 from vmpc_ros.ros.path_intake import PathIntake
@@ -166,11 +170,26 @@ GRID_TOLERANCE_NS = 1000
 NO_ESTIMATE_VARIANCE = 1e5
 
 
-def no_estimate(msg: Odometry) -> bool:
-    """True if the covariance says the position or the speed has no estimate."""
-    pc, tc = msg.pose.covariance, msg.twist.covariance
+def no_estimate(pose_covariance, twist_covariance) -> bool:
+    """True if the covariances (an Odometry's, 36 values each) say the position or the speed
+    has no estimate."""
+    pc, tc = pose_covariance, twist_covariance
     return (not pc[0] < NO_ESTIMATE_VARIANCE or not pc[7] < NO_ESTIMATE_VARIANCE
             or not tc[0] < NO_ESTIMATE_VARIANCE)
+
+
+def command_bytes() -> control_cdr.CommandBytes | None:
+    """The command written in place as bytes (`control_cdr.CommandBytes`), if it gives the
+    bytes rclpy serializes (checked on one command); None: publish messages."""
+    try:
+        out = control_cdr.CommandBytes(serialize_message(
+            ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))))
+        probe = out.set(12, 345, -0.125, 3.5)
+    except CdrError:
+        return None
+    same = probe == serialize_message(ifc.command_to_msg(ifc.Command(-0.125, 3.5),
+                                                         Time(sec=12, nanosec=345)))
+    return out if same else None
 
 
 def _to_stamp(ns: int) -> Time:
@@ -196,8 +215,10 @@ class VmpcControllerNode(Node):
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
-        # the command message, built once: each tick sets its stamp and two numbers in place
-        # (publish serializes it at once, so the next tick may change it)
+        # the command, built once: each tick sets its stamp and two numbers in place, in the
+        # serialized bytes (published as they are), or else in the message (publish
+        # serializes it at once, so the next tick may change it)
+        self._cmd_bytes = command_bytes()
         self._cmd_msg = ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))
         self.pub_pred = self.create_publisher(Path, ifc.TOPIC_PREDICTED_PATH, ifc.QOS_LATEST)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
@@ -208,7 +229,7 @@ class VmpcControllerNode(Node):
         self._clock_ns = -1                  # lockstep: the newest /clock received
         self._grid_odom: _Odom | None = None  # lockstep: odometry of t_n waiting for its tick
         self._answered_ns = -1               # lockstep: the newest t_n answered
-        self._answer: JointState | None = None  # the command message once t_n is answered
+        self._answer: bytes | JointState | None = None  # the command once t_n is answered
         self._odom_missing = False           # lockstep: the /clock watchdog answers
         self._wait_reported = -math.inf      # lockstep: the last "waiting for the path" (s)
         self._started = time.monotonic()
@@ -216,7 +237,9 @@ class VmpcControllerNode(Node):
         if self.lockstep:
             # before odom: an odometry and a /clock ready together give the tick in _on_odom
             self.create_subscription(ClockMsg, "/clock", self._on_clock, ifc.QOS_DEFAULT)
-        self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT)
+        # raw: decoded by control_cdr (rclpy's conversion to Python objects costs more)
+        self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT,
+                                 raw=True)
         # the path topics raw: decoded and checked off this thread (vmpc_ros.ros.path_intake)
         self._path_ready = self.create_guard_condition(self._on_path_ready)
         # a tick's diagnostics and predicted path, published after its command
@@ -285,16 +308,23 @@ class VmpcControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
+        """A serialized nav_msgs/Odometry (bytes that are not one are ignored like a corrupt
+        odometry)."""
         self._odom_count += 1
-        p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        stamp = stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
-        sample = odom_sample(stamp, p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.linear.y,
-                             tw.angular.z, msg.pose.covariance, msg.twist.covariance)
+        try:
+            stamp, v = control_cdr.odometry(data)
+        except CdrError:
+            return
+        c = control_cdr
+        pose_cov, twist_cov = v[c.POSE_COVARIANCE], v[c.TWIST_COVARIANCE]
+        sample = odom_sample(stamp, v[c.X], v[c.Y], v[c.QX], v[c.QY], v[c.QZ], v[c.QW],
+                             v[c.VX], v[c.VY], v[c.WZ], pose_cov, twist_cov)
+        unestimated = no_estimate(pose_cov, twist_cov)
         if self.lockstep:
             n = round(stamp / self._period_ns)
             if abs(stamp - n * self._period_ns) > GRID_TOLERANCE_NS:
-                if sample is not None and not no_estimate(msg):
+                if sample is not None and not unestimated:
                     self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
                 return  # between control instants: kept as the latest odometry only
             t = n * self._period_ns
@@ -304,13 +334,13 @@ class VmpcControllerNode(Node):
                     self.pub_cmd.publish(self._answer)  # a repeated odometry: the same answer
                 return
             # always answered: an unusable odometry (corrupt, no estimate) is none for the loop
-            usable = sample is not None and not no_estimate(msg)
+            usable = sample is not None and not unestimated
             self._odom = _Odom(sample, time.perf_counter(), self._odom_count) if usable else None
             self._grid_odom = _Odom(sample if usable else None, time.perf_counter(),
                                     self._odom_count, t)
             self._lockstep_tick()
             return
-        if sample is None or no_estimate(msg):
+        if sample is None or unestimated:
             return  # a corrupt odometry is ignored: the odom timeout stops the vehicle
         self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
         if self.trigger_on_odom:
@@ -411,10 +441,14 @@ class VmpcControllerNode(Node):
         if received_age is None:
             received_age = 0.0 if odom is None else t_start - odom.received
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
-        msg = self._cmd_msg
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = divmod(now_ns, NS)
-        msg.position[0], msg.velocity[1] = float(tick.steer), float(tick.speed)
+        sec, nanosec = divmod(now_ns, NS)
+        if self._cmd_bytes is not None:
+            msg = self._cmd_bytes.set(sec, nanosec, float(tick.steer), float(tick.speed))
+        else:
+            msg = self._cmd_msg
+            stamp = msg.header.stamp
+            stamp.sec, stamp.nanosec = sec, nanosec
+            msg.position[0], msg.velocity[1] = float(tick.steer), float(tick.speed)
         self.pub_cmd.publish(msg)
         if self.lockstep:
             self._answered_ns, self._answer = now_ns, msg

@@ -1,0 +1,82 @@
+"""The controller's control path in serialized (CDR) form: the odometry it reads, the command
+it writes.
+
+rclpy turns a received nav_msgs/Odometry into Python objects (about 57 us on this machine,
+before the callback runs) and a sensor_msgs/JointState to publish into C structures; the
+controller subscribes to `odom` raw and publishes `command` as bytes instead:
+- `odometry(data)`: the header stamp and the 85 float64 of a serialized nav_msgs/Odometry
+  (one struct unpack, about 2 us);
+- `CommandBytes`: a serialized command (`vmpc_ros.ros.interfaces.command_to_msg`) whose stamp,
+  steering angle and speed are written in place.
+
+Layout (as in `vmpc_ros.ros.cdr`: a 4-byte encapsulation header, CDR or XCDR2 little-endian,
+then the fields in order, each aligned to its size relative to the end of that header, at
+most to the encapsulation's largest alignment):
+- nav_msgs/Odometry: std_msgs/Header (int32 sec, uint32 nanosec, string frame_id), string
+  child_frame_id, then 85 float64: geometry_msgs/PoseWithCovariance (position x, y, z,
+  orientation x, y, z, w, covariance[36]) and TwistWithCovariance (linear x, y, z, angular
+  x, y, z, covariance[36]); the indices below name them.
+- sensor_msgs/JointState: Header, string[] name, float64[] position, velocity, effort (each a
+  uint32 count, then the elements).
+"""
+
+from __future__ import annotations
+
+import struct
+
+from vmpc_ros.ros.cdr import CdrError, _Reader
+
+# indices into odometry()'s values
+X, Y = 0, 1
+QX, QY, QZ, QW = 3, 4, 5, 6
+POSE_COVARIANCE = slice(7, 43)
+VX, VY = 43, 44
+WZ = 48
+TWIST_COVARIANCE = slice(49, 85)
+_ODOM_VALUES = struct.Struct("<85d")
+_STAMP = struct.Struct("<iI")
+_FLOAT64 = struct.Struct("<d")
+
+
+def odometry(data: bytes) -> tuple[int, tuple[float, ...]]:
+    """(header stamp in ns, the 85 float64 values) of a serialized nav_msgs/Odometry; CdrError
+    naming what does not fit."""
+    r = _Reader(data, "odometry")
+    stamp, _ = r.header()
+    r.string()                    # child_frame_id
+    r.align(8)
+    if r.pos + _ODOM_VALUES.size > len(r.buf):
+        raise CdrError(f"odometry: {len(r.buf)} bytes end inside the pose and twist")
+    return stamp, _ODOM_VALUES.unpack_from(r.buf, r.pos)
+
+
+class CommandBytes:
+    """A serialized JointState command, stamp and values set in place (`set`)."""
+
+    def __init__(self, template: bytes):
+        """`template`: a serialized command (two joints: position[0] the steering angle,
+        velocity[1] the speed); CdrError if it is not one."""
+        r = _Reader(template, "command")
+        r.header()
+        names = r.take("<I", 4)
+        for _ in range(names):
+            r.string()
+        offsets = []
+        for field in ("position", "velocity"):
+            count = r.take("<I", 4)
+            if count != 2:
+                raise CdrError(f"command: {count} {field} values, not 2")
+            r.align(8)
+            offsets.append(r.pos)
+            r.pos += 8 * count
+        self._steer_at = offsets[0]           # position[0]
+        self._speed_at = offsets[1] + 8       # velocity[1]
+        self._buf = bytearray(template)
+
+    def set(self, sec: int, nanosec: int, steer: float, speed: float) -> bytes:
+        """The command stamped (sec, nanosec) with the steering angle (rad) and speed (m/s)."""
+        buf = self._buf
+        _STAMP.pack_into(buf, 4, sec, nanosec)
+        _FLOAT64.pack_into(buf, self._steer_at, steer)
+        _FLOAT64.pack_into(buf, self._speed_at, speed)
+        return bytes(buf)
