@@ -15,8 +15,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from vmpc_ros.nodes.vmpc_controller import command_bytes
-from vmpc_ros.ros import control_cdr as cc
-from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.ros import control_cdr as cc, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
 
 

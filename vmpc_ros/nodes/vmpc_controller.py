@@ -23,7 +23,8 @@ v_x exactly, for a stamp that came several times), so that `vmpc-rerun` can repl
 drive tick by tick; that needs `diagnostics_every: 1` while recording).
 
 When a tick runs (T = the controller's period, 0.02 s, from the controller YAML):
-- `trigger: odom` (the default): on each odometry message, at most one per half period, so the
+- `trigger: odom` (the default): on each odometry message, at most one per half period (a
+  watchdog tick does not count: the odometry that comes after it is answered at once), so the
   command follows the odometry it answers without waiting; a timer at T on the node clock is
   the watchdog: 1.5 T without an odometry tick, it ticks (the loop's odometry timeout then
   stops the vehicle). The first tick comes with the first odometry or the first timer period of
@@ -142,6 +143,7 @@ class _Odom:
     received: float      # perf_counter at receipt
     index: int           # 1-based receipt number among all odometry messages (corrupt included)
     grid_ns: int = -1    # lockstep: the control instant t_n it is stamped with
+    answered: bool = False  # a command computed from it went out (its latency is measured)
 
 
 @dataclass
@@ -153,7 +155,8 @@ class _Report:
     number: int              # the tick's number (1-based)
     tick_time: float         # s, wall time of the tick up to the command published
     tick_cpu_time: float     # s, its CPU time
-    odom_latency: float      # s, odometry receipt -> command published (NaN: none)
+    odom_latency: float      # s, odometry receipt -> the first command computed from it
+                             # published (NaN: none, or a later tick on the same odometry)
     speed_command: float | None
     rebuilds: int
     monotonic: float         # time.monotonic() at the tick (the path pairing check's time)
@@ -263,7 +266,8 @@ class VmpcControllerNode(Node):
         self._ticks = 0
         self.last_tick: TickResult | None = None
         # timing, reported in the diagnostics: timer callback start -> command published, and
-        # receipt of the odometry a command was computed from -> that command published
+        # receipt of an odometry -> the first command computed from it published (a watchdog
+        # tick on an odometry already answered has none: it answers the missing odometry)
         self.tick_times: list[float] = []
         self.tick_cpu_times: list[float] = []  # the tick's CPU time (excludes preemption)
         self.odom_latencies: list[float] = []
@@ -345,7 +349,9 @@ class VmpcControllerNode(Node):
         self._odom = _Odom(sample, time.perf_counter(), self._odom_count)
         if self.trigger_on_odom:
             now_ns = self.get_clock().now().nanoseconds
-            if now_ns * 1e-9 - self._last_tick >= 0.5 * self.period:
+            # at most one odometry tick per half period; a watchdog tick (on an odometry that
+            # came late) does not hold back the one that answers the odometry now arrived
+            if now_ns * 1e-9 - self._last_odom_tick >= 0.5 * self.period:
                 self._tick(now_ns)
                 self._last_odom_tick = self._last_tick
 
@@ -455,7 +461,10 @@ class VmpcControllerNode(Node):
         self._note_command(now_ns)
         t_end = time.perf_counter()
         tick_time, cpu_time = t_end - t_start, time.thread_time() - cpu_start
-        latency = t_end - odom.received if odom is not None and tick.step is not None else None
+        latency = None
+        if odom is not None and tick.step is not None and not odom.answered:
+            latency = t_end - odom.received  # the first command computed from this odometry
+            odom.answered = True
         self.tick_times.append(tick_time)
         self.tick_cpu_times.append(cpu_time)
         if latency is not None:

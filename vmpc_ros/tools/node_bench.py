@@ -7,8 +7,9 @@ every tick, and reports for `--seconds` of driving:
         projection, preview, build, solve, speed command, publish), wall time;
   tick_cpu: the same tick's CPU time (what is left once preemption by the other processes of
         the graph on the same cores is taken out);
-  odom_to_command: receipt of the odometry a command was computed from -> that command
-        published (with `--trigger timer` this includes waiting for the next tick);
+  odom_to_command: receipt of an odometry -> the first command computed from it published
+        (with `--trigger timer` this includes waiting for the next tick; a watchdog tick that
+        reuses an odometry already answered has none: its count is printed);
   step: the controller core's build + solve time of the same ticks (the part of the tick that
         is PathTrackingController.step's QP; it grows on ticks that re-linearize).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.ros import interfaces as ifc
     ticks, cpu, latencies, steps = [], [], [], []
     triggers: dict[str, int] = {}
+    reused = [0]  # ticks on an odometry already answered (no odom_to_command)
 
     def on_diag(m):
         for st in m.status:
@@ -99,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
+                    else:
+                        reused[0] += 1
 
     env = None
     if args.profile is not None:
@@ -120,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         latencies.clear()
         steps.clear()
         triggers.clear()
+        reused[0] = 0
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -138,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                ("step", steps))}
     report(result)
     print(f"{PROG}: ticks by trigger: "
-          + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items())))
+          + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
+          + f"; on an odometry already answered: {reused[0]}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
