@@ -1,8 +1,9 @@
 """The controller's odometry and command in serialized form (vmpc_ros.ros.control_cdr).
 
 Reference values: rclpy's own serialization (rclpy.serialization, the rmw's CDR: what the node
-receives and what a subscriber of `command` decodes); the decoded values must be the message's
-bit for bit (a float64 is copied, not computed).
+receives and what a subscriber of `command` decodes) and rosbags' CDR reader (what a bag of the
+command is read with); the decoded values must be the message's bit for bit (a float64 is
+copied, not computed).
 """
 
 import math
@@ -12,11 +13,14 @@ import pytest
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from vmpc_ros.nodes.vmpc_controller import command_bytes
 from vmpc_ros.ros import control_cdr as cc, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
+
+ROSBAGS = get_typestore(Stores.ROS2_JAZZY)
 
 
 def random_odometry(rng, frame="map", child="base_link"):
@@ -79,10 +83,18 @@ def test_command_bytes_are_the_serialized_command():
         sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
         data = out.set(sec, nanosec, steer, speed)
         msg = ifc.command_to_msg(ifc.Command(steer, speed), Time(sec=sec, nanosec=nanosec))
-        assert data == serialize_message(msg)
+        # serialize_message pads the end to 8 bytes and leaves the padding undefined (inside
+        # too); a published message ends with its last field: 120 bytes, as a normally
+        # published command arrives, with the padding zero
+        assert len(data) == 120 and len(serialize_message(msg)) == 124
+        assert data == cc.CommandBytes(serialize_message(msg)).set(sec, nanosec, steer, speed)
+        assert data[26:28] == b"\0\0"  # after "base_link\0" (offset 16 + 10), to 4 bytes
         back = deserialize_message(data, JointState)
         assert (back.header.stamp.sec, back.header.stamp.nanosec) == (sec, nanosec)
         assert ifc.command_from_msg(back) == ifc.Command(steer, speed)
+        # a bag reader (rosbags, the recorder's library) checks the size exactly
+        rb = ROSBAGS.deserialize_cdr(data, "sensor_msgs/msg/JointState")
+        assert (rb.position[0], rb.velocity[1]) == (steer, speed)
 
 
 def test_the_node_publishes_bytes_on_this_middleware():

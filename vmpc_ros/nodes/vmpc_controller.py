@@ -71,7 +71,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -182,17 +182,16 @@ def no_estimate(pose_covariance, twist_covariance) -> bool:
 
 
 def command_bytes() -> control_cdr.CommandBytes | None:
-    """The command written in place as bytes (`control_cdr.CommandBytes`), if it gives the
-    bytes rclpy serializes (checked on one command); None: publish messages."""
+    """The command written in place as bytes (`control_cdr.CommandBytes`), if rclpy reads them
+    as the command they were set to (checked on one); None: publish messages."""
     try:
         out = control_cdr.CommandBytes(serialize_message(
             ifc.command_to_msg(ifc.Command(0.0, 0.0), _to_stamp(0))))
-        probe = out.set(12, 345, -0.125, 3.5)
-    except CdrError:
+        probe = deserialize_message(out.set(12, 345, -0.125, 3.5), JointState)
+    except (CdrError, RuntimeError):  # (rclpy raises RuntimeError for bytes it cannot read)
         return None
-    same = probe == serialize_message(ifc.command_to_msg(ifc.Command(-0.125, 3.5),
-                                                         Time(sec=12, nanosec=345)))
-    return out if same else None
+    expected = ifc.command_to_msg(ifc.Command(-0.125, 3.5), Time(sec=12, nanosec=345))
+    return out if probe == expected else None
 
 
 def _to_stamp(ns: int) -> Time:

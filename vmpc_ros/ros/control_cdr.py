@@ -50,28 +50,42 @@ def odometry(data: bytes) -> tuple[int, tuple[float, ...]]:
     return stamp, _ODOM_VALUES.unpack_from(r.buf, r.pos)
 
 
+class _ZeroingReader(_Reader):
+    """A reader of a bytearray that sets the alignment padding it skips to zero."""
+
+    def align(self, n: int) -> None:
+        start = self.pos
+        super().align(n)
+        self.buf[start:self.pos] = bytes(self.pos - start)
+
+
 class CommandBytes:
     """A serialized JointState command, stamp and values set in place (`set`)."""
 
     def __init__(self, template: bytes):
         """`template`: a serialized command (two joints: position[0] the steering angle,
-        velocity[1] the speed); CdrError if it is not one."""
-        r = _Reader(template, "command")
+        velocity[1] the speed, no effort); CdrError if it is not one."""
+        buf = bytearray(template)
+        r = _ZeroingReader(buf, "command")
         r.header()
         names = r.take("<I", 4)
         for _ in range(names):
             r.string()
         offsets = []
-        for field in ("position", "velocity"):
+        for field in ("position", "velocity", "effort"):
             count = r.take("<I", 4)
-            if count != 2:
-                raise CdrError(f"command: {count} {field} values, not 2")
-            r.align(8)
-            offsets.append(r.pos)
-            r.pos += 8 * count
+            if count != (0 if field == "effort" else 2):
+                raise CdrError(f"command: {count} {field} values")
+            if count:
+                r.align(8)
+                offsets.append(r.pos)
+                r.pos += 8 * count
         self._steer_at = offsets[0]           # position[0]
         self._speed_at = offsets[1] + 8       # velocity[1]
-        self._buf = bytearray(template)
+        # up to the last field: rclpy's serialize_message pads the end to 8 bytes, a published
+        # message ends with its last field (a bag reader refuses the padding); the alignment
+        # padding inside set to zero (serialize_message leaves it undefined)
+        self._buf = buf[:r.pos]
 
     def set(self, sec: int, nanosec: int, steer: float, speed: float) -> bytes:
         """The command stamped (sec, nanosec) with the steering angle (rad) and speed (m/s)."""
