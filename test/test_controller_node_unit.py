@@ -5,6 +5,7 @@ per 0.02 s tick (0.06 / 0.03 m/s), steer_rate_limit 0.6 rad/s (0.012 rad per tic
 steering limit of 0.5236 rad; the odometry below drives at 5 m/s on a 5 m/s path.
 """
 
+import math
 import time
 from pathlib import Path
 
@@ -24,11 +25,9 @@ from vmpc_ros.sim.scenarios import built_in
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
 
 
-@pytest.fixture
-def node():
-    # trigger timer: each test calls the tick itself (with trigger odom, the default, an
-    # odometry callback would tick on its own)
-    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer"],
+def make_node(*params):
+    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), *sum((["-p", p] for p in
+                                                                       params), [])],
                domain_id=new_domain_id())
     n = VmpcControllerNode()
     sent = []
@@ -36,6 +35,22 @@ def node():
     n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(deserialize_message(m,
                                                                                    JointState)))
     n.sent = sent
+    return n
+
+
+@pytest.fixture
+def node():
+    # trigger timer: each test calls the tick itself (with trigger odom, the default, an
+    # odometry callback would tick on its own)
+    n = make_node("trigger:=timer")
+    yield n
+    n.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def odom_node():
+    n = make_node("trigger:=odom", "diagnostics_every:=1")
     yield n
     n.destroy_node()
     rclpy.try_shutdown()
@@ -190,3 +205,32 @@ def test_the_command_rate_and_largest_gap_match_their_direct_computation(node):
             continue
         assert gap == float(np.max(np.diff(window))) / 1e9
         assert rate == (len(window) - 1) / ((window[-1] - window[0]) / 1e9)
+
+
+def test_a_watchdog_tick_does_not_hold_back_the_odometry_that_comes_after_it(odom_node):
+    # trigger odom: a tick on each odometry, at most one per half period (10 ms) of odometry
+    # ticks; the watchdog ticks 1.5 periods after the last odometry tick on the latest
+    # odometry. odom_to_command is measured for each odometry's first command only.
+    node, path = odom_node, built_in("double_lane").path
+    send_path(node, path, 100.0)
+    node._on_odom(serialize_message(odom(node, path)))
+    assert len(node.sent) == 1 and node._reports[-1].trigger == "odom"
+    first = node._reports[-1].odom_latency
+    assert 0.0 <= first < 1.0
+    # the odometry goes missing: 30 ms after the last odometry tick the timer is the watchdog
+    node._last_odom_tick -= 0.03
+    node._on_timer()
+    assert len(node.sent) == 2 and node._reports[-1].trigger == "watchdog"
+    assert math.isnan(node._reports[-1].odom_latency)  # that odometry was answered already
+    # the late odometry, right after the watchdog's tick: answered at once
+    node._on_odom(serialize_message(odom(node, path)))
+    assert len(node.sent) == 3 and node._reports[-1].trigger == "odom"
+    assert 0.0 <= node._reports[-1].odom_latency < 1.0
+    # another one within half a period of that odometry tick: no tick (checked only when the
+    # calls were that close: a busy machine may take longer between them)
+    before = node._now()
+    node._on_odom(serialize_message(odom(node, path)))
+    if before - node._last_odom_tick < 0.5 * node.period:
+        assert len(node.sent) == 3
+    assert node.odom_latencies == [r.odom_latency for r in node._reports
+                                   if not math.isnan(r.odom_latency)]
