@@ -21,8 +21,9 @@ chassis_sim.yaml and localization_bridge.yaml, single-track plant). One drive of
 sensed loop (`vmpc_ros.sim.sensed_loop`, `--seconds` of simulated time on `--road` at
 `--speed-kmh`) records every tick's inputs; each tick time is then moved a uniform 0-3 ms
 (seed 0) after its control instant, as the node's ticks come after the odometry's stamp (on the
-grid, the delay compensation's exact ZOH step of the odometry's age would come from a cache,
-which it never does in the node), and `--rounds` fresh loops replay the ticks, each timed by
+grid, the odometry's ages would repeat and the delay compensation's ZOH step of each would come
+from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
+fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
 layout).
 
