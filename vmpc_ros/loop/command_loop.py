@@ -22,7 +22,8 @@ One tick (in this order):
    max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
    tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
    latches a stop (ERROR) until a new path; within 0.5 m of the path's end: stop.
-3. Delay compensation (`PathTrackingController.compensate_delays`): for a vehicle without a
+3. Delay compensation (`PathTrackingController.compensate_delays`, with the model `step`
+   uses and exact ZOH steps of any length, `vmpc_ros.core.propagation`): for a vehicle without a
    steering actuator model the error state is predicted over the odometry's age (clamped to
    [0, 0.2] s) plus `actuation_delay` by one exact ZOH step with the steering held; for a
    vehicle with one (vehicle `steer_time_constant`, `steer_dead_time`) it is rolled over the
