@@ -25,7 +25,9 @@ grid, the odometry's ages would repeat and the delay compensation's ZOH step of 
 from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
 fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
-layout).
+layout). The replay runs its ticks back to back, with warm caches; `--cold` reads 16 MB of
+other data and sleeps 2 ms before each tick, nearer to the node, whose ticks run 20 ms apart
+between the other processes.
 
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
@@ -47,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 PROG = "vmpc-node-bench"
+COLD_BYTES = 16 * 2**20   # --cold: data read between two ticks (more than the caches)
+COLD_SLEEP = 0.002        # s, --cold: the pause between two ticks
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true",
                         help="time CommandLoop.tick alone, without ROS (no graph)")
     parser.add_argument("--rounds", type=int, default=3, help="--in-process: replays timed")
+    parser.add_argument("--cold", action="store_true",
+                        help="--in-process: between two ticks read 16 MB of other data and "
+                             "sleep 2 ms (the node's ticks run 20 ms apart, between the other "
+                             "processes: its caches are cold)")
     parser.add_argument("--profile", type=Path, default=None,
                         help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
@@ -197,10 +205,14 @@ def in_process(args) -> dict:
     inputs = [(n + int(d), o, a) for (n, o, a), d in zip(inputs, offsets)]
     wall, cpu = [], []
     clock, cpu_clock = time.perf_counter, time.thread_time
+    other = np.ones(COLD_BYTES // 8) if args.cold else None
     for _ in range(args.rounds):
         loop = setup.make_loop()
         loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speeds)
         for now_ns, odom, age in inputs:
+            if other is not None:
+                other.sum()
+                time.sleep(COLD_SLEEP)
             t0, c0 = clock(), cpu_clock()
             loop.tick(now_ns, odom, age)
             c1, t1 = cpu_clock(), clock()
