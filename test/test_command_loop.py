@@ -332,16 +332,18 @@ def test_a_path_with_non_physical_coordinates_is_refused_at_arrival(index, axis)
                          np.full(len(x), 8.0))
 
 
-def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys):
+@pytest.mark.parametrize("cold", [[], ["--cold"]])
+def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys, cold):
     """vmpc-node-bench --in-process (a small version): 2 s of simulated driving at the 0.02 s
     period of config/controller.yaml are 100 ticks a round, each timed by wall clock and CPU;
-    the JSON keeps the layout of the graph's figures (median_s, p99_s, max_s, samples)."""
+    the JSON keeps the layout of the graph's figures (median_s, p99_s, max_s, samples). With
+    --cold the same ticks (the 2 ms pauses between them are not timed)."""
     import json
 
     from vmpc_ros.tools import node_bench
     out = tmp_path / "bench.json"
     assert node_bench.main(["--in-process", "--seconds", "2", "--rounds", "2",
-                            "--json", str(out)]) == 0
+                            "--json", str(out), *cold]) == 0
     result = json.loads(out.read_text())
     assert set(result) == {"command_loop_tick", "command_loop_tick_cpu"}
     for f in result.values():
