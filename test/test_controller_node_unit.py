@@ -7,6 +7,7 @@ per 0.02 s tick (0.06 / 0.03 m/s), steer_rate_limit 0.6 rad/s (0.012 rad per tic
 steering limit of 0.5236 rad; the odometry below drives at 5 m/s on a 5 m/s path.
 """
 
+import math
 import time
 from pathlib import Path
 
@@ -15,7 +16,8 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
 
 from ros_graph import new_domain_id
 from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
@@ -25,16 +27,32 @@ from vmpc_ros.sim.scenarios import built_in
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
 
 
+def make_node(*params):
+    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), *sum((["-p", p] for p in
+                                                                       params), [])],
+               domain_id=new_domain_id())
+    n = VmpcControllerNode()
+    sent = []
+    # the node publishes the command serialized (control_cdr.CommandBytes)
+    n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(deserialize_message(m,
+                                                                                   JointState)))
+    n.sent = sent
+    return n
+
+
 @pytest.fixture
 def node():
     # trigger timer: each test calls the tick itself (with trigger odom, the default, an
     # odometry callback would tick on its own)
-    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer"],
-               domain_id=new_domain_id())
-    n = VmpcControllerNode()
-    sent = []
-    n.pub_cmd.publish = lambda m: sent.append(ifc.command_from_msg(m))
-    n.sent = sent
+    n = make_node("trigger:=timer")
+    yield n
+    n.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def odom_node():
+    n = make_node("trigger:=odom", "diagnostics_every:=1")
     yield n
     n.destroy_node()
     rclpy.try_shutdown()
@@ -66,18 +84,18 @@ def send_path(n, path, stamp, frame="map"):
 def test_a_republished_path_does_not_clear_a_latched_stop(node):
     path = built_in("double_lane").path
     send_path(node, path, 100.0)
-    node._on_odom(odom(node, path, offset=3.0))  # beyond max_lateral_error (2 m)
+    node._on_odom(serialize_message(odom(node, path, offset=3.0)))  # beyond max_lateral_error (2 m)
     node._tick()
     assert node.loop.latched is not None and "beyond the bound" in node.loop.latched
     # taken over at 5 m/s and ramped down at max_decel, the steering held at 0
     assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
     send_path(node, path, 100.0)  # the same path again (path_server's publish_period)
-    node._on_odom(odom(node, path, offset=0.0))
+    node._on_odom(serialize_message(odom(node, path, offset=0.0)))
     node._tick()
     assert node.loop.latched is not None
     assert node.sent[-1] == ifc.Command(0.0, pytest.approx(5.0 - 0.12, abs=1e-12))
     send_path(node, path, 101.0)  # a new path releases it
-    node._on_odom(odom(node, path, offset=0.0))
+    node._on_odom(serialize_message(odom(node, path, offset=0.0)))
     node._tick()
     assert node.loop.latched is None
     # tracking again: the speed rises at max_accel towards 5 m/s, the steering moves by at
@@ -91,7 +109,7 @@ def test_odometry_from_the_future_does_not_keep_the_vehicle_going(node):
     path = built_in("double_lane").path
     send_path(node, path, 100.0)
     now = node.get_clock().now().nanoseconds * 1e-9
-    node._on_odom(odom(node, path, stamp=now + 100.0))
+    node._on_odom(serialize_message(odom(node, path, stamp=now + 100.0)))
     node._tick()
     assert "in the future" in node.last_tick.stop_reason
     assert node.sent == [ifc.Command(0.0, pytest.approx(5.0 - 0.06, abs=1e-12))]
@@ -107,7 +125,7 @@ def test_a_path_in_another_frame_or_too_fast_is_refused(node):
     assert node.loop.path is not None and node.loop.path_stamp_ns == 7_000_000_000
     # the good path is tracked: a command at the profile speed, 0.5 m left of it steers right
     for _ in range(5):
-        node._on_odom(odom(node, path, offset=0.5))
+        node._on_odom(serialize_message(odom(node, path, offset=0.5)))
         node._tick()
     assert [c.speed for c in node.sent] == pytest.approx([5.0] * 5, abs=1e-12)
     steer = [c.steer for c in node.sent]
@@ -189,3 +207,32 @@ def test_the_command_rate_and_largest_gap_match_their_direct_computation(node):
             continue
         assert gap == float(np.max(np.diff(window))) / 1e9
         assert rate == (len(window) - 1) / ((window[-1] - window[0]) / 1e9)
+
+
+def test_a_watchdog_tick_does_not_hold_back_the_odometry_that_comes_after_it(odom_node):
+    # trigger odom: a tick on each odometry, at most one per half period (10 ms) of odometry
+    # ticks; the watchdog ticks 1.5 periods after the last odometry tick on the latest
+    # odometry. odom_to_command is measured for each odometry's first command only.
+    node, path = odom_node, built_in("double_lane").path
+    send_path(node, path, 100.0)
+    node._on_odom(serialize_message(odom(node, path)))
+    assert len(node.sent) == 1 and node._reports[-1].trigger == "odom"
+    first = node._reports[-1].odom_latency
+    assert 0.0 <= first < 1.0
+    # the odometry goes missing: 30 ms after the last odometry tick the timer is the watchdog
+    node._last_odom_tick -= 0.03
+    node._on_timer()
+    assert len(node.sent) == 2 and node._reports[-1].trigger == "watchdog"
+    assert math.isnan(node._reports[-1].odom_latency)  # that odometry was answered already
+    # the late odometry, right after the watchdog's tick: answered at once
+    node._on_odom(serialize_message(odom(node, path)))
+    assert len(node.sent) == 3 and node._reports[-1].trigger == "odom"
+    assert 0.0 <= node._reports[-1].odom_latency < 1.0
+    # another one within half a period of that odometry tick: no tick (checked only when the
+    # calls were that close: a busy machine may take longer between them)
+    before = node._now()
+    node._on_odom(serialize_message(odom(node, path)))
+    if before - node._last_odom_tick < 0.5 * node.period:
+        assert len(node.sent) == 3
+    assert node.odom_latencies == [r.odom_latency for r in node._reports
+                                   if not math.isnan(r.odom_latency)]

@@ -64,6 +64,7 @@ _STATUS_NAMES = {
     osqp.SolverStatus.OSQP_UNSOLVED: StepStatus.UNSOLVED,
 }
 INFINITY = 1e30  # OSQP_INFTY
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
 
 @dataclass(frozen=True)
@@ -235,7 +236,7 @@ class TrackingQp:
         engine.warm_start(ws)
         status_val, iterations, obj_val, v = engine.solve()
         status = _STATUS_NAMES.get(status_val, StepStatus.UNKNOWN)
-        finite = math.isfinite(float(v.sum()))
+        finite = math.isfinite(float(_sum(v)))
         # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
         # (e.g. a large initial offset) that ran out of iterations converges in the next ones
         self._v_prev = v if finite else np.zeros(nc + 1)

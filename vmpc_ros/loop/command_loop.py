@@ -22,7 +22,8 @@ One tick (in this order):
    max(10 m, 3 v_x T + 5 m) around the previous tick's arc length (the whole path on the first
    tick after a new path). |e_y| > `max_lateral_error` or |e_phi| > `max_heading_error`
    latches a stop (ERROR) until a new path; within 0.5 m of the path's end: stop.
-3. Delay compensation (`PathTrackingController.compensate_delays`): for a vehicle without a
+3. Delay compensation (`PathTrackingController.compensate_delays`, with the model `step`
+   uses and exact ZOH steps of any length, `vmpc_ros.core.propagation`): for a vehicle without a
    steering actuator model the error state is predicted over the odometry's age (clamped to
    [0, 0.2] s) plus `actuation_delay` by one exact ZOH step with the steering held; for a
    vehicle with one (vehicle `steer_time_constant`, `steer_dead_time`) it is rolled over the
@@ -74,6 +75,7 @@ MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is ref
 # stops it); the margin keeps a standing vehicle's odometry noise from stopping it (the
 # localization's estimate at a standstill start reached -0.29 m/s in the graph tests)
 MIN_ODOM_SPEED = -1.0
+_max, _min = np.maximum.reduce, np.minimum.reduce  # ndarray.max/min without their wrappers
 
 
 @dataclass(frozen=True)
@@ -451,7 +453,7 @@ class CommandLoop:
     def _speed_target(self, s: float, kappa: np.ndarray) -> float:
         path = self.path
         v_profile = float(np.interp(s, path.s, self._speed_profile))
-        k_max = float(max(kappa.max(), -kappa.min()))  # max |kappa|, without a temporary
+        k_max = float(max(_max(kappa), -_min(kappa)))  # max |kappa|, without a temporary
         v_lat = math.sqrt(self.settings.max_lateral_accel / k_max) if k_max > 1e-9 else math.inf
         return min(v_profile, v_lat)
 

@@ -7,8 +7,9 @@ every tick, and reports for `--seconds` of driving:
         projection, preview, build, solve, speed command, publish), wall time;
   tick_cpu: the same tick's CPU time (what is left once preemption by the other processes of
         the graph on the same cores is taken out);
-  odom_to_command: receipt of the odometry a command was computed from -> that command
-        published (with `--trigger timer` this includes waiting for the next tick);
+  odom_to_command: receipt of an odometry -> the first command computed from it published
+        (with `--trigger timer` this includes waiting for the next tick; a watchdog tick that
+        reuses an odometry already answered has none: its count is printed);
   step: the controller core's build + solve time of the same ticks (the part of the tick that
         is PathTrackingController.step's QP; it grows on ticks that re-linearize).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
@@ -20,10 +21,13 @@ chassis_sim.yaml and localization_bridge.yaml, single-track plant). One drive of
 sensed loop (`vmpc_ros.sim.sensed_loop`, `--seconds` of simulated time on `--road` at
 `--speed-kmh`) records every tick's inputs; each tick time is then moved a uniform 0-3 ms
 (seed 0) after its control instant, as the node's ticks come after the odometry's stamp (on the
-grid, the delay compensation's exact ZOH step of the odometry's age would come from a cache,
-which it never does in the node), and `--rounds` fresh loops replay the ticks, each timed by
+grid, the odometry's ages would repeat and the delay compensation's ZOH step of each would come
+from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
+fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
-layout).
+layout). The replay runs its ticks back to back, with warm caches; `--cold` reads 16 MB of
+other data and sleeps 2 ms before each tick, nearer to the node, whose ticks run 20 ms apart
+between the other processes.
 
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
@@ -45,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 PROG = "vmpc-node-bench"
+COLD_BYTES = 16 * 2**20   # --cold: data read between two ticks (more than the caches)
+COLD_SLEEP = 0.002        # s, --cold: the pause between two ticks
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true",
                         help="time CommandLoop.tick alone, without ROS (no graph)")
     parser.add_argument("--rounds", type=int, default=3, help="--in-process: replays timed")
+    parser.add_argument("--cold", action="store_true",
+                        help="--in-process: between two ticks read 16 MB of other data and "
+                             "sleep 2 ms (the node's ticks run 20 ms apart, between the other "
+                             "processes: its caches are cold)")
     parser.add_argument("--profile", type=Path, default=None,
                         help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
@@ -87,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     from vmpc_ros.ros import interfaces as ifc
     ticks, cpu, latencies, steps = [], [], [], []
     triggers: dict[str, int] = {}
+    reused = [0]  # ticks on an odometry already answered (no odom_to_command)
 
     def on_diag(m):
         for st in m.status:
@@ -99,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
+                    else:
+                        reused[0] += 1
 
     env = None
     if args.profile is not None:
@@ -120,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         latencies.clear()
         steps.clear()
         triggers.clear()
+        reused[0] = 0
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -138,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                ("step", steps))}
     report(result)
     print(f"{PROG}: ticks by trigger: "
-          + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items())))
+          + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
+          + f"; on an odometry already answered: {reused[0]}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
@@ -190,10 +205,14 @@ def in_process(args) -> dict:
     inputs = [(n + int(d), o, a) for (n, o, a), d in zip(inputs, offsets)]
     wall, cpu = [], []
     clock, cpu_clock = time.perf_counter, time.thread_time
+    other = np.ones(COLD_BYTES // 8) if args.cold else None
     for _ in range(args.rounds):
         loop = setup.make_loop()
         loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speeds)
         for now_ns, odom, age in inputs:
+            if other is not None:
+                other.sum()
+                time.sleep(COLD_SLEEP)
             t0, c0 = clock(), cpu_clock()
             loop.tick(now_ns, odom, age)
             c1, t1 = cpu_clock(), clock()
