@@ -1,8 +1,9 @@
 """vmpc-path-bench: the controller's command rate while its path topics are flooded.
 
 Starts vmpc_controller (config/vmpc_controller.yaml) in its own process, plays localization
-in this one (odometry at 50 Hz of a vehicle on a straight path at 5 m/s), and measures the
-commands it receives (receipt times, this process's monotonic clock) in three phases:
+in this one (odometry at 50 Hz, from a thread of its own, of a vehicle on a straight path at
+5 m/s), and measures the commands it receives (receipt times, this process's monotonic clock)
+in three phases:
   idle     the path once, nothing else;
   flood    a new --poses-pose path/profile pair (new stamp) every 1/--rate s;
   big      one pair of --big poses (above the controller's maximum it is refused from its
@@ -22,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,6 +35,7 @@ from vmpc_ros.core.params import config_dir
 PROG = "vmpc-path-bench"
 CONFIG = config_dir() / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
+ODOM_PERIOD = 0.02  # s: 50 Hz
 ANSWER_WAIT = 30.0  # s: the big phase's longest extension
 
 
@@ -79,7 +82,8 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
     from sensor_msgs.msg import JointState, PointCloud2
 
     from vmpc_ros.ros import interfaces as ifc
-    small, big_pair = _serialized_pair(poses), _serialized_pair(big)
+    small = _serialized_pair(poses)
+    big_publisher: list[subprocess.Popen] = []
     cmd = controller_cmd or [str(Path(sys.executable).parent / "vmpc_controller")]
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as log_file:
@@ -112,7 +116,18 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         msg.pose.pose.orientation.w = 1.0
         msg.twist.twist.linear.x = SPEED
         pub_odom.publish(msg)
-    node.create_timer(0.02, odom)
+
+    # the odometry from a thread of its own: publishing a big path takes this process tens of
+    # milliseconds (400 000 poses: about 0.1 s), which must not delay the controller's input
+    stop_odom = threading.Event()
+
+    def odom_thread() -> None:
+        next_t = time.monotonic()
+        while not stop_odom.wait(max(0.0, next_t - time.monotonic())):
+            odom()
+            next_t = max(next_t + ODOM_PERIOD, time.monotonic() - ODOM_PERIOD)
+    odom_worker = threading.Thread(target=odom_thread, name="odometry", daemon=True)
+    odom_worker.start()
 
     def spin_for(duration: float, every: float = 0.0, action=None) -> None:
         end, next_action = time.monotonic() + duration, time.monotonic()
@@ -129,6 +144,16 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         pub_path.publish(_stamped(pair[0], stamp[0]))
         pub_prof.publish(_stamped(pair[1], stamp[0]))
 
+    def send_big() -> subprocess.Popen:
+        """The big pair from a process of its own: publishing megabytes holds this process
+        (and its odometry thread) for tens of milliseconds, which would be the bench's stall,
+        not the controller's."""
+        stamp[0] += 1_000_000
+        return subprocess.Popen(
+            [sys.executable, "-c", "import sys; from vmpc_ros.tools.path_bench import "
+             "publish_pair; publish_pair(int(sys.argv[1]), int(sys.argv[2]))",
+             str(big), str(stamp[0])], stdin=subprocess.DEVNULL, env=dict(os.environ))
+
     result: dict = {"poses": poses, "rate_hz": rate, "big_poses": big, "seconds": seconds}
     try:
         deadline = time.monotonic() + 60.0
@@ -142,7 +167,7 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         for phase, every, action, pre in (
                 ("idle", 0.0, None, None),
                 ("flood", 1.0 / rate, lambda: send(small), None),
-                ("big", 0.0, None, lambda: send(big_pair))):
+                ("big", 0.0, None, lambda: big_publisher.append(send_big()))):
             n_diags, start = len(diags), time.monotonic()
             if pre is not None:
                 pre()
@@ -169,16 +194,49 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
             figures["last_sent_stamp_ns"] = str(stamp[0])
             result[phase] = figures
     finally:
+        for other in big_publisher:
+            _end(other)
+        stop_odom.set()
+        odom_worker.join(2.0)
         node.destroy_node()
         rclpy.try_shutdown()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        _end(proc)
     return result
+
+
+def publish_pair(n: int, stamp_ns: int) -> None:
+    """Publish one path/profile pair of `n` poses stamped `stamp_ns`, latched, and keep it
+    until SIGINT (the big phase runs this in a process of its own)."""
+    import rclpy
+    from nav_msgs.msg import Path as PathMsg
+    from sensor_msgs.msg import PointCloud2
+
+    from vmpc_ros.ros import interfaces as ifc
+    path, profile = _serialized_pair(n)
+    rclpy.init()
+    node = rclpy.create_node("vmpc_path_bench_big")
+    pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
+    pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED)
+    pub_path.publish(_stamped(path, stamp_ns))
+    pub_prof.publish(_stamped(profile, stamp_ns))
+    try:
+        while rclpy.ok():
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _end(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
 
 
 def main(argv: list[str] | None = None) -> int:
