@@ -183,12 +183,12 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
                     spin_for(0.1)
             figures = _gaps(times, start, time.monotonic())
             seen = diags[n_diags:]
-            last = seen[-1] if seen else {}
-            figures["controller_command_rate_hz"] = float(last.get("command_rate_hz", "nan"))
             # tick diagnostics only: a refused path's diagnostic carries no command figures
+            ticks = [d for d in seen if "command_rate_hz" in d]
+            last = ticks[-1] if ticks else {}
+            figures["controller_command_rate_hz"] = float(last.get("command_rate_hz", "nan"))
             figures["controller_command_max_gap_s"] = max(
-                (float(d["command_max_gap_s"]) for d in seen if "command_max_gap_s" in d),
-                default=float("nan"))
+                (float(d["command_max_gap_s"]) for d in ticks), default=float("nan"))
             figures["messages"] = sorted({d["message"] for d in seen})
             figures["last_path_stamp_ns"] = last.get("path_stamp_ns", "")
             figures["last_sent_stamp_ns"] = str(stamp[0])
