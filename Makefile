@@ -87,9 +87,11 @@ test: venv lint
 test-vcan: venv
 	@VCAN_PYTHON=$(abspath $(VENV_PY)) scripts/vcan/run-tests $(PYTEST_ARGS)
 
-# ruff reads ruff.toml; a finding fails the target (exit code 1)
+# ruff reads ruff.toml; a finding fails the target (exit code 1), as do merge conflict markers
+# left in any tracked file (ruff sees them only in Python)
 lint: venv
 	$(VENV)/bin/ruff check .
+	@! git grep -n -E '^(<<<<<<<|>>>>>>>)( |$$)' -- . || { echo "lint: merge conflict markers (above)"; exit 1; }
 
 demo: venv
 	$(ISOLATED) $(VENV)/bin/vmpc-demo $(ARGS)
