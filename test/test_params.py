@@ -237,3 +237,64 @@ def test_config_file_lookup(tmp_path, monkeypatch):
     # the command line's vehicle names, and any other name as a file
     assert vehicle_file("sedan") == config_dir() / "vehicle_sedan.yaml"
     assert vehicle_file("sub/v.yaml") == Path("sub/v.yaml")
+
+
+def test_one_param_spec_validates_files_settings_and_node_parameters():
+    """ParamSpec.problem / check: the message names the key, the value and the range (with the
+    unit); check returns the value as the parameter's type."""
+    from vmpc_ros.core.params import ParamSpec
+    mass = ParamSpec("mass", None, "total vehicle mass m", "kg", 1.0, 1e5, low_inclusive=False)
+    assert mass.problem(1.0) == "mass = 1.0 is out of range (1, 100000] kg"  # exclusive low
+    assert mass.problem(math.nextafter(1.0, 2.0)) is None
+    assert mass.problem(math.inf) == "mass = inf is out of range (1, 100000] kg"
+    assert mass.problem("heavy") == "mass = 'heavy' is not a number"
+    assert mass.problem(True) == "mass = True is not a number"
+    with pytest.raises(ConfigError, match=r"^v.yaml: mass = 0 is out of range \(1, 100000\] kg$"):
+        mass.check(0, "v.yaml")
+    assert mass.check(1903, "v.yaml") == 1903.0 and isinstance(mass.check(1903, "v.yaml"), float)
+    # an integer: by the flag (no default) or by an int default; 5.0 is the integer 5
+    horizon = ParamSpec("control_horizon", None, "N_c", "moves", 1, 200, integer=True)
+    assert horizon.problem(2.5) == "control_horizon = 2.5 is not an integer"
+    assert horizon.check(5.0, "c.yaml") == 5 and isinstance(horizon.check(5.0, "c.yaml"), int)
+    failures = ParamSpec("max_qp_failures", 10, "ticks without a solution", "ticks", 1, 1000)
+    assert failures.problem(0) == "max_qp_failures = 0 is out of range [1, 1000] ticks"
+    with pytest.raises(ConfigError, match=r"^max_qp_failures = 2.5 is not an integer$"):
+        failures.check(2.5)  # no `where`: the problem alone
+    # a bool, a string, an unbounded number
+    flag = ParamSpec("lockstep", False, "lockstep")
+    assert flag.problem(1) == "lockstep must be true or false" and flag.problem(True) is None
+    assert ParamSpec("frame_id", "map", "frame").problem("odom") is None
+    free = ParamSpec("offset", 0.0, "any finite number")
+    assert free.problem(-1e300) is None
+    assert free.problem(math.nan) == "offset = nan is not finite"
+
+
+def test_the_loop_settings_are_their_param_specs():
+    """SETTINGS is derived from LoopSettings' fields: the same names and defaults, in order."""
+    import dataclasses
+
+    from vmpc_ros.loop.command_loop import SETTINGS, LoopSettings
+    fields = dataclasses.fields(LoopSettings)
+    assert [s.name for s in SETTINGS] == [f.name for f in fields]
+    assert all(getattr(LoopSettings(), s.name) == s.default for s in SETTINGS)
+    decel = {s.name: s for s in SETTINGS}["max_decel"]
+    assert (decel.unit, decel.low, decel.high) == ("m/s^2", 0.05, 10.0)
+    with pytest.raises(ValueError, match=r"^max_decel = 20.0 is out of range \[0.05, 10\] m/s\^2$"):
+        LoopSettings().replace(max_decel=20.0)
+    with pytest.raises(ValueError, match="unknown setting 'max_decell'"):
+        LoopSettings().replace(max_decell=2.0)
+
+
+def test_the_retunable_node_parameters_carry_the_yaml_keys_ranges(controller_file):
+    """retunable_specs: named as ControllerParams' fields, the YAML key's range and unit, the
+    loaded value as default."""
+    from vmpc_ros.core.params import RETUNABLE, retunable_specs
+    params = load_controller(controller_file)
+    specs = {s.name: s for s in retunable_specs(params)}
+    assert list(specs) == list(RETUNABLE)
+    r = specs["weight_steer_increment"]
+    assert r.default == params.weight_steer_increment and isinstance(r.default, float)
+    assert (r.unit, r.low, r.high, r.low_inclusive) == ("1/rad^2", 0.0, 1e12, False)
+    assert r.problem(0.0) == "weight_steer_increment = 0.0 is out of range (0, 1e+12] 1/rad^2"
+    h = specs["heading_error_limit"]
+    assert (h.low, h.high, h.unit) == (0.001, math.pi, "rad")

@@ -1,8 +1,12 @@
 """Vehicle and controller parameters, loaded from YAML and validated in one place.
 
-Every field is declared once in a table of `FieldSpec` (key, unit, allowed range, description);
-loading checks every key against it and raises `ConfigError` naming the file, the key, the value
-and the allowed range. Values are SI (m, kg, rad, s) unless a key says otherwise.
+`ParamSpec` is the one declaration of a parameter (name, default, description, unit, range,
+read-only) and its one validation (`problem`, `check`): the YAML keys of the vehicle and
+controller files here, the command loop's settings (`vmpc_ros.loop.command_loop.SETTINGS`) and
+every node parameter (`vmpc_ros.ros.parameters` derives the rclpy descriptor from it) are
+ParamSpecs. Loading checks every key of a file against its table and raises `ConfigError` naming
+the file, the key, the value and the allowed range. Values are SI (m, kg, rad, s) unless a key
+says otherwise.
 
 Vehicle parameters follow the paper's Table 1, read with two corrections to the printed table:
 the yaw inertia is 4175 kg m^2 (printed in N m^2), and the cornering stiffnesses are per tire
@@ -14,6 +18,7 @@ config/controller.yaml.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,67 +38,118 @@ class ConfigError(VmpcError, ValueError):
 
 
 @dataclass(frozen=True)
-class FieldSpec:
-    key: str
-    unit: str
-    low: float
-    high: float
-    description: str
+class ParamSpec:
+    """One parameter, declared once: the YAML key of a config file, a setting of the command
+    loop or a node parameter (whose rclpy descriptor `vmpc_ros.ros.parameters.descriptor`
+    derives from it).
+
+    `default` None: no default (a config file must give the key). The kind of value follows
+    from the spec: true/false for a bool default; an integer with `integer` or an int default;
+    a number for a float default or a range; else any value (a string). `low` and `high` bound
+    a number, both inclusive unless `low_inclusive` is False. `read_only`: a node parameter set
+    only at start-up."""
+
+    name: str
+    default: Any = None
+    description: str = ""
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
     low_inclusive: bool = True
     integer: bool = False
+    read_only: bool = False
+
+    @property
+    def is_bool(self) -> bool:
+        return isinstance(self.default, bool)
+
+    @property
+    def is_integer(self) -> bool:
+        return self.integer or (isinstance(self.default, int) and not self.is_bool)
+
+    @property
+    def is_number(self) -> bool:
+        return not self.is_bool and (self.is_integer or isinstance(self.default, float)
+                                     or self.low is not None or self.high is not None)
 
     def range_text(self) -> str:
+        """`[low, high]` (`(low, high]` with an exclusive low), followed by the unit."""
         lo = "[" if self.low_inclusive else "("
-        return f"{lo}{self.low:g}, {self.high:g}]"
+        low = -math.inf if self.low is None else self.low
+        high = math.inf if self.high is None else self.high
+        return f"{lo}{low:g}, {high:g}]" + (f" {self.unit}" if self.unit else "")
 
-    def check(self, value: Any, where: str) -> float:
+    def problem(self, value: Any) -> str | None:
+        """None if `value` is acceptable, else what is wrong with it, naming the parameter, the
+        value and (for a number) the allowed range."""
+        if self.is_bool:
+            return None if isinstance(value, bool) else f"{self.name} must be true or false"
+        if not self.is_number:
+            return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: {self.key} = {value!r} is not a number "
-                              f"(expected {self.unit} in {self.range_text()})")
-        if self.integer and not float(value).is_integer():
-            raise ConfigError(f"{where}: {self.key} = {value!r} is not an integer "
-                              f"(allowed range {self.range_text()})")
+            return f"{self.name} = {value!r} is not a number"
+        bounded = self.low is not None or self.high is not None
+        if not math.isfinite(value) and not bounded:
+            return f"{self.name} = {value!r} is not finite"
+        if self.is_integer and math.isfinite(value) and not float(value).is_integer():
+            return f"{self.name} = {value!r} is not an integer"
         v = float(value)
-        below = v < self.low or (v == self.low and not self.low_inclusive)
-        if not math.isfinite(v) or below or v > self.high:
-            raise ConfigError(f"{where}: {self.key} = {value!r} is out of range "
-                              f"{self.range_text()} {self.unit}")
-        return int(v) if self.integer else v
+        below = self.low is not None and (v < self.low or (v == self.low
+                                                           and not self.low_inclusive))
+        above = self.high is not None and v > self.high
+        if not math.isfinite(v) or below or above:
+            return f"{self.name} = {value!r} is out of range {self.range_text()}"
+        return None
+
+    def check(self, value: Any, where: str = "") -> Any:
+        """`value` as the parameter's type (int, float; others as given), or ConfigError
+        `where: problem` (`where`: the file, or what is being checked; empty: the problem
+        alone)."""
+        reason = self.problem(value)
+        if reason:
+            raise ConfigError(f"{where}: {reason}" if where else reason)
+        if self.is_number:
+            return int(value) if self.is_integer else float(value)
+        return value
 
 
-VEHICLE_FIELDS: tuple[FieldSpec, ...] = (
-    FieldSpec("mass", "kg", 1.0, 1e5, "total vehicle mass m", low_inclusive=False),
-    FieldSpec("yaw_inertia", "kg m^2", 0.1, 1e6, "yaw moment of inertia I_z"),
-    FieldSpec("cg_to_front_axle", "m", 0.05, 10.0,
-              "distance l_f from the centre of mass to the front axle"),
-    FieldSpec("cg_to_rear_axle", "m", 0.05, 10.0,
-              "distance l_r from the centre of mass to the rear axle"),
-    FieldSpec("cornering_stiffness_front", "N/rad", 100.0, 1e6,
-              "cornering stiffness C_af of ONE front tire"),
-    FieldSpec("cornering_stiffness_rear", "N/rad", 100.0, 1e6,
-              "cornering stiffness C_ar of ONE rear tire"),
-    FieldSpec("track_width_front", "m", 0.1, 5.0, "front track width"),
-    FieldSpec("track_width_rear", "m", 0.1, 5.0, "rear track width"),
-    FieldSpec("cg_height", "m", 0.0, 5.0, "height of the centre of mass above ground"),
-    FieldSpec("max_steer_angle", "rad", 0.01, 1.2, "largest front wheel angle magnitude"),
-    FieldSpec("max_steer_rate", "rad/s", 0.01, 10.0, "largest front wheel angle rate magnitude"),
+# (name = the YAML key, default, description, unit, low, high); no default: the file must give it
+VEHICLE_FIELDS: tuple[ParamSpec, ...] = (
+    ParamSpec("mass", None, "total vehicle mass m", "kg", 1.0, 1e5, low_inclusive=False),
+    ParamSpec("yaw_inertia", None, "yaw moment of inertia I_z", "kg m^2", 0.1, 1e6),
+    ParamSpec("cg_to_front_axle", None,
+              "distance l_f from the centre of mass to the front axle", "m", 0.05, 10.0),
+    ParamSpec("cg_to_rear_axle", None,
+              "distance l_r from the centre of mass to the rear axle", "m", 0.05, 10.0),
+    ParamSpec("cornering_stiffness_front", None, "cornering stiffness C_af of ONE front tire",
+              "N/rad", 100.0, 1e6),
+    ParamSpec("cornering_stiffness_rear", None, "cornering stiffness C_ar of ONE rear tire",
+              "N/rad", 100.0, 1e6),
+    ParamSpec("track_width_front", None, "front track width", "m", 0.1, 5.0),
+    ParamSpec("track_width_rear", None, "rear track width", "m", 0.1, 5.0),
+    ParamSpec("cg_height", None, "height of the centre of mass above ground", "m", 0.0, 5.0),
+    ParamSpec("max_steer_angle", None, "largest front wheel angle magnitude", "rad", 0.01, 1.2),
+    ParamSpec("max_steer_rate", None, "largest front wheel angle rate magnitude", "rad/s",
+              0.01, 10.0),
 )
 
 # Optional vehicle keys (steering actuator, speed-dependent steering bounds): a file without
 # them gets the default, with which the controller behaves as for a vehicle without the key
 # (no lag, no dead time, no speed-dependent bound).
-OPTIONAL_VEHICLE_FIELDS: tuple[tuple[FieldSpec, float], ...] = (
-    (FieldSpec("steer_time_constant", "s", 0.0, 2.0,
-               "first-order lag of the steering actuator, wheel angle towards the command "
-               "(0: none modelled)"), 0.0),
-    (FieldSpec("steer_dead_time", "s", 0.0, 0.5,
-               "dead time from a steering command to the actuator (CAN, MCU; 0: none)"), 0.0),
-    (FieldSpec("max_lateral_accel", "m/s^2", 0.0, 30.0,
-               "the tires' lateral limit: the steering angle is bounded by the steady-state "
-               "angle that gives it, (L / v^2 + K_us) a_max (0: no speed-dependent bound)"), 0.0),
-    (FieldSpec("max_lateral_jerk", "m/s^3", 0.0, 1000.0,
-               "bounds the steering rate by speed, (L / v^2 + K_us) j_max (0: no "
-               "speed-dependent bound)"), 0.0),
+OPTIONAL_VEHICLE_FIELDS: tuple[ParamSpec, ...] = (
+    ParamSpec("steer_time_constant", 0.0,
+              "first-order lag of the steering actuator, wheel angle towards the command "
+              "(0: none modelled)", "s", 0.0, 2.0),
+    ParamSpec("steer_dead_time", 0.0,
+              "dead time from a steering command to the actuator (CAN, MCU; 0: none)", "s",
+              0.0, 0.5),
+    ParamSpec("max_lateral_accel", 0.0,
+              "the tires' lateral limit: the steering angle is bounded by the steady-state "
+              "angle that gives it, (L / v^2 + K_us) a_max (0: no speed-dependent bound)",
+              "m/s^2", 0.0, 30.0),
+    ParamSpec("max_lateral_jerk", 0.0,
+              "bounds the steering rate by speed, (L / v^2 + K_us) j_max (0: no "
+              "speed-dependent bound)", "m/s^3", 0.0, 1000.0),
 )
 
 
@@ -145,38 +201,46 @@ class VehicleParams:
         return angle, rate
 
 
-CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
-    FieldSpec("control_period", "s", 0.001, 1.0,
-              "period of the control loop (one step() per tick)"),
-    FieldSpec("control_horizon", "moves", 1, 200,
-              "N_c: number of free steering increments", integer=True),
-    FieldSpec("weights.lateral_error", "1/m^2", 0.0, 1e9, "Q weight on e_y"),
-    FieldSpec("weights.heading_error", "1/rad^2", 0.0, 1e9, "Q weight on e_phi"),
-    FieldSpec("weights.steer_increment", "1/rad^2", 0.0, 1e12,
-              "R weight on each steering increment", low_inclusive=False),
-    FieldSpec("weights.slack", "1", 0.0, 1e12, "rho: weight on the squared relaxation factor",
-              low_inclusive=False),
-    FieldSpec("limits.steer_angle", "rad", 0.001, 1.2, "|front wheel angle| bound used by the QP"),
-    FieldSpec("limits.steer_rate", "rad/s", 0.001, 10.0,
-              "|front wheel angle rate| bound (du <= rate * dt)"),
-    FieldSpec("limits.lateral_error", "m", 0.001, 100.0, "soft bound on predicted |e_y|"),
-    FieldSpec("limits.heading_error", "rad", 0.001, math.pi, "soft bound on predicted |e_phi|"),
-    FieldSpec("limits.slack_max", "1", 0.0, 1e6,
-              "upper bound of the relaxation factor (fraction of the output bounds)"),
-    FieldSpec("model.min_speed", "m/s", 0.1, 10.0, "the model is evaluated at max(v_x, min_speed)"),
-    FieldSpec("model.max_speed", "m/s", 1.0, 100.0,
-              "speeds above this are rejected (status speed_out_of_range)"),
-    FieldSpec("model.relinearize_speed_change", "1", 0.0, 0.2,
-              "re-linearize when the speed moved by more than this fraction since the last build"),
-    FieldSpec("solver.eps_abs", "1", 1e-10, 1.0, "OSQP absolute tolerance"),
-    FieldSpec("solver.eps_rel", "1", 0.0, 1.0, "OSQP relative tolerance"),
-    FieldSpec("solver.max_iter", "iterations", 1, 1e6, "OSQP iteration cap", integer=True),
-    FieldSpec("solver.check_termination", "iterations", 1, 1000,
-              "iterations between OSQP's convergence checks", integer=True),
+CONTROLLER_FIELDS: tuple[ParamSpec, ...] = (
+    ParamSpec("control_period", None, "period of the control loop (one step() per tick)", "s",
+              0.001, 1.0),
+    ParamSpec("control_horizon", None, "N_c: number of free steering increments", "moves",
+              1, 200, integer=True),
+    ParamSpec("weights.lateral_error", None, "Q weight on e_y", "1/m^2", 0.0, 1e9),
+    ParamSpec("weights.heading_error", None, "Q weight on e_phi", "1/rad^2", 0.0, 1e9),
+    ParamSpec("weights.steer_increment", None, "R weight on each steering increment",
+              "1/rad^2", 0.0, 1e12, low_inclusive=False),
+    ParamSpec("weights.slack", None, "rho: weight on the squared relaxation factor", "1",
+              0.0, 1e12, low_inclusive=False),
+    ParamSpec("limits.steer_angle", None, "|front wheel angle| bound used by the QP", "rad",
+              0.001, 1.2),
+    ParamSpec("limits.steer_rate", None, "|front wheel angle rate| bound (du <= rate * dt)",
+              "rad/s", 0.001, 10.0),
+    ParamSpec("limits.lateral_error", None, "soft bound on predicted |e_y|", "m", 0.001, 100.0),
+    ParamSpec("limits.heading_error", None, "soft bound on predicted |e_phi|", "rad", 0.001,
+              math.pi),
+    ParamSpec("limits.slack_max", None,
+              "upper bound of the relaxation factor (fraction of the output bounds)", "1",
+              0.0, 1e6),
+    ParamSpec("model.min_speed", None, "the model is evaluated at max(v_x, min_speed)", "m/s",
+              0.1, 10.0),
+    ParamSpec("model.max_speed", None,
+              "speeds above this are rejected (status speed_out_of_range)", "m/s", 1.0, 100.0),
+    ParamSpec("model.relinearize_speed_change", None,
+              "re-linearize when the speed moved by more than this fraction since the last "
+              "build", "1", 0.0, 0.2),
+    ParamSpec("solver.eps_abs", None, "OSQP absolute tolerance", "1", 1e-10, 1.0),
+    ParamSpec("solver.eps_rel", None, "OSQP relative tolerance", "1", 0.0, 1.0),
+    ParamSpec("solver.max_iter", None, "OSQP iteration cap", "iterations", 1, 1e6,
+              integer=True),
+    ParamSpec("solver.check_termination", None,
+              "iterations between OSQP's convergence checks", "iterations", 1, 1000,
+              integer=True),
 )
+_SPEC_BY_KEY = {f.name: f for f in CONTROLLER_FIELDS}
 
 
-# ControllerParams fields that may change on a running controller -> their FieldSpec key
+# ControllerParams fields that may change on a running controller -> their YAML key
 RETUNABLE = {
     "weight_lateral_error": "weights.lateral_error",
     "weight_heading_error": "weights.heading_error",
@@ -188,6 +252,17 @@ RETUNABLE = {
     "heading_error_limit": "limits.heading_error",
     "slack_max": "limits.slack_max",
 }
+
+
+def retunable_specs(params: ControllerParams) -> tuple[ParamSpec, ...]:
+    """The retunable weights and limits as the node's live parameters: named as the fields of
+    ControllerParams, with the descriptions, units and ranges of their YAML keys, and the values
+    of `params` as defaults."""
+    return tuple(dataclasses.replace(_SPEC_BY_KEY[key], name=name,
+                                     default=float(getattr(params, name)))
+                 for name, key in RETUNABLE.items())
+
+
 def check_retune(field: str, value: Any) -> float:
     """Validate one new value for a running controller (same ranges as the YAML)."""
     if field not in RETUNABLE:
@@ -275,10 +350,10 @@ def _lookup(tree: Mapping[str, Any], dotted: str, where: str) -> Any:
     return node
 
 
-def _known_keys(fields: Sequence[FieldSpec]) -> set[str]:
+def _known_keys(fields: Sequence[ParamSpec]) -> set[str]:
     keys = set()
     for f in fields:
-        parts = f.key.split(".")
+        parts = f.name.split(".")
         for i in range(1, len(parts) + 1):
             keys.add(".".join(parts[:i]))
     return keys
@@ -316,11 +391,11 @@ def vehicle_from_mapping(tree: Mapping[str, Any], where: str = "vehicle") -> Veh
     name = tree.get("name", "vehicle")
     if not isinstance(name, str):
         raise ConfigError(f"{where}: name = {name!r} is not a string")
-    optional = {f.key: (f, default) for f, default in OPTIONAL_VEHICLE_FIELDS}
-    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | set(optional) | {"name"}, where)
-    values = {f.key: f.check(_lookup(tree, f.key, where), where) for f in VEHICLE_FIELDS}
-    values |= {key: f.check(tree[key], where) if key in tree else default
-               for key, (f, default) in optional.items()}
+    optional = {f.name for f in OPTIONAL_VEHICLE_FIELDS}
+    _check_unknown(tree, _known_keys(VEHICLE_FIELDS) | optional | {"name"}, where)
+    values = {f.name: f.check(_lookup(tree, f.name, where), where) for f in VEHICLE_FIELDS}
+    values |= {f.name: f.check(tree[f.name], where) if f.name in tree else f.default
+               for f in OPTIONAL_VEHICLE_FIELDS}
     return VehicleParams(name=name, **values)
 
 
@@ -329,16 +404,14 @@ def load_vehicle(path: str | Path) -> VehicleParams:
     return vehicle_from_mapping(tree, where)
 
 
-_SPEC_BY_KEY = {f.key: f for f in CONTROLLER_FIELDS}
-
-
 def schedule_from_list(items: Any, where: str) -> Schedule:
     """A schedule in YAML: a list of segments `{count: N, dt: seconds, hold: zoh|foh}`."""
     if not isinstance(items, list) or not items:
         raise ConfigError(f"{where}: a schedule must be a non-empty list of "
                           f"{{count, dt, hold}} segments, got {items!r}")
-    count_spec = FieldSpec("count", "steps", 1, 1000, "steps in this segment", integer=True)
-    dt_spec = FieldSpec("dt", "s", 1e-4, 10.0, "step length")
+    count_spec = ParamSpec("count", None, "steps in this segment", "steps", 1, 1000,
+                           integer=True)
+    dt_spec = ParamSpec("dt", None, "step length", "s", 1e-4, 10.0)
     steps: list[Step] = []
     for i, seg in enumerate(items):
         here = f"{where}[{i}]"
@@ -362,7 +435,7 @@ def _schedule_entry(entry: Any, here: str) -> tuple[Schedule, int | None, list[S
         if not isinstance(items, list) or not items:
             raise ConfigError(f"{here}.by_speed: expected a non-empty list of "
                               "{up_to, control_horizon, steps}")
-        up_spec = FieldSpec("up_to", "m/s", 0.1, 100.0, "band's top speed")
+        up_spec = ParamSpec("up_to", None, "band's top speed", "m/s", 0.1, 100.0)
         for i, band in enumerate(items):
             there = f"{here}.by_speed[{i}]"
             if not isinstance(band, Mapping) or set(band) != {"up_to", "control_horizon", "steps"}:
@@ -403,7 +476,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
     parsed = {key: _schedule_entry(entry, f"{where}: schedules.{key}")
               for key, entry in schedules.items()}
     schedule, horizon_override, bands = parsed[name]
-    v = {f.key: f.check(_lookup(tree, f.key, where), where) for f in CONTROLLER_FIELDS}
+    v = {f.name: f.check(_lookup(tree, f.name, where), where) for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:
         raise ConfigError(f"{where}: reference.heading_error = {heading_ref!r} is not one of "

@@ -62,6 +62,7 @@ from vmpc_ros.core.controller import PathTrackingController, StepResult
 from vmpc_ros.core.params import (
     RETUNABLE,
     ControllerParams,
+    ParamSpec,
     VehicleParams,
     config_file,
     load_controller,
@@ -78,86 +79,59 @@ MIN_ODOM_SPEED = -1.0
 _max, _min = np.maximum.reduce, np.minimum.reduce  # ndarray.max/min without their wrappers
 
 
-@dataclass(frozen=True)
-class Setting:
-    """One setting of the loop: also a live parameter of the node (same name, range, unit)."""
-    name: str
-    default: Any
-    description: str
-    unit: str = ""
-    low: float | None = None
-    high: float | None = None
-
-    def check(self, value: Any) -> str | None:
-        """None if acceptable, else the reason."""
-        if isinstance(self.default, bool):
-            return None if isinstance(value, bool) else f"{self.name} must be true or false"
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return f"{self.name} = {value!r} is not a number"
-        if isinstance(self.default, int) and not isinstance(value, int):
-            return f"{self.name} = {value!r} is not an integer"
-        if not (math.isfinite(value) and self.low <= value <= self.high):
-            return (f"{self.name} = {value!r} is out of range [{self.low:g}, {self.high:g}]"
-                    f"{' ' + self.unit if self.unit else ''}")
-        return None
-
-
-SETTINGS = (
-    Setting("max_lateral_accel", 3.0, "lateral acceleration bound of the speed command", "m/s^2",
-            0.1, 10.0),
-    Setting("max_accel", 1.5, "acceleration limit of the speed command", "m/s^2", 0.05, 10.0),
-    Setting("max_decel", 3.0, "deceleration limit of the speed command (and of a safe stop)",
-            "m/s^2", 0.05, 10.0),
-    Setting("odom_timeout", 0.2, "odometry older than this stops the vehicle", "s", 0.02, 5.0),
-    Setting("max_lateral_error", 2.0, "|e_y| beyond this: latched stop, ERROR", "m", 0.05, 20.0),
-    Setting("max_heading_error", 0.8, "|e_phi| beyond this: latched stop, ERROR", "rad", 0.05,
-            3.14),
-    Setting("max_qp_failures", 10, "consecutive ticks without a QP solution before a latched "
-            "stop", "ticks", 1, 1000),
-    Setting("delay_compensation", True, "predict the error state over the odometry's age (and "
-            "actuation_delay) before each step"),
-    Setting("actuation_delay", 0.0, "known delay from command to actuator (e.g. CAN + servo "
-            "dead time) beyond the vehicle file's steer_dead_time, compensated by the delay "
-            "compensation", "s", 0.0, 0.5),
-    Setting("max_odom_position_std", 0.1, "odometry whose position standard deviation (the "
-            "larger of x and y, from its covariance) is above this is refused: stop", "m",
-            0.001, 100.0),
-    Setting("max_odom_velocity_std", 0.2, "odometry whose v_x standard deviation (from its "
-            "covariance) is above this is refused: stop; a moving vehicle is taken over only "
-            "with odometry within both limits", "m/s", 0.001, 100.0),
-)
-_SETTING = {s.name: s for s in SETTINGS}
+def _setting(default: Any, description: str, unit: str = "", low: float | None = None,
+             high: float | None = None) -> Any:
+    """A field of LoopSettings with its ParamSpec (named after the field, in SETTINGS)."""
+    return dataclasses.field(default=default, metadata={
+        "spec": ParamSpec("", default, description, unit, low, high)})
 
 
 @dataclass(frozen=True)
 class LoopSettings:
-    max_lateral_accel: float = 3.0   # m/s^2
-    max_accel: float = 1.5           # m/s^2
-    max_decel: float = 3.0           # m/s^2
-    odom_timeout: float = 0.2        # s
-    max_lateral_error: float = 2.0   # m
-    max_heading_error: float = 0.8   # rad
-    max_qp_failures: int = 10        # ticks
-    delay_compensation: bool = True
-    actuation_delay: float = 0.0     # s
-    max_odom_position_std: float = 0.1  # m
-    max_odom_velocity_std: float = 0.2  # m/s
+    """The loop's settings; each is also a live parameter of the node (SETTINGS)."""
+    max_lateral_accel: float = _setting(3.0, "lateral acceleration bound of the speed command",
+                                        "m/s^2", 0.1, 10.0)
+    max_accel: float = _setting(1.5, "acceleration limit of the speed command", "m/s^2", 0.05,
+                                10.0)
+    max_decel: float = _setting(3.0, "deceleration limit of the speed command (and of a safe "
+                                "stop)", "m/s^2", 0.05, 10.0)
+    odom_timeout: float = _setting(0.2, "odometry older than this stops the vehicle", "s", 0.02,
+                                   5.0)
+    max_lateral_error: float = _setting(2.0, "|e_y| beyond this: latched stop, ERROR", "m", 0.05,
+                                        20.0)
+    max_heading_error: float = _setting(0.8, "|e_phi| beyond this: latched stop, ERROR", "rad",
+                                        0.05, 3.14)
+    max_qp_failures: int = _setting(10, "consecutive ticks without a QP solution before a "
+                                    "latched stop", "ticks", 1, 1000)
+    delay_compensation: bool = _setting(True, "predict the error state over the odometry's age "
+                                        "(and actuation_delay) before each step")
+    actuation_delay: float = _setting(0.0, "known delay from command to actuator (e.g. CAN + "
+                                      "servo dead time) beyond the vehicle file's "
+                                      "steer_dead_time, compensated by the delay compensation",
+                                      "s", 0.0, 0.5)
+    max_odom_position_std: float = _setting(0.1, "odometry whose position standard deviation "
+                                            "(the larger of x and y, from its covariance) is "
+                                            "above this is refused: stop", "m", 0.001, 100.0)
+    max_odom_velocity_std: float = _setting(0.2, "odometry whose v_x standard deviation (from "
+                                            "its covariance) is above this is refused: stop; a "
+                                            "moving vehicle is taken over only with odometry "
+                                            "within both limits", "m/s", 0.001, 100.0)
 
     def replace(self, **changes) -> "LoopSettings":
         """A copy with `changes`; ValueError naming an unknown setting or a bad value."""
+        checked = {}
         for name, value in changes.items():
             spec = _SETTING.get(name)
             if spec is None:
                 raise ValueError(f"unknown setting {name!r} (known: {', '.join(_SETTING)})")
-            reason = spec.check(value)
-            if reason:
-                raise ValueError(reason)
-        return dataclasses.replace(self, **changes)
+            checked[name] = spec.check(value)
+        return dataclasses.replace(self, **checked)
 
 
-assert tuple(f.name for f in dataclasses.fields(LoopSettings)) == tuple(_SETTING), \
-    "LoopSettings and SETTINGS list the same settings"
-assert all(getattr(LoopSettings(), s.name) == s.default for s in SETTINGS)
+# the settings as parameter specs (the node declares them as its live parameters)
+SETTINGS = tuple(dataclasses.replace(f.metadata["spec"], name=f.name)
+                 for f in dataclasses.fields(LoopSettings))
+_SETTING = {s.name: s for s in SETTINGS}
 
 
 @dataclass(frozen=True)

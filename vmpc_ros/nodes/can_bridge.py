@@ -59,46 +59,47 @@ from vmpc_ros.can.foreign import ForeignFrameCounter
 from vmpc_ros.can.link import CanLink
 from vmpc_ros.can.monitor import ReceiveMonitor
 from vmpc_ros.can.supervisor import CommandSupervisor, SafetyLimits
-from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all
+from vmpc_ros.ros.parameters import declare_all
 
 PARAMS = (
-    Param("interface", "socketcan", "python-can interface (socketcan on the chassis and in the "
-          "vcan tests; virtual for in-process tests only)", read_only=True),
-    Param("channel", "can0", "CAN channel (can0, vcan0)", read_only=True),
-    Param("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
-          read_only=True),
-    Param("command_message", "VMPC_COMMAND", "DBC message of the command frame", read_only=True),
-    Param("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat frame",
-          read_only=True),
-    Param("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
-          read_only=True),
-    Param("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML whose max_steer_angle and "
-          "max_steer_rate bound the steering target", read_only=True),
-    Param("max_speed", 10.0, "speed target bound (also bounded by the DBC range)", "m/s",
-          0.1, 100.0, read_only=True),
-    Param("command_period", 0.0, "command frame period; 0 = the DBC's GenMsgCycleTime", "s",
-          0.0, 1.0, read_only=True),
-    Param("heartbeat_period", 0.0, "heartbeat frame period; 0 = the DBC's GenMsgCycleTime", "s",
-          0.0, 10.0, read_only=True),
-    Param("send_on_command", True, "send a fresh command at once and restart the period",
-          read_only=True),
-    Param("command_timeout", 0.2, "a command older than this: stop request", "s", 0.01, 5.0,
-          read_only=True),
-    Param("feedback_timeout", 0.1, "MCU feedback older than this: drive disabled, ERROR", "s",
-          0.01, 5.0, read_only=True),
-    Param("enable_timeout", 0.5, "an enable asked for this long and reported off by the MCU "
-          "disengages", "s", 0.05, 5.0, read_only=True),
-    Param("engage_at_start", True, "engaged from the start (else only after ~/engage)",
-          read_only=True),
-    Param("reconnect_backoff_initial", 0.1, "first wait before reopening a failed bus", "s",
-          0.01, 10.0, read_only=True),
-    Param("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
-          read_only=True),
-    Param("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
-          0.05, 60.0, read_only=True),
+    ParamSpec("interface", "socketcan", "python-can interface (socketcan on the chassis and in the "
+              "vcan tests; virtual for in-process tests only)", read_only=True),
+    ParamSpec("channel", "can0", "CAN channel (can0, vcan0)", read_only=True),
+    ParamSpec("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
+              read_only=True),
+    ParamSpec("command_message", "VMPC_COMMAND", "DBC message of the command frame",
+              read_only=True),
+    ParamSpec("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat frame",
+              read_only=True),
+    ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
+              read_only=True),
+    ParamSpec("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML whose max_steer_angle and "
+              "max_steer_rate bound the steering target", read_only=True),
+    ParamSpec("max_speed", 10.0, "speed target bound (also bounded by the DBC range)", "m/s",
+              0.1, 100.0, read_only=True),
+    ParamSpec("command_period", 0.0, "command frame period; 0 = the DBC's GenMsgCycleTime", "s",
+              0.0, 1.0, read_only=True),
+    ParamSpec("heartbeat_period", 0.0, "heartbeat frame period; 0 = the DBC's GenMsgCycleTime", "s",
+              0.0, 10.0, read_only=True),
+    ParamSpec("send_on_command", True, "send a fresh command at once and restart the period",
+              read_only=True),
+    ParamSpec("command_timeout", 0.2, "a command older than this: stop request", "s", 0.01, 5.0,
+              read_only=True),
+    ParamSpec("feedback_timeout", 0.1, "MCU feedback older than this: drive disabled, ERROR", "s",
+              0.01, 5.0, read_only=True),
+    ParamSpec("enable_timeout", 0.5, "an enable asked for this long and reported off by the MCU "
+              "disengages", "s", 0.05, 5.0, read_only=True),
+    ParamSpec("engage_at_start", True, "engaged from the start (else only after ~/engage)",
+              read_only=True),
+    ParamSpec("reconnect_backoff_initial", 0.1, "first wait before reopening a failed bus", "s",
+              0.01, 10.0, read_only=True),
+    ParamSpec("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
+              read_only=True),
+    ParamSpec("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
+              0.05, 60.0, read_only=True),
 )
 
 

@@ -105,7 +105,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from vmpc_ros.conventions import ns_to_seconds, seconds_to_ns, stamp_ns
-from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.errors import VmpcError
 from vmpc_ros.ros.interfaces import (
     BASE_FRAME,
@@ -124,7 +124,7 @@ from vmpc_ros.ros.interfaces import (
     yaw_to_quaternion,
 )
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, validator
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
 from vmpc_ros.sim.sensors import (
@@ -147,81 +147,81 @@ FUTURE_TOLERANCE_NS = 1_000_000_000  # free-running: a command stamped this far 
                                      # any command stamped ahead of it)
 
 PARAMS = (
-    Param("plant", "st", "vehicle body model: st = CommonRoad single-track, mb = CommonRoad "
-          "multi-body (needs a speed >= 0.5 m/s, no standstill)", read_only=True),
-    Param("vehicle_file", DEFAULT_VEHICLE,
-          "vehicle parameter file: a path (absolute, or from the working directory if the file "
-          "is there), else a name in the package's config directory (vehicle_sedan.yaml = "
-          "Table 1, vehicle_chassis.yaml = the Section 5 platform)", read_only=True),
-    Param("mu", 1.0, "tire-road friction coefficient", "1", 0.1, 2.0, read_only=True),
-    Param("steer_time_constant", 0.05, "first-order lag of the steering servo", "s",
-          0.001, 2.0, read_only=True),
-    Param("steer_dead_time", 0.0, "dead time before a steering command reaches the servo", "s",
-          0.0, 2.0, read_only=True),
-    Param("speed_gain", 1.0, "proportional speed loop: a = speed_gain (v_ref - v)", "1/s",
-          0.0, 100.0, read_only=True),
-    Param("max_accel", 3.0, "largest acceleration of the speed loop", "m/s^2", 0.0, 20.0,
-          read_only=True),
-    Param("max_decel", 6.0, "largest deceleration of the speed loop", "m/s^2", 0.0, 20.0,
-          read_only=True),
-    Param("initial_x", 0.0, "initial x of the centre of mass in map", "m", -1e7, 1e7,
-          read_only=True),
-    Param("initial_y", 0.0, "initial y of the centre of mass in map", "m", -1e7, 1e7,
-          read_only=True),
-    Param("initial_yaw", 0.0, "initial yaw in map (REP-103, counter-clockwise)", "rad",
-          -2 * math.pi, 2 * math.pi, read_only=True),
-    Param("initial_speed", 15.0 / 3.6, "initial speed, and the speed command until the first "
-          "command arrives", "m/s", 0.0, 100.0, read_only=True),
-    Param("sim_step", 0.01, "simulated time per plant step (the plant sub-steps internally)",
-          "s", 0.001, 0.1, read_only=True),
-    Param("publish_clock", False, "be the time source: publish /clock, stamp with simulated "
-          "time starting at 0, run at real_time_factor (the other nodes use_sim_time:=true)",
-          read_only=True),
-    Param("real_time_factor", 1.0, "simulated seconds per wall second (publish_clock only); "
-          "lockstep: an upper bound (the graph's answer time may make it slower)",
-          "1", 0.01, 100.0),
-    Param("lockstep", False, "advance one control_period only when the command stamped at its "
-          "start has arrived (needs publish_clock); false: free-running at real_time_factor",
-          read_only=True),
-    Param("control_period", 0.02, "lockstep: the controller's period; the simulation waits for "
-          "the command stamped at each multiple of it (a whole number of sim_step)", "s",
-          0.001, 1.0, read_only=True),
-    Param("command_latency", 0.0, "modelled command transport delay: the command stamped t acts "
-          "from the first step at or after t + command_latency (stamp-ordered queue)", "s",
-          0.0, 1.0, read_only=True),
-    Param("step_timeout", 10.0, "lockstep: wall time to wait for the command of a control "
-          "period; then the step advances with the last command held (counted, WARN)", "s",
-          0.01, 600.0, read_only=True),
-    Param("start_gate", False, "free-running: start simulated time only once the graph is "
-          "connected (lockstep always does)", read_only=True),
-    Param("start_timeout", 60.0, "wall time the start gate waits for the graph (and, in "
-          "lockstep, for the first command) before starting anyway", "s", 0.1, 3600.0,
-          read_only=True),
-    Param("start_ground_truth_subscribers", 0, "the start gate also waits until ground_truth "
-          "has this many subscribers (recorders that must see the whole run)", "", 0, 100,
-          read_only=True),
-    Param("max_catchup_steps", 10, "most plant steps one timer callback runs to catch up; "
-          "a larger backlog is dropped", "steps", 1, 10000),
-    Param("ground_truth_rate", 100.0, "ground_truth publication rate", "Hz", 0.1, 1000.0,
-          read_only=True),
-    Param("lidar_rate", 10.0, "lidar pose rate", "Hz", 0.1, 1000.0, read_only=True),
-    Param("lidar_sigma_xy", 0.02, "standard deviation of the lidar x and y noise", "m",
-          0.0, 10.0, read_only=True),
-    Param("lidar_sigma_yaw", 0.005, "standard deviation of the lidar yaw noise", "rad",
-          0.0, 1.0, read_only=True),
-    Param("lidar_latency", 0.05, "delay from lidar measurement to publication", "s",
-          0.0, 2.0, read_only=True),
-    Param("imu_rate", 100.0, "IMU rate", "Hz", 0.1, 1000.0, read_only=True),
-    Param("imu_gyro_bias", 0.001, "constant yaw-rate bias", "rad/s", -1.0, 1.0,
-          read_only=True),
-    Param("imu_gyro_sigma", 0.005, "standard deviation of the yaw-rate noise", "rad/s",
-          0.0, 1.0, read_only=True),
-    Param("imu_accel_sigma", 0.05, "standard deviation of the acceleration noise", "m/s^2",
-          0.0, 10.0, read_only=True),
-    Param("seed", 0, "seed of the sensor noise (same seed, same noise sequence)", "",
-          0, 2**31 - 1, read_only=True),
-    Param("diagnostics_period", 1.0, "diagnostics period in simulated time", "s", 0.01, 60.0,
-          read_only=True),
+    ParamSpec("plant", "st", "vehicle body model: st = CommonRoad single-track, mb = CommonRoad "
+              "multi-body (needs a speed >= 0.5 m/s, no standstill)", read_only=True),
+    ParamSpec("vehicle_file", DEFAULT_VEHICLE,
+              "vehicle parameter file: a path (absolute, or from the working directory if the file "
+              "is there), else a name in the package's config directory (vehicle_sedan.yaml = "
+              "Table 1, vehicle_chassis.yaml = the Section 5 platform)", read_only=True),
+    ParamSpec("mu", 1.0, "tire-road friction coefficient", "1", 0.1, 2.0, read_only=True),
+    ParamSpec("steer_time_constant", 0.05, "first-order lag of the steering servo", "s",
+              0.001, 2.0, read_only=True),
+    ParamSpec("steer_dead_time", 0.0, "dead time before a steering command reaches the servo", "s",
+              0.0, 2.0, read_only=True),
+    ParamSpec("speed_gain", 1.0, "proportional speed loop: a = speed_gain (v_ref - v)", "1/s",
+              0.0, 100.0, read_only=True),
+    ParamSpec("max_accel", 3.0, "largest acceleration of the speed loop", "m/s^2", 0.0, 20.0,
+              read_only=True),
+    ParamSpec("max_decel", 6.0, "largest deceleration of the speed loop", "m/s^2", 0.0, 20.0,
+              read_only=True),
+    ParamSpec("initial_x", 0.0, "initial x of the centre of mass in map", "m", -1e7, 1e7,
+              read_only=True),
+    ParamSpec("initial_y", 0.0, "initial y of the centre of mass in map", "m", -1e7, 1e7,
+              read_only=True),
+    ParamSpec("initial_yaw", 0.0, "initial yaw in map (REP-103, counter-clockwise)", "rad",
+              -2 * math.pi, 2 * math.pi, read_only=True),
+    ParamSpec("initial_speed", 15.0 / 3.6, "initial speed, and the speed command until the first "
+              "command arrives", "m/s", 0.0, 100.0, read_only=True),
+    ParamSpec("sim_step", 0.01, "simulated time per plant step (the plant sub-steps internally)",
+              "s", 0.001, 0.1, read_only=True),
+    ParamSpec("publish_clock", False, "be the time source: publish /clock, stamp with simulated "
+              "time starting at 0, run at real_time_factor (the other nodes use_sim_time:=true)",
+              read_only=True),
+    ParamSpec("real_time_factor", 1.0, "simulated seconds per wall second (publish_clock only); "
+              "lockstep: an upper bound (the graph's answer time may make it slower)",
+              "1", 0.01, 100.0),
+    ParamSpec("lockstep", False, "advance one control_period only when the command stamped at its "
+              "start has arrived (needs publish_clock); false: free-running at real_time_factor",
+              read_only=True),
+    ParamSpec("control_period", 0.02, "lockstep: the controller's period; the simulation waits for "
+              "the command stamped at each multiple of it (a whole number of sim_step)", "s",
+              0.001, 1.0, read_only=True),
+    ParamSpec("command_latency", 0.0, "modelled command transport delay: the command stamped t "
+              "acts from the first step at or after t + command_latency (stamp-ordered queue)", "s",
+              0.0, 1.0, read_only=True),
+    ParamSpec("step_timeout", 10.0, "lockstep: wall time to wait for the command of a control "
+              "period; then the step advances with the last command held (counted, WARN)", "s",
+              0.01, 600.0, read_only=True),
+    ParamSpec("start_gate", False, "free-running: start simulated time only once the graph is "
+              "connected (lockstep always does)", read_only=True),
+    ParamSpec("start_timeout", 60.0, "wall time the start gate waits for the graph (and, in "
+              "lockstep, for the first command) before starting anyway", "s", 0.1, 3600.0,
+              read_only=True),
+    ParamSpec("start_ground_truth_subscribers", 0, "the start gate also waits until ground_truth "
+              "has this many subscribers (recorders that must see the whole run)", "", 0, 100,
+              read_only=True),
+    ParamSpec("max_catchup_steps", 10, "most plant steps one timer callback runs to catch up; "
+              "a larger backlog is dropped", "steps", 1, 10000),
+    ParamSpec("ground_truth_rate", 100.0, "ground_truth publication rate", "Hz", 0.1, 1000.0,
+              read_only=True),
+    ParamSpec("lidar_rate", 10.0, "lidar pose rate", "Hz", 0.1, 1000.0, read_only=True),
+    ParamSpec("lidar_sigma_xy", 0.02, "standard deviation of the lidar x and y noise", "m",
+              0.0, 10.0, read_only=True),
+    ParamSpec("lidar_sigma_yaw", 0.005, "standard deviation of the lidar yaw noise", "rad",
+              0.0, 1.0, read_only=True),
+    ParamSpec("lidar_latency", 0.05, "delay from lidar measurement to publication", "s",
+              0.0, 2.0, read_only=True),
+    ParamSpec("imu_rate", 100.0, "IMU rate", "Hz", 0.1, 1000.0, read_only=True),
+    ParamSpec("imu_gyro_bias", 0.001, "constant yaw-rate bias", "rad/s", -1.0, 1.0,
+              read_only=True),
+    ParamSpec("imu_gyro_sigma", 0.005, "standard deviation of the yaw-rate noise", "rad/s",
+              0.0, 1.0, read_only=True),
+    ParamSpec("imu_accel_sigma", 0.05, "standard deviation of the acceleration noise", "m/s^2",
+              0.0, 10.0, read_only=True),
+    ParamSpec("seed", 0, "seed of the sensor noise (same seed, same noise sequence)", "",
+              0, 2**31 - 1, read_only=True),
+    ParamSpec("diagnostics_period", 1.0, "diagnostics period in simulated time", "s", 0.01, 60.0,
+              read_only=True),
 )
 
 

@@ -74,6 +74,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
 from vmpc_ros.conventions import normalized_quaternion, yaw_of_quaternion
+from vmpc_ros.core.params import ParamSpec
 from vmpc_ros.estimation.localizer import (
     POSE_AXES,
     Localizer,
@@ -84,60 +85,60 @@ from vmpc_ros.estimation.localizer import (
 from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, ImuInput, PoseInput
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, validator
 
 ODOM_TRIGGERS = ("timer", "imu")
 
 PARAMS = (
     # -- read-only ----------------------------------------------------------------------------
-    Param("odom_trigger", "timer", "when odom is published: timer = at odom_rate, withheld "
-          "while the estimate is unusable (the real vehicle); imu = one odom after every IMU "
-          "message, stamped with it, always (an unusable one marked by its covariance: the "
-          "lockstep simulation)", read_only=True),
-    Param("odom_rate", 50.0, "rate of odom (timer on the node clock; odom_trigger timer)", "Hz",
-          50.0, 200.0, read_only=True),
-    Param("map_frame", ifc.MAP_FRAME, "frame of the poses in and out (header.frame_id)",
-          read_only=True),
-    Param("base_frame", ifc.BASE_FRAME, "body frame of the twist (child_frame_id)",
-          read_only=True),
-    Param("diagnostics_period", 1.0, "period of the diagnostics status (node clock)", "s",
-          0.05, 60.0, read_only=True),
+    ParamSpec("odom_trigger", "timer", "when odom is published: timer = at odom_rate, withheld "
+              "while the estimate is unusable (the real vehicle); imu = one odom after every IMU "
+              "message, stamped with it, always (an unusable one marked by its covariance: the "
+              "lockstep simulation)", read_only=True),
+    ParamSpec("odom_rate", 50.0, "rate of odom (timer on the node clock; odom_trigger timer)", "Hz",
+              50.0, 200.0, read_only=True),
+    ParamSpec("map_frame", ifc.MAP_FRAME, "frame of the poses in and out (header.frame_id)",
+              read_only=True),
+    ParamSpec("base_frame", ifc.BASE_FRAME, "body frame of the twist (child_frame_id)",
+              read_only=True),
+    ParamSpec("diagnostics_period", 1.0, "period of the diagnostics status (node clock)", "s",
+              0.05, 60.0, read_only=True),
     # -- filter (live) ------------------------------------------------------------------------
-    Param("history_window", 1.0, "inputs older than this (behind the newest) are dropped; a "
-          "late or out-of-order input within it is fused at its stamp", "s", 0.1, 10.0),
-    Param("pose_gate_chi2", CHI2_3DOF_999, "Mahalanobis gate on the pose innovation (chi-square, "
-          "3 DOF; 16.27 = 99.9 %)", "1", 1.0, 1000.0),
-    Param("reinit_after_rejections", 5, "this many consecutive gate rejections re-initialize "
-          "the filter to the last of them (1 = never reject)", "poses", 1, 100),
-    Param("use_pose_covariance", True, "use the pose message's (x, y, yaw) covariance when it is "
-          "finite and positive definite"),
-    Param("pose_position_std", 0.05, "pose x/y noise when the message has no usable covariance",
-          "m", 1e-4, 10.0),
-    Param("pose_yaw_std", 0.01, "pose yaw noise when the message has no usable covariance",
-          "rad", 1e-5, 1.0),
-    Param("gyro_noise_density", 0.001, "white noise density of the yaw rate (per-sample std = "
-          "density / sqrt(sample interval))", "rad/s/sqrt(Hz)", 1e-6, 1.0),
-    Param("gyro_bias_random_walk", 1e-4, "random-walk density of the gyro bias",
-          "rad/s^2/sqrt(Hz)", 0.0, 0.1),
-    Param("accel_noise_density", 0.01, "white noise density of the body accelerations a_x, a_y "
-          "(include vibration, lever arm and tilt errors)", "m/s^2/sqrt(Hz)", 1e-5, 10.0),
-    Param("yaw_acceleration_density", 0.5, "process noise of the yaw rate state (yaw "
-          "acceleration)", "rad/s^2/sqrt(Hz)", 1e-4, 100.0),
-    Param("initial_velocity_std", 15.0, "std of v_x, v_y at the first pose (they start at 0)",
-          "m/s", 0.01, 100.0),
-    Param("initial_yaw_rate_std", 1.0, "std of the yaw rate at the first pose", "rad/s",
-          1e-3, 10.0),
-    Param("initial_gyro_bias_std", 0.02, "std of the gyro bias at the first pose", "rad/s",
-          1e-5, 1.0),
-    Param("pose_warn_after", 0.5, "no fused pose for this long (filter time): WARN, odom from "
-          "IMU prediction", "s", 0.05, 60.0),
-    Param("pose_lost_after", 2.0, "no fused pose for this long: ERROR, odom stops until a pose "
-          "re-initializes the filter", "s", 0.1, 600.0),
-    Param("imu_timeout", 0.2, "no IMU message for this long (node clock): ERROR, odom stops",
-          "s", 0.01, 10.0),
-    Param("min_imu_rate", 50.0, "IMU receive rate below this: WARN", "Hz", 0.0, 10000.0),
-    Param("max_velocity_std", 0.5, "odom is withheld until the std of v_x is below this (after "
-          "a (re-)initialization)", "m/s", 0.01, 100.0),
+    ParamSpec("history_window", 1.0, "inputs older than this (behind the newest) are dropped; a "
+              "late or out-of-order input within it is fused at its stamp", "s", 0.1, 10.0),
+    ParamSpec("pose_gate_chi2", CHI2_3DOF_999, "Mahalanobis gate on the pose innovation "
+              "(chi-square, 3 DOF; 16.27 = 99.9 %)", "1", 1.0, 1000.0),
+    ParamSpec("reinit_after_rejections", 5, "this many consecutive gate rejections re-initialize "
+              "the filter to the last of them (1 = never reject)", "poses", 1, 100),
+    ParamSpec("use_pose_covariance", True, "use the pose message's (x, y, yaw) covariance when it "
+              "is finite and positive definite"),
+    ParamSpec("pose_position_std", 0.05, "pose x/y noise when the message has no usable covariance",
+              "m", 1e-4, 10.0),
+    ParamSpec("pose_yaw_std", 0.01, "pose yaw noise when the message has no usable covariance",
+              "rad", 1e-5, 1.0),
+    ParamSpec("gyro_noise_density", 0.001, "white noise density of the yaw rate (per-sample std = "
+              "density / sqrt(sample interval))", "rad/s/sqrt(Hz)", 1e-6, 1.0),
+    ParamSpec("gyro_bias_random_walk", 1e-4, "random-walk density of the gyro bias",
+              "rad/s^2/sqrt(Hz)", 0.0, 0.1),
+    ParamSpec("accel_noise_density", 0.01, "white noise density of the body accelerations a_x, a_y "
+              "(include vibration, lever arm and tilt errors)", "m/s^2/sqrt(Hz)", 1e-5, 10.0),
+    ParamSpec("yaw_acceleration_density", 0.5, "process noise of the yaw rate state (yaw "
+              "acceleration)", "rad/s^2/sqrt(Hz)", 1e-4, 100.0),
+    ParamSpec("initial_velocity_std", 15.0, "std of v_x, v_y at the first pose (they start at 0)",
+              "m/s", 0.01, 100.0),
+    ParamSpec("initial_yaw_rate_std", 1.0, "std of the yaw rate at the first pose", "rad/s",
+              1e-3, 10.0),
+    ParamSpec("initial_gyro_bias_std", 0.02, "std of the gyro bias at the first pose", "rad/s",
+              1e-5, 1.0),
+    ParamSpec("pose_warn_after", 0.5, "no fused pose for this long (filter time): WARN, odom from "
+              "IMU prediction", "s", 0.05, 60.0),
+    ParamSpec("pose_lost_after", 2.0, "no fused pose for this long: ERROR, odom stops until a pose "
+              "re-initializes the filter", "s", 0.1, 600.0),
+    ParamSpec("imu_timeout", 0.2, "no IMU message for this long (node clock): ERROR, odom stops",
+              "s", 0.01, 10.0),
+    ParamSpec("min_imu_rate", 50.0, "IMU receive rate below this: WARN", "Hz", 0.0, 10000.0),
+    ParamSpec("max_velocity_std", 0.5, "odom is withheld until the std of v_x is below this (after "
+              "a (re-)initialization)", "m/s", 0.01, 100.0),
 )
 
 

@@ -31,45 +31,47 @@ from sensor_msgs.msg import JointState
 from vmpc_ros.can.codec import DbcError, FrameError, McuCodec
 from vmpc_ros.can.link import CanLink
 from vmpc_ros.can.mcu_model import McuModel, McuModelParams
-from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, validator
 
 _D = McuModelParams()
 PARAMS = (
-    Param("interface", "socketcan", "python-can interface", read_only=True),
-    Param("channel", "can0", "CAN channel", read_only=True),
-    Param("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
-          read_only=True),
-    Param("command_message", "VMPC_COMMAND", "DBC message of the command frame", read_only=True),
-    Param("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat", read_only=True),
-    Param("feedback_message", "MCU_FEEDBACK", "DBC message of the feedback frame",
-          read_only=True),
-    Param("feedback_period", 0.0, "feedback period; 0 = the DBC's GenMsgCycleTime", "s", 0.0,
-          1.0, read_only=True),
-    Param("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML: the servo's angle and rate "
-          "limits", read_only=True),
-    Param("steer_time_constant", _D.steer_time_constant, "steering servo lag", "s", 0.0, 2.0,
-          read_only=True),
-    Param("steer_dead_time", _D.steer_dead_time, "dead time from a steering target to the servo",
-          "s", 0.0, 2.0, read_only=True),
-    Param("max_accel", _D.max_accel, "drive acceleration limit", "m/s^2", 0.01, 20.0,
-          read_only=True),
-    Param("stop_decel", _D.stop_decel, "deceleration of a stop", "m/s^2", 0.01, 20.0,
-          read_only=True),
-    Param("coast_decel", _D.coast_decel, "deceleration with the drive disabled", "m/s^2", 0.0,
-          20.0, read_only=True),
-    Param("command_timeout", _D.command_timeout, "no good command for this long: the MCU stops "
-          "by itself", "s", 0.01, 5.0, read_only=True),
-    Param("plant", "internal", "internal (the model's speed) or chassis_sim (actuator_command "
-          "out, ground_truth speed in)", read_only=True),
-    Param("faults", "", "fault bits to report, comma-separated (tests)"),
-    Param("mute", False, "send no feedback (tests)"),
-    Param("manual_override", False, "driver take-over: McuMode manual_override, the host's "
-          "frames not applied (tests)"),
-    Param("drop_enables", "", "enables the MCU drops although asked for: steer, drive, "
-          "comma-separated (tests)"),
+    ParamSpec("interface", "socketcan", "python-can interface", read_only=True),
+    ParamSpec("channel", "can0", "CAN channel", read_only=True),
+    ParamSpec("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
+              read_only=True),
+    ParamSpec("command_message", "VMPC_COMMAND", "DBC message of the command frame",
+              read_only=True),
+    ParamSpec("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat",
+              read_only=True),
+    ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the feedback frame",
+              read_only=True),
+    ParamSpec("feedback_period", 0.0, "feedback period; 0 = the DBC's GenMsgCycleTime", "s", 0.0,
+              1.0, read_only=True),
+    ParamSpec("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML: the servo's angle and rate "
+              "limits", read_only=True),
+    ParamSpec("steer_time_constant", _D.steer_time_constant, "steering servo lag", "s", 0.0, 2.0,
+              read_only=True),
+    ParamSpec("steer_dead_time", _D.steer_dead_time,
+              "dead time from a steering target to the servo", "s", 0.0, 2.0, read_only=True),
+    ParamSpec("max_accel", _D.max_accel, "drive acceleration limit", "m/s^2", 0.01, 20.0,
+              read_only=True),
+    ParamSpec("stop_decel", _D.stop_decel, "deceleration of a stop", "m/s^2", 0.01, 20.0,
+              read_only=True),
+    ParamSpec("coast_decel", _D.coast_decel, "deceleration with the drive disabled", "m/s^2", 0.0,
+              20.0, read_only=True),
+    ParamSpec("command_timeout", _D.command_timeout, "no good command for this long: the MCU stops "
+              "by itself", "s", 0.01, 5.0, read_only=True),
+    ParamSpec("plant", "internal", "internal (the model's speed) or chassis_sim (actuator_command "
+              "out, ground_truth speed in)", read_only=True),
+    ParamSpec("faults", "", "fault bits to report, comma-separated (tests)"),
+    ParamSpec("mute", False, "send no feedback (tests)"),
+    ParamSpec("manual_override", False, "driver take-over: McuMode manual_override, the host's "
+              "frames not applied (tests)"),
+    ParamSpec("drop_enables", "", "enables the MCU drops although asked for: steer, drive, "
+              "comma-separated (tests)"),
 )
 
 

@@ -59,7 +59,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
-from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.core.path import ReferencePath
 from vmpc_ros.maps.conditioning import (
     DEFAULT_SPACING,
@@ -80,51 +80,51 @@ from vmpc_ros.ros.interfaces import (
     path_to_msgs,
 )
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, validator
 from vmpc_ros.sim import scenarios
 
 KMH = 1.0 / 3.6
 
 PARAMS = (
-    Param("road", "double_lane",
-          "built-in road (double_lane, highway), a CSV file with columns x, y [, kappa, v], a "
-          "lanelet2 map (.osm) or a CommonRoad scenario (.xml)"),
-    Param("route", "", "map roads: lanelet ids in driving order, e.g. '1001,1002' (or use "
-          "route_start and route_goal)"),
-    Param("route_start", 0, "map roads: start lanelet id, routed to route_goal (0 = none)",
-          "id", 0, 2**62),
-    Param("route_goal", 0, "map roads: goal lanelet id (0 = none)", "id", 0, 2**62),
-    Param("map_origin", "", "lanelet2 maps: 'lat,lon' of the map frame origin (empty: the "
-          "map's first node)", "deg"),
-    Param("condition", True, "condition CSV and map roads (smooth, continuous curvature); "
-          "false: use them as they stand"),
-    Param("tolerance", DEFAULT_TOLERANCE, "conditioning: largest distance of an input vertex "
-          "from the reference", "m", 0.001, 10.0),
-    Param("spacing", DEFAULT_SPACING, "conditioning: distance between reference points", "m",
-          0.05, 10.0),
-    Param("speed", 0.0,
-          "reference speed; 0 = from the road (CSV column v, or the paper's first speed of a "
-          "built-in road), > 0 = this constant speed everywhere (the cap with speed_profile "
-          "curvature)", "m/s", 0.0, 100.0),
-    Param("speed_profile", "constant", "constant (the speed) or curvature (from the "
-          "reference's curvature and the acceleration limits, capped at the speed)"),
-    Param("max_lateral_acceleration", 2.0, "speed_profile curvature: lateral acceleration "
-          "limit", "m/s^2", 0.1, 20.0),
-    Param("max_acceleration", 1.0, "speed_profile curvature: acceleration limit", "m/s^2",
-          0.05, 20.0),
-    Param("max_deceleration", 1.5, "speed_profile curvature: deceleration limit (looking "
-          "ahead)", "m/s^2", 0.05, 20.0),
-    Param("vehicle_file", "", "vehicle YAML whose minimum turning radius bounds every road "
-          "(empty: config/vehicle_sedan.yaml)"),
-    Param("max_abs_curvature", scenarios.MAX_ABS_CURVATURE,
-          "largest |curvature| a road may have (the vehicle's 1 / minimum turning radius "
-          "bounds it too)", "1/m", 1e-4, scenarios.MAX_ABS_CURVATURE),
-    Param("min_points", scenarios.MIN_CSV_POINTS, "fewest points a road may have", "points",
-          scenarios.MIN_CSV_POINTS, 10_000_000),
-    Param("frame_id", MAP_FRAME, "frame of the path (header.frame_id)"),
-    Param("publish_period", 0.0, "republish period of the latched pair; 0 = publish only on "
-          "change", "s", 0.0, 3600.0),
-    Param("diagnostics_period", 1.0, "period of the diagnostics status", "s", 0.05, 3600.0),
+    ParamSpec("road", "double_lane",
+              "built-in road (double_lane, highway), a CSV file with columns x, y [, kappa, v], a "
+              "lanelet2 map (.osm) or a CommonRoad scenario (.xml)"),
+    ParamSpec("route", "", "map roads: lanelet ids in driving order, e.g. '1001,1002' (or use "
+              "route_start and route_goal)"),
+    ParamSpec("route_start", 0, "map roads: start lanelet id, routed to route_goal (0 = none)",
+              "id", 0, 2**62),
+    ParamSpec("route_goal", 0, "map roads: goal lanelet id (0 = none)", "id", 0, 2**62),
+    ParamSpec("map_origin", "", "lanelet2 maps: 'lat,lon' of the map frame origin (empty: the "
+              "map's first node)", "deg"),
+    ParamSpec("condition", True, "condition CSV and map roads (smooth, continuous curvature); "
+              "false: use them as they stand"),
+    ParamSpec("tolerance", DEFAULT_TOLERANCE, "conditioning: largest distance of an input vertex "
+              "from the reference", "m", 0.001, 10.0),
+    ParamSpec("spacing", DEFAULT_SPACING, "conditioning: distance between reference points", "m",
+              0.05, 10.0),
+    ParamSpec("speed", 0.0,
+              "reference speed; 0 = from the road (CSV column v, or the paper's first speed of a "
+              "built-in road), > 0 = this constant speed everywhere (the cap with speed_profile "
+              "curvature)", "m/s", 0.0, 100.0),
+    ParamSpec("speed_profile", "constant", "constant (the speed) or curvature (from the "
+              "reference's curvature and the acceleration limits, capped at the speed)"),
+    ParamSpec("max_lateral_acceleration", 2.0, "speed_profile curvature: lateral acceleration "
+              "limit", "m/s^2", 0.1, 20.0),
+    ParamSpec("max_acceleration", 1.0, "speed_profile curvature: acceleration limit", "m/s^2",
+              0.05, 20.0),
+    ParamSpec("max_deceleration", 1.5, "speed_profile curvature: deceleration limit (looking "
+              "ahead)", "m/s^2", 0.05, 20.0),
+    ParamSpec("vehicle_file", "", "vehicle YAML whose minimum turning radius bounds every road "
+              "(empty: config/vehicle_sedan.yaml)"),
+    ParamSpec("max_abs_curvature", scenarios.MAX_ABS_CURVATURE,
+              "largest |curvature| a road may have (the vehicle's 1 / minimum turning radius "
+              "bounds it too)", "1/m", 1e-4, scenarios.MAX_ABS_CURVATURE),
+    ParamSpec("min_points", scenarios.MIN_CSV_POINTS, "fewest points a road may have", "points",
+              scenarios.MIN_CSV_POINTS, 10_000_000),
+    ParamSpec("frame_id", MAP_FRAME, "frame of the path (header.frame_id)"),
+    ParamSpec("publish_period", 0.0, "republish period of the latched pair; 0 = publish only on "
+              "change", "s", 0.0, 3600.0),
+    ParamSpec("diagnostics_period", 1.0, "period of the diagnostics status", "s", 0.05, 3600.0),
 )
 ROAD_KEYS = ("road", "route", "route_start", "route_goal", "map_origin", "condition",
              "tolerance", "spacing", "speed", "speed_profile", "max_lateral_acceleration",

@@ -75,7 +75,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.conventions import NS, quaternion_of_yaw, stamp_ns, stamp_parts
-from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
+from vmpc_ros.core.params import RETUNABLE, ConfigError, ParamSpec, retunable_specs
 from vmpc_ros.loop.command_loop import (
     SETTINGS,
     STRUCTURAL_DEFAULTS,
@@ -91,32 +91,30 @@ from vmpc_ros.loop.command_loop import (
 from vmpc_ros.ros import control_cdr, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, validator
 from vmpc_ros.ros.path_intake import PathIntake
-
-_FIELD = {f.key: f for f in CONTROLLER_FIELDS}
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
-    Param("vehicle_file", _D["vehicle_file"], "vehicle YAML (empty: config/vehicle_sedan.yaml)",
-          read_only=True),
-    Param("controller_file", _D["controller_file"],
-          "controller YAML (empty: config/controller.yaml)", read_only=True),
-    Param("schedule", _D["schedule"],
-          "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
-          "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
-          "every control period (the odometry waits up to a period)", read_only=True),
-    Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
-          "period once /clock has reached it, the command stamped with it (a simulator in "
-          "lockstep, use_sim_time); trigger is then not used", read_only=True),
-    Param("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
-          "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
-          read_only=True),
+    ParamSpec("vehicle_file", _D["vehicle_file"], "vehicle YAML (empty: config/vehicle_sedan.yaml)",
+              read_only=True),
+    ParamSpec("controller_file", _D["controller_file"],
+              "controller YAML (empty: config/controller.yaml)", read_only=True),
+    ParamSpec("schedule", _D["schedule"],
+              "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
+    ParamSpec("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
+              "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
+              "every control period (the odometry waits up to a period)", read_only=True),
+    ParamSpec("lockstep", False, "tick on the odometry stamped at each multiple of the control "
+              "period once /clock has reached it, the command stamped with it (a simulator in "
+              "lockstep, use_sim_time); trigger is then not used", read_only=True),
+    ParamSpec("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
+              "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
+              read_only=True),
 )
-LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for s in SETTINGS) + (
-    Param("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
-          "ticks", 1, 1000),
+LIVE = SETTINGS + (
+    ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
+              "ticks", 1, 1000),
 )
 NODE_ONLY = ("diagnostics_every",)
 COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is reported
@@ -124,15 +122,6 @@ COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is re
 # the node profile its executor thread with cProfile from start-up to shutdown and write the
 # statistics there (pstats format)
 PROFILE_ENV = "VMPC_CONTROLLER_PROFILE"
-
-
-def tuning_params(defaults) -> tuple[Param, ...]:
-    out = []
-    for name, key in RETUNABLE.items():
-        f = _FIELD[key]
-        out.append(Param(name, float(getattr(defaults, name)), f.description, f.unit,
-                         f.low if f.low_inclusive else math.nextafter(f.low, math.inf), f.high))
-    return tuple(out)
 
 
 @dataclass
@@ -199,7 +188,7 @@ class VmpcControllerNode(Node):
         if s["trigger"] not in ("timer", "odom"):
             raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
         vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"])
-        self.tuning = tuning_params(params)
+        self.tuning = retunable_specs(params)
         t = declare_all(self, self.tuning)
         self.settings = declare_all(self, LIVE)
         self.loop = CommandLoop(vehicle, params, LoopSettings(

@@ -1,8 +1,9 @@
 """Declaring, reading and validating node parameters in one place.
 
-Each node lists its parameters as `Param(name, default, description, unit, low, high,
-read_only)`. `declare_all` declares them with a ParameterDescriptor (description with the unit,
-the range as FloatingPointRange / IntegerRange, read_only), so that an out-of-range value in a
+Each node lists its parameters as `vmpc_ros.core.params.ParamSpec`s (name, default,
+description, unit, range, read_only). `declare_all` declares them with the ParameterDescriptor
+`descriptor` derives from each (description with the unit, the range as FloatingPointRange /
+IntegerRange, read_only), so that an out-of-range value in a
 params file aborts the node at start with rclpy's own message, and `validator` builds the
 callback for `add_on_set_parameters_callback` that rejects a bad live change with its reason
 (the node keeps the old value).
@@ -28,61 +29,41 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
+from vmpc_ros.core.params import ParamSpec
 from vmpc_ros.errors import VmpcError
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: Any
-    description: str
-    unit: str = ""
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = False
-
-    def descriptor(self) -> ParameterDescriptor:
-        unit = f" [{self.unit}]" if self.unit else ""
-        d = ParameterDescriptor(description=self.description + unit, read_only=self.read_only)
-        if self.low is not None and self.high is not None:
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
-                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high),
-                                                step=1)]
-            elif isinstance(self.default, float):
-                d.floating_point_range = [FloatingPointRange(from_value=float(self.low),
-                                                             to_value=float(self.high), step=0.0)]
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The rclpy descriptor of a node parameter: its description with the unit, read_only, and
+    its range as an IntegerRange (an integer) or a FloatingPointRange (a float; an exclusive
+    low as the next float above it)."""
+    unit = f" [{spec.unit}]" if spec.unit else ""
+    d = ParameterDescriptor(description=spec.description + unit, read_only=spec.read_only)
+    if spec.low is None or spec.high is None or spec.is_bool:
         return d
-
-    def check(self, value: Any) -> str | None:
-        """None if acceptable, else the reason."""
-        if isinstance(self.default, bool):
-            return None if isinstance(value, bool) else f"{self.name} must be true or false"
-        if isinstance(self.default, (int, float)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                return f"{self.name} = {value!r} is not a number"
-            if not math.isfinite(value):
-                return f"{self.name} = {value!r} is not finite"
-            if self.low is not None and not (self.low <= value <= self.high):
-                return (f"{self.name} = {value!r} is out of range [{self.low:g}, {self.high:g}]"
-                        f"{' ' + self.unit if self.unit else ''}")
-        return None
+    if spec.is_integer:
+        low = int(spec.low) if spec.low_inclusive else math.floor(spec.low) + 1
+        d.integer_range = [IntegerRange(from_value=low, to_value=int(spec.high), step=1)]
+    elif isinstance(spec.default, float):
+        low = spec.low if spec.low_inclusive else math.nextafter(spec.low, math.inf)
+        d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                     to_value=float(spec.high), step=0.0)]
+    return d
 
 
 class ParameterError(VmpcError, ValueError):
     """An override (params file, -p) that a parameter's declaration refuses (range, type)."""
 
-    def __init__(self, param: Param, detail: str):
+    def __init__(self, param: ParamSpec, detail: str):
         super().__init__(f"{param.name}: {detail}")
         self.param = param
         self.detail = detail
 
 
-def declare_all(node, params: tuple[Param, ...]) -> dict[str, Any]:
+def declare_all(node, params: tuple[ParamSpec, ...]) -> dict[str, Any]:
     for p in params:
         try:
-            node.declare_parameter(p.name, p.default, p.descriptor())
+            node.declare_parameter(p.name, p.default, descriptor(p))
         except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
             raise ParameterError(p, " ".join(str(exc).split())) from None
     return {p.name: node.get_parameter(p.name).value for p in params}
@@ -191,7 +172,7 @@ def describe_refusal(error: ParameterError, overrides: Iterable[Override]) -> st
     if not given:
         return str(error)
     o = given[-1]   # the last one wins, as in rcl
-    reason = error.param.check(o.value)
+    reason = error.param.problem(o.value)
     if reason is None:
         expected = type(error.param.default).__name__
         reason = f"{o.name} = {o.value!r} is not of the parameter's type ({expected})"
@@ -201,7 +182,7 @@ def describe_refusal(error: ParameterError, overrides: Iterable[Override]) -> st
 USE_SIM_TIME = "use_sim_time"
 
 
-def validator(params: tuple[Param, ...], apply: Callable[[dict[str, Any]], str | None],
+def validator(params: tuple[ParamSpec, ...], apply: Callable[[dict[str, Any]], str | None],
               node=None):
     """on-set-parameters callback: check every changed value, then `apply` them all (it may
     veto with a reason); reject the whole set if anything fails.
@@ -228,7 +209,7 @@ def validator(params: tuple[Param, ...], apply: Callable[[dict[str, Any]], str |
                 continue  # another of rclpy's own parameters
             if spec.read_only:
                 return SetParametersResult(successful=False, reason=f"{c.name} is read-only")
-            reason = spec.check(c.value)
+            reason = spec.problem(c.value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             new[c.name] = c.value
