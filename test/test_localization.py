@@ -377,7 +377,7 @@ def test_config_file_matches_the_node_parameters():
     assert set(values) == set(by_name)
     for name, value in values.items():
         assert type(value) is type(by_name[name].default), name
-        assert by_name[name].check(value) is None, name
+        assert by_name[name].problem(value) is None, name
         assert by_name[name].description
     config = filter_config(values)  # consistent as a whole
     assert config.lost_after > config.dead_reckoning_after
