@@ -403,6 +403,11 @@ def test_mcu_model_manual_override_and_dropped_enable():
     assert (fb.mode, fb.steer_enabled, fb.drive_enabled) == ("auto", True, False)
     with pytest.raises(ValueError, match="unknown actuator"):
         m.drop_enables({"brake"})
+    # the check alone (the emulator's on-set callback): the same reason, nothing dropped
+    assert m.drop_enables_problem({"brake", "steer"}) == \
+        "unknown actuator(s) ['brake'] (steer, drive)"
+    assert m.drop_enables_problem({"steer", "drive"}) is None
+    assert m.enabled() == (True, False)
 
 
 def test_mcu_model_takes_over_a_rolling_vehicle():

@@ -101,11 +101,17 @@ class McuModel:
     def set_manual_override(self, active: bool) -> None:
         self.manual_override = active
 
+    @staticmethod
+    def drop_enables_problem(actuators) -> str | None:
+        """None if `drop_enables(actuators)` takes them, else why not."""
+        unknown = set(actuators) - {"steer", "drive"}
+        return f"unknown actuator(s) {sorted(unknown)} (steer, drive)" if unknown else None
+
     def drop_enables(self, actuators) -> None:
         """The enables the MCU drops ("steer", "drive"); empty: none."""
-        unknown = set(actuators) - {"steer", "drive"}
-        if unknown:
-            raise ValueError(f"unknown actuator(s) {sorted(unknown)} (steer, drive)")
+        reason = self.drop_enables_problem(actuators)
+        if reason:
+            raise ValueError(reason)
         self._dropped = frozenset(actuators)
 
     def enabled(self) -> tuple[bool, bool]:

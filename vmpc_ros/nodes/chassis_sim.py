@@ -124,7 +124,7 @@ from vmpc_ros.ros.interfaces import (
     yaw_to_quaternion,
 )
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.sim.actuators import ActuatorParams
 from vmpc_ros.sim.plant import GRAVITY, PlantState, SingleTrackPlant
 from vmpc_ros.sim.sensors import (
@@ -318,7 +318,7 @@ class ChassisSim(Node):
             self._start_time()
         self._timer = None
         self._set_timer()
-        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        handle_changes(self, PARAMS, self._check, self._apply)
         mode = ("lockstep" if self._lockstep else
                 f"publishing /clock at {self._rtf:g} x real time" if self._publish_clock
                 else "wall-clock rate, node-clock stamps")
@@ -372,9 +372,12 @@ class ChassisSim(Node):
         self._timer = self.create_timer(period, callback,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def _apply(self, changes: dict[str, Any]) -> str | None:
+    def _check(self, changes: dict[str, Any]) -> str | None:
         if "real_time_factor" in changes and not self._publish_clock:
             return "real_time_factor applies only with publish_clock: true"
+        return None
+
+    def _apply(self, changes: dict[str, Any]) -> None:
         self._values = {**self._values, **changes}
         self._max_catchup = self._values["max_catchup_steps"]
         if "real_time_factor" in changes:
@@ -383,7 +386,6 @@ class ChassisSim(Node):
             self._report_wall, self._report_steps = self._anchor_wall, self._steps
             self._next_period_wall = self._anchor_wall
             self._set_timer()
-        return None
 
     # -- start gate ----------------------------------------------------------------------------
 

@@ -85,7 +85,7 @@ from vmpc_ros.estimation.localizer import (
 from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, ImuInput, PoseInput
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 
 ODOM_TRIGGERS = ("timer", "imu")
 
@@ -210,20 +210,23 @@ class LocalizationBridge(Node):
         if not self._on_imu_trigger:
             self.create_timer(1.0 / float(self._values["odom_rate"]), self._on_odom_timer)
         self.create_timer(float(self._values["diagnostics_period"]), self._on_diag_timer)
-        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        handle_changes(self, PARAMS, self._check, self._apply)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _apply(self, changes: dict[str, Any]) -> str | None:
-        merged = {**self._values, **changes}
+    def _check(self, changes: dict[str, Any]) -> str | None:
+        """The filter's own checks of the values together (on-set: nothing changes)."""
         try:
-            config = filter_config(merged)
+            filter_config({**self._values, **changes})
         except ValueError as exc:
             return str(exc)
-        self._values = merged
-        self._localizer.reconfigure(config, gating_config(merged))
         return None
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        """Reconfigure the filter with changes `_check` accepted (post-set)."""
+        self._values = {**self._values, **changes}
+        self._localizer.reconfigure(filter_config(self._values), gating_config(self._values))
 
     # -- inputs ----------------------------------------------------------------------------------
 

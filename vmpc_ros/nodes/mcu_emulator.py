@@ -34,9 +34,16 @@ from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 
 _D = McuModelParams()
+
+
+def _names(text: str) -> set[str]:
+    """The names of a comma-separated parameter value ("a, b" -> {"a", "b"})."""
+    return {n.strip() for n in text.split(",") if n.strip()}
+
+
 PARAMS = (
     ParamSpec("interface", "socketcan", "python-can interface", read_only=True),
     ParamSpec("channel", "can0", "CAN channel", read_only=True),
@@ -101,8 +108,8 @@ class McuEmulatorNode(Node):
         reason = self._set_dropped(p["drop_enables"])
         if reason:
             raise ConfigError(f"drop_enables = {p['drop_enables']!r}: {reason}")
-        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
         self._lock = threading.Lock()
+        handle_changes(self, PARAMS, self._check, self._apply)
         self._stop = threading.Event()
         self._counter = 0
         self.to_plant = p["plant"] == "chassis_sim"
@@ -116,40 +123,50 @@ class McuEmulatorNode(Node):
         for t in self._threads:
             t.start()
 
-    def _set_faults(self, text: str) -> str | None:
-        names = {n.strip() for n in text.split(",") if n.strip()}
-        unknown = names - set(self.codec.fault_signals)
+    def _fault_problem(self, text: str) -> str | None:
+        unknown = _names(text) - set(self.codec.fault_signals)
         if unknown:
             return f"unknown fault bit(s) {', '.join(sorted(unknown))} (the DBC has " \
                    f"{', '.join(self.codec.fault_signals)})"
+        return None
+
+    def _set_faults(self, text: str) -> str | None:
+        reason = self._fault_problem(text)
+        if reason:
+            return reason
+        names = _names(text)
         for name in self.codec.fault_signals:
             self.model.inject_fault(name, name in names)
         return None
 
     def _set_dropped(self, text: str) -> str | None:
         try:
-            self.model.drop_enables({n.strip() for n in text.split(",") if n.strip()})
+            self.model.drop_enables(_names(text))
         except ValueError as exc:
             return str(exc)
         return None
 
-    def _apply(self, changes: dict) -> str | None:
+    def _check(self, changes: dict) -> str | None:
+        """on-set: fault bits the DBC has, enables the model knows (nothing changes)."""
         if "faults" in changes:
-            with self._lock:
-                reason = self._set_faults(changes["faults"])
+            reason = self._fault_problem(changes["faults"])
             if reason:
                 return reason
         if "drop_enables" in changes:
-            with self._lock:
-                reason = self._set_dropped(changes["drop_enables"])
-            if reason:
-                return reason
-        if "manual_override" in changes:
-            with self._lock:
+            return McuModel.drop_enables_problem(_names(changes["drop_enables"]))
+        return None
+
+    def _apply(self, changes: dict) -> None:
+        """post-set: the changes `_check` accepted."""
+        with self._lock:
+            if "faults" in changes:
+                self._set_faults(changes["faults"])
+            if "drop_enables" in changes:
+                self._set_dropped(changes["drop_enables"])
+            if "manual_override" in changes:
                 self.model.set_manual_override(changes["manual_override"])
         if "mute" in changes:
             self._mute = changes["mute"]
-        return None
 
     def _on_ground_truth(self, msg: Odometry) -> None:
         speed = float(msg.twist.twist.linear.x)

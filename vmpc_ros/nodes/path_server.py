@@ -41,11 +41,12 @@ Parameters (units in config/path_server.yaml):
 Validation and refusal: a road that fails (unknown name, unreadable or malformed CSV or map,
 unknown lanelet, impossible route, too few points, repeated points, too tight: RoadError) is
 refused with its reason in the log and an ERROR diagnostic; the last good path stays published.
-A live parameter change (parameter service) is applied only if the resulting road loads: else
-the set is rejected (SetParametersResult successful=False, reason = the message) and the old
-parameters and path stay. Setting `road` to its current value reloads the file. At start-up a
-bad road is logged and reported, nothing is published and the node stays up, so that a later
-parameter set can fix it.
+A live parameter change (parameter service) is applied only if the resulting road loads (it is
+loaded in the on-set callback and published in the post-set callback): else the set is rejected
+(SetParametersResult successful=False, reason = the message) and the old parameters and path
+stay. Setting `road` to its current value reloads the file. At start-up a bad road is logged
+and reported, nothing is published and the node stays up, so that a later parameter set can fix
+it.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ from vmpc_ros.ros.interfaces import (
     path_to_msgs,
 )
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.sim import scenarios
 
 KMH = 1.0 / 3.6
@@ -225,12 +226,13 @@ class PathServer(Node):
         self._refused = 0
         self._republish_timer = None
         self._diag_timer = None
+        self._checked_road: LoadedRoad | None = None  # loaded by _check, installed by _apply
         try:
             self._install(self._load(self._values))
         except RoadError as exc:
             self._refuse(str(exc))
         self._set_timers()
-        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        handle_changes(self, PARAMS, self._check, self._apply)
 
     # -- loading -------------------------------------------------------------------------------
 
@@ -260,26 +262,31 @@ class PathServer(Node):
         self.get_logger().error(f"refused: {reason} ({kept})")
         self._publish_diagnostics(immediate=True)
 
-    def _apply(self, changes: dict[str, Any]) -> str | None:
+    def _check(self, changes: dict[str, Any]) -> str | None:
+        """on-set: the road the changes give is loaded (not installed); a road that fails is
+        refused (logged and reported, the set rejected)."""
         new = {**self._values, **changes}
+        self._checked_road = None
         period = new["publish_period"]
         if 0.0 < period < MIN_PUBLISH_PERIOD:
             return (f"publish_period = {period:g} s: 0 (latched only) or at least "
                     f"{MIN_PUBLISH_PERIOD:g} s (a whole path is republished each period)")
-        timers_changed = any(k in changes for k in ("publish_period", "diagnostics_period"))
         if any(k in changes for k in ROAD_KEYS):
             try:
-                road = self._load(new)
+                self._checked_road = self._load(new)
             except RoadError as exc:
                 self._refuse(str(exc))
                 return str(exc)
-            self._values = new
-            self._install(road)
-        else:
-            self._values = new
-        if timers_changed:
-            self._set_timers()
         return None
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        """post-set: the values `_check` accepted, the road it loaded published."""
+        self._values = {**self._values, **changes}
+        road, self._checked_road = self._checked_road, None
+        if road is not None:
+            self._install(road)
+        if any(k in changes for k in ("publish_period", "diagnostics_period")):
+            self._set_timers()
 
     # -- publishing ----------------------------------------------------------------------------
 

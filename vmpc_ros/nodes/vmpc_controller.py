@@ -53,6 +53,8 @@ Parameters: the structural ones (files, schedule) are read-only; the weights and
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
 rejected with its reason and the old value kept), and so can the speed and watchdog settings.
 `use_sim_time` is fixed at start-up: a live change is refused (`ros.parameters.validator`).
+A live change is validated in the on-set callback and applied in the post-set callback
+(`ros.parameters.handle_changes`).
 """
 
 from __future__ import annotations
@@ -91,7 +93,7 @@ from vmpc_ros.loop.command_loop import (
 from vmpc_ros.ros import control_cdr, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
 
 _D = STRUCTURAL_DEFAULTS
@@ -196,7 +198,9 @@ class VmpcControllerNode(Node):
         self.controller = self.loop.controller
         if t:
             self.controller.retune(**t)  # a params file may override the YAML's weights/limits
-        self.add_on_set_parameters_callback(validator(self.tuning + LIVE, self._apply, self))
+        # a live change: each value checked against its spec (the same ranges as
+        # controller.yaml and the loop's settings), then applied between two ticks
+        handle_changes(self, self.tuning + LIVE, None, self._apply)
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
@@ -273,21 +277,16 @@ class VmpcControllerNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _apply(self, changes: dict) -> str | None:
-        tuning = {k: v for k, v in changes.items() if k in RETUNABLE}
+    def _apply(self, changes: dict) -> None:
+        """Apply validated changes (post-set: their specs, the ones retune and update_settings
+        check, accepted them)."""
+        tuning = {k: float(v) for k, v in changes.items() if k in RETUNABLE}
         if tuning:
-            try:
-                self.controller.retune(**{k: float(v) for k, v in tuning.items()})
-            except ConfigError as exc:
-                return str(exc)
+            self.controller.retune(**tuning)
         loop = {k: v for k, v in changes.items() if k not in RETUNABLE and k not in NODE_ONLY}
         if loop:
-            try:
-                self.loop.update_settings(**loop)
-            except ValueError as exc:
-                return str(exc)
+            self.loop.update_settings(**loop)
         self.settings.update({k: v for k, v in changes.items() if k not in RETUNABLE})
-        return None
 
     # -- inputs -----------------------------------------------------------------------------
 

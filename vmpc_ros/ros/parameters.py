@@ -3,10 +3,12 @@
 Each node lists its parameters as `vmpc_ros.core.params.ParamSpec`s (name, default,
 description, unit, range, read_only). `declare_all` declares them with the ParameterDescriptor
 `descriptor` derives from each (description with the unit, the range as FloatingPointRange /
-IntegerRange, read_only), so that an out-of-range value in a
-params file aborts the node at start with rclpy's own message, and `validator` builds the
-callback for `add_on_set_parameters_callback` that rejects a bad live change with its reason
-(the node keeps the old value).
+IntegerRange, read_only), so that an out-of-range value in a params file aborts the node at
+start with rclpy's own message. A live change (`ros2 param set`) goes through two callbacks
+(`handle_changes`): `validator`, the on-set callback, only validates (each value against its
+spec, then the node's own check) and rejects a bad change with its reason (the node keeps the
+old value and its state); `applier`, the post-set callback, applies an accepted change once
+rclpy has stored it.
 
 `parameter_overrides` reads the overrides of the ROS command line (`--params-file FILE`,
 `-p NAME:=VALUE`) so that `vmpc_ros.ros.main.run` can name where a refused value came from and
@@ -182,10 +184,12 @@ def describe_refusal(error: ParameterError, overrides: Iterable[Override]) -> st
 USE_SIM_TIME = "use_sim_time"
 
 
-def validator(params: tuple[ParamSpec, ...], apply: Callable[[dict[str, Any]], str | None],
-              node=None):
-    """on-set-parameters callback: check every changed value, then `apply` them all (it may
-    veto with a reason); reject the whole set if anything fails.
+def validator(params: tuple[ParamSpec, ...],
+              check: Callable[[dict[str, Any]], str | None] | None = None, node=None):
+    """on-set-parameters callback that validates only: every changed value against its spec,
+    then `check(new)` (the changed values by name: whatever needs the node's state or several
+    parameters together; a reason vetoes); the whole set is refused if anything fails. It
+    changes nothing: `applier` applies an accepted set.
 
     `use_sim_time` (rclpy's own) is refused on a running node: switching clocks under it
     makes every stamp it holds (odometry, path, its own last tick) belong to another clock,
@@ -213,7 +217,30 @@ def validator(params: tuple[ParamSpec, ...], apply: Callable[[dict[str, Any]], s
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             new[c.name] = c.value
-        reason = apply(new) if new else None
+        reason = check(new) if new and check is not None else None
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     return callback
+
+
+def applier(params: tuple[ParamSpec, ...], apply: Callable[[dict[str, Any]], None]):
+    """post-set-parameters callback: `apply(new)` with the values of `params` in a set that
+    `validator` accepted and rclpy has stored (called by rclpy after the set, not for a
+    refused one; `apply` must not fail: what can fail belongs in the validator's `check`)."""
+    names = {p.name for p in params}
+
+    def callback(changes) -> None:
+        new = {c.name: c.value for c in changes if c.name in names}
+        if new:
+            apply(new)
+
+    return callback
+
+
+def handle_changes(node, params: tuple[ParamSpec, ...],
+                   check: Callable[[dict[str, Any]], str | None] | None,
+                   apply: Callable[[dict[str, Any]], None]) -> None:
+    """Live changes of `params` on `node`: validated in its on-set callback (`validator`, with
+    `check`), applied in its post-set callback (`applier`)."""
+    node.add_on_set_parameters_callback(validator(params, check, node))
+    node.add_post_set_parameters_callback(applier(params, apply))
