@@ -41,11 +41,12 @@ Parameters (units in config/path_server.yaml):
 Validation and refusal: a road that fails (unknown name, unreadable or malformed CSV or map,
 unknown lanelet, impossible route, too few points, repeated points, too tight: RoadError) is
 refused with its reason in the log and an ERROR diagnostic; the last good path stays published.
-A live parameter change (parameter service) is applied only if the resulting road loads: else
-the set is rejected (SetParametersResult successful=False, reason = the message) and the old
-parameters and path stay. Setting `road` to its current value reloads the file. At start-up a
-bad road is logged and reported, nothing is published and the node stays up, so that a later
-parameter set can fix it.
+A live parameter change (parameter service) is applied only if the resulting road loads (it is
+loaded in the on-set callback and published in the post-set callback): else the set is rejected
+(SetParametersResult successful=False, reason = the message) and the old parameters and path
+stay. Setting `road` to its current value reloads the file. At start-up a bad road is logged
+and reported, nothing is published and the node stays up, so that a later parameter set can fix
+it.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
-from vmpc_ros.core.params import ConfigError, config_file, load_vehicle
+from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.core.path import ReferencePath
 from vmpc_ros.maps.conditioning import (
     DEFAULT_SPACING,
@@ -80,51 +81,51 @@ from vmpc_ros.ros.interfaces import (
     path_to_msgs,
 )
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.sim import scenarios
 
 KMH = 1.0 / 3.6
 
 PARAMS = (
-    Param("road", "double_lane",
-          "built-in road (double_lane, highway), a CSV file with columns x, y [, kappa, v], a "
-          "lanelet2 map (.osm) or a CommonRoad scenario (.xml)"),
-    Param("route", "", "map roads: lanelet ids in driving order, e.g. '1001,1002' (or use "
-          "route_start and route_goal)"),
-    Param("route_start", 0, "map roads: start lanelet id, routed to route_goal (0 = none)",
-          "id", 0, 2**62),
-    Param("route_goal", 0, "map roads: goal lanelet id (0 = none)", "id", 0, 2**62),
-    Param("map_origin", "", "lanelet2 maps: 'lat,lon' of the map frame origin (empty: the "
-          "map's first node)", "deg"),
-    Param("condition", True, "condition CSV and map roads (smooth, continuous curvature); "
-          "false: use them as they stand"),
-    Param("tolerance", DEFAULT_TOLERANCE, "conditioning: largest distance of an input vertex "
-          "from the reference", "m", 0.001, 10.0),
-    Param("spacing", DEFAULT_SPACING, "conditioning: distance between reference points", "m",
-          0.05, 10.0),
-    Param("speed", 0.0,
-          "reference speed; 0 = from the road (CSV column v, or the paper's first speed of a "
-          "built-in road), > 0 = this constant speed everywhere (the cap with speed_profile "
-          "curvature)", "m/s", 0.0, 100.0),
-    Param("speed_profile", "constant", "constant (the speed) or curvature (from the "
-          "reference's curvature and the acceleration limits, capped at the speed)"),
-    Param("max_lateral_acceleration", 2.0, "speed_profile curvature: lateral acceleration "
-          "limit", "m/s^2", 0.1, 20.0),
-    Param("max_acceleration", 1.0, "speed_profile curvature: acceleration limit", "m/s^2",
-          0.05, 20.0),
-    Param("max_deceleration", 1.5, "speed_profile curvature: deceleration limit (looking "
-          "ahead)", "m/s^2", 0.05, 20.0),
-    Param("vehicle_file", "", "vehicle YAML whose minimum turning radius bounds every road "
-          "(empty: config/vehicle_sedan.yaml)"),
-    Param("max_abs_curvature", scenarios.MAX_ABS_CURVATURE,
-          "largest |curvature| a road may have (the vehicle's 1 / minimum turning radius "
-          "bounds it too)", "1/m", 1e-4, scenarios.MAX_ABS_CURVATURE),
-    Param("min_points", scenarios.MIN_CSV_POINTS, "fewest points a road may have", "points",
-          scenarios.MIN_CSV_POINTS, 10_000_000),
-    Param("frame_id", MAP_FRAME, "frame of the path (header.frame_id)"),
-    Param("publish_period", 0.0, "republish period of the latched pair; 0 = publish only on "
-          "change", "s", 0.0, 3600.0),
-    Param("diagnostics_period", 1.0, "period of the diagnostics status", "s", 0.05, 3600.0),
+    ParamSpec("road", "double_lane",
+              "built-in road (double_lane, highway), a CSV file with columns x, y [, kappa, v], a "
+              "lanelet2 map (.osm) or a CommonRoad scenario (.xml)"),
+    ParamSpec("route", "", "map roads: lanelet ids in driving order, e.g. '1001,1002' (or use "
+              "route_start and route_goal)"),
+    ParamSpec("route_start", 0, "map roads: start lanelet id, routed to route_goal (0 = none)",
+              "id", 0, 2**62),
+    ParamSpec("route_goal", 0, "map roads: goal lanelet id (0 = none)", "id", 0, 2**62),
+    ParamSpec("map_origin", "", "lanelet2 maps: 'lat,lon' of the map frame origin (empty: the "
+              "map's first node)", "deg"),
+    ParamSpec("condition", True, "condition CSV and map roads (smooth, continuous curvature); "
+              "false: use them as they stand"),
+    ParamSpec("tolerance", DEFAULT_TOLERANCE, "conditioning: largest distance of an input vertex "
+              "from the reference", "m", 0.001, 10.0),
+    ParamSpec("spacing", DEFAULT_SPACING, "conditioning: distance between reference points", "m",
+              0.05, 10.0),
+    ParamSpec("speed", 0.0,
+              "reference speed; 0 = from the road (CSV column v, or the paper's first speed of a "
+              "built-in road), > 0 = this constant speed everywhere (the cap with speed_profile "
+              "curvature)", "m/s", 0.0, 100.0),
+    ParamSpec("speed_profile", "constant", "constant (the speed) or curvature (from the "
+              "reference's curvature and the acceleration limits, capped at the speed)"),
+    ParamSpec("max_lateral_acceleration", 2.0, "speed_profile curvature: lateral acceleration "
+              "limit", "m/s^2", 0.1, 20.0),
+    ParamSpec("max_acceleration", 1.0, "speed_profile curvature: acceleration limit", "m/s^2",
+              0.05, 20.0),
+    ParamSpec("max_deceleration", 1.5, "speed_profile curvature: deceleration limit (looking "
+              "ahead)", "m/s^2", 0.05, 20.0),
+    ParamSpec("vehicle_file", "", "vehicle YAML whose minimum turning radius bounds every road "
+              "(empty: config/vehicle_sedan.yaml)"),
+    ParamSpec("max_abs_curvature", scenarios.MAX_ABS_CURVATURE,
+              "largest |curvature| a road may have (the vehicle's 1 / minimum turning radius "
+              "bounds it too)", "1/m", 1e-4, scenarios.MAX_ABS_CURVATURE),
+    ParamSpec("min_points", scenarios.MIN_CSV_POINTS, "fewest points a road may have", "points",
+              scenarios.MIN_CSV_POINTS, 10_000_000),
+    ParamSpec("frame_id", MAP_FRAME, "frame of the path (header.frame_id)"),
+    ParamSpec("publish_period", 0.0, "republish period of the latched pair; 0 = publish only on "
+              "change", "s", 0.0, 3600.0),
+    ParamSpec("diagnostics_period", 1.0, "period of the diagnostics status", "s", 0.05, 3600.0),
 )
 ROAD_KEYS = ("road", "route", "route_start", "route_goal", "map_origin", "condition",
              "tolerance", "spacing", "speed", "speed_profile", "max_lateral_acceleration",
@@ -225,12 +226,13 @@ class PathServer(Node):
         self._refused = 0
         self._republish_timer = None
         self._diag_timer = None
+        self._checked_road: LoadedRoad | None = None  # loaded by _check, installed by _apply
         try:
             self._install(self._load(self._values))
         except RoadError as exc:
             self._refuse(str(exc))
         self._set_timers()
-        self.add_on_set_parameters_callback(validator(PARAMS, self._apply))
+        handle_changes(self, PARAMS, self._check, self._apply)
 
     # -- loading -------------------------------------------------------------------------------
 
@@ -260,26 +262,31 @@ class PathServer(Node):
         self.get_logger().error(f"refused: {reason} ({kept})")
         self._publish_diagnostics(immediate=True)
 
-    def _apply(self, changes: dict[str, Any]) -> str | None:
+    def _check(self, changes: dict[str, Any]) -> str | None:
+        """on-set: the road the changes give is loaded (not installed); a road that fails is
+        refused (logged and reported, the set rejected)."""
         new = {**self._values, **changes}
+        self._checked_road = None
         period = new["publish_period"]
         if 0.0 < period < MIN_PUBLISH_PERIOD:
             return (f"publish_period = {period:g} s: 0 (latched only) or at least "
                     f"{MIN_PUBLISH_PERIOD:g} s (a whole path is republished each period)")
-        timers_changed = any(k in changes for k in ("publish_period", "diagnostics_period"))
         if any(k in changes for k in ROAD_KEYS):
             try:
-                road = self._load(new)
+                self._checked_road = self._load(new)
             except RoadError as exc:
                 self._refuse(str(exc))
                 return str(exc)
-            self._values = new
-            self._install(road)
-        else:
-            self._values = new
-        if timers_changed:
-            self._set_timers()
         return None
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        """post-set: the values `_check` accepted, the road it loaded published."""
+        self._values = {**self._values, **changes}
+        road, self._checked_road = self._checked_road, None
+        if road is not None:
+            self._install(road)
+        if any(k in changes for k in ("publish_period", "diagnostics_period")):
+            self._set_timers()
 
     # -- publishing ----------------------------------------------------------------------------
 

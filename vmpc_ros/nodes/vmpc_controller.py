@@ -53,6 +53,8 @@ Parameters: the structural ones (files, schedule) are read-only; the weights and
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
 rejected with its reason and the old value kept), and so can the speed and watchdog settings.
 `use_sim_time` is fixed at start-up: a live change is refused (`ros.parameters.validator`).
+A live change is validated in the on-set callback and applied in the post-set callback
+(`ros.parameters.handle_changes`).
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
 from vmpc_ros.conventions import NS, quaternion_of_yaw, stamp_ns, stamp_parts
-from vmpc_ros.core.params import CONTROLLER_FIELDS, RETUNABLE, ConfigError
+from vmpc_ros.core.params import RETUNABLE, ConfigError, ParamSpec, retunable_specs
 from vmpc_ros.loop.command_loop import (
     SETTINGS,
     STRUCTURAL_DEFAULTS,
@@ -91,32 +93,30 @@ from vmpc_ros.loop.command_loop import (
 from vmpc_ros.ros import control_cdr, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import run
-from vmpc_ros.ros.parameters import Param, declare_all, validator
+from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
-
-_FIELD = {f.key: f for f in CONTROLLER_FIELDS}
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
-    Param("vehicle_file", _D["vehicle_file"], "vehicle YAML (empty: config/vehicle_sedan.yaml)",
-          read_only=True),
-    Param("controller_file", _D["controller_file"],
-          "controller YAML (empty: config/controller.yaml)", read_only=True),
-    Param("schedule", _D["schedule"],
-          "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
-    Param("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
-          "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
-          "every control period (the odometry waits up to a period)", read_only=True),
-    Param("lockstep", False, "tick on the odometry stamped at each multiple of the control "
-          "period once /clock has reached it, the command stamped with it (a simulator in "
-          "lockstep, use_sim_time); trigger is then not used", read_only=True),
-    Param("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
-          "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
-          read_only=True),
+    ParamSpec("vehicle_file", _D["vehicle_file"], "vehicle YAML (empty: config/vehicle_sedan.yaml)",
+              read_only=True),
+    ParamSpec("controller_file", _D["controller_file"],
+              "controller YAML (empty: config/controller.yaml)", read_only=True),
+    ParamSpec("schedule", _D["schedule"],
+              "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
+    ParamSpec("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
+              "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
+              "every control period (the odometry waits up to a period)", read_only=True),
+    ParamSpec("lockstep", False, "tick on the odometry stamped at each multiple of the control "
+              "period once /clock has reached it, the command stamped with it (a simulator in "
+              "lockstep, use_sim_time); trigger is then not used", read_only=True),
+    ParamSpec("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
+              "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
+              read_only=True),
 )
-LIVE = tuple(Param(s.name, s.default, s.description, s.unit, s.low, s.high) for s in SETTINGS) + (
-    Param("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
-          "ticks", 1, 1000),
+LIVE = SETTINGS + (
+    ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
+              "ticks", 1, 1000),
 )
 NODE_ONLY = ("diagnostics_every",)
 COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is reported
@@ -124,15 +124,6 @@ COMMAND_WINDOW = 5.0   # s of the node's clock over which the command rate is re
 # the node profile its executor thread with cProfile from start-up to shutdown and write the
 # statistics there (pstats format)
 PROFILE_ENV = "VMPC_CONTROLLER_PROFILE"
-
-
-def tuning_params(defaults) -> tuple[Param, ...]:
-    out = []
-    for name, key in RETUNABLE.items():
-        f = _FIELD[key]
-        out.append(Param(name, float(getattr(defaults, name)), f.description, f.unit,
-                         f.low if f.low_inclusive else math.nextafter(f.low, math.inf), f.high))
-    return tuple(out)
 
 
 @dataclass
@@ -199,7 +190,7 @@ class VmpcControllerNode(Node):
         if s["trigger"] not in ("timer", "odom"):
             raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
         vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"])
-        self.tuning = tuning_params(params)
+        self.tuning = retunable_specs(params)
         t = declare_all(self, self.tuning)
         self.settings = declare_all(self, LIVE)
         self.loop = CommandLoop(vehicle, params, LoopSettings(
@@ -207,7 +198,9 @@ class VmpcControllerNode(Node):
         self.controller = self.loop.controller
         if t:
             self.controller.retune(**t)  # a params file may override the YAML's weights/limits
-        self.add_on_set_parameters_callback(validator(self.tuning + LIVE, self._apply, self))
+        # a live change: each value checked against its spec (the same ranges as
+        # controller.yaml and the loop's settings), then applied between two ticks
+        handle_changes(self, self.tuning + LIVE, None, self._apply)
         self.period = params.control_period
 
         self.pub_cmd = self.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
@@ -284,21 +277,16 @@ class VmpcControllerNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _apply(self, changes: dict) -> str | None:
-        tuning = {k: v for k, v in changes.items() if k in RETUNABLE}
+    def _apply(self, changes: dict) -> None:
+        """Apply validated changes (post-set: their specs, the ones retune and update_settings
+        check, accepted them)."""
+        tuning = {k: float(v) for k, v in changes.items() if k in RETUNABLE}
         if tuning:
-            try:
-                self.controller.retune(**{k: float(v) for k, v in tuning.items()})
-            except ConfigError as exc:
-                return str(exc)
+            self.controller.retune(**tuning)
         loop = {k: v for k, v in changes.items() if k not in RETUNABLE and k not in NODE_ONLY}
         if loop:
-            try:
-                self.loop.update_settings(**loop)
-            except ValueError as exc:
-                return str(exc)
+            self.loop.update_settings(**loop)
         self.settings.update({k: v for k, v in changes.items() if k not in RETUNABLE})
-        return None
 
     # -- inputs -----------------------------------------------------------------------------
 
