@@ -236,3 +236,28 @@ def test_a_watchdog_tick_does_not_hold_back_the_odometry_that_comes_after_it(odo
         assert len(node.sent) == 3
     assert node.odom_latencies == [r.odom_latency for r in node._reports
                                    if not math.isnan(r.odom_latency)]
+
+
+def test_lockstep_counts_an_odometry_latency_once_when_the_watchdog_reuses_it():
+    """Lockstep: the odometry of t_n is answered (its latency measured); the clock then passes
+    t_{n+1} without its odometry, and the /clock watchdog ticks on the latest odometry, the
+    same one: no second latency for it (it would be the age of the data, not the node's
+    reaction: 20 ms and more)."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    n = make_node("lockstep:=true", "use_sim_time:=true", "diagnostics_every:=1")
+    try:
+        path = built_in("double_lane").path
+        send_path(n, path, 100.0)
+        t0 = 100_000_000_000  # ns, a control instant (a multiple of the 20 ms period)
+        n._on_clock(ClockMsg(clock=ifc.ns_to_stamp(t0)))
+        n._on_odom(serialize_message(odom(n, path, stamp=t0 * 1e-9)))
+        assert len(n.sent) == 1 and n._reports[-1].trigger == "lockstep"
+        assert 0.0 <= n._reports[-1].odom_latency < 1.0
+        n._on_clock(ClockMsg(clock=ifc.ns_to_stamp(t0 + 2 * n._period_ns)))
+        assert len(n.sent) == 2 and n._reports[-1].trigger == "watchdog"
+        assert math.isnan(n._reports[-1].odom_latency)
+        assert len(n.odom_latencies) == 1
+    finally:
+        n.destroy_node()
+        rclpy.try_shutdown()

@@ -249,6 +249,8 @@ def test_one_param_spec_validates_files_settings_and_node_parameters():
     assert mass.problem(math.inf) == "mass = inf is out of range (1, 100000] kg"
     assert mass.problem("heavy") == "mass = 'heavy' is not a number"
     assert mass.problem(True) == "mass = True is not a number"
+    # an integer literal beyond any float (a YAML file may hold one): a reason, no OverflowError
+    assert mass.problem(10 ** 400) == "mass is an integer of 1329 bits: too large a number"
     with pytest.raises(ConfigError, match=r"^v.yaml: mass = 0 is out of range \(1, 100000\] kg$"):
         mass.check(0, "v.yaml")
     assert mass.check(1903, "v.yaml") == 1903.0 and isinstance(mass.check(1903, "v.yaml"), float)

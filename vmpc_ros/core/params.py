@@ -88,6 +88,8 @@ class ParamSpec:
             return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return f"{self.name} = {value!r} is not a number"
+        if isinstance(value, int) and abs(value) > 2 ** 63:  # beyond a float's range too
+            return f"{self.name} is an integer of {value.bit_length()} bits: too large a number"
         bounded = self.low is not None or self.high is not None
         if not math.isfinite(value) and not bounded:
             return f"{self.name} = {value!r} is not finite"

@@ -320,9 +320,11 @@ class VmpcControllerNode(Node):
                 return
             # always answered: an unusable odometry (corrupt, no estimate) is none for the loop
             usable = sample is not None and not unestimated
-            self._odom = _Odom(sample, time.perf_counter(), self._odom_count) if usable else None
-            self._grid_odom = _Odom(sample if usable else None, time.perf_counter(),
-                                    self._odom_count, t)
+            grid = _Odom(sample if usable else None, time.perf_counter(), self._odom_count, t)
+            # one record for both: a watchdog tick on the latest odometry then knows whether
+            # its command (and latency) has gone out already
+            self._odom = grid if usable else None
+            self._grid_odom = grid
             self._lockstep_tick()
             return
         if sample is None or unestimated:
