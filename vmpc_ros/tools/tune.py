@@ -168,6 +168,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         study.run_trials(st, args.trials, tree, study.SearchSpace(), evaluate, on_trial)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted: {len(study.rows(st))} trials kept in "
+              f"{args.out / 'study.db'}; the same command resumes, --trials 0 writes the "
+              "outputs", file=sys.stderr)
+        return 130
     finally:
         remote.__exit__(None, None, None)
     trials = study.rows(st)

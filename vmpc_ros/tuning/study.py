@@ -96,7 +96,9 @@ def create_study(storage_path: str, seed: int):
     `seed` plus the number of trials already there, so that a resumed study does not repeat
     the first trials' draws."""
     import optuna
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # errors only: a trial that raises (Ctrl-C included) is re-raised by optimize, and its
+    # warning would print the traceback a second time
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     storage = f"sqlite:///{storage_path}"
     done = 0
     try:
