@@ -18,6 +18,23 @@ from dataclasses import dataclass
 import can
 
 from vmpc_ros.can.codec import Frame
+from vmpc_ros.core.params import ParamSpec
+
+# the parameters of every node on the MCU's bus (can_bridge, mcu_emulator): the link's
+# interface and channel, the DBC file and its three messages
+BUS_PARAMS = (
+    ParamSpec("interface", "socketcan", "python-can interface (socketcan on the chassis and in the "
+              "vcan tests; virtual for in-process tests only)", read_only=True),
+    ParamSpec("channel", "can0", "CAN channel (can0, vcan0)", read_only=True),
+    ParamSpec("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
+              read_only=True),
+    ParamSpec("command_message", "VMPC_COMMAND", "DBC message of the command frame",
+              read_only=True),
+    ParamSpec("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat frame",
+              read_only=True),
+    ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
+              read_only=True),
+)
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ from std_srvs.srv import Trigger
 
 from vmpc_ros.can.codec import DbcError, McuCodec
 from vmpc_ros.can.foreign import ForeignFrameCounter
-from vmpc_ros.can.link import CanLink
+from vmpc_ros.can.link import BUS_PARAMS, CanLink
 from vmpc_ros.can.monitor import ReceiveMonitor
 from vmpc_ros.can.supervisor import CommandSupervisor, SafetyLimits
 from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
@@ -65,17 +65,7 @@ from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import declare_all
 
 PARAMS = (
-    ParamSpec("interface", "socketcan", "python-can interface (socketcan on the chassis and in the "
-              "vcan tests; virtual for in-process tests only)", read_only=True),
-    ParamSpec("channel", "can0", "CAN channel (can0, vcan0)", read_only=True),
-    ParamSpec("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
-              read_only=True),
-    ParamSpec("command_message", "VMPC_COMMAND", "DBC message of the command frame",
-              read_only=True),
-    ParamSpec("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat frame",
-              read_only=True),
-    ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
-              read_only=True),
+    *BUS_PARAMS,
     ParamSpec("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML whose max_steer_angle and "
               "max_steer_rate bound the steering target", read_only=True),
     ParamSpec("max_speed", 10.0, "speed target bound (also bounded by the DBC range)", "m/s",

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from vmpc_ros.can.codec import DbcError, FrameError, McuCodec
-from vmpc_ros.can.link import CanLink
+from vmpc_ros.can.link import BUS_PARAMS, CanLink
 from vmpc_ros.can.mcu_model import McuModel, McuModelParams
 from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.ros import interfaces as ifc
@@ -45,16 +45,7 @@ def _names(text: str) -> set[str]:
 
 
 PARAMS = (
-    ParamSpec("interface", "socketcan", "python-can interface", read_only=True),
-    ParamSpec("channel", "can0", "CAN channel", read_only=True),
-    ParamSpec("dbc_file", "mcu_chassis.dbc", "the MCU protocol (a name in config/ or a path)",
-              read_only=True),
-    ParamSpec("command_message", "VMPC_COMMAND", "DBC message of the command frame",
-              read_only=True),
-    ParamSpec("heartbeat_message", "VMPC_HEARTBEAT", "DBC message of the heartbeat",
-              read_only=True),
-    ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the feedback frame",
-              read_only=True),
+    *BUS_PARAMS,
     ParamSpec("feedback_period", 0.0, "feedback period; 0 = the DBC's GenMsgCycleTime", "s", 0.0,
               1.0, read_only=True),
     ParamSpec("vehicle_file", "vehicle_chassis.yaml", "vehicle YAML: the servo's angle and rate "
