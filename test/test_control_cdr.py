@@ -58,6 +58,16 @@ def test_odometry_is_read_as_rclpy_serializes_it(frame, child):
         assert values[cc.TWIST_COVARIANCE] == tuple(m.twist.covariance.tolist())
 
 
+def test_the_message_fallback_gives_the_same_values():
+    # odometry_of_message reads a message rclpy deserialized (the fallback for bytes odometry()
+    # cannot read): bit for bit what odometry() reads from the same message's bytes
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        m, v = random_odometry(rng)
+        assert cc.odometry_of_message(m) == cc.odometry(serialize_message(m))
+        assert cc.odometry_of_message(m)[1] == tuple(v.tolist())
+
+
 def test_a_non_finite_value_is_read_as_it_is():
     # the loop refuses it (odom_sample); the decoder must not hide it
     m, _ = random_odometry(np.random.default_rng(1))

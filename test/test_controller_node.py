@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry, Path as PathMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -241,5 +241,96 @@ def test_lockstep_answers_each_control_instant_once_after_clock_and_path(tmp_pat
             assert wait_for(lambda: any(d.message == "stopping: no odometry" for d in diags), 15.0)
             triggers = [{kv.key: kv.value for kv in d.values}.get("trigger") for d in diags]
             assert "lockstep" in triggers and "watchdog" in triggers
+        finally:
+            proc.stop()
+
+
+# ---------------------------------------------------------------------------------------------
+# odometry bytes the node's fast reader (control_cdr) cannot read
+
+import struct  # noqa: E402
+
+from rclpy.serialization import serialize_message  # noqa: E402
+
+
+def big_endian_odometry(sec: int, nanosec: int, values) -> bytes:
+    """A nav_msgs/Odometry in big-endian CDR (encapsulation 0x00 0x00), written by hand from
+    the OMG CDR rules (each field aligned to its size after the 4-byte header): valid bytes
+    that rclpy reads and control_cdr, little-endian only, does not."""
+    out = bytearray(b"\x00\x00\x00\x00")
+
+    def align(n):
+        out.extend(bytes((-(len(out) - 4)) % n))
+
+    def string(text):
+        align(4)
+        raw = text.encode() + b"\x00"
+        out.extend(struct.pack(">I", len(raw)) + raw)
+
+    out.extend(struct.pack(">iI", sec, nanosec))
+    string(ifc.MAP_FRAME)
+    string(ifc.BASE_FRAME)
+    align(8)
+    out.extend(struct.pack(">85d", *values))
+    return bytes(out)
+
+
+@pytest.mark.timeout(120)
+def test_odometry_control_cdr_cannot_read_is_decoded_by_rclpy_or_counted(tmp_path):
+    """Big-endian odometry is tracked like any other (rclpy's deserialization, counted as
+    odom_fallback_decoded); bytes neither reads are counted (odom_undecodable, with the reason),
+    the diagnostics WARN, and the odometry timeout stops the vehicle. Reference values: the
+    odometry's 0.2 m lateral offset; config/vmpc_controller.yaml's odom_timeout (0.2 s)."""
+    domain = new_domain_id()
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG),
+                       "-p", "diagnostics_every:=1")
+    with test_node(domain, "probe_odom_bytes") as node:
+        h = Harness(node)
+        h.odom_on = False
+        mode = ["big_endian"]
+        road = h.road
+
+        def raw_odom():
+            stamp = node.get_clock().now().nanoseconds
+            values = [0.0] * 85
+            values[0], values[1] = float(road.x[0]), float(road.y[0]) + 0.2
+            q = ifc.yaw_to_quaternion(float(road.heading[0]))
+            values[3:7] = [q.x, q.y, q.z, q.w]
+            values[43] = SPEED
+            data = big_endian_odometry(stamp // 10**9, stamp % 10**9, values)
+            if mode[0] == "garbage":   # a little-endian odometry cut short
+                data = serialize_message(Odometry())[:100]
+            h.pub_odom.publish(data)   # bytes: published as they are
+
+        node.create_timer(0.02, raw_odom)
+        try:
+            assert wait_for(lambda: h.pub_path.get_subscription_count() > 0, 60.0), proc.log()
+            h.send_path(road)
+
+            def last_values(pred=lambda d: True):
+                for d in reversed(h.diags):
+                    v = {kv.key: kv.value for kv in d.values}
+                    if "odom_undecodable" in v and pred(d):
+                        return d, v
+                return None, {}
+
+            assert wait_for(lambda: last_values(lambda d: d.message == "tracking")[0], 30.0), \
+                proc.log()
+            d, v = last_values(lambda d: d.message == "tracking")
+            assert float(v["e_y_m"]) == pytest.approx(0.2, abs=0.01)
+            assert int(v["odom_fallback_decoded"]) > 0 and v["odom_undecodable"] == "0"
+            assert h.commands[-1][1].steer < 0.0
+            # at the path's speed (after a stall of this busy process: back at max_accel)
+            assert wait_for(lambda: h.commands[-1][1].speed == pytest.approx(SPEED, abs=0.05),
+                            10.0), h.commands[-1]
+
+            mode[0] = "garbage"
+            assert wait_for(lambda: h.commands[-1][1].speed < SPEED - 0.5, 10.0)
+            d, v = last_values(lambda d: "undecodable" in d.message)
+            assert d is not None and d.level == DiagnosticStatus.WARN
+            assert d.message.startswith("stopping: odometry")  # the timeout stops the vehicle
+            assert int(v["odom_undecodable"]) > 0
+            assert "inside the pose and twist" in v["odom_undecodable_reason"]
+            assert "rclpy" in v["odom_undecodable_reason"]
         finally:
             proc.stop()

@@ -1,7 +1,12 @@
 """vmpc_controller: the VMPC path-tracking controller as a ROS 2 node (thin adapter).
 
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link; taken serialized and
-read by `vmpc_ros.ros.control_cdr`), `path` and
+read by `vmpc_ros.ros.control_cdr`; bytes it cannot read, e.g. big-endian CDR, are deserialized
+by rclpy instead and counted, `odom_fallback_decoded`; bytes neither reads are counted,
+`odom_undecodable` with `odom_undecodable_reason`, the diagnostics WARN while the latest
+odometry is such, and they are ignored like a corrupt odometry: the odometry timeout stops the
+vehicle, and in lockstep, where they have no stamp to answer, the /clock watchdog answers the
+instant), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
 and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
 `vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
@@ -92,7 +97,7 @@ from vmpc_ros.loop.command_loop import (
 )
 from vmpc_ros.ros import control_cdr, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
-from vmpc_ros.ros.main import run
+from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
 
@@ -152,6 +157,10 @@ class _Report:
     path: Any                # the ReferencePath the tick used
     schedule: Any            # the controller's schedule of the tick
     rate: tuple[float, float]  # (command rate Hz, largest gap s) at the tick
+    odom_fallback_decoded: int  # odometry messages control_cdr could not read, rclpy could
+    odom_undecodable: int    # ... neither could
+    odom_bad_reason: str     # why the last undecodable one could not be read
+    odom_bad_last: bool      # the latest odometry message was undecodable
 
 
 # lockstep: an odometry stamp this close to a multiple of the period is that instant (a stamp
@@ -249,6 +258,11 @@ class VmpcControllerNode(Node):
         self._gaps: deque[tuple[int, int]] = deque()
         self._odom: _Odom | None = None
         self._odom_count = 0
+        # odometry bytes control_cdr cannot read: decoded by rclpy instead, or by neither
+        self.odom_fallback_decoded = 0
+        self.odom_undecodable = 0
+        self._odom_bad_reason = ""   # why the last undecodable one could not be read
+        self._odom_bad_last = False  # the latest odometry message was undecodable
         self._ticks = 0
         self.last_tick: TickResult | None = None
         # timing, reported in the diagnostics: timer callback start -> command published, and
@@ -293,14 +307,33 @@ class VmpcControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_odom(self, data: bytes) -> None:
-        """A serialized nav_msgs/Odometry (bytes that are not one are ignored like a corrupt
-        odometry)."""
-        self._odom_count += 1
+    def _read_odometry(self, data: bytes) -> tuple[int, tuple[float, ...]] | None:
+        """(stamp ns, values) of a serialized odometry: control_cdr's read, or rclpy's
+        deserialization of bytes it cannot read (counted); None, counted with the reason, for
+        bytes neither reads."""
         try:
-            stamp, v = control_cdr.odometry(data)
-        except CdrError:
+            return control_cdr.odometry(data)
+        except CdrError as exc:
+            reason = str(exc)
+        try:
+            decoded = control_cdr.odometry_of_message(deserialize_message(data, Odometry))
+        except (RuntimeError, ValueError, TypeError) as exc:
+            self.odom_undecodable += 1
+            self._odom_bad_reason = f"{reason}; rclpy: {rcl_message(exc)}"
+            self._odom_bad_last = True
+            return None
+        self.odom_fallback_decoded += 1
+        return decoded
+
+    def _on_odom(self, data: bytes) -> None:
+        """A serialized nav_msgs/Odometry (bytes that cannot be read are counted and ignored
+        like a corrupt odometry: `_read_odometry`)."""
+        self._odom_count += 1
+        decoded = self._read_odometry(data)
+        if decoded is None:
             return
+        self._odom_bad_last = False
+        stamp, v = decoded
         c = control_cdr
         pose_cov, twist_cov = v[c.POSE_COVARIANCE], v[c.TWIST_COVARIANCE]
         sample = odom_sample(stamp, v[c.X], v[c.Y], v[c.QX], v[c.QY], v[c.QZ], v[c.QW],
@@ -464,7 +497,8 @@ class VmpcControllerNode(Node):
                 tick, trigger, odom, self._ticks, tick_time, cpu_time,
                 math.nan if latency is None else latency, loop.speed_command,
                 self.controller.rebuilds, time.monotonic(), loop.path, self.controller.schedule,
-                self._command_rate()))
+                self._command_rate(), self.odom_fallback_decoded, self.odom_undecodable,
+                self._odom_bad_reason, self._odom_bad_last))
             self._reports_ready.trigger()
 
     def publish_reports(self) -> None:
@@ -524,7 +558,11 @@ class VmpcControllerNode(Node):
                   ("trigger", r.trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         rate, gap = r.rate
-        values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}")]
+        values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}"),
+                   ("odom_fallback_decoded", str(r.odom_fallback_decoded)),
+                   ("odom_undecodable", str(r.odom_undecodable))]
+        if r.odom_undecodable:
+            values.append(("odom_undecodable_reason", r.odom_bad_reason))
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),
                        ("solve_time_s", f"{result.solve_time:.6f}"),
@@ -541,6 +579,10 @@ class VmpcControllerNode(Node):
             level, message = DiagnosticStatus.WARN, f"holding steering: {result.status}"
         else:
             level, message = DiagnosticStatus.OK, "tracking"
+        if r.odom_bad_last and level != DiagnosticStatus.ERROR:
+            level = DiagnosticStatus.WARN
+            message = (f"{message}; the latest odometry is undecodable "
+                       f"({r.odom_undecodable} so far): {r.odom_bad_reason}")
         pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))

@@ -5,7 +5,9 @@ rclpy turns a received nav_msgs/Odometry into Python objects (about 57 us on thi
 before the callback runs) and a sensor_msgs/JointState to publish into C structures; the
 controller subscribes to `odom` raw and publishes `command` as bytes instead:
 - `odometry(data)`: the header stamp and the 85 float64 of a serialized nav_msgs/Odometry
-  (one struct unpack, about 2 us);
+  (one struct unpack, about 2 us); it reads little-endian CDR only: valid bytes it cannot read
+  (big-endian CDR, from a big-endian host or another DDS vendor) go through rclpy's
+  deserialization instead, and `odometry_of_message` gives the same values from the message;
 - `CommandBytes`: a serialized command (`vmpc_ros.ros.interfaces.command_to_msg`) whose stamp,
   steering angle and speed are written in place.
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import struct
 
+from vmpc_ros.conventions import stamp_ns
 from vmpc_ros.ros.cdr import CdrError, _Reader
 
 # indices into odometry()'s values
@@ -48,6 +51,16 @@ def odometry(data: bytes) -> tuple[int, tuple[float, ...]]:
     if r.pos + _ODOM_VALUES.size > len(r.buf):
         raise CdrError(f"odometry: {len(r.buf)} bytes end inside the pose and twist")
     return stamp, _ODOM_VALUES.unpack_from(r.buf, r.pos)
+
+
+def odometry_of_message(msg) -> tuple[int, tuple[float, ...]]:
+    """`odometry()`'s (stamp in ns, 85 values) of a nav_msgs/Odometry message object."""
+    stamp, pose, twist = msg.header.stamp, msg.pose, msg.twist
+    p, q = pose.pose.position, pose.pose.orientation
+    lin, ang = twist.twist.linear, twist.twist.angular
+    return stamp_ns(stamp.sec, stamp.nanosec), (
+        p.x, p.y, p.z, q.x, q.y, q.z, q.w, *map(float, pose.covariance),
+        lin.x, lin.y, lin.z, ang.x, ang.y, ang.z, *map(float, twist.covariance))
 
 
 class _ZeroingReader(_Reader):

@@ -29,7 +29,7 @@ from vmpc_ros.ros.parameters import (
 )
 
 
-def _rcl_message(exc: Exception) -> str:
+def rcl_message(exc: Exception) -> str:
     """rcl's error text without its source locations (", at /project/src/...c:415")."""
     return " ".join(str(exc).split(", at /")[0].split())
 
@@ -43,7 +43,7 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
         overrides = parameter_overrides(sys.argv if args is None else args)
         rclpy.init(args=args)
     except (ParamsFileError, _rclpy.RCLError) as exc:
-        print(f"{label}: {_rcl_message(exc)}", file=sys.stderr)
+        print(f"{label}: {rcl_message(exc)}", file=sys.stderr)
         return 1
     node = None
     try:
