@@ -265,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
               f"controller says {f['controller_command_rate_hz']:.1f} Hz, max gap "
               f"{1000 * f['controller_command_max_gap_s']:.1f} ms; {'; '.join(f['messages'])}")
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
