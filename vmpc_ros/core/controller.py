@@ -54,7 +54,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from numbers import Real
 
 import numpy as np
@@ -93,12 +94,33 @@ class StepResult:
     build_time: float            # s: model, discretization, prediction, QP matrices
     solve_time: float            # s: OSQP update + solve
     model_speed: float           # m/s the model was evaluated at (NaN when not evaluated)
-    predicted_outputs: np.ndarray  # (Np, 2) predicted [e_y, e_phi]; empty (0, 2) when no solution
-    predicted_steer: np.ndarray    # (Nc,) planned front wheel angles; empty when no solution
+    # what the predicted outputs and steering are computed from, when first asked for (the
+    # command does not need them; the node's reports every few ticks do): Y_free, Theta, dU of
+    # eq. (22) and u(k-1); None when no solution
+    _prediction: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = field(
+        default=None, repr=False, compare=False)
 
     @property
     def total_time(self) -> float:
         return self.build_time + self.solve_time
+
+    @cached_property
+    def predicted_outputs(self) -> np.ndarray:
+        """(Np, 2) predicted [e_y, e_phi], Y = Y_free + Theta dU (eq. 22); empty (0, 2) when
+        no solution."""
+        if self._prediction is None:
+            return _EMPTY_OUT
+        y_free, theta, du, _ = self._prediction
+        return (y_free + theta @ du).reshape(-1, 2)
+
+    @cached_property
+    def predicted_steer(self) -> np.ndarray:
+        """(Nc,) planned front wheel angles u(k-1) + du_0 + ... + du_i; empty when no
+        solution."""
+        if self._prediction is None:
+            return _EMPTY_U
+        _, _, du, previous = self._prediction
+        return previous + du.cumsum()
 
 
 _EMPTY_OUT = np.zeros((0, 2))
@@ -396,12 +418,11 @@ class PathTrackingController:
         steer = self._limit(previous_steer + du[0], previous_steer)
         self._last_steer = steer
         self.history.record(steer)
-        outputs = (y_free + pm.theta @ du).reshape(-1, 2)
         return StepResult(
             steer=steer, status=sol.status, used_solution=True,
             iterations=sol.iterations, objective=sol.objective, slack=sol.slack,
             build_time=t1 - t0, solve_time=t2 - t1, model_speed=v_model,
-            predicted_outputs=outputs, predicted_steer=previous_steer + du.cumsum(),
+            _prediction=(y_free, pm.theta, du, previous_steer),
         )
 
     def _check_previous_steer(self, previous_steer) -> StepStatus | None:
@@ -456,8 +477,7 @@ class PathTrackingController:
         t2 = now if t2 is None else t2
         return StepResult(steer=steer, status=status, used_solution=False, iterations=iterations,
                           objective=math.nan, slack=math.nan, build_time=t1 - t0,
-                          solve_time=t2 - t1, model_speed=model_speed,
-                          predicted_outputs=_EMPTY_OUT, predicted_steer=_EMPTY_U)
+                          solve_time=t2 - t1, model_speed=model_speed)
 
 
 def _is_real(value) -> bool:
