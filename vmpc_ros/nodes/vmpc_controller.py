@@ -149,6 +149,8 @@ class _Report:
     number: int              # the tick's number (1-based)
     tick_time: float         # s, wall time of the tick up to the command published
     tick_cpu_time: float     # s, its CPU time
+    loop_cpu_time: float     # s, the CPU time of its CommandLoop.tick (the rest: stamping and
+                             # publishing the command)
     odom_latency: float      # s, odometry receipt -> the first command computed from it
                              # published (NaN: none, or a later tick on the same odometry)
     speed_command: float | None
@@ -463,6 +465,7 @@ class VmpcControllerNode(Node):
         if received_age is None:
             received_age = 0.0 if odom is None else t_start - odom.received
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
+        loop_cpu = time.thread_time() - cpu_start
         sec, nanosec = stamp_parts(now_ns)
         if self._cmd_bytes is not None:
             msg = self._cmd_bytes.set(sec, nanosec, float(tick.steer), float(tick.speed))
@@ -494,7 +497,7 @@ class VmpcControllerNode(Node):
             self._last_reason = tick.stop_reason
             loop = self.loop
             self._reports.append(_Report(
-                tick, trigger, odom, self._ticks, tick_time, cpu_time,
+                tick, trigger, odom, self._ticks, tick_time, cpu_time, loop_cpu,
                 math.nan if latency is None else latency, loop.speed_command,
                 self.controller.rebuilds, time.monotonic(), loop.path, self.controller.schedule,
                 self._command_rate(), self.odom_fallback_decoded, self.odom_undecodable,
@@ -542,6 +545,7 @@ class VmpcControllerNode(Node):
         result, err, reason = tick.step, tick.error, tick.stop_reason
         values = [("tick_time_s", f"{r.tick_time:.6f}"),
                   ("tick_cpu_time_s", f"{r.tick_cpu_time:.6f}"),
+                  ("loop_cpu_time_s", f"{r.loop_cpu_time:.6f}"),
                   ("odom_to_command_s",
                    f"{r.odom_latency:.6f}" if result and not math.isnan(r.odom_latency)
                    else "nan"),

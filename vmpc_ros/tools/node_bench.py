@@ -7,13 +7,15 @@ every tick, and reports for `--seconds` of driving:
         projection, preview, build, solve, speed command, publish), wall time;
   tick_cpu: the same tick's CPU time (what is left once preemption by the other processes of
         the graph on the same cores is taken out);
+  loop_cpu: the part of tick_cpu spent in CommandLoop.tick (the rest is stamping and
+        publishing the command);
   odom_to_command: receipt of an odometry -> the first command computed from it published
         (with `--trigger timer` this includes waiting for the next tick; a watchdog tick that
         reuses an odometry already answered has none: its count is printed);
   step: the controller core's build + solve time of the same ticks (the part of the tick that
         is PathTrackingController.step's QP; it grows on ticks that re-linearize).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
-step, each with median_s, p99_s, max_s, samples).
+step, loop_cpu, each with median_s, p99_s, max_s, samples).
 
 `--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same
 params files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
@@ -95,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from vmpc_ros.ros import interfaces as ifc
-    ticks, cpu, latencies, steps = [], [], [], []
+    ticks, cpu, latencies, steps, loop_cpu = [], [], [], [], []
     triggers: dict[str, int] = {}
     reused = [0]  # ticks on an odometry already answered (no odom_to_command)
 
@@ -106,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                 if v.get("status"):
                     ticks.append(float(v["tick_time_s"]))
                     cpu.append(float(v["tick_cpu_time_s"]))
+                    loop_cpu.append(float(v["loop_cpu_time_s"]))
                     steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
                     if v.get("odom_to_command_s", "nan") != "nan":
@@ -130,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             rclpy.spin_once(node, timeout_sec=0.05)
         ticks.clear()
         cpu.clear()
+        loop_cpu.clear()
         latencies.clear()
         steps.clear()
         triggers.clear()
@@ -149,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                          "(see out/node_bench/logs)")
     result = {name: figures(values) for name, values in
               (("tick", ticks), ("tick_cpu", cpu), ("odom_to_command", latencies),
-               ("step", steps))}
+               ("step", steps), ("loop_cpu", loop_cpu))}
     report(result)
     print(f"{PROG}: ticks by trigger: "
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
