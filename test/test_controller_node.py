@@ -319,6 +319,9 @@ def test_odometry_control_cdr_cannot_read_is_decoded_by_rclpy_or_counted(tmp_pat
             d, v = last_values(lambda d: d.message == "tracking")
             assert float(v["e_y_m"]) == pytest.approx(0.2, abs=0.01)
             assert int(v["odom_fallback_decoded"]) > 0 and v["odom_undecodable"] == "0"
+            # main froze the start-up's objects out of the garbage collector's full collections
+            # (tens of thousands in this process; 0 without gc.freeze)
+            assert int(v["gc_frozen_objects"]) > 10_000
             # the loop's part of the tick's CPU time (both from the same thread clock start)
             assert 0.0 < float(v["loop_cpu_time_s"]) <= float(v["tick_cpu_time_s"])
             assert h.commands[-1][1].steer < 0.0

@@ -21,7 +21,9 @@ command): every `diagnostics_every` ticks (and whenever the stop reason
 changes, so the first tick says why the vehicle stands) the predicted trajectory
 (`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
 stop reason, what triggered the tick; the command rate `command_rate_hz` and the largest gap
-between two commands `command_max_gap_s` over the last 5 s of the node's clock; and the inputs
+between two commands `command_max_gap_s` over the last 5 s of the node's clock; the objects
+that `main` moved to the garbage collector's permanent generation after start-up,
+`gc_frozen_objects`, `ros.main.run`'s `freeze_gc`; and the inputs
 of the tick: its time `tick_ns` and tick number, the header stamp of the odometry it used
 `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, and `odom_key` (its x, y,
 v_x exactly, for a stamp that came several times), so that `vmpc-rerun` can replay a recorded
@@ -65,6 +67,7 @@ A live change is validated in the on-set callback and applied in the post-set ca
 from __future__ import annotations
 
 import cProfile
+import gc
 import math
 import os
 import time
@@ -564,6 +567,7 @@ class VmpcControllerNode(Node):
         rate, gap = r.rate
         values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}"),
                    ("odom_fallback_decoded", str(r.odom_fallback_decoded)),
+                   ("gc_frozen_objects", str(gc.get_freeze_count())),
                    ("odom_undecodable", str(r.odom_undecodable))]
         if r.odom_undecodable:
             values.append(("odom_undecodable_reason", r.odom_bad_reason))
@@ -631,7 +635,7 @@ class VmpcControllerNode(Node):
 
 
 def main(args=None) -> int:
-    return run(VmpcControllerNode, args, name="vmpc_controller")
+    return run(VmpcControllerNode, args, name="vmpc_controller", freeze_gc=True)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ code 0).
 
 from __future__ import annotations
 
+import gc
 import sys
 
 import rclpy
@@ -35,9 +36,13 @@ def rcl_message(exc: Exception) -> str:
 
 
 def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
-        name: str = "") -> int:
+        name: str = "", freeze_gc: bool = False) -> int:
     """Spin node_class until Ctrl-C / SIGTERM (exit code 0). A bad start-up (module
-    docstring) ends it with one line `name: reason` on stderr and exit code 1."""
+    docstring) ends it with one line `name: reason` on stderr and exit code 1. `freeze_gc`:
+    once the node is built, move every object the start-up left to the garbage collector's
+    permanent generation (`gc.freeze`), so that no full collection ever walks them in a
+    callback (in the controller's process, about 61 000 objects: a full collection took
+    54 ms at host load 5)."""
     label = name or node_class.__name__
     try:
         overrides = parameter_overrides(sys.argv if args is None else args)
@@ -48,6 +53,9 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
     node = None
     try:
         node = node_class()
+        if freeze_gc:
+            gc.collect()
+            gc.freeze()
         fqn = node.get_fully_qualified_name()
         for o in unknown_overrides(overrides, fqn, node.has_parameter):
             node.get_logger().warning(
