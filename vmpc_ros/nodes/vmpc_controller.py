@@ -1,7 +1,12 @@
 """vmpc_controller: the VMPC path-tracking controller as a ROS 2 node (thin adapter).
 
 Subscribes `odom` (nav_msgs/Odometry: pose in map, twist in base_link; taken serialized and
-read by `vmpc_ros.ros.control_cdr`), `path` and
+read by `vmpc_ros.ros.control_cdr`; bytes it cannot read, e.g. big-endian CDR, are deserialized
+by rclpy instead and counted, `odom_fallback_decoded`; bytes neither reads are counted,
+`odom_undecodable` with `odom_undecodable_reason`, the diagnostics WARN while the latest
+odometry is such, and they are ignored like a corrupt odometry: the odometry timeout stops the
+vehicle, and in lockstep, where they have no stamp to answer, the /clock watchdog answers the
+instant), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
 and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
 `vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
@@ -16,7 +21,9 @@ command): every `diagnostics_every` ticks (and whenever the stop reason
 changes, so the first tick says why the vehicle stands) the predicted trajectory
 (`predicted_path`) and `diagnostics` (status, build/solve time, iterations, e_y, e_phi, slack,
 stop reason, what triggered the tick; the command rate `command_rate_hz` and the largest gap
-between two commands `command_max_gap_s` over the last 5 s of the node's clock; and the inputs
+between two commands `command_max_gap_s` over the last 5 s of the node's clock; the objects
+that `main` moved to the garbage collector's permanent generation after start-up,
+`gc_frozen_objects`, `ros.main.run`'s `freeze_gc`; and the inputs
 of the tick: its time `tick_ns` and tick number, the header stamp of the odometry it used
 `odom_stamp_ns` and of the path `path_stamp_ns`, integer nanoseconds, and `odom_key` (its x, y,
 v_x exactly, for a stamp that came several times), so that `vmpc-rerun` can replay a recorded
@@ -60,6 +67,7 @@ A live change is validated in the on-set callback and applied in the post-set ca
 from __future__ import annotations
 
 import cProfile
+import gc
 import math
 import os
 import time
@@ -92,7 +100,7 @@ from vmpc_ros.loop.command_loop import (
 )
 from vmpc_ros.ros import control_cdr, interfaces as ifc
 from vmpc_ros.ros.cdr import CdrError
-from vmpc_ros.ros.main import run
+from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
 
@@ -144,6 +152,8 @@ class _Report:
     number: int              # the tick's number (1-based)
     tick_time: float         # s, wall time of the tick up to the command published
     tick_cpu_time: float     # s, its CPU time
+    loop_cpu_time: float     # s, the CPU time of its CommandLoop.tick (the rest: stamping and
+                             # publishing the command)
     odom_latency: float      # s, odometry receipt -> the first command computed from it
                              # published (NaN: none, or a later tick on the same odometry)
     speed_command: float | None
@@ -152,6 +162,10 @@ class _Report:
     path: Any                # the ReferencePath the tick used
     schedule: Any            # the controller's schedule of the tick
     rate: tuple[float, float]  # (command rate Hz, largest gap s) at the tick
+    odom_fallback_decoded: int  # odometry messages control_cdr could not read, rclpy could
+    odom_undecodable: int    # ... neither could
+    odom_bad_reason: str     # why the last undecodable one could not be read
+    odom_bad_last: bool      # the latest odometry message was undecodable
 
 
 # lockstep: an odometry stamp this close to a multiple of the period is that instant (a stamp
@@ -249,6 +263,11 @@ class VmpcControllerNode(Node):
         self._gaps: deque[tuple[int, int]] = deque()
         self._odom: _Odom | None = None
         self._odom_count = 0
+        # odometry bytes control_cdr cannot read: decoded by rclpy instead, or by neither
+        self.odom_fallback_decoded = 0
+        self.odom_undecodable = 0
+        self._odom_bad_reason = ""   # why the last undecodable one could not be read
+        self._odom_bad_last = False  # the latest odometry message was undecodable
         self._ticks = 0
         self.last_tick: TickResult | None = None
         # timing, reported in the diagnostics: timer callback start -> command published, and
@@ -293,14 +312,33 @@ class VmpcControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_odom(self, data: bytes) -> None:
-        """A serialized nav_msgs/Odometry (bytes that are not one are ignored like a corrupt
-        odometry)."""
-        self._odom_count += 1
+    def _read_odometry(self, data: bytes) -> tuple[int, tuple[float, ...]] | None:
+        """(stamp ns, values) of a serialized odometry: control_cdr's read, or rclpy's
+        deserialization of bytes it cannot read (counted); None, counted with the reason, for
+        bytes neither reads."""
         try:
-            stamp, v = control_cdr.odometry(data)
-        except CdrError:
+            return control_cdr.odometry(data)
+        except CdrError as exc:
+            reason = str(exc)
+        try:
+            decoded = control_cdr.odometry_of_message(deserialize_message(data, Odometry))
+        except (RuntimeError, ValueError, TypeError) as exc:
+            self.odom_undecodable += 1
+            self._odom_bad_reason = f"{reason}; rclpy: {rcl_message(exc)}"
+            self._odom_bad_last = True
+            return None
+        self.odom_fallback_decoded += 1
+        return decoded
+
+    def _on_odom(self, data: bytes) -> None:
+        """A serialized nav_msgs/Odometry (bytes that cannot be read are counted and ignored
+        like a corrupt odometry: `_read_odometry`)."""
+        self._odom_count += 1
+        decoded = self._read_odometry(data)
+        if decoded is None:
             return
+        self._odom_bad_last = False
+        stamp, v = decoded
         c = control_cdr
         pose_cov, twist_cov = v[c.POSE_COVARIANCE], v[c.TWIST_COVARIANCE]
         sample = odom_sample(stamp, v[c.X], v[c.Y], v[c.QX], v[c.QY], v[c.QZ], v[c.QW],
@@ -430,6 +468,7 @@ class VmpcControllerNode(Node):
         if received_age is None:
             received_age = 0.0 if odom is None else t_start - odom.received
         tick = self.loop.tick(now_ns, None if odom is None else odom.sample, received_age)
+        loop_cpu = time.thread_time() - cpu_start
         sec, nanosec = stamp_parts(now_ns)
         if self._cmd_bytes is not None:
             msg = self._cmd_bytes.set(sec, nanosec, float(tick.steer), float(tick.speed))
@@ -461,10 +500,11 @@ class VmpcControllerNode(Node):
             self._last_reason = tick.stop_reason
             loop = self.loop
             self._reports.append(_Report(
-                tick, trigger, odom, self._ticks, tick_time, cpu_time,
+                tick, trigger, odom, self._ticks, tick_time, cpu_time, loop_cpu,
                 math.nan if latency is None else latency, loop.speed_command,
                 self.controller.rebuilds, time.monotonic(), loop.path, self.controller.schedule,
-                self._command_rate()))
+                self._command_rate(), self.odom_fallback_decoded, self.odom_undecodable,
+                self._odom_bad_reason, self._odom_bad_last))
             self._reports_ready.trigger()
 
     def publish_reports(self) -> None:
@@ -508,6 +548,7 @@ class VmpcControllerNode(Node):
         result, err, reason = tick.step, tick.error, tick.stop_reason
         values = [("tick_time_s", f"{r.tick_time:.6f}"),
                   ("tick_cpu_time_s", f"{r.tick_cpu_time:.6f}"),
+                  ("loop_cpu_time_s", f"{r.loop_cpu_time:.6f}"),
                   ("odom_to_command_s",
                    f"{r.odom_latency:.6f}" if result and not math.isnan(r.odom_latency)
                    else "nan"),
@@ -524,7 +565,12 @@ class VmpcControllerNode(Node):
                   ("trigger", r.trigger),
                   ("path_stamp_ns", "" if tick.path_stamp_ns is None else str(tick.path_stamp_ns))]
         rate, gap = r.rate
-        values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}")]
+        values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}"),
+                   ("odom_fallback_decoded", str(r.odom_fallback_decoded)),
+                   ("gc_frozen_objects", str(gc.get_freeze_count())),
+                   ("odom_undecodable", str(r.odom_undecodable))]
+        if r.odom_undecodable:
+            values.append(("odom_undecodable_reason", r.odom_bad_reason))
         if result is not None:
             values += [("status", result.status), ("build_time_s", f"{result.build_time:.6f}"),
                        ("solve_time_s", f"{result.solve_time:.6f}"),
@@ -541,6 +587,10 @@ class VmpcControllerNode(Node):
             level, message = DiagnosticStatus.WARN, f"holding steering: {result.status}"
         else:
             level, message = DiagnosticStatus.OK, "tracking"
+        if r.odom_bad_last and level != DiagnosticStatus.ERROR:
+            level = DiagnosticStatus.WARN
+            message = (f"{message}; the latest odometry is undecodable "
+                       f"({r.odom_undecodable} so far): {r.odom_bad_reason}")
         pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))
@@ -585,7 +635,7 @@ class VmpcControllerNode(Node):
 
 
 def main(args=None) -> int:
-    return run(VmpcControllerNode, args, name="vmpc_controller")
+    return run(VmpcControllerNode, args, name="vmpc_controller", freeze_gc=True)
 
 
 if __name__ == "__main__":
