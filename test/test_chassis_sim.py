@@ -381,7 +381,9 @@ def test_lidar_rate_latency_and_noise(sim_graph):
     lidar = Recorder(node, PoseWithCovarianceStamped, "lidar_pose", QOS_DEFAULT)
     gt = Recorder(node, Odometry, "ground_truth", QOS_DEFAULT)
     try:
-        time.sleep(4.5)
+        # 90 poses (9 s of sim time; 4.5 s of wall time at the simulator's 2x real time): a
+        # wait on the count, since a busy host slows the simulation below its real-time factor
+        wait_for(lambda: len(lidar.items) >= 90, 60.0)
     finally:
         node.destroy_subscription(lidar.sub)
         node.destroy_subscription(gt.sub)

@@ -90,7 +90,10 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     # 0.2 m left of the path: steers right, inside the limits; speed held near the profile
     steer = np.array([c[1].steer for c in h.commands[-20:]])
     assert np.all(steer < 0.0) and np.all(np.abs(steer) <= 0.5236)
-    assert h.commands[-1][1].speed == pytest.approx(SPEED, abs=0.05)
+    # (waited for: an odometry stall beyond odom_timeout on a busy host is a safe stop that
+    # ramps the speed down at max_decel until the odometry is back)
+    assert wait_for(lambda: abs(h.commands[-1][1].speed - SPEED) <= 0.05, 10.0), \
+        h.commands[-1][1].speed
     assert wait_for(lambda: any(d.message == "tracking" for d in h.diags), 5.0)
     ok = [d for d in h.diags if d.message == "tracking"][-1]
     values = {kv.key: kv.value for kv in ok.values}
