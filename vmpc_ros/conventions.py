@@ -60,6 +60,8 @@ TOPIC_COMMAND = "command"
 TOPIC_PREDICTED_PATH = "predicted_path"
 TOPIC_DIAGNOSTICS = "diagnostics"
 TOPIC_GROUND_TRUTH = "ground_truth"
+# simulated time (rosgraph_msgs/Clock): absolute, as every ROS node with use_sim_time reads it
+TOPIC_CLOCK = "/clock"
 # CAN side: the measured steering angle and speed from the MCU (can_bridge), and what the MCU
 # emulator drives the simulated chassis with (JointState, the command's convention)
 TOPIC_ACTUATOR_FEEDBACK = "actuator_feedback"

@@ -104,7 +104,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
-from vmpc_ros.conventions import ns_to_seconds, seconds_to_ns, stamp_ns
+from vmpc_ros.conventions import TOPIC_CLOCK, ns_to_seconds, seconds_to_ns, stamp_ns
 from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehicle
 from vmpc_ros.errors import VmpcError
 from vmpc_ros.ros.interfaces import (
@@ -135,7 +135,6 @@ from vmpc_ros.sim.sensors import (
     sensor_generators,
 )
 
-TOPIC_CLOCK = "/clock"
 DEFAULT_VEHICLE = "vehicle_sedan.yaml"
 PLANTS = ("st", "mb")
 MIN_TIMER_PERIOD = 0.001  # s of wall time

@@ -239,7 +239,7 @@ class VmpcControllerNode(Node):
         self._last_reason: str | None = None
         if self.lockstep:
             # before odom: an odometry and a /clock ready together give the tick in _on_odom
-            self.create_subscription(ClockMsg, "/clock", self._on_clock, ifc.QOS_DEFAULT)
+            self.create_subscription(ClockMsg, ifc.TOPIC_CLOCK, self._on_clock, ifc.QOS_DEFAULT)
         # raw: decoded by control_cdr (rclpy's conversion to Python objects costs more)
         self.create_subscription(Odometry, ifc.TOPIC_ODOM, self._on_odom, ifc.QOS_DEFAULT,
                                  raw=True)

@@ -38,6 +38,7 @@ from vmpc_ros.conventions import (  # noqa: F401 - re-exported: a node's one imp
     STEER_JOINT,
     TOPIC_ACTUATOR_COMMAND,
     TOPIC_ACTUATOR_FEEDBACK,
+    TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_DIAGNOSTICS,
     TOPIC_GROUND_TRUTH,

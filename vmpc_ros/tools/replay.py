@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from vmpc_ros.bags.topics import absolute
-from vmpc_ros.conventions import seconds_to_ns, stamp_parts
+from vmpc_ros.conventions import TOPIC_CLOCK, seconds_to_ns, stamp_parts
 from vmpc_ros.tools.cli import fail
 from vmpc_ros.tools.record import message_class, split_ros_args
 
@@ -143,7 +143,7 @@ class _Player:
         self.publishers = {t: node.create_publisher(
             classes[t], args.remaps.get(t, t), offered_qos(reader.topics[t].offered_qos_profiles))
             for t in playable}
-        self.clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
+        self.clock_pub = node.create_publisher(Clock, TOPIC_CLOCK, 10) if args.clock else None
         self.counts = dict.fromkeys(playable, 0)
         self.latched = {t for t, p in self.publishers.items()
                         if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL}
