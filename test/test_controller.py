@@ -370,6 +370,45 @@ def test_speed_scheduled_controller_uses_the_band_of_the_speed(sedan, controller
     assert a.steer == pytest.approx(b.steer, abs=1e-9)
 
 
+def test_a_band_with_its_own_weights_solves_as_a_controller_with_those_weights(
+        sedan, controller_file):
+    # Reference: the same band's schedule alone, with the band's weights as the global ones
+    # (independently built controllers; the QP solutions must agree to the solver tolerance).
+    from vmpc_ros.core.params import SpeedBand
+    params = banded_params(controller_file)
+    low, high = params.speed_bands
+    params = dataclasses.replace(params, speed_bands=(
+        low, SpeedBand(high.up_to, high.schedule, high.control_horizon,
+                       (("weight_steer_increment", 20.0), ("weight_lateral_error", 400.0)))))
+    vmpc = load_controller(controller_file, "vmpc")
+    mpc = dataclasses.replace(load_controller(controller_file, "mpc"), control_horizon=12)
+    x0 = np.array([0.001, 0.0, 0.0, 0.0])  # small: the rate limit (0.012 rad a tick) is not hit
+
+    def steer(p, speed, **retune):
+        ctl = PathTrackingController(sedan, p)
+        if retune:
+            ctl.retune(**retune)
+        n = len(ctl.preview_arc_lengths(0.0, speed))
+        r = ctl.step(x0, speed, np.zeros(n), 0.0)
+        assert r.used_solution and abs(r.steer) < 0.9 * 0.012
+        return r.steer
+
+    own = dataclasses.replace(vmpc, control_horizon=16, weight_steer_increment=20.0,
+                              weight_lateral_error=400.0)
+    assert steer(params, 20.0) == pytest.approx(steer(own, 20.0), abs=1e-9)
+    assert steer(params, 5.0) == pytest.approx(steer(mpc, 5.0), abs=1e-9)  # the global ones
+    # cheaper moves and a heavier e_y: a clearly larger first move than the global weights give
+    global_high = dataclasses.replace(vmpc, control_horizon=16)
+    assert steer(params, 20.0) < 2 * steer(global_high, 20.0) < 0.0
+    # a retune changes the global weights: the band without its own R follows, the band with
+    # its own R keeps it (its own e_y weight as well; a retuned q_phi reaches both)
+    change = dict(weight_steer_increment=5000.0, weight_heading_error=300.0)
+    assert steer(params, 5.0, **change) == pytest.approx(
+        steer(dataclasses.replace(mpc, **change), 5.0), abs=1e-9)
+    assert steer(params, 20.0, **change) == pytest.approx(
+        steer(dataclasses.replace(own, weight_heading_error=300.0), 20.0), abs=1e-9)
+
+
 def test_speed_dependent_bounds_hold_in_every_command(sedan_actuated, controller_file):
     # 100 km/h: |delta| <= (L / v^2 + K_us) 9 m/s^2 = 0.032 rad, rate <= 0.178 rad/s, however
     # far off the path the vehicle is

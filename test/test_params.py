@@ -1,6 +1,7 @@
 """Parameter files: the shipped YAMLs load, and every kind of bad value is named in the error."""
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -206,6 +207,37 @@ def test_speed_scheduled_horizon_parses_and_checks_its_bands(controller_file):
     with pytest.raises(ConfigError,
                        match=r"by_speed\[1\]: expected keys up_to, control_horizon, steps"):
         controller_from_mapping(tree, "banded")
+
+
+def test_a_speed_band_may_carry_its_own_weights(controller_file):
+    # by_speed[i].weights: any of the four global keys; the others stay the file's weights
+    tree = controller_tree()
+    band = tree["schedules"]["vmpc_speed"]["by_speed"][1]
+    band["weights"] = {"steer_increment": 1500.0, "lateral_error": 30}
+    c = controller_from_mapping(tree, "vmpc_speed", "my.yaml")
+    low, high = c.bands
+    assert low.weights == () and high.weights == (("weight_steer_increment", 1500.0),
+                                                  ("weight_lateral_error", 30.0))
+    assert high.weights_of(c) == {"weight_lateral_error": 30.0, "weight_heading_error": 100.0,
+                                  "weight_steer_increment": 1500.0, "weight_slack": 1000.0}
+    assert low.weights_of(c)["weight_steer_increment"] == c.weight_steer_increment == 200.0
+    # the global keys' specs: file, key, value and range in the message
+    band["weights"] = {"steer_increment": 0.0}
+    with pytest.raises(ConfigError, match=re.escape(
+            "my.yaml: schedules.vmpc_speed.by_speed[1]: weights.steer_increment = 0.0 is out "
+            "of range (0, 1e+12] 1/rad^2")):
+        controller_from_mapping(tree, "vmpc_speed", "my.yaml")
+    band["weights"] = {"outputs": "per_time"}
+    with pytest.raises(ConfigError, match=re.escape(
+            "my.yaml: schedules.vmpc_speed.by_speed[1]: unknown key weights.outputs")):
+        controller_from_mapping(tree, "vmpc_speed", "my.yaml")
+    band["weights"] = [1500.0]
+    with pytest.raises(ConfigError, match=r"by_speed\[1\]: weights must be a mapping"):
+        controller_from_mapping(tree, "vmpc_speed", "my.yaml")
+    # checked whichever schedule is picked (as every entry of schedules is)
+    band["weights"] = {"slack": -1.0}
+    with pytest.raises(ConfigError, match=r"weights.slack = -1.0 is out of range"):
+        controller_from_mapping(tree, "mpc", "my.yaml")
 
 
 def test_node_default_schedule_is_the_controller_files_default(controller_file):

@@ -27,6 +27,11 @@ Speed-dependent steering bounds (vehicle `max_lateral_accel`, `max_lateral_jerk`
 them at the model speed; when the speed rises and the previous command lies beyond the new
 angle bound, the bound is relaxed to what the rate limit can reach (the rate limit stays hard).
 
+Speed-scheduled horizons (`ControllerParams.bands`, the paper's Remark 1): one schedule, N_c and
+QP per speed band; a band's own cost weights (Q, R, rho of eq. 23, `SpeedBand.weights`) replace
+the global ones in that band's QP, the global ones (the YAML's `weights`, or `retune`d) serve the
+rest, so a retune of a weight changes only the bands without their own value of it.
+
 Steps 1-3 and the QP's matrices depend on the speed only, so they are redone only when the speed
 has moved by more than `relinearize_speed_change` (a fraction, 1 % by default; 0 re-linearizes
 every tick) since the last build; otherwise a tick costs the free response and one warm-started
@@ -128,7 +133,8 @@ class PathTrackingController:
         self._bands = params.bands
         self._band_tops = [b.up_to for b in self._bands]
         self._horizons: list[dict] = []
-        for band in self._bands:
+        for i, band in enumerate(self._bands):
+            self._band = i  # (_weights reads the band's own weights)
             self._build_horizon(band.schedule, band.control_horizon)
             self._horizons.append({a: getattr(self, a) for a in _HORIZON_ATTRS})
         self._band = 0
@@ -182,8 +188,9 @@ class PathTrackingController:
         factors = None
         if p.output_weighting == "per_time":
             factors = self.schedule.dts / p.control_period
-        return QpWeights(p.weight_lateral_error, p.weight_heading_error,
-                         p.weight_steer_increment, p.weight_slack, factors)
+        w = self._bands[self._band].weights_of(p)  # the band's own, else the global ones
+        return QpWeights(w["weight_lateral_error"], w["weight_heading_error"],
+                         w["weight_steer_increment"], w["weight_slack"], factors)
 
     def _limits(self) -> QpLimits:
         p = self.params
@@ -208,7 +215,8 @@ class PathTrackingController:
 
     def retune(self, **changes: float) -> None:
         """Change weights or limits between ticks (keys: `params.RETUNABLE`, ranges as in the
-        YAML); the QP structure is kept. Raises ConfigError (a ValueError) naming a bad value,
+        YAML); the QP structure is kept. A weight changes the global one: a speed band with its
+        own value of that weight keeps it. Raises ConfigError (a ValueError) naming a bad value,
         and then changes nothing."""
         checked = {key: check_retune(key, value) for key, value in changes.items()}
         self.params = dataclasses.replace(self.params, **checked)

@@ -273,12 +273,31 @@ def check_retune(field: str, value: Any) -> float:
     return _SPEC_BY_KEY[RETUNABLE[field]].check(value, "retune")
 
 
+# the cost weights of eq. (23): YAML key under `weights` -> ControllerParams field
+WEIGHT_FIELDS = {
+    "lateral_error": "weight_lateral_error",
+    "heading_error": "weight_heading_error",
+    "steer_increment": "weight_steer_increment",
+    "slack": "weight_slack",
+}
+
+
 @dataclass(frozen=True)
 class SpeedBand:
-    """One horizon of a speed-scheduled controller: used up to `up_to` m/s."""
+    """One horizon of a speed-scheduled controller: used up to `up_to` m/s. `weights`: the
+    band's own cost weights as (ControllerParams field, value) pairs, e.g.
+    (("weight_steer_increment", 1000.0),); each one given takes the place of the controller's
+    global weight in this band (`weights_of`), the others are the global ones."""
     up_to: float
     schedule: Schedule
     control_horizon: int
+    weights: tuple[tuple[str, float], ...] = ()
+
+    def weights_of(self, params: "ControllerParams") -> dict[str, float]:
+        """The four weights this band uses (field -> value): its own where it has one, else
+        `params`' global weight (the file's `weights`, or a retuned value)."""
+        own = dict(self.weights)
+        return {f: own.get(f, getattr(params, f)) for f in WEIGHT_FIELDS.values()}
 
 
 @dataclass(frozen=True)
@@ -320,6 +339,10 @@ class ControllerParams:
 
     def __post_init__(self) -> None:
         for band in self.bands:
+            unknown = [f for f, _ in band.weights if f not in WEIGHT_FIELDS.values()]
+            if unknown:
+                raise ConfigError(f"{self.name}: band up to {band.up_to:g} m/s: unknown weight "
+                                  f"{unknown[0]} (one of {', '.join(WEIGHT_FIELDS.values())})")
             if band.control_horizon > band.schedule.num_steps:
                 raise ConfigError(f"{self.name}: control_horizon = {band.control_horizon} "
                                   f"exceeds the {band.schedule.num_steps} prediction steps of "
@@ -428,6 +451,23 @@ def schedule_from_list(items: Any, where: str) -> Schedule:
     return Schedule(tuple(steps))
 
 
+def _band_weights(tree: Any, where: str) -> tuple[tuple[str, float], ...]:
+    """A by_speed band's own `weights` (any of the four keys of the file's `weights` but
+    `outputs`), validated with the global keys' specs: (ControllerParams field, value) pairs."""
+    if tree is None:
+        return ()
+    if not isinstance(tree, Mapping) or not tree:
+        raise ConfigError(f"{where}: weights must be a mapping of one or more of "
+                          f"{', '.join(WEIGHT_FIELDS)}; got {tree!r}")
+    out = []
+    for key, value in tree.items():
+        if key not in WEIGHT_FIELDS:
+            raise ConfigError(f"{where}: unknown key weights.{key} (a band may set "
+                              f"{', '.join(WEIGHT_FIELDS)})")
+        out.append((WEIGHT_FIELDS[key], _SPEC_BY_KEY[f"weights.{key}"].check(value, where)))
+    return tuple(out)
+
+
 def _schedule_entry(entry: Any, here: str) -> tuple[Schedule, int | None, list[SpeedBand]]:
     """One entry of `schedules`: (its schedule, its own N_c or None, its speed bands)."""
     horizon_override = None
@@ -440,13 +480,16 @@ def _schedule_entry(entry: Any, here: str) -> tuple[Schedule, int | None, list[S
         up_spec = ParamSpec("up_to", None, "band's top speed", "m/s", 0.1, 100.0)
         for i, band in enumerate(items):
             there = f"{here}.by_speed[{i}]"
-            if not isinstance(band, Mapping) or set(band) != {"up_to", "control_horizon", "steps"}:
-                raise ConfigError(f"{there}: expected keys up_to, control_horizon, steps; "
-                                  f"got {band!r}")
+            required = {"up_to", "control_horizon", "steps"}
+            if not isinstance(band, Mapping) or not required <= set(band) <= required | {
+                    "weights"}:
+                raise ConfigError(f"{there}: expected keys up_to, control_horizon, steps "
+                                  f"(and optionally weights); got {band!r}")
             bands.append(SpeedBand(
                 up_spec.check(band["up_to"], there),
                 schedule_from_list(band["steps"], there),
-                _SPEC_BY_KEY["control_horizon"].check(band["control_horizon"], there)))
+                _SPEC_BY_KEY["control_horizon"].check(band["control_horizon"], there),
+                _band_weights(band.get("weights"), there)))
         horizon_override = bands[0].control_horizon
         entry = None
     elif isinstance(entry, Mapping):  # {steps: [...], control_horizon: N}: its own N_c

@@ -17,6 +17,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from vmpc_ros.tuning.study import WEIGHT_KEYS, TrialRow  # noqa: E402
 
+# table headings of the global weights (other decision variables under their own names)
+HEADINGS = dict(zip(WEIGHT_KEYS, ("q_y", "q_phi", "R", "rho")))
+
 
 def plots(trials: list[TrialRow], front: list[TrialRow], chosen: TrialRow | None,
           directory: Path, title: str) -> list[Path]:
@@ -70,28 +73,30 @@ def plots(trials: list[TrialRow], front: list[TrialRow], chosen: TrialRow | None
     return written
 
 
-def _row(t: TrialRow, tag: str) -> str:
-    w = " | ".join(f"{t.weights[k]:.4g}" for k in WEIGHT_KEYS)
+def _row(t: TrialRow, tag: str, names) -> str:
+    w = " | ".join(f"{t.values[k]:.4g}" for k in names)
     return (f"| {t.number} | {tag} | {w} | {t.max_abs_lateral_error_m:.4f} | "
             f"{t.rms_steer_rate_rad_s:.4f} | {t.failed_runs} |")
 
 
 def markdown(trials: list[TrialRow], front: list[TrialRow], chosen: TrialRow | None,
-             header: list[str]) -> str:
+             header: list[str], names=WEIGHT_KEYS) -> str:
+    names = tuple(names)
+    heads = " | ".join(HEADINGS.get(k, k) for k in names)
     out = ["# vmpc-tune", "", *header, "",
-           "| trial | | q_y | q_phi | R | rho | worst max abs e_y [m] | worst rms steer rate "
-           "[rad/s] | failed runs |", "|---|---|---|---|---|---|---|---|---|"]
+           f"| trial | | {heads} | worst max abs e_y [m] | worst rms steer rate "
+           "[rad/s] | failed runs |", "|---|---|" + "---|" * len(names) + "---|---|---|"]
     start = next((t for t in trials if t.start), None)
     shown = []
     if start is not None:
-        out.append(_row(start, "start, chosen" if chosen is start else "start"))
+        out.append(_row(start, "start, chosen" if chosen is start else "start", names))
         shown.append(start.number)
     if chosen is not None and chosen is not start:
-        out.append(_row(chosen, "chosen"))
+        out.append(_row(chosen, "chosen", names))
         shown.append(chosen.number)
     for t in front:
         if t.number not in shown:
-            out.append(_row(t, "Pareto"))
+            out.append(_row(t, "Pareto", names))
     ok = sum(1 for t in trials if t.failed_runs == 0)
     out += ["", f"{len(trials)} trials, {ok} feasible (every run completed), "
                 f"{len(front)} on the Pareto front.", "", "![Pareto](pareto.png)",
