@@ -5,7 +5,9 @@
 # {steps: [segments], control_horizon: N} to give it its own N_c, or
 # {by_speed: [{up_to: m/s, control_horizon: N, steps: [segments]}, ...]}: one horizon per speed
 # band (the first band whose up_to >= v_x, with 3 % hysteresis at the edges; the last band must
-# reach model.max_speed).
+# reach model.max_speed). A band may add `weights: {steer_increment: ..., ...}` (any of the
+# keys of `weights` below but `outputs`): its own cost weights, in place of the global ones in
+# that band (the node's weight_* parameters set the global ones, not a band's own).
 schedule: vmpc_speed
 schedules:
   # The default: N_s scheduled on speed (the paper's Remark 1) with free moves that reach the

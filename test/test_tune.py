@@ -12,8 +12,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
-from vmpc_ros.core.params import config_dir, load_controller
+from vmpc_ros.core.params import ConfigError, config_dir, load_controller
 from vmpc_ros.loop.command_loop import loop_from_parameters
 from vmpc_ros.tuning import study
 
@@ -73,6 +74,41 @@ def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
                *[a if a != "70" else "50" for a in SUITE])
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "another suite" in proc.stderr
+    # so is another search on the same suite
+    proc = run("vmpc-tune", "--trials", "1", "--out", str(out), "--search", "schedule", *SUITE)
+    assert proc.returncode == 2 and "another search" in proc.stderr, proc.stderr
+
+
+def test_band_search_writes_bands_that_the_node_and_vmpc_eval_load(tmp_path):
+    out = tmp_path / "study"
+    proc = run("vmpc-tune", "--trials", "2", "--out", str(out), "--search", "band-weights",
+               "--search", "schedule", "--steer-rate-ratio", "100", *SUITE)
+    assert proc.returncode == 0, proc.stderr
+    trials = json.loads((out / "trials.json").read_text())
+    assert trials[0]["start"] and trials[0]["by_speed[1].short_steps"] == 16
+    assert "by_speed[0].short_steps" not in trials[0]  # 70 km/h never reaches band 0
+    chosen = min((t for t in trials if t["failed_runs"] == 0),
+                 key=lambda t: t["max_abs_lateral_error_m"])
+    values = {k: v for k, v in chosen.items() if k.startswith("by_speed")}
+    tree = yaml.safe_load((config_dir() / "controller.yaml").read_text())
+    expected = study.controller_of(tree, values)
+    tuned = load_controller(out / "controller.yaml")
+    assert tuned.bands == expected.bands
+    # the node: a params file's weight_* set the global weights; the band's own stay
+    node = loop_from_parameters({"controller_file": str(out / "controller.yaml"),
+                                 "weight_steer_increment": 5000.0})
+    params = node.controller.params
+    assert params.weight_steer_increment == 5000.0
+    assert params.bands[1].weights_of(params)["weight_steer_increment"] == \
+        pytest.approx(chosen["by_speed[1].weights.steer_increment"], rel=1e-12)
+    assert params.bands[0].weights_of(params)["weight_steer_increment"] == 5000.0
+    ev = tmp_path / "eval"
+    proc = run("vmpc-eval", "--controller-config", str(out / "controller.yaml"), "--controller",
+               "default", "--scenario", "double_lane", "--speed-kmh", "70", "--plant", "st",
+               "--sensing", "ideal", "--workers", "1", "--quiet", "--out", str(ev))
+    assert proc.returncode == 0, proc.stderr
+    [rec] = json.loads((ev / "metrics.json").read_text())
+    assert rec["max_abs_lateral_error_m"] == chosen["max_abs_lateral_error_m"]
 
 
 @pytest.mark.parametrize("args, words", [
@@ -81,6 +117,11 @@ def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
     (["--trials", "2", "--speed-kmh", "400"], "--speed-kmh 400 is out of range"),
     (["--trials", "2", "--steer-lag", "0.9"], "--steer-lag 0.9 is out of range"),
     (["--trials", "2", "--plant", "abc"], "unknown plant 'abc'"),
+    (["--trials", "2", "--condition", "highway"], "--condition 'highway' is not ROAD:KMH"),
+    (["--trials", "2", "--condition", "highway:120", "--scenario", "highway"],
+     "--condition replaces --scenario"),
+    (["--trials", "2", "--search", "horizon"], "unknown --search 'horizon'"),
+    (["--trials", "2", "--search", "weights", "--search", "band-weights"], "together"),
     (["--trials", "2", "--controller-config", "/nonexistent.yaml"], "nonexistent.yaml"),
     # nothing listens on port 9 of loopback (discard; no server of the tests uses it)
     (["--trials", "2", "--scenario", "double_lane", "--scheduler", "tcp://127.0.0.1:9"],
@@ -93,6 +134,54 @@ def test_tune_bad_input_exits_2_with_one_line(tmp_path, args, words):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_search_space_covers_the_bands_the_suite_reaches():
+    # config/controller.yaml's vmpc_speed: band 0 up to 16.7 m/s (25 + 8 steps, N_c 28), band 1
+    # up to 45 m/s (16 + 12 steps of 0.1 s, N_c 20); weights 100, 100, 200, 1000
+    tree = yaml.safe_load((config_dir() / "controller.yaml").read_text())
+    high = study.search_space(tree, ["band-weights", "schedule"], [70 / 3.6, 120 / 3.6])
+    assert high.names == tuple(f"by_speed[1].{k}" for k in (
+        "weights.lateral_error", "weights.heading_error", "weights.steer_increment",
+        "weights.slack", "short_steps", "long_steps", "control_horizon", "long_dt"))
+    assert list(high.start().values()) == [100.0, 100.0, 200.0, 1000.0, 16, 12, 20, 0.1]
+    assert all(d.low <= d.start <= d.high for d in high.dimensions)
+    both = study.search_space(tree, ["schedule"], [50 / 3.6, 100 / 3.6])
+    assert [d.name for d in both.dimensions][:4] == [
+        "by_speed[0].short_steps", "by_speed[0].long_steps", "by_speed[0].control_horizon",
+        "by_speed[0].long_dt"]
+    assert both.start()["by_speed[0].short_steps"] == 25 and len(both.dimensions) == 8
+    assert study.search_space(tree, ["weights"], []).names == study.WEIGHT_KEYS
+    for searches, words in ((["weights", "band-weights"], "together"), (["nope"], "unknown"),
+                            ([], "nothing to search")):
+        with pytest.raises(ConfigError, match=words):
+            study.search_space(tree, searches, [20.0])
+    plain = dict(tree, schedule="vmpc")  # no speed bands
+    with pytest.raises(ConfigError, match="needs a by_speed schedule"):
+        study.search_space(plain, ["schedule"], [20.0])
+
+
+def test_apply_writes_a_band_and_caps_its_control_horizon():
+    tree = yaml.safe_load((config_dir() / "controller.yaml").read_text())
+    values = {"by_speed[1].weights.steer_increment": 1234.5, "by_speed[1].short_steps": 10,
+              "by_speed[1].long_steps": 5, "by_speed[1].long_dt": 0.17,
+              "by_speed[1].control_horizon": 30}
+    c = study.controller_of(tree, values)
+    low, high = c.bands
+    # band 1: 10 x 0.02 s + 5 x 0.17 s = 1.05 s over 15 points; N_c 30 capped at those 15
+    assert high.schedule.num_steps == 15 and high.control_horizon == 15
+    assert high.schedule.horizon == pytest.approx(10 * 0.02 + 5 * 0.17, abs=1e-12)
+    assert high.weights_of(c) == {"weight_lateral_error": 100.0, "weight_heading_error": 100.0,
+                                  "weight_steer_increment": 1234.5, "weight_slack": 1000.0}
+    # band 0 and the global weights as in the file; the tree passed in is not changed
+    start = load_controller(config_dir() / "controller.yaml")
+    assert low == start.bands[0] and c.weight_steer_increment == start.weight_steer_increment
+    assert tree["schedules"]["vmpc_speed"]["by_speed"][1]["control_horizon"] == 20
+    # the start's values reproduce the start controller (bands' weights = the global ones)
+    space = study.search_space(tree, ["band-weights", "schedule"], [30.0])
+    again = study.controller_of(tree, space.start())
+    assert [(b.schedule, b.control_horizon, b.weights_of(again)) for b in again.bands] == \
+        [(b.schedule, b.control_horizon, b.weights_of(start)) for b in start.bands]
 
 
 def row(n, f1, f2, failed=0, start=False):
