@@ -27,6 +27,28 @@ schedules:
         steps:
           - {count: 16, dt: 0.02, hold: zoh}
           - {count: 12, dt: 0.10, hold: foh}
+  # vmpc_speed with the high band tuned by vmpc-tune (README, "The high speed band's weights and
+  # horizon, tuned on the worst cells": trial 62 of a 63-trial study on highway 100/120 and
+  # double_lane 70 km/h at lag 0.3 s, dead 0.12 s; values as the study wrote them). The low band
+  # is vmpc_speed's; the high band looks 2.37 s ahead in 15 short + 9 long steps of 0.23 s, with
+  # weights of its own (the global `weights` below and the node's weight_* serve the low band).
+  vmpc_speed_tuned:
+    by_speed:
+      - up_to: 16.7
+        control_horizon: 28
+        steps:
+          - {count: 25, dt: 0.02, hold: zoh}
+          - {count: 8, dt: 0.10, hold: foh}
+      - up_to: 45.0
+        control_horizon: 19
+        steps:
+          - {count: 15, dt: 0.02, hold: zoh}
+          - {count: 9, dt: 0.23, hold: foh}
+        weights:
+          lateral_error: 2021.2439029984378
+          heading_error: 14.56915830762926
+          steer_increment: 7229.572193079513
+          slack: 16784.30236612938
   # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
   # T_l = 0.1 s: N_p = 25 prediction points over 1.54 s.
   vmpc:

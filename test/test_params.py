@@ -240,6 +240,23 @@ def test_a_speed_band_may_carry_its_own_weights(controller_file):
         controller_from_mapping(tree, "mpc", "my.yaml")
 
 
+def test_the_shipped_tuned_schedule_changes_only_the_high_band(controller_file):
+    # config/controller.yaml's vmpc_speed_tuned: vmpc_speed's low band as it is; the high band
+    # as vmpc-tune wrote it (README: 15 x 0.02 s + 9 x 0.23 s, N_c 19, weights of its own)
+    default = load_controller(controller_file, "vmpc_speed")
+    tuned = load_controller(controller_file, "vmpc_speed_tuned")
+    assert tuned.bands[0] == default.bands[0]
+    high = tuned.bands[1]
+    assert high.up_to == default.bands[1].up_to and high.control_horizon == 19
+    assert high.schedule.num_steps == 24
+    assert high.schedule.horizon == pytest.approx(15 * 0.02 + 9 * 0.23, abs=1e-12)
+    w = high.weights_of(tuned)
+    assert w["weight_steer_increment"] == pytest.approx(7229.57, rel=1e-5)
+    assert w["weight_lateral_error"] == pytest.approx(2021.24, rel=1e-5)
+    # the global weights (and thus the low band's) are the default's
+    assert (tuned.weight_steer_increment, tuned.weight_lateral_error) == (200.0, 100.0)
+
+
 def test_node_default_schedule_is_the_controller_files_default(controller_file):
     # vmpc-eval --controller default evaluates what the node runs without a schedule parameter
     from vmpc_ros.loop.command_loop import STRUCTURAL_DEFAULTS
