@@ -28,6 +28,16 @@ def run(tool, *args, timeout=300):
                           timeout=timeout)
 
 
+def evaluate_written(controller_yaml, out):
+    """vmpc-eval's one record of the written controller on the suite's run."""
+    proc = run("vmpc-eval", "--controller-config", str(controller_yaml), "--controller",
+               "default", "--scenario", "double_lane", "--speed-kmh", "70", "--plant", "st",
+               "--sensing", "ideal", "--workers", "1", "--quiet", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    [rec] = json.loads((out / "metrics.json").read_text())
+    return rec
+
+
 def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
     out = tmp_path / "study"
     proc = run("vmpc-tune", "--trials", "2", "--out", str(out), *SUITE)
@@ -53,12 +63,7 @@ def test_tune_writes_a_loadable_controller_and_resumes(tmp_path):
     node = loop_from_parameters({"controller_file": str(out / "controller.yaml")})
     assert node.controller.params.weight_steer_increment == \
         pytest.approx(chosen["steer_increment"], rel=1e-12)
-    ev = tmp_path / "eval"
-    proc = run("vmpc-eval", "--controller-config", str(out / "controller.yaml"), "--controller",
-               "default", "--scenario", "double_lane", "--speed-kmh", "70", "--plant", "st",
-               "--sensing", "ideal", "--workers", "1", "--quiet", "--out", str(ev))
-    assert proc.returncode == 0, proc.stderr
-    [rec] = json.loads((ev / "metrics.json").read_text())
+    rec = evaluate_written(out / "controller.yaml", tmp_path / "eval")
     # the trial's score is this very run's metrics (one run in the suite: worst = its own)
     assert rec["max_abs_lateral_error_m"] == chosen["max_abs_lateral_error_m"]
     assert rec["rms_steer_rate_rad_s"] == chosen["rms_steer_rate_rad_s"]
@@ -102,12 +107,7 @@ def test_band_search_writes_bands_that_the_node_and_vmpc_eval_load(tmp_path):
     assert params.bands[1].weights_of(params)["weight_steer_increment"] == \
         pytest.approx(chosen["by_speed[1].weights.steer_increment"], rel=1e-12)
     assert params.bands[0].weights_of(params)["weight_steer_increment"] == 5000.0
-    ev = tmp_path / "eval"
-    proc = run("vmpc-eval", "--controller-config", str(out / "controller.yaml"), "--controller",
-               "default", "--scenario", "double_lane", "--speed-kmh", "70", "--plant", "st",
-               "--sensing", "ideal", "--workers", "1", "--quiet", "--out", str(ev))
-    assert proc.returncode == 0, proc.stderr
-    [rec] = json.loads((ev / "metrics.json").read_text())
+    rec = evaluate_written(out / "controller.yaml", tmp_path / "eval")
     assert rec["max_abs_lateral_error_m"] == chosen["max_abs_lateral_error_m"]
 
 
