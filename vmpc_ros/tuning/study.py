@@ -36,9 +36,14 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping
 
-from vmpc_ros.core.params import ConfigError, ControllerParams, controller_from_mapping
+from vmpc_ros.core.params import (
+    WEIGHT_FIELDS,
+    ConfigError,
+    ControllerParams,
+    controller_from_mapping,
+)
 
-WEIGHT_KEYS = ("lateral_error", "heading_error", "steer_increment", "slack")
+WEIGHT_KEYS = tuple(WEIGHT_FIELDS)  # lateral_error, heading_error, steer_increment, slack
 STUDY_NAME = "vmpc-tune"
 SEARCHES = ("weights", "band-weights", "schedule")
 # log-uniform bounds of each weight (units as in config/controller.yaml `weights`)
@@ -151,7 +156,7 @@ def search_space(tree: Mapping[str, Any], searches: Iterable[str],
     start = controller_from_mapping(tree)
     dims: list[Dimension] = []
     if "weights" in searches:
-        for key, field in zip(WEIGHT_KEYS, _fields()):
+        for key, field in WEIGHT_FIELDS.items():
             value = float(getattr(start, field))
             dims.append(Dimension(key, *_widened(*WEIGHT_BOUNDS[key], value), value))
     band_search = [s for s in searches if s != "weights"]
@@ -165,7 +170,7 @@ def search_space(tree: Mapping[str, Any], searches: Iterable[str],
             band, pre = start.bands[i], _band_prefix(i)
             if "band-weights" in searches:
                 own = band.weights_of(start)
-                for key, field in zip(WEIGHT_KEYS, _fields()):
+                for key, field in WEIGHT_FIELDS.items():
                     dims.append(Dimension(pre + "weights." + key,
                                           *_widened(*WEIGHT_BOUNDS[key], own[field]),
                                           own[field]))
@@ -191,11 +196,6 @@ def search_space(tree: Mapping[str, Any], searches: Iterable[str],
                                           f"multiple of {LONG_DT_STEP:g} s")
                     dims.append(Dimension(pre + "long_dt", low, high, dt, step=LONG_DT_STEP))
     return SearchSpace(tuple(dims), searches)
-
-
-def _fields() -> tuple[str, ...]:
-    return ("weight_lateral_error", "weight_heading_error", "weight_steer_increment",
-            "weight_slack")
 
 
 def band_of(params: ControllerParams, speed: float) -> int:
@@ -236,21 +236,11 @@ def apply(tree: Mapping[str, Any], values: Mapping[str, float]) -> dict:
     return out
 
 
-def with_weights(tree: Mapping[str, Any], weights: Mapping[str, float]) -> dict:
-    """A copy of a controller YAML tree with `weights.<key>` replaced (the global weights)."""
-    return apply(tree, {k: v for k, v in weights.items() if k in WEIGHT_KEYS})
-
-
 def controller_of(tree: Mapping[str, Any], values: Mapping[str, float],
                   where: str = "vmpc-tune") -> ControllerParams:
     """The `schedule:` controller of the tree with these decision variables, validated
     (vmpc_ros.core.params; ConfigError names the key)."""
     return controller_from_mapping(apply(tree, values), None, where)
-
-
-def start_weights(tree: Mapping[str, Any]) -> dict[str, float]:
-    c = controller_from_mapping(tree)
-    return {k: float(getattr(c, f)) for k, f in zip(WEIGHT_KEYS, _fields())}
 
 
 def score(records: list[dict]) -> Score:
