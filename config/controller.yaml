@@ -44,11 +44,8 @@ schedules:
         steps:
           - {count: 15, dt: 0.02, hold: zoh}
           - {count: 9, dt: 0.23, hold: foh}
-        weights:
-          lateral_error: 2021.2439029984378
-          heading_error: 14.56915830762926
-          steer_increment: 7229.572193079513
-          slack: 16784.30236612938
+        weights: {steer_increment: 7229.572193079513, lateral_error: 2021.2439029984378,
+                  heading_error: 14.56915830762926, slack: 16784.30236612938}
   # Table 2: N_s = 12 short ZOH steps of T_s = 0.02 s, then N_p - N_s = 13 long FOH steps of
   # T_l = 0.1 s: N_p = 25 prediction points over 1.54 s.
   vmpc:
