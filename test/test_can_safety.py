@@ -418,3 +418,40 @@ def test_mcu_model_takes_over_a_rolling_vehicle():
     assert m.speed == pytest.approx(4.0 + 1.5 * 0.02)  # from the measured speed, not from 0
     m.measure_speed(3.0)                                 # later measurements: feedback only
     assert m.speed == pytest.approx(4.03) and m.feedback(1).speed == 3.0
+
+
+def test_restart_commanding_forgets_command_and_target_keeps_engagement(sup):
+    """The bridge's activate after a pause (supervisor docstring): the command before the
+    pause is not taken up again (even within command_timeout), the steering starts from the
+    measured angle, and a disengagement stays."""
+    sup.on_command(0.3, 5.0, 0.0)
+    for i in range(1, 5):  # frames at 0.02 (dt 0: the measured angle), 0.04, 0.06, 0.08
+        sup.on_feedback(FB_OK, i * 0.02)
+        sup.decide(i * 0.02)
+    # steering walks from 0.05 towards 0.3 at 0.8 rad/s: 0.016 per 0.02 s, 4 steps by 0.1 s
+    assert sup.decide(0.1).request.steer == pytest.approx(0.05 + 4 * 0.016, abs=1e-12)
+    sup.restart_commanding()
+    d = sup.decide(0.11)  # 0.11 s after the command: fresh by its age, but forgotten
+    assert (d.state, d.reason) == ("stopping", "no command yet")
+    assert d.request == ActuatorRequest(0.05, 0.0, True, True, True)  # the measured angle
+    sup.disengage(0.12)
+    sup.restart_commanding()
+    assert sup.decide(0.13).state == "disengaged"
+
+
+def test_open_checked_names_the_bus():
+    """The configure's bus check: a virtual bus opens; an interface python-can does not know
+    fails with the interface and channel in the reason, counted, the link left closed."""
+    good = CanLink("virtual", "unit-test-open-checked")
+    assert good.open_checked() is None and good.status().up
+    good.close()
+    bad = CanLink("no-such-interface", "x")
+    reason = bad.open_checked()
+    assert reason.startswith("open no-such-interface:x: ") and bad.failures == 1
+    assert not bad.status().up
+
+
+def test_interface_problem_of_missing_and_up_interfaces():
+    from vmpc_ros.can.link import interface_problem
+    assert interface_problem("lo") is None  # up in every network namespace run-isolated makes
+    assert interface_problem("nosuchcan0") == "interface nosuchcan0: No such device"

@@ -7,10 +7,18 @@ ENETDOWN, interface gone: ENODEV, tx queue full: ENOBUFS, ...) marks the link do
 attempt to open it comes after `backoff_initial`, doubling up to `backoff_max`, and resets to
 `backoff_initial` once a frame was sent again. While down, `send` returns False and `recv`
 sleeps for its timeout and returns None. Safe to use from one sending and one receiving thread.
+
+`open_checked` is the start's check (the bridge's lifecycle configure): it opens the bus at
+once, without the backoff wait, and on socketcan also asks the kernel whether the interface is
+up (SIOCGIFFLAGS, IFF_UP, in the process's own network namespace); it returns why the bus is
+not usable, or None.
 """
 
 from __future__ import annotations
 
+import fcntl
+import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -35,6 +43,23 @@ BUS_PARAMS = (
     ParamSpec("feedback_message", "MCU_FEEDBACK", "DBC message of the MCU's feedback frame",
               read_only=True),
 )
+
+
+SIOCGIFFLAGS = 0x8913  # <linux/sockios.h>: get an interface's flags
+IFF_UP = 0x1           # <linux/if.h>
+
+
+def interface_problem(channel: str) -> str | None:
+    """Why the network interface `channel` cannot carry frames (missing, or down), or None
+    when it is up."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            answer = fcntl.ioctl(sock, SIOCGIFFLAGS,
+                                 struct.pack("16sH14x", channel.encode()[:15], 0))
+    except OSError as exc:
+        return f"interface {channel}: {exc.strerror or exc}"
+    flags = struct.unpack_from("16sH", answer)[1]
+    return None if flags & IFF_UP else f"interface {channel} is down"
 
 
 @dataclass(frozen=True)
@@ -71,13 +96,30 @@ class CanLink:
             now = self._clock()
             if now < self._next_open:
                 return None
-            try:
-                self._bus = can.Bus(interface=self.interface, channel=self.channel,
-                                    **self._kwargs)
-                self.opens += 1
-            except Exception as exc:  # python-can raises CanError, OSError, ValueError...
-                self._fail_locked(f"open {self.interface}:{self.channel}: {exc}")
+            self._open_locked()
             return self._bus
+
+    def _open_locked(self) -> bool:
+        try:
+            self._bus = can.Bus(interface=self.interface, channel=self.channel, **self._kwargs)
+        except Exception as exc:  # python-can raises CanError, OSError, ValueError...
+            self._fail_locked(f"open {self.interface}:{self.channel}: {exc}")
+            return False
+        self.opens += 1
+        return True
+
+    def open_checked(self) -> str | None:
+        """Open the bus now (module docstring); returns why it is not usable, or None. A
+        failure counts, and leaves the link closed with its backoff started."""
+        with self._lock:
+            if self._bus is None and not self._open_locked():
+                return self.last_error
+            if self.interface == "socketcan":
+                problem = interface_problem(self.channel)
+                if problem is not None:
+                    self._fail_locked(f"open {self.interface}:{self.channel}: {problem}")
+                    return self.last_error
+        return None
 
     def _fail_locked(self, message: str) -> None:
         self.failures += 1

@@ -36,6 +36,11 @@ previous one stays, and ages); the request is finite by construction.
 
 A leaving bridge's last frames (`stop_request`): stop, speed 0, steering held, both enabled
 (the MCU brakes); nothing enabled while disengaged or before any feedback.
+
+`restart_commanding` is a bridge's return to sending (its lifecycle activate) after a pause in
+which it sent nothing: the last command is forgotten ("no command yet" until the next one),
+the steering starts again from the measured angle, and the enable timers start with the next
+frame. The engagement is kept: a pause is not a re-engage.
 """
 
 from __future__ import annotations
@@ -149,6 +154,13 @@ class CommandSupervisor:
     def _disengage(self, cause: str, reason: str, now: float) -> None:
         self.disengagement = Disengagement(cause, reason, now)
         self._target = None
+
+    def restart_commanding(self) -> None:
+        """Forget the command, the steering target and the enable timers (module docstring)."""
+        self._command, self._command_time = None, -math.inf
+        self._target = None
+        self._last_frame_time = None
+        self._asked_since = {"steer": None, "drive": None}
 
     def command_age(self, now: float) -> float:
         return now - self._command_time

@@ -4,6 +4,34 @@
 Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridge`), node name
 `can_bridge`: `ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file config/can_bridge.yaml`.
 
+A managed (lifecycle) node, rclpy.lifecycle (services `~/change_state`, `~/get_state`, ...;
+`ros2 lifecycle set /can_bridge <transition>`):
+- configure: reads the DBC and the vehicle file and opens the bus, checking it (python-can
+  opens it; on socketcan the interface must exist and be up). A problem fails the transition,
+  with one line naming the file, the key or the bus (logged, in the diagnostics'
+  `last_transition_error`); the node stays unconfigured. The receiving thread starts: the
+  supervisor follows the MCU's feedback from here on (`actuator_feedback` is published only
+  while active).
+- activate: the sending thread starts; commands reach the MCU. The supervisor forgets any
+  earlier command and steering target (the first frames hold the measured angle, "no command
+  yet", until a command arrives); the engagement is kept (a take-over still needs ~/engage).
+- deactivate: the sending thread ends, then the two stop frames of a leaving bridge go out
+  (stop request, speed 0, steering held, both enabled; nothing enabled while disengaged), and
+  from then on no frame at all: the MCU stops by its own command timeout, as after a bridge
+  that left. Commands received while not active are dropped, never framed later.
+- cleanup: receiving ends, the bus is closed. shutdown, from any state, and the node's
+  destruction (Ctrl-C, SIGTERM): the stop frames if active, then the bus closed.
+`autostart` (default true) makes the node configure and activate itself at start-up, so that
+`ros2 run`, vmpc-bringup and launch files without a lifecycle manager behave as before: there
+a file problem (DBC, vehicle file) ends the node with its one-line reason and exit code 1, and
+a bus problem (no such interface, interface down) is retried, configure after configure, with
+the reconnect backoff, ERROR "CAN bus down: ..." in the diagnostics meanwhile (a USB adapter
+plugged in late, an interface brought up after the node). With `autostart: false` a manager
+(nav2_lifecycle_manager, a launch file's lifecycle events, `ros2 lifecycle set`) drives the
+transitions. The diagnostics are published in every state (`lifecycle_state`; WARN while
+unconfigured or inactive).
+
+While active:
 - Subscribes `command` (sensor_msgs/JointState, vmpc_ros.ros.interfaces convention: position of
   `front_wheel_angle` [rad], velocity of `drive` [m/s]).
 - Sends the DBC's command frame every `command_period` (0 = the DBC's GenMsgCycleTime; 20 ms in
@@ -19,10 +47,10 @@ Executable `vmpc_can_bridge` (python-can owns the console script name `can_bridg
 - Driver take-over (vmpc_ros.can.supervisor): an MCU in manual override, or an enable the
   bridge asked for that the MCU reports off after `enable_timeout`, disengages the bridge: its
   frames enable nothing (StopRequest 1, speed 0) until a deliberate re-engage, the service
-  `~/engage` (std_srvs/Trigger; refused, with the reason, while the MCU is in manual override
-  or silent). `~/disengage` (std_srvs/Trigger) disengages on request. `~/engaged`
-  (std_msgs/Bool, latched) says which, on every change. `engage_at_start` (default true): the
-  node's start is the engage.
+  `~/engage` (std_srvs/Trigger; refused, with the reason, while not active, while the MCU is
+  in manual override or silent). `~/disengage` (std_srvs/Trigger) disengages on request.
+  `~/engaged` (std_msgs/Bool, latched) says which, on every change. `engage_at_start`
+  (default true): the configure is the engage.
 - A receiving thread decodes the feedback frame and publishes `actuator_feedback`
   (sensor_msgs/JointState: position of `front_wheel_angle` = measured angle [rad], velocity of
   `drive` = measured speed [m/s], stamped at receipt with the node clock).
@@ -49,7 +77,8 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -88,6 +117,9 @@ PARAMS = (
               0.01, 10.0, read_only=True),
     ParamSpec("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
               read_only=True),
+    ParamSpec("autostart", True, "configure and activate at start-up, as before lifecycle "
+              "management (false: wait for the lifecycle transitions of a manager)",
+              read_only=True),
     ParamSpec("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
               0.05, 60.0, read_only=True),
 )
@@ -97,57 +129,31 @@ PARAMS = (
 HEARTBEAT_STATES = {"disengaged": "init"}
 
 
-class CanBridgeNode(Node):
-    def __init__(self):
-        super().__init__("can_bridge")
-        p = declare_all(self, PARAMS)
-        try:
-            self.codec = McuCodec(config_file(p["dbc_file"]), p["command_message"],
-                                  p["heartbeat_message"], p["feedback_message"])
-        except DbcError as exc:
-            raise ConfigError(str(exc)) from None
-        vehicle = load_vehicle(config_file(p["vehicle_file"]))
-        low, high = self.codec.steer_range
-        limits = SafetyLimits(
-            max_steer=min(vehicle.max_steer_angle, -low, high),
-            max_steer_rate=vehicle.max_steer_rate,
-            max_speed=min(p["max_speed"], self.codec.speed_range[1]),
-            command_timeout=p["command_timeout"], feedback_timeout=p["feedback_timeout"],
-            enable_timeout=p["enable_timeout"])
-        self.period = self.codec.command.period(p["command_period"])
-        self.heartbeat_period = self.codec.heartbeat.period(p["heartbeat_period"])
-        self.send_on_command = p["send_on_command"]
-        self.supervisor = CommandSupervisor(limits, engaged=p["engage_at_start"])
-        self.monitor = ReceiveMonitor(self.codec)
-        bus_options = {"receive_own_messages": False}
-        self.foreign = None
-        if p["interface"] == "socketcan":
-            # only the feedback frame reaches the bus in Python; the rest of the traffic is
-            # counted in batches by a raw socket of its own (vmpc_ros/can/foreign.py)
-            bus_options["can_filters"] = [{"can_id": self.codec.feedback.frame_id,
-                                           "can_mask": 0x7FF, "extended": False}]
-            self.foreign = ForeignFrameCounter(p["channel"], {
-                self.codec.command.frame_id, self.codec.heartbeat.frame_id,
-                self.codec.feedback.frame_id})
-        self.link = CanLink(p["interface"], p["channel"], p["reconnect_backoff_initial"],
-                            p["reconnect_backoff_max"], **bus_options)
+class CanBridgeNode(LifecycleNode):
+    def __init__(self, **node_options):
+        super().__init__("can_bridge", **node_options)
+        self.p = p = declare_all(self, PARAMS)
         self._lock = threading.Lock()
         self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._fresh_since: float | None = None  # receipt time of a command not yet framed
-        self._latencies: list[float] = []
-        self._refused = 0
-        self._last_refusal = ""
-        self._decision = None
-        self._feedback = None
-        self._counter = self._hb_counter = 0
-        self._thread_errors = 0
-        self._last_thread_error = ""
-        self._last_frame_sent = -float("inf")
-        self._engaged_published: bool | None = None
+        self._stop_send = threading.Event()
+        self._stop_receive = threading.Event()
+        self._sender: threading.Thread | None = None
+        self._receiver: threading.Thread | None = None
+        # the configured resources (None while unconfigured)
+        self.codec = self.supervisor = self.monitor = self.link = self.foreign = None
+        self._active = False
+        self._transition_error = ""        # the last failed transition's reason
+        self._bus_failures = 0             # bus checks of configure that failed
+        self._bus_error = ""
+        self._bus_problem = False          # the last configure failed on the bus, not a file
+        self._autostarting = False
+        self._retry_timer = None           # autostart's next configure after a bus failure
+        self._retry_backoff = p["reconnect_backoff_initial"]
+        self._counter = self._hb_counter = 0  # AliveCounters: they run on across transitions
+        self._reset_bookkeeping()
 
-        self.pub_feedback = self.create_publisher(JointState, ifc.TOPIC_ACTUATOR_FEEDBACK,
-                                                  ifc.QOS_DEFAULT)
+        self.pub_feedback = self.create_lifecycle_publisher(
+            JointState, ifc.TOPIC_ACTUATOR_FEEDBACK, ifc.QOS_DEFAULT)
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                               ifc.QOS_DEFAULT)
         self.create_subscription(JointState, ifc.TOPIC_COMMAND, self._on_command,
@@ -155,23 +161,199 @@ class CanBridgeNode(Node):
         self.pub_engaged = self.create_publisher(Bool, "~/engaged", ifc.QOS_LATCHED)
         self.create_service(Trigger, "~/engage", self._on_engage)
         self.create_service(Trigger, "~/disengage", self._on_disengage)
-        self._publish_engaged()
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._threads = [threading.Thread(target=self._send_loop, name="can_send", daemon=True),
-                         threading.Thread(target=self._receive_loop, name="can_recv",
-                                          daemon=True)]
-        for t in self._threads:
-            t.start()
+        # rclpy 7.1's ~/change_state raises RCLError out of the executor (and ends the node)
+        # for a transition id that is not valid in the current state (activate while
+        # unconfigured): answer it with success false instead, as rcl does for a label
+        change_state = self._service_change_state.callback
+
+        def refuse_invalid(request, response):
+            try:
+                return change_state(request, response)
+            except _rclpy.RCLError:
+                response.success = False
+                return response
+
+        self._service_change_state.callback = refuse_invalid
+        if p["autostart"]:
+            self._autostart()
+
+    def _reset_bookkeeping(self) -> None:
+        self._fresh_since: float | None = None  # receipt time of a command not yet framed
+        self._latencies: list[float] = []
+        self._refused = 0
+        self._last_refusal = ""
+        self._decision = None
+        self._feedback = None
+        self._thread_errors = 0
+        self._last_thread_error = ""
+        self._last_frame_sent = -float("inf")
+        self._engaged_published: bool | None = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def _autostart(self) -> None:
+        """configure + activate (module docstring): a file problem ends the node with its
+        reason, a bus problem is retried with the reconnect backoff."""
+        if self._retry_timer is not None:
+            self._retry_timer.cancel()
+            self.destroy_timer(self._retry_timer)
+            self._retry_timer = None
+        if self.codec is not None:  # configured meanwhile by a lifecycle manager
+            return
+        self._autostarting = True
+        try:
+            configured = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            if configured:
+                if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                    raise ConfigError(self._transition_error)
+                return
+        finally:
+            self._autostarting = False
+        if not self._bus_problem:  # a file does not mend itself: end the node
+            raise ConfigError(self._transition_error.removeprefix("configure failed: "))
+        if self._bus_failures == 1:
+            self.get_logger().error(f"{self._transition_error}; configure retried with backoff "
+                                    f"up to {self.p['reconnect_backoff_max']:g} s (autostart)")
+        delay, self._retry_backoff = self._retry_backoff, min(
+            2.0 * self._retry_backoff, self.p["reconnect_backoff_max"])
+        self._retry_timer = self.create_timer(delay, self._autostart)
+
+    def _failed(self, transition: str, reason: str) -> TransitionCallbackReturn:
+        self._transition_error = f"{transition} failed: {reason}"
+        if not self._autostarting:
+            self.get_logger().error(self._transition_error)
+        return TransitionCallbackReturn.FAILURE
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Read the DBC and the vehicle file, open and check the bus, start receiving."""
+        p = self.p
+        try:
+            codec = McuCodec(config_file(p["dbc_file"]), p["command_message"],
+                             p["heartbeat_message"], p["feedback_message"])
+            vehicle = load_vehicle(config_file(p["vehicle_file"]))
+            low, high = codec.steer_range
+            limits = SafetyLimits(
+                max_steer=min(vehicle.max_steer_angle, -low, high),
+                max_steer_rate=vehicle.max_steer_rate,
+                max_speed=min(p["max_speed"], codec.speed_range[1]),
+                command_timeout=p["command_timeout"], feedback_timeout=p["feedback_timeout"],
+                enable_timeout=p["enable_timeout"])
+            period = codec.command.period(p["command_period"])
+            heartbeat_period = codec.heartbeat.period(p["heartbeat_period"])
+        except (DbcError, ConfigError, ValueError) as exc:
+            self._bus_problem = False
+            return self._failed("configure", str(exc))
+        bus_options = {"receive_own_messages": False}
+        foreign = None
+        if p["interface"] == "socketcan":
+            # only the feedback frame reaches the bus in Python; the rest of the traffic is
+            # counted in batches by a raw socket of its own (vmpc_ros/can/foreign.py)
+            bus_options["can_filters"] = [{"can_id": codec.feedback.frame_id,
+                                           "can_mask": 0x7FF, "extended": False}]
+            foreign = ForeignFrameCounter(p["channel"], {
+                codec.command.frame_id, codec.heartbeat.frame_id, codec.feedback.frame_id})
+        link = CanLink(p["interface"], p["channel"], p["reconnect_backoff_initial"],
+                       p["reconnect_backoff_max"], **bus_options)
+        problem = link.open_checked()
+        if problem is not None:
+            self._bus_failures += 1
+            self._bus_error, self._bus_problem = problem, True
+            return self._failed("configure", problem)
+        with self._lock:
+            self.codec, self.link, self.foreign = codec, link, foreign
+            self.limits, self.period, self.heartbeat_period = limits, period, heartbeat_period
+            self.send_on_command = p["send_on_command"]
+            self.supervisor = CommandSupervisor(limits, engaged=p["engage_at_start"])
+            self.monitor = ReceiveMonitor(codec)
+            self._reset_bookkeeping()
+            self._transition_error = self._bus_error = ""
+            self._bus_failures = 0
+        self._retry_backoff = p["reconnect_backoff_initial"]
+        self._stop_receive.clear()
+        self._receiver = threading.Thread(target=self._receive_loop, name="can_recv",
+                                          daemon=True)
+        self._receiver.start()
+        self._publish_engaged()
         self.get_logger().info(
-            f"{p['interface']}:{p['channel']}, {self.codec.path.name}: command 0x"
-            f"{self.codec.command.frame_id:X} every {self.period * 1e3:g} ms, feedback 0x"
-            f"{self.codec.feedback.frame_id:X}; |steer| <= {limits.max_steer:g} rad, "
+            f"configured: {p['interface']}:{p['channel']}, {codec.path.name}: command 0x"
+            f"{codec.command.frame_id:X} every {period * 1e3:g} ms, feedback 0x"
+            f"{codec.feedback.frame_id:X}; |steer| <= {limits.max_steer:g} rad, "
             f"speed <= {limits.max_speed:g} m/s")
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start sending: commands reach the MCU from the next frame on."""
+        with self._lock:
+            self.supervisor.restart_commanding()
+            self._fresh_since, self._decision = None, None
+            self._active = True
+        self._stop_send.clear()
+        self._wake.clear()
+        self._sender = threading.Thread(target=self._send_loop, name="can_send", daemon=True)
+        self._sender.start()
+        self.get_logger().info("active: commanding the MCU")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """The stop frames, then no frame at all (the MCU stops by its own timeout)."""
+        self._stop_commanding()
+        self.get_logger().info("inactive: stop frames sent, commanding nothing")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the bus."""
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any state: the stop frames if active, the bus closed if open."""
+        self._release()
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_error(state)
+
+    def _stop_commanding(self) -> None:
+        """End the sending thread, then send the leaving bridge's two stop frames."""
+        sender, self._sender = self._sender, None
+        if sender is None:
+            return
+        with self._lock:
+            self._active = False
+        self._stop_send.set()
+        self._wake.set()
+        sender.join(timeout=5.0)
+        # a last stop request (steering held) rather than the MCU's own timeout
+        with self._lock:
+            held = self.supervisor.stop_request()
+            self._decision = None
+        for _ in range(2):
+            if self.link.send(self.codec.encode_command(held, self._counter)):
+                self._counter += 1
+
+    def _release(self) -> None:
+        """Back to unconfigured: commanding stopped, receiving ended, the bus closed."""
+        self._stop_commanding()
+        receiver, self._receiver = self._receiver, None
+        if receiver is not None:
+            self._stop_receive.set()
+            receiver.join(timeout=5.0)
+        with self._lock:
+            link, foreign = self.link, self.foreign
+            self.codec = self.supervisor = self.monitor = self.link = self.foreign = None
+        if link is not None:
+            link.close()
+        if foreign is not None:
+            foreign.close()
 
     # -- ROS side ---------------------------------------------------------------------------
 
     def _on_command(self, msg: JointState) -> None:
+        if not self._active:  # an inactive bridge takes no command (none is framed later)
+            return
         now = time.monotonic()
         try:
             cmd = ifc.command_from_msg(msg)
@@ -181,6 +363,8 @@ class CanBridgeNode(Node):
                 self._last_refusal = str(exc)
             return
         with self._lock:
+            if not self._active:
+                return
             self.supervisor.on_command(cmd.steer, cmd.speed, now)
             if self._fresh_since is None:
                 self._fresh_since = now
@@ -189,7 +373,10 @@ class CanBridgeNode(Node):
 
     def _on_engage(self, request, response):
         with self._lock:
-            refused = self.supervisor.engage(time.monotonic())
+            if not self._active:
+                refused = f"not active (lifecycle state {self._lifecycle_state()})"
+            else:
+                refused = self.supervisor.engage(time.monotonic())
         response.success = refused is None
         response.message = f"engage refused: {refused}" if refused else "engaged"
         self.get_logger().info(response.message)
@@ -198,6 +385,9 @@ class CanBridgeNode(Node):
 
     def _on_disengage(self, request, response):
         with self._lock:
+            if self.supervisor is None:
+                response.success, response.message = False, "not configured"
+                return response
             self.supervisor.disengage(time.monotonic())
         response.success, response.message = True, "disengaged"
         self.get_logger().info("disengaged on request")
@@ -206,6 +396,8 @@ class CanBridgeNode(Node):
 
     def _publish_engaged(self) -> None:
         with self._lock:
+            if self.supervisor is None:
+                return
             engaged = self.supervisor.engaged
             changed = engaged != self._engaged_published
             self._engaged_published = engaged
@@ -234,10 +426,10 @@ class CanBridgeNode(Node):
                     self._latencies.append(latency)
                     del self._latencies[:-10000]
 
-    def _guarded(self, loop_name: str, iteration) -> None:
-        """Run `iteration` until stopped; an unexpected exception is counted and reported in
+    def _guarded(self, loop_name: str, iteration, stop: threading.Event) -> None:
+        """Run `iteration` until `stop`; an unexpected exception is counted and reported in
         the diagnostics (the loop goes on after a short pause) instead of ending the thread."""
-        while not self._stop.is_set():
+        while not stop.is_set():
             try:
                 iteration()
             except Exception as exc:  # noqa: BLE001 - a thread must not die silently
@@ -249,12 +441,14 @@ class CanBridgeNode(Node):
     def _send_loop(self) -> None:
         self._next_frame = self._next_heartbeat = time.monotonic()
         self._last_frame = -float("inf")
-        self._guarded("send", self._send_iteration)
+        self._guarded("send", self._send_iteration, self._stop_send)
 
     def _send_iteration(self) -> None:
         clock = time.monotonic
         woke = self._wake.wait(max(0.0, min(self._next_frame, self._next_heartbeat) - clock()))
         now = clock()
+        if self._stop_send.is_set():  # deactivating: the stop frames are the last ones
+            return
         if woke:
             self._wake.clear()
             if now - self._last_frame >= 0.5 * self.period:
@@ -278,7 +472,7 @@ class CanBridgeNode(Node):
 
     def _receive_loop(self) -> None:
         self._next_drain = 0.0
-        self._guarded("receive", self._receive_iteration)
+        self._guarded("receive", self._receive_iteration, self._stop_receive)
 
     def _receive_iteration(self) -> None:
         msg = self.link.recv(0.05)
@@ -301,6 +495,7 @@ class CanBridgeNode(Node):
                 self._feedback = feedback
         if feedback is not None:
             self._publish_engaged()
+        if feedback is not None and self.pub_feedback.is_activated:
             out = JointState()
             out.header.stamp = self.get_clock().now().to_msg()
             out.header.frame_id = ifc.BASE_FRAME
@@ -311,10 +506,45 @@ class CanBridgeNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------------
 
+    def _lifecycle_state(self) -> str:
+        if self._active:
+            return "active"
+        return "inactive" if self.codec is not None else "unconfigured"
+
     def _publish_diagnostics(self) -> None:
+        if self.codec is None:
+            level, message, values = self._unconfigured_status()
+            hardware = f"{self.p['interface']}:{self.p['channel']}"
+        else:
+            level, message, values = self._configured_status()
+            hardware = values["bus"]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(level=level, name="can_bridge", message=message,
+                                  hardware_id=hardware)
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr.status = [status]
+        self.pub_diag.publish(arr)
+
+    def _unconfigured_status(self) -> tuple[bytes, str, dict[str, str]]:
+        if self._retry_timer is not None:
+            level, message = DiagnosticStatus.ERROR, f"CAN bus down: {self._bus_error}"
+        elif self._transition_error:
+            level, message = DiagnosticStatus.ERROR, self._transition_error
+        else:
+            level, message = DiagnosticStatus.WARN, \
+                "unconfigured: no bus open, no frames sent (lifecycle: configure, activate)"
+        return level, message, {
+            "lifecycle_state": "unconfigured",
+            "bus": f"{self.p['interface']}:{self.p['channel']}", "link_up": "False",
+            "link_failures": str(self._bus_failures), "last_link_error": self._bus_error,
+            "frames_sent": "0", "last_transition_error": self._transition_error}
+
+    def _configured_status(self) -> tuple[bytes, str, dict[str, str]]:
         now = time.monotonic()
         link = self.link.status()
         with self._lock:
+            active = self._active
             decision, fb = self._decision, self._feedback
             counters = self.monitor.counters()
             latencies, self._latencies = self._latencies, []
@@ -325,11 +555,14 @@ class CanBridgeNode(Node):
         state = decision.state if decision else "init"
         reason = decision.reason if decision else "starting"
         frame_age = now - self._last_frame_sent
-        threads_alive = all(t.is_alive() for t in self._threads)
-        if not threads_alive:
+        threads = [t for t in (self._sender, self._receiver) if t is not None]
+        if not all(t.is_alive() for t in threads) or (active and self._sender is None):
             level, message = DiagnosticStatus.ERROR, "a CAN thread has ended"
         elif not link.up:
             level, message = DiagnosticStatus.ERROR, f"CAN bus down: {link.last_error}"
+        elif not active:
+            level, message = DiagnosticStatus.WARN, \
+                "inactive: no frames sent (lifecycle: activate to command the MCU)"
         elif frame_age > 3.0 * self.period + 0.1 and decision is not None:
             level, message = DiagnosticStatus.ERROR, \
                 f"no command frame sent for {frame_age:.3f} s ({self._last_thread_error})"
@@ -346,6 +579,7 @@ class CanBridgeNode(Node):
         else:
             level, message = DiagnosticStatus.WARN, f"stopping: {reason}"
         values = {
+            "lifecycle_state": "active" if active else "inactive",
             "bus": f"{link.interface}:{link.channel}", "link_up": str(link.up),
             "link_opens": str(link.opens), "link_failures": str(link.failures),
             "last_link_error": link.last_error, "frames_sent": str(link.frames_sent),
@@ -367,29 +601,19 @@ class CanBridgeNode(Node):
             "command_to_frame_median_s":
                 f"{statistics.median(latencies):.6f}" if latencies else "nan",
             "command_to_frame_max_s": f"{max(latencies):.6f}" if latencies else "nan",
+            "last_transition_error": self._transition_error,
         }
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        status = DiagnosticStatus(level=level, name="can_bridge", message=message,
-                                  hardware_id=f"{link.interface}:{link.channel}")
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        arr.status = [status]
-        self.pub_diag.publish(arr)
+        return level, message, values
 
     def destroy_node(self):
-        self._stop.set()
-        self._wake.set()
-        for t in self._threads:
-            t.join(timeout=1.0)
-        # leaving: a last stop request (steering held) rather than the MCU's own timeout
-        with self._lock:
-            held = self.supervisor.stop_request()
-        for _ in range(2):
-            if self.link.send(self.codec.encode_command(held, self._counter)):
-                self._counter += 1
-        self.link.close()
-        if self.foreign is not None:
-            self.foreign.close()
+        # the shutdown transition from whatever state the node is in; if the context is gone
+        # already (Ctrl-C, SIGTERM) the transition cannot be announced, and _release still
+        # sends the stop frames of an active bridge and closes the bus
+        try:
+            self.trigger_shutdown()
+        except Exception:  # noqa: BLE001 - leaving: the release below must run
+            pass
+        self._release()
         return super().destroy_node()
 
 
