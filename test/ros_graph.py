@@ -18,6 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import rclpy
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
@@ -172,3 +174,30 @@ def set_parameters(node, target: str, **values):
     assert wait_for(future.done, 10.0)
     node.destroy_client(client)
     return future.result().results
+
+
+class Lifecycle:
+    """A client of a managed node's lifecycle services (`/<target>/change_state`,
+    `/<target>/get_state`), waiting up to `startup` s for them to appear."""
+
+    def __init__(self, node, target: str, startup: float):
+        self.change = node.create_client(ChangeState, f"/{target}/change_state")
+        self.get = node.create_client(GetState, f"/{target}/get_state")
+        for c in (self.change, self.get):
+            assert c.wait_for_service(timeout_sec=startup), f"no {c.srv_name}"
+
+    @staticmethod
+    def _call(client, request, timeout: float = 30.0):
+        future = client.call_async(request)
+        assert wait_for(future.done, timeout), f"{client.srv_name}: no answer in {timeout} s"
+        return future.result()
+
+    def state(self) -> str:
+        """The node's state label: unconfigured, inactive, active, finalized."""
+        return self._call(self.get, GetState.Request()).current_state.label
+
+    def set(self, transition_id: int) -> bool:
+        """Request a transition (lifecycle_msgs/Transition.TRANSITION_*); True if it
+        succeeded."""
+        return self._call(self.change, ChangeState.Request(
+            transition=Transition(id=transition_id))).success

@@ -22,42 +22,18 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from can_frames import COMMAND_ID, FEEDBACK_ID, command_bytes, feedback_bytes
-from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+from ros_graph import Lifecycle, NodeProcess, new_domain_id, test_node, wait_for
 from vmpc_ros.core.params import config_dir
 from vmpc_ros.ros import interfaces as ifc
 
 STARTUP = 60.0  # s: a wait for a node's start (not a bound)
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
-
-
-class Lifecycle:
-    """A client of one node's lifecycle services."""
-
-    def __init__(self, node, target: str):
-        self.node = node
-        self.change = node.create_client(ChangeState, f"/{target}/change_state")
-        self.get = node.create_client(GetState, f"/{target}/get_state")
-        for c in (self.change, self.get):
-            assert c.wait_for_service(timeout_sec=STARTUP), f"no {c.srv_name}"
-
-    def _call(self, client, request):
-        future = client.call_async(request)
-        assert wait_for(future.done, 30.0), f"{client.srv_name}: no answer"
-        return future.result()
-
-    def state(self) -> str:
-        return self._call(self.get, GetState.Request()).current_state.label
-
-    def set(self, transition_id: int) -> bool:
-        return self._call(self.change, ChangeState.Request(
-            transition=Transition(id=transition_id))).success
 
 
 class Diagnostics:
@@ -90,7 +66,7 @@ def test_lifecycle_over_dds(tmp_path):
     try:
         with test_node(domain) as node:
             diag = Diagnostics(node)
-            life = Lifecycle(node, "can_bridge")
+            life = Lifecycle(node, "can_bridge", STARTUP)
             assert life.state() == "unconfigured"
             last = diag.after(3)[-1]
             assert Diagnostics.values(last)["lifecycle_state"] == "unconfigured"
@@ -157,7 +133,7 @@ def test_shutdown_from_active_over_dds(tmp_path):
     try:
         with test_node(domain) as node:
             diag = Diagnostics(node)
-            life = Lifecycle(node, "can_bridge")
+            life = Lifecycle(node, "can_bridge", STARTUP)
             assert life.state() == "active"
             assert Diagnostics.values(diag.after(2)[-1])["lifecycle_state"] == "active"
             assert life.set(Transition.TRANSITION_ACTIVE_SHUTDOWN)
