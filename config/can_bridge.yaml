@@ -1,5 +1,5 @@
 # can_bridge node (ros2 run vmpc_ros vmpc_can_bridge --ros-args --params-file <this file>).
-# All parameters are read at start-up. Units in the comments; SI otherwise. README "CAN bridge".
+# All parameters are read at start-up (the lifecycle's configure). Units in the comments; SI otherwise. README "CAN bridge".
 /**:
   ros__parameters:
     interface: socketcan              # python-can interface
@@ -18,3 +18,5 @@
     reconnect_backoff_initial: 0.1    # s
     reconnect_backoff_max: 2.0        # s
     diagnostics_period: 0.5           # s (steady time)
+    autostart: true                   # lifecycle: configure + activate at start-up (false: a
+                                      # lifecycle manager or `ros2 lifecycle set` drives it)

@@ -91,6 +91,7 @@ def test_can_graph_arguments():
     assert sim[sim.index("-r") + 1] == "command:=actuator_command"
     bridge = graph.ros_args("can_bridge")
     assert "channel:=vcan0" in bridge and "vehicle_file:=vehicle_sedan.yaml" in bridge
+    assert "autostart:=true" in bridge  # a lifecycle node without a manager: it starts itself
     assert "plant:=chassis_sim" in graph.ros_args("mcu_emulator")
     assert EXECUTABLES["can_bridge"] == "vmpc_can_bridge"
     on_chassis = GraphSpec(sim=False, can_channel="can0")

@@ -166,6 +166,9 @@ def _module(name, **attrs):
 class Node(_Recorded):
     pass
 
+class LifecycleNode(Node):
+    pass
+
 class DeclareLaunchArgument(_Recorded):
     pass
 
@@ -176,7 +179,7 @@ _module('launch', LaunchDescription=LaunchDescription)
 _module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument)
 _module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
 _module('launch_ros')
-_module('launch_ros.actions', Node=Node)
+_module('launch_ros.actions', Node=Node, LifecycleNode=LifecycleNode)
 _module('launch_ros.parameter_descriptions', ParameterValue=ParameterValue)
 
 def _value(v):
@@ -199,7 +202,9 @@ for entity in description.args[0]:
             if isinstance(p, dict):
                 overrides.update({name: _value(v) for name, v in p.items()})
         out['nodes'].append({'package': k['package'], 'executable': k['executable'],
-                             'name': k.get('name'), 'files': files, 'overrides': overrides})
+                             'name': k.get('name'), 'files': files, 'overrides': overrides,
+                             'lifecycle': isinstance(entity, LifecycleNode),
+                             'namespace': k.get('namespace')})
 print(json.dumps(out))
 '''
 
@@ -248,3 +253,9 @@ def test_launch_file_names_only_what_the_install_has(built, tmp_path):
             if isinstance(value, dict) and 'launch_argument' in value:
                 assert value['launch_argument'] in described['arguments'], value
     assert float(described['arguments']['speed']) == pytest.approx(15.0 / 3.6)  # Section 5
+    # the hardware driver is a managed node; launch_ros's LifecycleNode needs a namespace
+    managed = {n['name']: n for n in described['nodes'] if n['lifecycle']}
+    assert set(managed) == {'can_bridge'} and managed['can_bridge']['namespace'] == ''
+    assert managed['can_bridge']['overrides']['autostart'] == {
+        'launch_argument': 'can_bridge_autostart', 'type': 'bool'}
+    assert described['arguments']['can_bridge_autostart'] == 'true'  # as before: it starts

@@ -14,7 +14,10 @@ mcu_emulator -> `actuator_command` -> chassis_sim (its `command` remapped), the 
 through the bridge (`actuator_feedback`); on the chassis (--no-sim) only the bridge is added; a
 graph through CAN is free-running (the MCU emulator answers in its own time). Each node gets its
 params file from config/ (or --params-dir) plus the overrides below. The graph stops cleanly on
-Ctrl-C / SIGTERM (exit 0), or as soon as one node exits (exit 1, naming it).
+Ctrl-C / SIGTERM (exit 0), or as soon as one node exits (exit 1, naming it). can_bridge is a
+lifecycle node: vmpc-bringup has no lifecycle manager, so it starts it with `autostart: true`
+(configure and activate at start-up), and its SIGINT at the end is the bridge's shutdown
+transition (the stop frames, then the bus closed).
 
 Equivalent lines on a real install (one terminal each; the lockstep simulation as
 vmpc-bringup starts it, every node also with `-p use_sim_time:=true`):
@@ -125,7 +128,11 @@ class Graph:
         if node in CAN_NODES:
             args += ["-p", f"channel:={s.can_channel}", "-p", f"vehicle_file:={s.vehicle_file}"]
             if node == "can_bridge":
-                args += ["-p", f"max_speed:={max(s.speed * 1.2, 1.0)}"]
+                # a lifecycle node: with no lifecycle manager here it configures and
+                # activates itself; the graph's stop (SIGINT) is its shutdown transition,
+                # whose last frames are the stop frames
+                args += ["-p", f"max_speed:={max(s.speed * 1.2, 1.0)}",
+                         "-p", "autostart:=true"]
             else:
                 args += ["-p", "plant:=chassis_sim"]
         if node == "chassis_sim" and s.can_channel:
