@@ -134,3 +134,25 @@ def test_the_mcu_emulator_applies_nothing_of_a_refused_set():
         if n is not None:
             n.destroy_node()
         rclpy.try_shutdown()
+
+
+@pytest.mark.parametrize("faults, unknown", [("Bogus", "Bogus"),
+                                             ("DriveFault,EStop", "EStop")])
+def test_the_mcu_emulator_refuses_unknown_faults_at_start(faults, unknown):
+    """An unknown fault name at start-up (a params file, -p) is refused as a live set is: one
+    line on stderr naming the parameter, its value and the DBC's fault bits (the allowed
+    names, config/mcu_chassis.dbc's MCU_FEEDBACK byte 5), exit code 1, no traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ros_graph import graph_env, new_domain_id
+    exe = Path(sys.executable).parent / "mcu_emulator"
+    out = subprocess.run([str(exe), "--ros-args", "-p", "interface:=virtual",
+                          "-p", "channel:=test_faults_at_start", "-p", f"faults:={faults}"],
+                         env=graph_env(new_domain_id()), capture_output=True, text=True,
+                         timeout=60, stdin=subprocess.DEVNULL)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"mcu_emulator: faults = {faults!r}: unknown fault bit(s) {unknown} (the DBC has "
+        "SteerFault, DriveFault, EmergencyStop, CommandTimeout, CommandChecksumError)"]

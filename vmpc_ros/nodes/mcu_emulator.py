@@ -10,7 +10,9 @@ vmpc_controller -> can_bridge -> CAN -> mcu_emulator -> chassis_sim.
   `plant: chassis_sim`: publishes `actuator_command` (sensor_msgs/JointState, the command
   convention: servo angle and the MCU's speed setpoint) for a chassis_sim whose `command` is
   remapped to it, and reports the speed of `ground_truth` (nav_msgs/Odometry twist.linear.x).
-- `faults` (string, live): comma-separated fault bits to report (e.g. "DriveFault"), for tests.
+- `faults` (string, live): comma-separated fault bits to report (e.g. "DriveFault"), for tests;
+  a name the DBC's feedback message has no fault bit for is refused, at start (one line, exit
+  code 1) as on a live set.
 - `mute` (bool, live): stop sending feedback (the MCU falls silent), for tests.
 - `manual_override` (bool, live): the driver takes over (McuMode manual_override, no enable
   reported, the host's frames not applied), for tests.
@@ -94,7 +96,9 @@ class McuEmulatorNode(Node):
         self.period = self.codec.feedback.period(p["feedback_period"])
         self.link = CanLink(p["interface"], p["channel"], receive_own_messages=False)
         self._mute = p["mute"]
-        self._set_faults(p["faults"])
+        reason = self._set_faults(p["faults"])
+        if reason:  # a fault bit the DBC does not have: refused at start as on a live set
+            raise ConfigError(f"faults = {p['faults']!r}: {reason}")
         self.model.set_manual_override(p["manual_override"])
         reason = self._set_dropped(p["drop_enables"])
         if reason:
