@@ -98,119 +98,49 @@ def _normalized_qos(text: str) -> str:
         return ""
 
 
-class BagReader:
-    """A rosbag2 bag opened for reading; a context manager (closes on exit)."""
+class _Storage:
+    """What BagReader reads a bag through: one backend per case (_CleanBag, _McapScanBag,
+    _SqliteCopyBag). Each fills the fields below when it opens and yields the messages."""
 
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        self.storage = ""
+    recovered = False
+
+    def __init__(self) -> None:
         self.topics: dict[str, TopicInfo] = {}
+        self.msgdefs: dict[str, str] = {}     # type -> ros2msg definition stored in the bag
         self.start_time = 0
         self.end_time = 0
-        self.recovered = False
         self.lost = ""
-        self._msgdefs: dict[str, str] = {}
-        self._rosbags = None          # a clean bag: rosbags' Reader
-        self._connections = []
-        self._recovered_messages: list[tuple[int, int, str, str, bytes]] | None = None
-        self._sqlite: sqlite3.Connection | None = None
-        self._sqlite_topics: dict[int, tuple[str, str]] = {}
-        self._tmpdir: tempfile.TemporaryDirectory | None = None
-        self._typestore = None
-        self._closed = False
-        if not self.path.exists():
-            raise BagError(f"bag not found: {self.path}")
-        try:
-            self._open()
-        except BaseException:
-            self.close()
-            raise
 
-    # -- opening ---------------------------------------------------------------------------
+    def messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        """The messages of the topics `wanted` (all if None) in log-time order."""
+        raise NotImplementedError
 
-    def _open(self) -> None:
-        if self.path.is_file():
-            storage = _SUFFIX.get(self.path.suffix)
-            if storage is None:
-                raise BagError(f"not a rosbag2 bag: {self.path} (expected a bag directory, "
-                               "an .mcap or a .db3 file)")
-            self.storage = storage
-            self._open_storage_file(self.path, has_metadata=False)
-            return
-        meta_path = self.path / "metadata.yaml"
-        if meta_path.is_file():
-            info = self._read_metadata(meta_path)
-            self.storage = info["storage_identifier"]
-            files = [self.path / Path(str(f)).name for f in info["relative_file_paths"]]
-            missing = [str(f) for f in files if not f.exists()]
-            if missing:
-                raise BagError(f"{meta_path}: storage file missing: {missing[0]}")
-            try:
-                self._open_clean()
-                self._check_storage(meta_path, files)
-                return
-            except MetadataMismatch:
-                raise
-            except BagError as exc:
-                # metadata.yaml is there but a storage file is damaged: read what is intact
-                if len(files) != 1:
-                    raise
-                self._open_storage_file(files[0], has_metadata=True, reason=str(exc))
-                return
-        candidates = sorted(p for p in self.path.iterdir() if p.suffix in _SUFFIX)
-        if not candidates:
-            raise BagError(f"not a rosbag2 bag: {self.path} has no metadata.yaml and no "
-                           ".mcap or .db3 file")
-        if len(candidates) > 1:
-            raise BagError(f"{self.path}: no metadata.yaml and {len(candidates)} storage files; "
-                           "cannot tell their order")
-        self.storage = _SUFFIX[candidates[0].suffix]
-        self._open_storage_file(candidates[0], has_metadata=False)
+    def close(self) -> None:
+        pass
 
-    @staticmethod
-    def _read_metadata(meta_path: Path) -> dict:
-        try:
-            doc = yaml.safe_load(meta_path.read_text())
-        except (OSError, UnicodeDecodeError) as exc:
-            raise BagError(f"{meta_path}: cannot read: {exc}") from None
-        except yaml.YAMLError as exc:
-            where = getattr(exc, "problem_mark", None)
-            at = f" at line {where.line + 1}" if where is not None else ""
-            raise BagError(f"{meta_path}: corrupt metadata: not valid YAML{at}") from None
-        info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
-        if not isinstance(info, dict):
-            raise BagError(f"{meta_path}: corrupt metadata: no rosbag2_bagfile_information")
-        for key in ("version", "storage_identifier", "relative_file_paths",
-                    "topics_with_message_count"):
-            if key not in info:
-                raise BagError(f"{meta_path}: corrupt metadata: {key} missing")
-        version = info["version"]
-        if not isinstance(version, int) or not 1 <= version <= 9:
-            raise BagError(f"{meta_path}: unsupported rosbag2 version {version!r} (1..9 read)")
-        if info["storage_identifier"] not in STORAGES:
-            raise BagError(f"{meta_path}: unknown storage id {info['storage_identifier']!r} "
-                           f"(known: {', '.join(STORAGES)})")
-        if not isinstance(info["relative_file_paths"], list) or not info["relative_file_paths"]:
-            raise BagError(f"{meta_path}: corrupt metadata: relative_file_paths is empty")
-        return info
 
-    def _open_clean(self) -> None:
+class _CleanBag(_Storage):
+    """A cleanly closed bag (metadata.yaml and intact storage files), read by rosbags' Reader."""
+
+    def __init__(self, path: Path):
+        super().__init__()
         from rosbags.rosbag2 import Reader
         from rosbags.rosbag2.errors import ReaderError
+        self.path = path
         try:
-            reader = Reader(self.path)
+            reader = Reader(path)
             reader.open()
         except (ReaderError, OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise BagError(f"{self.path}: unreadable storage: {_one_line(exc)}") from None
-        self._rosbags = reader
+            raise BagError(f"{path}: unreadable storage: {_one_line(exc)}") from None
+        self._reader = reader
         self._connections = list(reader.connections)
         counts: dict[str, int] = {}
         first: dict[str, object] = {}
         for c in self._connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
             first.setdefault(c.topic, c)
-            if c.msgdef.data and c.msgtype not in self._msgdefs:
-                self._msgdefs[c.msgtype] = c.msgdef.data
+            if c.msgdef.data and c.msgtype not in self.msgdefs:
+                self.msgdefs[c.msgtype] = c.msgdef.data
         for topic, c in first.items():
             self.topics[topic] = TopicInfo(topic, c.msgtype, counts[topic],
                                            qos_profiles_yaml(c.ext.offered_qos_profiles),
@@ -218,45 +148,31 @@ class BagReader:
         if reader.message_count:
             self.start_time, self.end_time = reader.start_time, reader.end_time - 1
 
-    def _check_storage(self, meta_path: Path, files: list[Path]) -> None:
-        """MetadataMismatch naming the first topic whose name, type or count in metadata.yaml
-        is not what the storage files hold."""
-        stored: dict[str, tuple[str, int]] = {}
-        for f in files:
-            for topic, msgtype, count in _storage_topics(f, self.storage):
-                known = stored.get(topic)
-                stored[topic] = (msgtype, count + (known[1] if known else 0))
-        meta = {t: (i.msgtype, i.count) for t, i in self.topics.items()}
-        if stored == meta:
+    def messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        conns = [c for c in self._connections if wanted is None or c.topic in wanted]
+        if not conns:
             return
-        for topic in sorted(set(meta) | set(stored)):
-            if topic not in stored:
-                problem = f"names {topic} ({meta[topic][0]}), which the storage does not hold"
-            elif topic not in meta:
-                problem = f"leaves out {topic} ({stored[topic][0]}), which the storage holds"
-            elif meta[topic][0] != stored[topic][0]:
-                problem = (f"says {topic} is {meta[topic][0]}, the storage holds "
-                           f"{stored[topic][0]}")
-            elif meta[topic][1] != stored[topic][1]:
-                problem = (f"says {topic} has {meta[topic][1]} messages, the storage holds "
-                           f"{stored[topic][1]}")
-            else:
-                continue
-            raise MetadataMismatch(f"{meta_path}: metadata does not match the storage: it "
-                                   f"{problem} (stored: {_topic_list(stored)})")
+        try:
+            for c, t, d in self._reader.messages(connections=conns):
+                yield BagMessage(c.topic, c.msgtype, t, bytes(d))
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds here
+            raise BagError(f"{self.path}: unreadable message: {_one_line(exc)}") from None
 
-    def _open_storage_file(self, file: Path, has_metadata: bool, reason: str = "") -> None:
-        self.recovered = True
-        why = (f"storage damaged ({reason})" if has_metadata
-               else "no metadata.yaml (the recorder did not close the bag)")
-        if self.storage == "mcap":
-            self._scan_mcap(file, why)
-        else:
-            self._open_sqlite_copy(file, why)
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:  # noqa: BLE001 - closing a half-open reader
+            pass
 
-    # -- mcap recovery -----------------------------------------------------------------------
 
-    def _scan_mcap(self, file: Path, why: str) -> None:
+class _McapScanBag(_Storage):
+    """An mcap file read by scanning its records (module docstring: recovery), every message
+    before the first record that does not fit held in memory."""
+
+    recovered = True
+
+    def __init__(self, file: Path, why: str):
+        super().__init__()
         data = file.read_bytes()
         if len(data) < 8 or data[:8] != _MCAP_MAGIC:
             raise BagError(f"{file}: not an mcap file (bad magic)")
@@ -265,17 +181,11 @@ class BagReader:
             raise BagError(f"{file}: no topics readable "
                            f"({why}; {scan.stop_reason or 'no channel records'})")
         scan.messages.sort()
-        self._adopt_mcap_scan(scan)
-        self.lost = f"{why}: {scan.tail()}; read {len(scan.messages)} messages before it"
-
-    def _adopt_mcap_scan(self, scan: _McapScan) -> None:
-        """The topics, message definitions, messages and times of a scan (its messages sorted);
-        a topic already known (another storage file) adds its count."""
         counts: dict[int, int] = {}
         for _t, _o, cid, _d in scan.messages:
             counts[cid] = counts.get(cid, 0) + 1
         for cid, (topic, msgtype, meta) in scan.channels.items():
-            if topic in self.topics:
+            if topic in self.topics:  # a second channel of the topic adds its messages
                 old = self.topics[topic]
                 self.topics[topic] = TopicInfo(topic, old.msgtype, old.count + counts.get(cid, 0),
                                                old.offered_qos_profiles, old.type_description_hash)
@@ -285,23 +195,44 @@ class BagReader:
                                            meta.get("topic_type_hash", ""))
         for name, enc, text in scan.schemas.values():
             if enc == "ros2msg" and text:
-                self._msgdefs.setdefault(name, text)
-        self._recovered_messages = [(t, o, scan.channels[c][0], scan.channels[c][1], d)
-                                    for t, o, c, d in scan.messages if c in scan.channels]
+                self.msgdefs.setdefault(name, text)
+        self._messages = [(t, scan.channels[c][0], scan.channels[c][1], d)
+                          for t, _o, c, d in scan.messages if c in scan.channels]
         if scan.messages:
             self.start_time, self.end_time = scan.messages[0][0], scan.messages[-1][0]
+        self.lost = f"{why}: {scan.tail()}; read {len(scan.messages)} messages before it"
 
-    # -- sqlite3 recovery -----------------------------------------------------------------------
+    def messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        for t, topic, msgtype, d in self._messages:
+            if wanted is None or topic in wanted:
+                yield BagMessage(topic, msgtype, t, d)
 
-    def _open_sqlite_copy(self, file: Path, why: str) -> None:
+
+class _SqliteCopyBag(_Storage):
+    """An sqlite3 file read from a copy (module docstring: recovery): SQLite rolls back an
+    unfinished transaction and applies a write-ahead log there; the committed messages are
+    read from the copy's `messages` table."""
+
+    recovered = True
+
+    def __init__(self, file: Path, why: str):
+        super().__init__()
         self._tmpdir = tempfile.TemporaryDirectory(prefix="vmpc_bag_")
+        self._conn: sqlite3.Connection | None = None
+        try:
+            self._open(file, why)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, file: Path, why: str) -> None:
         copy = Path(self._tmpdir.name) / file.name
         shutil.copyfile(file, copy)
         side = [s for s in ("-journal", "-wal") if Path(str(file) + s).exists()]
         for s in side:
             shutil.copyfile(str(file) + s, str(copy) + s)
         try:
-            conn = sqlite3.connect(str(copy))
+            conn = self._conn = sqlite3.connect(str(copy))
             rows = conn.execute("SELECT * FROM topics ORDER BY id").fetchall()
             cols = [d[0] for d in conn.execute("SELECT * FROM topics LIMIT 0").description]
             counts = dict(conn.execute(
@@ -313,17 +244,17 @@ class BagReader:
                         "SELECT topic_type, encoding, encoded_message_definition "
                         "FROM message_definitions"):
                     if enc == "ros2msg" and text:
-                        self._msgdefs.setdefault(name, text)
+                        self.msgdefs.setdefault(name, text)
         except sqlite3.Error as exc:
             raise BagError(
                 f"{file}: unreadable sqlite3 storage ({why}): {_one_line(exc)}") from None
-        self._sqlite = conn
+        self._topic_ids: dict[int, tuple[str, str]] = {}
         for row in rows:
             r = dict(zip(cols, row))
             topic, msgtype = r["name"], r["type"]
-            self._sqlite_topics[r["id"]] = (topic, msgtype)
+            self._topic_ids[r["id"]] = (topic, msgtype)
             n = counts.get(r["id"], 0)
-            if topic in self.topics:
+            if topic in self.topics:  # a second row of the topic adds its messages
                 old = self.topics[topic]
                 self.topics[topic] = TopicInfo(topic, old.msgtype, old.count + n,
                                                old.offered_qos_profiles, old.type_description_hash)
@@ -339,6 +270,109 @@ class BagReader:
         self.lost = (f"{why}: read the {total} committed messages of {file.name}; messages after "
                      f"the last commit are lost{journal}")
 
+    def messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        ids = [i for i, (topic, _) in self._topic_ids.items()
+               if wanted is None or topic in wanted]
+        if not ids:
+            return
+        marks = ",".join("?" * len(ids))
+        cur = self._conn.execute(
+            f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
+            "ORDER BY timestamp, id", ids)
+        for tid, t, d in cur:
+            topic, msgtype = self._topic_ids[tid]
+            yield BagMessage(topic, msgtype, int(t), bytes(d))
+
+    def close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+
+class BagReader:
+    """A rosbag2 bag opened for reading; a context manager (closes on exit). The bag is read
+    through the backend its case needs (a clean bag, an mcap scan, an sqlite3 copy), chosen
+    when it opens; `topics`, `start_time`, `end_time`, `recovered` and `lost` are that
+    backend's."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.storage = ""
+        self._backend: _Storage | None = None
+        self._typestore = None
+        self._closed = False
+        if not self.path.exists():
+            raise BagError(f"bag not found: {self.path}")
+        try:
+            self._backend = self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    topics = property(lambda self: self._backend.topics,
+                      doc="topic name -> TopicInfo of every topic readable")
+    start_time = property(lambda self: self._backend.start_time,
+                          doc="log time of the first message [ns] (0 without messages)")
+    end_time = property(lambda self: self._backend.end_time,
+                        doc="log time of the last message [ns] (0 without messages)")
+    recovered = property(lambda self: self._backend.recovered,
+                         doc="read from the storage file alone (module docstring)")
+    lost = property(lambda self: self._backend.lost,
+                    doc="what could not be read, in one line ('' for a clean bag)")
+
+    # -- opening ---------------------------------------------------------------------------
+
+    def _open(self) -> _Storage:
+        if self.path.is_file():
+            storage = _SUFFIX.get(self.path.suffix)
+            if storage is None:
+                raise BagError(f"not a rosbag2 bag: {self.path} (expected a bag directory, "
+                               "an .mcap or a .db3 file)")
+            self.storage = storage
+            return self._recover(self.path, has_metadata=False)
+        meta_path = self.path / "metadata.yaml"
+        if meta_path.is_file():
+            info = _read_metadata(meta_path)
+            self.storage = info["storage_identifier"]
+            files = [self.path / Path(str(f)).name for f in info["relative_file_paths"]]
+            missing = [str(f) for f in files if not f.exists()]
+            if missing:
+                raise BagError(f"{meta_path}: storage file missing: {missing[0]}")
+            try:
+                clean = _CleanBag(self.path)
+            except BagError as exc:
+                # metadata.yaml is there but a storage file is damaged: read what is intact
+                if len(files) != 1:
+                    raise
+                return self._recover(files[0], has_metadata=True, reason=str(exc))
+            try:
+                _check_storage(meta_path, files, self.storage, clean.topics)
+            except BagError as exc:
+                clean.close()
+                if isinstance(exc, MetadataMismatch) or len(files) != 1:
+                    raise
+                return self._recover(files[0], has_metadata=True, reason=str(exc))
+            return clean
+        candidates = sorted(p for p in self.path.iterdir() if p.suffix in _SUFFIX)
+        if not candidates:
+            raise BagError(f"not a rosbag2 bag: {self.path} has no metadata.yaml and no "
+                           ".mcap or .db3 file")
+        if len(candidates) > 1:
+            raise BagError(f"{self.path}: no metadata.yaml and {len(candidates)} storage files; "
+                           "cannot tell their order")
+        self.storage = _SUFFIX[candidates[0].suffix]
+        return self._recover(candidates[0], has_metadata=False)
+
+    def _recover(self, file: Path, has_metadata: bool, reason: str = "") -> _Storage:
+        why = (f"storage damaged ({reason})" if has_metadata
+               else "no metadata.yaml (the recorder did not close the bag)")
+        if self.storage == "mcap":
+            return _McapScanBag(file, why)
+        return _SqliteCopyBag(file, why)
+
     # -- the contract ---------------------------------------------------------------------------
 
     def require(self, topics: Iterable[str]) -> None:
@@ -353,38 +387,14 @@ class BagReader:
         if self._closed:
             raise BagError(f"{self.path}: bag is closed")
         wanted = None if topics is None else set(absolute_all(topics))
-        if self._rosbags is not None:
-            conns = [c for c in self._connections if wanted is None or c.topic in wanted]
-            if not conns:
-                return
-            try:
-                for c, t, d in self._rosbags.messages(connections=conns):
-                    yield BagMessage(c.topic, c.msgtype, t, bytes(d))
-            except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds here
-                raise BagError(f"{self.path}: unreadable message: {_one_line(exc)}") from None
-        elif self._recovered_messages is not None:
-            for t, _o, topic, msgtype, d in self._recovered_messages:
-                if wanted is None or topic in wanted:
-                    yield BagMessage(topic, msgtype, t, d)
-        elif self._sqlite is not None:
-            ids = [i for i, (topic, _) in self._sqlite_topics.items()
-                   if wanted is None or topic in wanted]
-            if not ids:
-                return
-            marks = ",".join("?" * len(ids))
-            cur = self._sqlite.execute(
-                f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
-                "ORDER BY timestamp, id", ids)
-            for tid, t, d in cur:
-                topic, msgtype = self._sqlite_topics[tid]
-                yield BagMessage(topic, msgtype, int(t), bytes(d))
+        yield from self._backend.messages(wanted)
 
     def deserialize(self, message: BagMessage):
         """The message as a rosbags object (typestore ROS2_JAZZY; a type that store lacks is
         taken from the definition stored in the bag)."""
         store = self._store()
         if message.msgtype not in store.fielddefs:
-            text = self._msgdefs.get(message.msgtype, "")
+            text = self._backend.msgdefs.get(message.msgtype, "")
             if not text:
                 raise BagError(f"unknown message type {message.msgtype!r} on {message.topic} "
                                "(not in ROS 2 Jazzy's types and no definition in the bag)")
@@ -408,24 +418,70 @@ class BagReader:
 
     def close(self) -> None:
         self._closed = True
-        if self._rosbags is not None:
-            try:
-                self._rosbags.close()
-            except Exception:  # noqa: BLE001 - closing a half-open reader
-                pass
-            self._rosbags = None
-        if self._sqlite is not None:
-            self._sqlite.close()
-            self._sqlite = None
-        if self._tmpdir is not None:
-            self._tmpdir.cleanup()
-            self._tmpdir = None
+        if self._backend is not None:
+            self._backend.close()
 
     def __enter__(self) -> BagReader:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _read_metadata(meta_path: Path) -> dict:
+    """The `rosbag2_bagfile_information` of a metadata.yaml, its keys checked (BagError)."""
+    try:
+        doc = yaml.safe_load(meta_path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BagError(f"{meta_path}: cannot read: {exc}") from None
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise BagError(f"{meta_path}: corrupt metadata: not valid YAML{at}") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{meta_path}: corrupt metadata: no rosbag2_bagfile_information")
+    for key in ("version", "storage_identifier", "relative_file_paths",
+                "topics_with_message_count"):
+        if key not in info:
+            raise BagError(f"{meta_path}: corrupt metadata: {key} missing")
+    version = info["version"]
+    if not isinstance(version, int) or not 1 <= version <= 9:
+        raise BagError(f"{meta_path}: unsupported rosbag2 version {version!r} (1..9 read)")
+    if info["storage_identifier"] not in STORAGES:
+        raise BagError(f"{meta_path}: unknown storage id {info['storage_identifier']!r} "
+                       f"(known: {', '.join(STORAGES)})")
+    if not isinstance(info["relative_file_paths"], list) or not info["relative_file_paths"]:
+        raise BagError(f"{meta_path}: corrupt metadata: relative_file_paths is empty")
+    return info
+
+
+def _check_storage(meta_path: Path, files: list[Path], storage: str,
+                   topics: dict[str, TopicInfo]) -> None:
+    """MetadataMismatch naming the first topic whose name, type or count in metadata.yaml
+    (`topics`, as rosbags read them from it) is not what the storage files hold."""
+    stored: dict[str, tuple[str, int]] = {}
+    for f in files:
+        for topic, msgtype, count in _storage_topics(f, storage):
+            known = stored.get(topic)
+            stored[topic] = (msgtype, count + (known[1] if known else 0))
+    meta = {t: (i.msgtype, i.count) for t, i in topics.items()}
+    if stored == meta:
+        return
+    for topic in sorted(set(meta) | set(stored)):
+        if topic not in stored:
+            problem = f"names {topic} ({meta[topic][0]}), which the storage does not hold"
+        elif topic not in meta:
+            problem = f"leaves out {topic} ({stored[topic][0]}), which the storage holds"
+        elif meta[topic][0] != stored[topic][0]:
+            problem = f"says {topic} is {meta[topic][0]}, the storage holds {stored[topic][0]}"
+        elif meta[topic][1] != stored[topic][1]:
+            problem = (f"says {topic} has {meta[topic][1]} messages, the storage holds "
+                       f"{stored[topic][1]}")
+        else:
+            continue
+        raise MetadataMismatch(f"{meta_path}: metadata does not match the storage: it "
+                               f"{problem} (stored: {_topic_list(stored)})")
 
 
 class _McapScan:
