@@ -56,13 +56,19 @@ class Diagnostics:
         return {kv.key: kv.value for kv in status.values}
 
 
+def virtual_bridge(domain, log_dir, *params) -> NodeProcess:
+    """A bridge process on a virtual bus of its own, diagnostics every 0.1 s."""
+    return NodeProcess("vmpc_can_bridge", domain, log_dir, "-p", "interface:=virtual",
+                       "-p", f"channel:=lifecycle{domain}", "-p", "diagnostics_period:=0.1",
+                       *params)
+
+
 def test_lifecycle_over_dds(tmp_path):
     domain = new_domain_id()
     dbc = tmp_path / "mcu.dbc"
     dbc.write_text("BO_ 1 X: 8 Y\n")  # a DBC without the bridge's messages
-    bridge = NodeProcess("vmpc_can_bridge", domain, tmp_path, "-p", "autostart:=false",
-                         "-p", "interface:=virtual", "-p", f"channel:=lifecycle{domain}",
-                         "-p", f"dbc_file:={dbc}", "-p", "diagnostics_period:=0.1")
+    bridge = virtual_bridge(domain, tmp_path, "-p", "autostart:=false",
+                            "-p", f"dbc_file:={dbc}")
     try:
         with test_node(domain) as node:
             diag = Diagnostics(node)
@@ -128,8 +134,7 @@ def test_lifecycle_over_dds(tmp_path):
 def test_shutdown_from_active_over_dds(tmp_path):
     """shutdown straight from active (autostart: the node configured and activated itself)."""
     domain = new_domain_id()
-    bridge = NodeProcess("vmpc_can_bridge", domain, tmp_path, "-p", "interface:=virtual",
-                         "-p", f"channel:=lifecycle{domain}", "-p", "diagnostics_period:=0.1")
+    bridge = virtual_bridge(domain, tmp_path)
     try:
         with test_node(domain) as node:
             diag = Diagnostics(node)

@@ -161,8 +161,9 @@ class CanBridgeNode(LifecycleNode):
         self.pub_engaged = self.create_publisher(Bool, "~/engaged", ifc.QOS_LATCHED)
         self.create_service(Trigger, "~/engage", self._on_engage)
         self.create_service(Trigger, "~/disengage", self._on_disengage)
-        self.create_timer(p["diagnostics_period"], self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # timers that sim time must
+        #                                                          not stop
+        self.create_timer(p["diagnostics_period"], self._publish_diagnostics, clock=self._steady)
         # rclpy 7.1's ~/change_state raises RCLError out of the executor (and ends the node)
         # for a transition id that is not valid in the current state (activate while
         # unconfigured): answer it with success false instead, as rcl does for a label
@@ -218,7 +219,7 @@ class CanBridgeNode(LifecycleNode):
                                     f"up to {self.p['reconnect_backoff_max']:g} s (autostart)")
         delay, self._retry_backoff = self._retry_backoff, min(
             2.0 * self._retry_backoff, self.p["reconnect_backoff_max"])
-        self._retry_timer = self.create_timer(delay, self._autostart)
+        self._retry_timer = self.create_timer(delay, self._autostart, clock=self._steady)
 
     def _failed(self, transition: str, reason: str) -> TransitionCallbackReturn:
         self._transition_error = f"{transition} failed: {reason}"
