@@ -413,4 +413,5 @@ def test_default_topics_are_the_graph_topics():
     # left out on purpose (vmpc_ros/bags/topics.py says why); a new graph topic fails here
     # until someone decides whether it is recorded
     assert set(DEFAULT_TOPICS) - {"/parameter_events"} == graph - {"/predicted_path",
-                                                                   "/actuator_command"}
+                                                                   "/actuator_command",
+                                                                   "/clock"}
