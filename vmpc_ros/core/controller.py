@@ -199,7 +199,7 @@ class PathTrackingController:
         upper = self._band_tops[i]
         if low * (1.0 - HORIZON_HYSTERESIS) < speed <= upper * (1.0 + HORIZON_HYSTERESIS):
             return
-        j = next((k for k, top in enumerate(self._band_tops) if speed <= top), len(self._bands) - 1)
+        j = self.params.band_index(speed)
         self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(j)
 

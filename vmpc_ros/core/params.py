@@ -337,6 +337,12 @@ class ControllerParams:
         return self.speed_bands or (SpeedBand(self.max_speed, self.schedule,
                                               self.control_horizon),)
 
+    def band_index(self, speed: float) -> int:
+        """The band of `speed` (m/s) without hysteresis: the first whose up_to reaches it, the
+        last above all."""
+        return next((i for i, b in enumerate(self.bands) if speed <= b.up_to),
+                    len(self.bands) - 1)
+
     def __post_init__(self) -> None:
         for band in self.bands:
             unknown = [f for f, _ in band.weights if f not in WEIGHT_FIELDS.values()]

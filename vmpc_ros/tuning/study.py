@@ -165,7 +165,7 @@ def search_space(tree: Mapping[str, Any], searches: Iterable[str],
         if raw is None:
             raise ConfigError(f"search {', '.join(band_search)} needs a by_speed schedule: "
                               f"schedules.{tree['schedule']} has no speed bands")
-        reached = sorted({band_of(start, v) for v in speeds})
+        reached = sorted({start.band_index(v) for v in speeds})
         for i in reached:
             band, pre = start.bands[i], _band_prefix(i)
             if "band-weights" in searches:
@@ -196,13 +196,6 @@ def search_space(tree: Mapping[str, Any], searches: Iterable[str],
                                           f"multiple of {LONG_DT_STEP:g} s")
                     dims.append(Dimension(pre + "long_dt", low, high, dt, step=LONG_DT_STEP))
     return SearchSpace(tuple(dims), searches)
-
-
-def band_of(params: ControllerParams, speed: float) -> int:
-    """The index of the band that runs `speed` (m/s) from the start: the first whose up_to
-    reaches it (the last above all)."""
-    bands = params.bands
-    return next((i for i, b in enumerate(bands) if speed <= b.up_to), len(bands) - 1)
 
 
 def apply(tree: Mapping[str, Any], values: Mapping[str, float]) -> dict:
