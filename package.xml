@@ -45,7 +45,7 @@
        pinned in requirements.txt (1.2.3). commonroad-io has no rosdep key: pip, see README.md
        "Deployment on the chassis computer". -->
   <exec_depend>lanelet2_python</exec_depend>
-  <!-- osqp (PyPI "osqp"), commonroad-vehicle-models (PyPI, pulls omegaconf) and
+  <!-- osqp (PyPI "osqp"), daqp (PyPI "daqp", the optional qp_solver daqp), commonroad-vehicle-models (PyPI, pulls omegaconf) and
        rosbags (PyPI; Ubuntu 24.04 has no python3-rosbags) have no rosdep key in
        rosdistro (neither python3-<name> nor a -pip key), so they cannot be listed
        here without breaking `rosdep install`. Install them with pip; see README.md

@@ -117,7 +117,13 @@ model:
   # (cornering stiffness).
   relinearize_speed_change: 0.01
 
-solver:                    # OSQP
+solver:
+  # the QP solver: osqp (ADMM on the sparse QP, warm-started from the shifted previous
+  # solution) or daqp (DAQP's dual active-set method on the dense QP, warm-started from the
+  # previous active set; an exact solution, within OSQP's tolerance of OSQP's). The node's
+  # qp_solver parameter, when set, replaces this. eps_abs, eps_rel, check_termination and
+  # polish are OSQP's; max_iter caps either (OSQP: ADMM iterations, DAQP: active-set changes)
+  qp_solver: osqp
   eps_abs: 1.0e-5
   eps_rel: 1.0e-5
   # iteration cap: a warm-started tick needs ~20; a cold start far off the path up to ~1100

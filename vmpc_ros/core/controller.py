@@ -176,7 +176,8 @@ class PathTrackingController:
         self._move_dts = np.concatenate(([p.control_period], dts[: nc - 1]))
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
                              QpSettings(p.solver_eps_abs, p.solver_eps_rel, p.solver_max_iter,
-                                        p.solver_polish, p.solver_check_termination))
+                                        p.solver_polish, p.solver_check_termination,
+                                        p.qp_solver))
         self._prediction: PredictionMatrices | None = None
         self._prediction_speed = math.nan
         self._free_in = np.zeros(self.num_states + 1 + schedule.num_steps)  # [x0; u_prev; kappa]

@@ -30,6 +30,7 @@ from vmpc_ros.core.schedule import HOLDS, Schedule, Step
 from vmpc_ros.errors import VmpcError
 
 HEADING_REFERENCES = ("steady_state", "zero")
+QP_SOLVERS = ("osqp", "daqp")  # vmpc_ros.core.qp_engines: the engines of the tracking QP
 OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 
 
@@ -46,8 +47,8 @@ class ParamSpec:
     `default` None: no default (a config file must give the key). The kind of value follows
     from the spec: true/false for a bool default; an integer with `integer` or an int default;
     a number for a float default or a range; else any value (a string). `low` and `high` bound
-    a number, both inclusive unless `low_inclusive` is False. `read_only`: a node parameter set
-    only at start-up."""
+    a number, both inclusive unless `low_inclusive` is False. `choices`: the values a string
+    parameter may take. `read_only`: a node parameter set only at start-up."""
 
     name: str
     default: Any = None
@@ -58,6 +59,7 @@ class ParamSpec:
     low_inclusive: bool = True
     integer: bool = False
     read_only: bool = False
+    choices: tuple[str, ...] | None = None
 
     @property
     def is_bool(self) -> bool:
@@ -84,6 +86,11 @@ class ParamSpec:
         value and (for a number) the allowed range."""
         if self.is_bool:
             return None if isinstance(value, bool) else f"{self.name} must be true or false"
+        if self.choices is not None:
+            if isinstance(value, str) and value in self.choices:
+                return None
+            return (f"{self.name} = {value!r} is not one of "
+                    f"{', '.join(repr(c) for c in self.choices)}")
         if not self.is_number:
             return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -231,10 +238,13 @@ CONTROLLER_FIELDS: tuple[ParamSpec, ...] = (
     ParamSpec("model.relinearize_speed_change", None,
               "re-linearize when the speed moved by more than this fraction since the last "
               "build", "1", 0.0, 0.2),
+    ParamSpec("solver.qp_solver", "osqp", "the QP solver: osqp (ADMM, sparse, warm-started "
+              "from the shifted previous solution) or daqp (dual active-set on the dense QP, "
+              "warm-started from the previous active set)", choices=QP_SOLVERS),
     ParamSpec("solver.eps_abs", None, "OSQP absolute tolerance", "1", 1e-10, 1.0),
     ParamSpec("solver.eps_rel", None, "OSQP relative tolerance", "1", 0.0, 1.0),
-    ParamSpec("solver.max_iter", None, "OSQP iteration cap", "iterations", 1, 1e6,
-              integer=True),
+    ParamSpec("solver.max_iter", None, "iteration cap (OSQP: ADMM iterations; DAQP: "
+              "active-set changes)", "iterations", 1, 1e6, integer=True),
     ParamSpec("solver.check_termination", None,
               "iterations between OSQP's convergence checks", "iterations", 1, 1000,
               integer=True),
@@ -254,6 +264,16 @@ RETUNABLE = {
     "heading_error_limit": "limits.heading_error",
     "slack_max": "limits.slack_max",
 }
+
+
+def node_qp_solver_spec(default: str = "") -> ParamSpec:
+    """The controller node's read-only `qp_solver`: the YAML key solver.qp_solver's spec, with
+    "" (the controller file's value) among its choices."""
+    spec = _SPEC_BY_KEY["solver.qp_solver"]
+    return dataclasses.replace(spec, name="qp_solver", default=default, read_only=True,
+                               choices=("",) + spec.choices,
+                               description=spec.description + "; empty: the controller "
+                               "file's solver.qp_solver")
 
 
 def retunable_specs(params: ControllerParams) -> tuple[ParamSpec, ...]:
@@ -327,6 +347,7 @@ class ControllerParams:
     solver_max_iter: int = 200
     solver_polish: bool = False
     solver_check_termination: int = 5
+    qp_solver: str = "osqp"
     # speed-scheduled horizons (ascending up_to); empty: `schedule` and `control_horizon` at
     # every speed. When given, `schedule` and `control_horizon` are the first band's.
     speed_bands: tuple[SpeedBand, ...] = ()
@@ -372,10 +393,13 @@ class ControllerParams:
 # loading
 
 
-def _lookup(tree: Mapping[str, Any], dotted: str, where: str) -> Any:
+def _lookup(tree: Mapping[str, Any], dotted: str, where: str, default: Any = None) -> Any:
+    """The value of a dotted key; `default` when it is missing (None: the key is required)."""
     node: Any = tree
     for part in dotted.split("."):
         if not isinstance(node, Mapping) or part not in node:
+            if default is not None:
+                return default
             raise ConfigError(f"{where}: missing key {dotted}")
         node = node[part]
     return node
@@ -527,7 +551,8 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
     parsed = {key: _schedule_entry(entry, f"{where}: schedules.{key}")
               for key, entry in schedules.items()}
     schedule, horizon_override, bands = parsed[name]
-    v = {f.name: f.check(_lookup(tree, f.name, where), where) for f in CONTROLLER_FIELDS}
+    v = {f.name: f.check(_lookup(tree, f.name, where, f.default), where)
+         for f in CONTROLLER_FIELDS}
     heading_ref = tree.get("reference", {}).get("heading_error", "steady_state")
     if heading_ref not in HEADING_REFERENCES:
         raise ConfigError(f"{where}: reference.heading_error = {heading_ref!r} is not one of "
@@ -563,6 +588,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         solver_max_iter=v["solver.max_iter"],
         solver_check_termination=v["solver.check_termination"],
         solver_polish=polish,
+        qp_solver=v["solver.qp_solver"],
         speed_bands=tuple(bands),
     )
 

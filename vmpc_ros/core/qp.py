@@ -44,25 +44,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
-from vmpc_ros.core.osqp_engine import OsqpEngine
+from vmpc_ros.core.qp_engines import make_engine
 from vmpc_ros.core.status import StepStatus
 
-_STATUS_NAMES = {
-    osqp.SolverStatus.OSQP_SOLVED: StepStatus.SOLVED,
-    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: StepStatus.SOLVED_INACCURATE,
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: StepStatus.PRIMAL_INFEASIBLE,
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: StepStatus.PRIMAL_INFEASIBLE,
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: StepStatus.DUAL_INFEASIBLE,
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: StepStatus.DUAL_INFEASIBLE,
-    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: StepStatus.MAX_ITER_REACHED,
-    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: StepStatus.TIME_LIMIT_REACHED,
-    osqp.SolverStatus.OSQP_NON_CVX: StepStatus.NON_CONVEX,
-    osqp.SolverStatus.OSQP_SIGINT: StepStatus.INTERRUPTED,
-    osqp.SolverStatus.OSQP_UNSOLVED: StepStatus.UNSOLVED,
-}
 INFINITY = 1e30  # OSQP_INFTY
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
@@ -104,10 +89,12 @@ class QpSettings:
     max_iter: int = 200
     polish: bool = False
     check_termination: int = 5  # iterations between OSQP's convergence checks
+    engine: str = "osqp"        # the solver (vmpc_ros.core.qp_engines.QP_SOLVERS)
 
 
 class TrackingQp:
-    """One OSQP instance for one (Np, Nc) layout; `solve` is called once per tick."""
+    """One solver instance (OSQP or DAQP, `QpSettings.engine`) for one (Np, Nc) layout;
+    `solve` is called once per tick."""
 
     def __init__(self, theta_pattern: np.ndarray, weights: QpWeights, limits: QpLimits,
                  settings: QpSettings = QpSettings()):
@@ -131,11 +118,9 @@ class TrackingQp:
         pattern[r_up:r_lo, :nc] = theta_pattern
         pattern[r_lo:r_slack, :nc] = theta_pattern
         self._A = A
-        self._a_rows, self._a_cols = _csc_order(pattern)
         p_pattern = np.zeros((nz, nz), dtype=bool)
         p_pattern[:nc, :nc] = np.triu(np.ones((nc, nc), dtype=bool))
         p_pattern[nc, nc] = True
-        self._p_rows, self._p_cols = _csc_order(p_pattern)
         self._P = np.zeros((nz, nz))
         self._m = m
         self._r_steer = slice(r_steer, r_up)
@@ -144,18 +129,12 @@ class TrackingQp:
         self._q = np.zeros(nz)
         self.set_weights(weights)
         self.set_limits(limits)
-        # placeholder values with the full pattern for set-up (pattern entries must be non-zero)
-        A_setup = np.where(pattern, 1.0, 0.0)
-        P_setup = np.where(p_pattern, 1.0, 0.0) + np.eye(nz) * nz
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P=_csc(P_setup, self._p_rows, self._p_cols), q=self._q,
-            A=_csc(A_setup, self._a_rows, self._a_cols), l=self._l, u=self._u,
+        # the rows that bound one variable each: the scaled increments, then the slack
+        bound_rows = np.concatenate((np.arange(r_inc, r_steer), [r_slack]))
+        self._engine = make_engine(
+            settings.engine, p_pattern, pattern, bound_rows, self._q, self._l, self._u,
             eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
-            polishing=settings.polish, warm_starting=True, verbose=False,
-            adaptive_rho_interval=25, check_termination=settings.check_termination,
-        )
-        self._engine = OsqpEngine(self._solver)  # the tick's calls (solve())
+            polish=settings.polish, check_termination=settings.check_termination)
         self._v_prev = np.zeros(nz)   # last solution (scaled increments, slack)
         self._ws = np.zeros(nz)       # warm-start buffer
         self._yf_n = np.zeros(n_out)  # Y_free / b
@@ -202,7 +181,7 @@ class TrackingQp:
         A = self._A
         A[up, :nc] = theta_n
         A[lo, :nc] = theta_n
-        self._solver.update(Px=P[self._p_rows, self._p_cols], Ax=A[self._a_rows, self._a_cols])
+        self._engine.set_matrices(P, A)
 
     def solve(self, y_free: np.ndarray, u_prev: float,
               y_ref: np.ndarray | None = None) -> QpSolution:
@@ -221,21 +200,16 @@ class TrackingQp:
             steer_angle = np.maximum(steer_angle, abs(u_prev) - self._reach)
         self._l[self._r_steer] = -steer_angle - u_prev
         self._u[self._r_steer] = steer_angle - u_prev
-        # the compiled solver (core/osqp_engine.py: the public update/solve cost ~35 us a tick)
-        engine = self._engine
-        if not engine.update_vectors(self._q, self._l, self._u):
-            # OSQP refused the vectors (e.g. l > u): it would silently re-solve the old problem
-            return QpSolution(status=StepStatus.SOLVER_ERROR, accepted=False,
-                              increments=np.full(nc, np.nan), slack=math.nan,
-                              objective=math.nan, iterations=0)
         # warm start: the previous (scaled) solution shifted by one move
         ws, prev = self._ws, self._v_prev
         np.multiply(prev[1:nc], self._shift_ratio, out=ws[: nc - 1])
         ws[nc - 1] = 0.0
         ws[nc] = prev[nc]
-        engine.warm_start(ws)
-        status_val, iterations, obj_val, v = engine.solve()
-        status = _STATUS_NAMES.get(status_val, StepStatus.UNKNOWN)
+        status, iterations, obj_val, v = self._engine.solve(self._q, self._l, self._u, ws)
+        if status is StepStatus.SOLVER_ERROR:
+            # the engine refused the vectors (e.g. l > u): nothing was solved
+            return QpSolution(status=status, accepted=False, increments=np.full(nc, np.nan),
+                              slack=math.nan, objective=math.nan, iterations=0)
         finite = math.isfinite(float(_sum(v)))
         # after a failed tick OSQP's last iterate is still the best warm start: a hard tick
         # (e.g. a large initial offset) that ran out of iterations converges in the next ones
@@ -246,14 +220,3 @@ class TrackingQp:
         return QpSolution(status=status, accepted=True, increments=v[:nc] * self._scale,
                           slack=float(v[nc]), objective=obj_val + const, iterations=iterations)
 
-
-def _csc_order(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column indices of the True entries of `pattern` in CSC (column-major) order."""
-    cols, rows = np.nonzero(pattern.T)
-    return rows, cols
-
-
-def _csc(dense: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> sp.csc_matrix:
-    m = sp.csc_matrix((dense[rows, cols], (rows, cols)), shape=dense.shape)
-    m.sort_indices()
-    return m

@@ -67,6 +67,7 @@ from vmpc_ros.core.params import (
     config_file,
     load_controller,
     load_vehicle,
+    node_qp_solver_spec,
 )
 from vmpc_ros.core.path import PathError, PathErrorState, ReferencePath, tracking_error
 from vmpc_ros.errors import VmpcError
@@ -200,15 +201,19 @@ def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
 # schedule is the one config/controller.yaml's `schedule:` names: `vmpc-eval --controller
 # default`)
 STRUCTURAL_DEFAULTS = {"vehicle_file": "", "controller_file": "", "schedule": "vmpc_speed",
-                       "trigger": "odom"}
+                       "trigger": "odom", "qp_solver": ""}
+# the node's read-only qp_solver: the controller file's solver.qp_solver, or "" for the file's
+QP_SOLVER_PARAM = node_qp_solver_spec(STRUCTURAL_DEFAULTS["qp_solver"])
 
 
-def load_configs(vehicle_file: str, controller_file: str,
-                 schedule: str) -> tuple[VehicleParams, ControllerParams]:
+def load_configs(vehicle_file: str, controller_file: str, schedule: str,
+                 qp_solver: str = "") -> tuple[VehicleParams, ControllerParams]:
     """The vehicle and controller parameters the node's structural parameters name (ConfigError
-    naming the file, key and value)."""
-    return (load_vehicle(config_file(vehicle_file, "vehicle_sedan.yaml")),
-            load_controller(config_file(controller_file, "controller.yaml"), schedule))
+    naming the file, key and value); a non-empty `qp_solver` replaces the file's."""
+    params = load_controller(config_file(controller_file, "controller.yaml"), schedule)
+    if qp_solver != "":
+        params = dataclasses.replace(params, qp_solver=QP_SOLVER_PARAM.check(qp_solver))
+    return load_vehicle(config_file(vehicle_file, "vehicle_sedan.yaml")), params
 
 
 def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
@@ -218,7 +223,7 @@ def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
     ConfigError) naming a bad value."""
     structural = {k: values.get(k, v) for k, v in STRUCTURAL_DEFAULTS.items()}
     vehicle, params = load_configs(structural["vehicle_file"], structural["controller_file"],
-                                   structural["schedule"])
+                                   structural["schedule"], structural["qp_solver"])
     settings = LoopSettings().replace(**{k: values[k] for k in _SETTING if k in values})
     loop = CommandLoop(vehicle, params, settings)
     tuning = {k: float(values[k]) for k in RETUNABLE if k in values}

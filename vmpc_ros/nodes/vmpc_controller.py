@@ -87,6 +87,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from vmpc_ros.conventions import NS, quaternion_of_yaw, stamp_ns, stamp_parts
 from vmpc_ros.core.params import RETUNABLE, ConfigError, ParamSpec, retunable_specs
 from vmpc_ros.loop.command_loop import (
+    QP_SOLVER_PARAM,
     SETTINGS,
     STRUCTURAL_DEFAULTS,
     CommandLoop,
@@ -112,6 +113,7 @@ STRUCTURAL = (
               "controller YAML (empty: config/controller.yaml)", read_only=True),
     ParamSpec("schedule", _D["schedule"],
               "schedule of the controller YAML (vmpc, vmpc_nc16, mpc, mpc_long)", read_only=True),
+    QP_SOLVER_PARAM,
     ParamSpec("trigger", _D["trigger"], "odom: a tick on each odometry message, at most one per "
               "half period, with the timer as a watchdog when odometry is missing; timer: a tick "
               "every control period (the odometry waits up to a period)", read_only=True),
@@ -203,7 +205,8 @@ class VmpcControllerNode(Node):
         s = declare_all(self, STRUCTURAL)
         if s["trigger"] not in ("timer", "odom"):
             raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
-        vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"])
+        vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"],
+                                       s["qp_solver"])
         self.tuning = retunable_specs(params)
         t = declare_all(self, self.tuning)
         self.settings = declare_all(self, LIVE)
