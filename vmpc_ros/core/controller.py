@@ -143,7 +143,7 @@ class PathTrackingController:
         self.dynamics = ErrorDynamics(vehicle)
         self.num_states = self.dynamics.num_states
         self.models_actuator = vehicle.steer_time_constant > 0.0 or vehicle.steer_dead_time > 0.0
-        self.actuation_delay = 0.0  # s, extra dead time (compensate_delays)
+        self.actuation_delay = 0.0  # s, extra dead time (compensate_delays; sets _dead_time)
         self.history = CommandHistory(params.control_period, vehicle.steer_time_constant,
                                       int(math.ceil(2 * MAX_COMPENSATED_DELAY
                                                     / params.control_period)) + 2)
@@ -269,12 +269,23 @@ class PathTrackingController:
         self._max_tick_change = rate * self.params.control_period
 
     @property
+    def actuation_delay(self) -> float:
+        """s of extra dead time (the last compensate_delays'), added to steer_dead_time."""
+        return self._actuation_delay
+
+    @actuation_delay.setter
+    def actuation_delay(self, value: float) -> None:
+        self._actuation_delay = value
+        self._dead_time = (0.0 if not self.models_actuator else
+                           min(self.vehicle.steer_dead_time + value, MAX_COMPENSATED_DELAY))
+        # the preview's times after the dead time (preview_arc_lengths)
+        self._preview_offsets = {}
+
+    @property
     def dead_time(self) -> float:
         """s from a command to the actuator that the controller compensates (vehicle
         steer_dead_time plus the actuation_delay of the last compensate_delays)."""
-        if not self.models_actuator:
-            return 0.0
-        return min(self.vehicle.steer_dead_time + self.actuation_delay, MAX_COMPENSATED_DELAY)
+        return self._dead_time
 
     # -- per tick ---------------------------------------------------------------------------
 
@@ -282,7 +293,10 @@ class PathTrackingController:
         """Arc lengths at which to sample the reference curvature for `step()` (the schedule's
         step midpoints after the dead time; the horizon of the speed's band)."""
         self._select_horizon(speed)
-        return s + max(speed, 0.0) * (self._preview_times + self.dead_time)
+        times = self._preview_offsets.get(self._band)
+        if times is None:  # once per band and dead time
+            times = self._preview_offsets[self._band] = self._preview_times + self._dead_time
+        return s + max(speed, 0.0) * times
 
     def compensate_delays(self, error_state: np.ndarray, speed: float, curvature: float,
                           previous_steer: float, age: float,
@@ -333,22 +347,26 @@ class PathTrackingController:
         """The model's state: the error state, with the wheel angle at t (relative to now)
         estimated from the commands when the model has it and the caller gave 4 entries."""
         n = self.num_states
-        x0 = _as_real_vector(error_state, (n,)) if n > NUM_STATES else None
-        if x0 is not None:
-            return x0
-        x0 = _as_real_vector(error_state, (NUM_STATES,))
-        if x0 is None or n == NUM_STATES:
-            return x0
+        a = _as_real_array(error_state)
+        if a is None:
+            return None
+        if a.shape == (n,) or a.shape == (NUM_STATES,):  # (the model's state, or without the
+            if not _bounded(a):                          # wheel angle)
+                return None
+        else:
+            return None
+        if a.shape == (n,):
+            return a
         x = np.empty(n)
-        x[:NUM_STATES] = x0
-        x[NUM_STATES] = self.history.wheel_angle(t, self.dead_time)
+        x[:NUM_STATES] = a
+        x[NUM_STATES] = self.history.wheel_angle(t, self._dead_time)
         return x
 
     def _roll(self, x: np.ndarray, t_a: float, t_b: float, curvature: float) -> np.ndarray:
         """x at t_a rolled to t_b over the commands acting then (exact ZOH steps of eq. 18 of
         the current model, the path curvature held; `vmpc_ros.core.propagation`)."""
         advance = self._propagator.advance
-        for duration, command in self.history.segments(t_a, t_b, self.dead_time):
+        for duration, command in self.history.segments(t_a, t_b, self._dead_time):
             x = advance(x, duration, command, curvature)
         return x
 
@@ -399,7 +417,7 @@ class PathTrackingController:
         v_model = max(speed, self.params.min_model_speed)
         try:
             pm = self._prediction_at(v_model)
-            dead_time = self.dead_time
+            dead_time = self._dead_time
             if dead_time > 0.0:  # to the moment the new command starts acting
                 x0 = self._roll(x0, 0.0, dead_time, float(kappa[0]))
             # Y_free = Psi [x0; u_prev] + Gamma kappa as one product with [x0; u_prev; kappa]
@@ -504,20 +522,29 @@ _dot, _max, _min = np.dot, np.maximum.reduce, np.minimum.reduce
 def _as_real_vector(values, shape: tuple[int, ...]) -> np.ndarray | None:
     """`values` as a float array of `shape` with finite entries of magnitude at most
     MAX_ABS_INPUT, else None (never raises)."""
-    if not (type(values) is np.ndarray and values.dtype == np.float64):  # else: convert
-        try:
-            a = np.asarray(values)
-            if a.dtype.kind not in "fiu":  # real floats and integers only (no complex, str)
-                return None
-            values = a.astype(float)
-        except (TypeError, ValueError):
-            return None
-    if values.shape != shape:
+    a = _as_real_array(values)
+    if a is None or a.shape != shape or not _bounded(a):
         return None
+    return a
+
+
+def _as_real_array(values) -> np.ndarray | None:
+    """`values` as a float64 array (itself when it is one), None when it is not real numbers."""
+    if type(values) is np.ndarray and values.dtype == np.float64:
+        return values
+    try:
+        a = np.asarray(values)
+        if a.dtype.kind not in "fiu":  # real floats and integers only (no complex, str)
+            return None
+        return a.astype(float)
+    except (TypeError, ValueError):
+        return None
+
+
+def _bounded(values: np.ndarray) -> bool:
+    """Every entry of a 1-d float array finite and of magnitude at most MAX_ABS_INPUT."""
     # sum of squares within MAX_ABS_INPUT^2: every entry is (NaN and inf fail it; the squares
     # round monotonically); otherwise the entries one by one (NaN fails both comparisons)
     if _dot(values, values) <= _MAX_ABS_INPUT2:
-        return values
-    if not (_max(values) <= MAX_ABS_INPUT and _min(values) >= -MAX_ABS_INPUT):
-        return None
-    return values
+        return True
+    return bool(_max(values) <= MAX_ABS_INPUT and _min(values) >= -MAX_ABS_INPUT)

@@ -109,6 +109,7 @@ CURVATURE_SOURCES = ("given", "geometry", "spline")
 vertices, or the derivatives of a cubic spline (`resample(..., method="cubic")`)."""
 
 _TWO_PI = 2.0 * math.pi
+_isfinite = math.isfinite
 
 
 class PathError(VmpcError, ValueError):
@@ -480,14 +481,13 @@ def tracking_error(path: ReferencePath, x: float, y: float, yaw: float, v_x: flo
     s_hint, window (m): see `ReferencePath.project`. Raises ValueError naming a non-finite
     argument, or when 1 - kappa e_y <= 0 (s_dot undefined).
     """
-    values = {"x": x, "y": y, "yaw": yaw, "v_x": v_x, "v_y": v_y, "yaw_rate": yaw_rate}
-    for name, value in values.items():
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"{name} is not finite: {value!r}")
-        values[name] = value
-    x, y, yaw = values["x"], values["y"], values["yaw"]
-    v_x, v_y, yaw_rate = values["v_x"], values["v_y"], values["yaw_rate"]
+    x, y, yaw = float(x), float(y), float(yaw)
+    v_x, v_y, yaw_rate = float(v_x), float(v_y), float(yaw_rate)
+    if not (_isfinite(x) and _isfinite(y) and _isfinite(yaw) and _isfinite(v_x)
+            and _isfinite(v_y) and _isfinite(yaw_rate)):
+        values = {"x": x, "y": y, "yaw": yaw, "v_x": v_x, "v_y": v_y, "yaw_rate": yaw_rate}
+        name, value = next((k, v) for k, v in values.items() if not math.isfinite(v))
+        raise ValueError(f"{name} is not finite: {value!r}")
     p = path.project(x, y, s_hint, window)
     sin_ref, cos_ref = math.sin(p.heading), math.cos(p.heading)
     e_y = -(x - p.x) * sin_ref + (y - p.y) * cos_ref

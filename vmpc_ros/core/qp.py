@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vmpc_ros.core.qp_engines import make_engine
+from vmpc_ros.core.qp_engines import bounds_first, make_engine
 from vmpc_ros.core.status import StepStatus
 
 INFINITY = 1e30  # OSQP_INFTY
@@ -104,19 +104,27 @@ class TrackingQp:
         self.weights = weights
         self.limits = limits
         nz = nc + 1
-        r_inc, r_steer, r_up, r_lo = 0, nc, 2 * nc, 2 * nc + n_out
-        r_slack = 2 * nc + 2 * n_out
-        self._rows = slice(r_up, r_lo), slice(r_lo, r_slack)
-        m = r_slack + 1
+        m = 2 * nc + 2 * n_out + 1
+        if bounds_first(settings.engine):
+            # [increments | slack | steering | outputs up | outputs lo]: the rows that bound one
+            # variable each first, in the variables' order (DAQP's simple bounds)
+            r_inc, r_slack, r_steer = 0, nc, nc + 1
+        else:
+            # [increments | steering | outputs up | outputs lo | slack]
+            r_inc, r_steer, r_slack = 0, nc, m - 1
+        r_up = r_steer + nc
+        r_lo = r_up + n_out
+        self._rows = slice(r_up, r_lo), slice(r_lo, r_lo + n_out)
+        self._r_slack = r_slack
         A = np.zeros((m, nz))
-        A[r_inc:r_steer, :nc] = np.eye(nc)
+        A[r_inc:r_inc + nc, :nc] = np.eye(nc)
         A[r_steer:r_up, :nc] = np.tril(np.ones((nc, nc)))
         A[r_up:r_lo, nc] = -1.0
-        A[r_lo:r_slack, nc] = 1.0
+        A[r_lo:r_lo + n_out, nc] = 1.0
         A[r_slack, nc] = 1.0
         pattern = A != 0.0
         pattern[r_up:r_lo, :nc] = theta_pattern
-        pattern[r_lo:r_slack, :nc] = theta_pattern
+        pattern[r_lo:r_lo + n_out, :nc] = theta_pattern
         self._A = A
         p_pattern = np.zeros((nz, nz), dtype=bool)
         p_pattern[:nc, :nc] = np.triu(np.ones((nc, nc), dtype=bool))
@@ -129,10 +137,8 @@ class TrackingQp:
         self._q = np.zeros(nz)
         self.set_weights(weights)
         self.set_limits(limits)
-        # the rows that bound one variable each: the scaled increments, then the slack
-        bound_rows = np.concatenate((np.arange(r_inc, r_steer), [r_slack]))
         self._engine = make_engine(
-            settings.engine, p_pattern, pattern, bound_rows, self._q, self._l, self._u,
+            settings.engine, p_pattern, pattern, self._q, self._l, self._u,
             eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
             polish=settings.polish, check_termination=settings.check_termination)
         self._v_prev = np.zeros(nz)   # last solution (scaled increments, slack)
@@ -161,8 +167,8 @@ class TrackingQp:
         self._l[:nc] = -1.0
         self._u[:nc] = 1.0
         self._A[nc:2 * nc, :nc] = np.tril(np.ones((nc, nc))) * self._scale
-        self._l[-1] = 0.0
-        self._u[-1] = limits.slack_max
+        self._l[self._r_slack] = 0.0
+        self._u[self._r_slack] = limits.slack_max
         self._inv_bound = 1.0 / np.tile([limits.lateral_error, limits.heading_error],
                                         self.n_out // 2)
 
@@ -200,11 +206,13 @@ class TrackingQp:
             steer_angle = np.maximum(steer_angle, abs(u_prev) - self._reach)
         self._l[self._r_steer] = -steer_angle - u_prev
         self._u[self._r_steer] = steer_angle - u_prev
-        # warm start: the previous (scaled) solution shifted by one move
-        ws, prev = self._ws, self._v_prev
-        np.multiply(prev[1:nc], self._shift_ratio, out=ws[: nc - 1])
-        ws[nc - 1] = 0.0
-        ws[nc] = prev[nc]
+        ws = self._ws
+        if self._engine.uses_warm_start:
+            # warm start: the previous (scaled) solution shifted by one move
+            prev = self._v_prev
+            np.multiply(prev[1:nc], self._shift_ratio, out=ws[: nc - 1])
+            ws[nc - 1] = 0.0
+            ws[nc] = prev[nc]
         status, iterations, obj_val, v = self._engine.solve(self._q, self._l, self._u, ws)
         if status is StepStatus.SOLVER_ERROR:
             # the engine refused the vectors (e.g. l > u): nothing was solved

@@ -16,9 +16,10 @@ solves for new vectors every tick (`solve`), returning the step's status
   caller's guess (the previous solution shifted by one move).
 - `DaqpQpEngine` (qp_solver `daqp`): DAQP's dual active-set method on the dense problem
   (`daqp.Model`: one factorization per `set_matrices`, a vector update and a solve per tick);
-  the increment and slack rows become DAQP's simple bounds (the first entries of its bound
-  vectors), the others its general rows. It warm-starts from its own working set of the
-  previous solve (the active constraints), so the caller's guess is not used. An exact
+  `TrackingQp` then puts the increment and slack rows first (`bounds_first`): they are DAQP's
+  simple bounds (the first entries of its bound vectors), the others its general rows. It
+  warm-starts from its own working set of the previous solve (the active constraints), so the
+  caller's guess is not used. An exact
   active-set solution: it agrees with OSQP's within OSQP's tolerance (test/test_qp_engines.py).
 
 Statuses: OSQP's as in `_OSQP_STATUS`; DAQP's exit flags 1 (optimal), 2 (optimal with soft
@@ -41,6 +42,7 @@ import scipy.sparse as sp
 from vmpc_ros.core.osqp_engine import OsqpEngine
 from vmpc_ros.core.params import QP_SOLVERS
 from vmpc_ros.core.status import StepStatus
+from vmpc_ros.errors import VmpcError
 
 _OSQP_STATUS = {
     osqp.SolverStatus.OSQP_SOLVED: StepStatus.SOLVED,
@@ -63,8 +65,14 @@ _DAQP_STATUS = {
 }
 
 
+class QpEngineError(VmpcError, RuntimeError):
+    """The chosen QP solver cannot be used (its package is missing)."""
+
+
 class QpEngine(Protocol):
     """What `TrackingQp` needs of a solver (module docstring)."""
+
+    uses_warm_start: bool  # False: `solve` ignores `warm` (the caller need not compute it)
 
     def set_matrices(self, P: np.ndarray, A: np.ndarray) -> None:
         """New P (dense, symmetric; the upper triangle is read) and A (dense, all rows)."""
@@ -76,6 +84,8 @@ class QpEngine(Protocol):
 
 class OsqpQpEngine:
     """OSQP on the fixed sparsity patterns `p_pattern` (upper triangle) and `a_pattern`."""
+
+    uses_warm_start = True
 
     def __init__(self, p_pattern: np.ndarray, a_pattern: np.ndarray, q: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, *, eps_abs: float, eps_rel: float,
@@ -111,33 +121,34 @@ class OsqpQpEngine:
 
 
 class DaqpQpEngine:
-    """DAQP on the dense problem; `bound_rows`: the rows of A that bound one variable each, in
-    the order of the variables (module docstring)."""
+    """DAQP on the dense problem whose first `num_bounds` rows bound one variable each, in the
+    variables' order (`bounds_first`; module docstring)."""
 
-    def __init__(self, bound_rows: np.ndarray, num_rows: int, *, max_iter: int):
-        import daqp  # only when chosen: the osqp default does not need it installed
+    uses_warm_start = False  # DAQP starts from its own working set of the previous solve
+
+    def __init__(self, num_bounds: int, num_rows: int, *, max_iter: int):
+        try:
+            import daqp  # only when chosen: the osqp default does not need it installed
+        except ImportError as exc:
+            raise QpEngineError(f"qp_solver daqp needs the Python package daqp ({exc}); "
+                                "requirements.txt pins daqp==0.11.0") from None
         self._daqp = daqp
-        bound_rows = np.asarray(bound_rows)
-        general = np.setdiff1d(np.arange(num_rows), bound_rows)
-        self._general = general
-        self._order = np.concatenate((bound_rows, general))  # DAQP's bound order
-        self._bu = np.empty(num_rows)
-        self._bl = np.empty(num_rows)
+        self._nz = int(num_bounds)
         self._max_iter = int(max_iter)
         self._model = None  # set up with the first matrices
-        self._H = np.empty((bound_rows.size, bound_rows.size))
-        self._A = np.empty((general.size, bound_rows.size))
+        self._H = np.empty((self._nz, self._nz))
+        self._A = np.empty((num_rows - self._nz, self._nz))
 
     def set_matrices(self, P: np.ndarray, A: np.ndarray) -> None:
-        # the upper triangle, mirrored (as OSQP reads P)
+        # the upper triangle, mirrored (as OSQP reads P); the general rows of A
         np.copyto(self._H, np.triu(P) + np.triu(P, 1).T)
-        np.take(A, self._general, axis=0, out=self._A)
+        np.copyto(self._A, A[self._nz:])
         if self._model is None:
             model = self._daqp.Model()
             model.settings = {"iter_limit": self._max_iter}
-            q0 = np.zeros(self._H.shape[0])
-            lo, up = np.full(self._bl.size, -1.0), np.full(self._bu.size, 1.0)
-            exitflag, _ = model.setup(self._H, q0, self._A, up, lo)
+            m = self._nz + self._A.shape[0]
+            exitflag, _ = model.setup(self._H, np.zeros(self._nz), self._A, np.ones(m),
+                                      -np.ones(m))
             if exitflag < 0:
                 raise ArithmeticError(f"DAQP set-up failed (exit flag {exitflag})")
             self._model = model
@@ -147,29 +158,29 @@ class DaqpQpEngine:
 
     def solve(self, q, lower, upper, warm):
         model = self._model
-        if model is None:
-            return StepStatus.SOLVER_ERROR, 0, math.nan, np.full(q.size, np.nan)
-        order = self._order
-        np.take(upper, order, out=self._bu)
-        np.take(lower, order, out=self._bl)
-        if model.update(f=q, bupper=self._bu, blower=self._bl) < 0:
+        if model is None or model.update(f=q, bupper=upper, blower=lower) < 0:
             return StepStatus.SOLVER_ERROR, 0, math.nan, np.full(q.size, np.nan)
         z, fval, exitflag, info = model.solve()
         return (_DAQP_STATUS.get(exitflag, StepStatus.UNKNOWN), int(info["iterations"]),
                 float(fval), z)
 
 
-def make_engine(name: str, p_pattern: np.ndarray, a_pattern: np.ndarray, bound_rows,
-                q: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, eps_abs: float,
-                eps_rel: float, max_iter: int, polish: bool,
-                check_termination: int) -> QpEngine:
-    """The engine `name` (one of QP_SOLVERS) for a problem of these patterns."""
+def bounds_first(name: str) -> bool:
+    """Whether engine `name` wants the rows that bound one variable each first."""
+    return name == "daqp"
+
+
+def make_engine(name: str, p_pattern: np.ndarray, a_pattern: np.ndarray, q: np.ndarray,
+                lower: np.ndarray, upper: np.ndarray, *, eps_abs: float, eps_rel: float,
+                max_iter: int, polish: bool, check_termination: int) -> QpEngine:
+    """The engine `name` (one of QP_SOLVERS) for a problem of these patterns (rows in the
+    order `bounds_first(name)` says)."""
     if name == "osqp":
         return OsqpQpEngine(p_pattern, a_pattern, q, lower, upper, eps_abs=eps_abs,
                             eps_rel=eps_rel, max_iter=max_iter, polish=polish,
                             check_termination=check_termination)
     if name == "daqp":
-        return DaqpQpEngine(bound_rows, a_pattern.shape[0], max_iter=max_iter)
+        return DaqpQpEngine(p_pattern.shape[0], a_pattern.shape[0], max_iter=max_iter)
     raise ValueError(f"qp_solver = {name!r} is not one of {', '.join(QP_SOLVERS)}")
 
 
