@@ -275,6 +275,8 @@ class PathTrackingController:
 
     @actuation_delay.setter
     def actuation_delay(self, value: float) -> None:
+        if value == getattr(self, "_actuation_delay", None):
+            return  # (set every tick by compensate_delays)
         self._actuation_delay = value
         self._dead_time = (0.0 if not self.models_actuator else
                            min(self.vehicle.steer_dead_time + value, MAX_COMPENSATED_DELAY))
@@ -442,7 +444,7 @@ class PathTrackingController:
             return self._fallback(previous_steer, sol.status, t0, t1=t1, t2=t2,
                                   iterations=sol.iterations, model_speed=v_model)
         du = sol.increments
-        steer = self._limit(previous_steer + du[0], previous_steer)
+        steer = self._limit(previous_steer + du.item(0), previous_steer)  # a float
         self._last_steer = steer
         self.history.record(steer)
         return StepResult(

@@ -422,16 +422,17 @@ class ReferencePath:
         d2 = ex * ex + ey * ey
         i = int(d2.argmin())
         k = lo_k + i
-        tk = float(t[i])
-        s0, h0, k0 = float(self.s[k]), float(self.heading[k]), float(self.curvature[k])
+        tk = t.item(i)
+        s, heading, curvature = self.s, self.heading, self.curvature
+        s0, h0, k0 = s.item(k), heading.item(k), curvature.item(k)
         return Projection(
-            s=s0 + tk * (float(self.s[k + 1]) - s0),
-            x=float(self.x[k]) + tk * float(dx[i]),
-            y=float(self.y[k]) + tk * float(dy[i]),
-            heading=h0 + tk * (float(self.heading[k + 1]) - h0),
-            curvature=k0 + tk * (float(self.curvature[k + 1]) - k0),
+            s=s0 + tk * (s.item(k + 1) - s0),
+            x=self.x.item(k) + tk * dx.item(i),
+            y=self.y.item(k) + tk * dy.item(i),
+            heading=h0 + tk * (heading.item(k + 1) - h0),
+            curvature=k0 + tk * (curvature.item(k + 1) - k0),
             segment_index=k,
-            distance=math.sqrt(float(d2[i])),
+            distance=math.sqrt(d2.item(i)),
         )
 
 

@@ -141,6 +141,10 @@ class TrackingQp:
             settings.engine, p_pattern, pattern, self._q, self._l, self._u,
             eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
             polish=settings.polish, check_termination=settings.check_termination)
+        # views of the vectors that change every tick
+        self._q_moves = self._q[:nc]
+        self._u_up, self._l_lo = self._u[self._rows[0]], self._l[self._rows[1]]
+        self._l_steer, self._u_steer = self._l[self._r_steer], self._u[self._r_steer]
         self._v_prev = np.zeros(nz)   # last solution (scaled increments, slack)
         self._ws = np.zeros(nz)       # warm-start buffer
         self._yf_n = np.zeros(n_out)  # Y_free / b
@@ -194,18 +198,17 @@ class TrackingQp:
         """Solve for the current free response (Theta from the last `set_prediction`); the cost
         tracks `y_ref` (eta_ref of eq. 23, zero when None), the bounds apply to the outputs."""
         nc = self.nc
-        up, lo = self._rows
         y_dev = y_free if y_ref is None else y_free - y_ref
-        np.matmul(self._theta_q2, y_dev, out=self._q[:nc])   # 2 D Theta' Q Y_dev
+        np.matmul(self._theta_q2, y_dev, out=self._q_moves)   # 2 D Theta' Q Y_dev
         const = float(y_dev @ (self._q_out * y_dev))
         yf_n = np.multiply(y_free, self._inv_bound, out=self._yf_n)
-        np.subtract(1.0, yf_n, out=self._u[up])
-        np.subtract(-1.0, yf_n, out=self._l[lo])
+        np.subtract(1.0, yf_n, out=self._u_up)
+        np.subtract(-1.0, yf_n, out=self._l_lo)
         steer_angle = self.limits.steer_angle
         if abs(u_prev) > steer_angle:
             steer_angle = np.maximum(steer_angle, abs(u_prev) - self._reach)
-        self._l[self._r_steer] = -steer_angle - u_prev
-        self._u[self._r_steer] = steer_angle - u_prev
+        self._l_steer[:] = -steer_angle - u_prev
+        self._u_steer[:] = steer_angle - u_prev
         ws = self._ws
         if self._engine.uses_warm_start:
             # warm start: the previous (scaled) solution shifted by one move
