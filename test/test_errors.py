@@ -22,6 +22,7 @@ EXPECTED = {
     "vmpc_ros.conventions.MessageError": ValueError,
     "vmpc_ros.core.params.ConfigError": ValueError,
     "vmpc_ros.core.osqp_engine.OsqpEngineError": RuntimeError,
+    "vmpc_ros.core.qp_engines.QpEngineError": RuntimeError,
     "vmpc_ros.core.path.PathError": ValueError,
     "vmpc_ros.evaluation.cluster.ClusterError": RuntimeError,
     "vmpc_ros.identification.actuator.ExcitationError": ValueError,

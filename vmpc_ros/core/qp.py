@@ -170,7 +170,7 @@ class TrackingQp:
         self._shift_ratio = self._scale[1:] / self._scale[:-1]  # v_{i+1} -> v_i of the next tick
         self._l[:nc] = -1.0
         self._u[:nc] = 1.0
-        self._A[nc:2 * nc, :nc] = np.tril(np.ones((nc, nc))) * self._scale
+        self._A[self._r_steer, :nc] = np.tril(np.ones((nc, nc))) * self._scale
         self._l[self._r_slack] = 0.0
         self._u[self._r_slack] = limits.slack_max
         self._inv_bound = 1.0 / np.tile([limits.lateral_error, limits.heading_error],

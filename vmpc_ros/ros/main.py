@@ -4,7 +4,8 @@ A bad start-up ends with one line on stderr and exit code 1, never a traceback: 
 rcl refuses (a missing or malformed params file), a parameter value its declaration refuses
 (named with the params file or `-p` it came from, the key, the value and the range), a
 configuration file the node reads (`ConfigError`: file, key, value, range), an osqp the
-controller cannot drive (`OsqpEngineError`) and the node's own `setup_errors`. A params file
+controller cannot drive (`OsqpEngineError`), a QP solver that is not installed
+(`QpEngineError`) and the node's own `setup_errors`. A params file
 key that is no parameter of the node is warned about, with the file and the key, and the node
 starts. A signal that ends the context while a callback runs ends the node cleanly too (exit
 code 0).
@@ -21,6 +22,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from vmpc_ros.core.osqp_engine import OsqpEngineError
 from vmpc_ros.core.params import ConfigError
+from vmpc_ros.core.qp_engines import QpEngineError
 from vmpc_ros.ros.parameters import (
     ParameterError,
     ParamsFileError,
@@ -72,7 +74,7 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
     except ParameterError as exc:
         print(f"{label}: {describe_refusal(exc, overrides)}", file=sys.stderr)
         return 1
-    except (ConfigError, OsqpEngineError, *setup_errors) as exc:
+    except (ConfigError, OsqpEngineError, QpEngineError, *setup_errors) as exc:
         print(f"{label}: {exc}", file=sys.stderr)
         return 1
     finally:
