@@ -97,7 +97,7 @@ class StepResult:
     objective: float             # J of eq. (23) (NaN when no solution)
     slack: float                 # relaxation factor eps (NaN when no solution)
     build_time: float            # s: model, discretization, prediction, QP matrices
-    solve_time: float            # s: OSQP update + solve
+    solve_time: float            # s: the QP's update + solve (OSQP or DAQP)
     model_speed: float           # m/s the model was evaluated at (NaN when not evaluated)
     # what the predicted outputs and steering are computed from, when first asked for (the
     # command does not need them; the node's reports every few ticks do): Y_free, Theta, dU of

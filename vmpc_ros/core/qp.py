@@ -1,4 +1,4 @@
-"""The tracking QP of eqs. (23)-(25), set up once in OSQP and updated every tick.
+"""The tracking QP of eqs. (23)-(25), set up once in its solver and updated every tick.
 
 Decision vector z = [dU; eps]: the Nc steering increments and the relaxation factor (slack).
 With the prediction Y = Y_free + Theta dU of eq. (22) (Y_free = Psi [x0; u_prev] + Gamma kappa)
@@ -6,7 +6,7 @@ and the output reference Y_ref (eta_ref of eq. 23), the cost
 
     J = sum_i ||eta_i - eta_ref,i||_Q^2 + sum_i R du_i^2 + rho eps^2
 
-is, in OSQP's form 1/2 z'Pz + q'z + const, with Y_dev = Y_free - Y_ref,
+is, in the form 1/2 z'Pz + q'z + const (OSQP's and DAQP's), with Y_dev = Y_free - Y_ref,
 
     P = 2 blockdiag(Theta' Q Theta + R I, rho),   q = 2 [Theta' Q Y_dev; 0],
     const = Y_dev' Q Y_dev.
@@ -31,11 +31,14 @@ it softens the output constraints as Section 3.4 describes.) If the outputs cann
 within b (1 + eps_max) the QP is infeasible and the controller falls back. The increment bound
 is a rate limit times the step length dt_i of each move.
 
-The sparsity pattern of P and A is fixed at set-up (taken from the structure of Theta). P and A
-depend on the speed only (through Theta): `set_prediction` passes their new values (`Px`, `Ax`,
-one refactorization) when the controller re-linearizes; every tick `solve` passes only the
-vectors (`q`, `l`, `u`) for the new state, curvature and previous command, and OSQP warm-starts
-from the previous solution shifted by one move.
+The solver is an engine of vmpc_ros/core/qp_engines.py (`QpSettings.engine`, the controller's
+`qp_solver`): OSQP on a sparsity pattern fixed at set-up (taken from the structure of Theta), or
+DAQP on the dense matrices (the rows then ordered [increments, slack, steering, outputs]: the
+single-variable bounds first). P and A depend on the speed only (through Theta):
+`set_prediction` passes their new values (one refactorization) when the controller
+re-linearizes; every tick `solve` passes only the vectors (`q`, `l`, `u`) for the new state,
+curvature and previous command. OSQP warm-starts from the previous solution shifted by one move,
+DAQP from its previous working set.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ import numpy as np
 from vmpc_ros.core.qp_engines import bounds_first, make_engine
 from vmpc_ros.core.status import StepStatus
 
-INFINITY = 1e30  # OSQP_INFTY
+INFINITY = 1e30  # OSQP_INFTY (DAQP's infinity too)
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
 

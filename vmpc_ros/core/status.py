@@ -6,14 +6,16 @@ diagnostics, traces and reports that carry it as text read the same.
 | status                   | command                                                        |
 |--------------------------|----------------------------------------------------------------|
 | `solved`                 | the QP solution                                                |
-| `solved_inaccurate`      | the QP solution (OSQP stopped within its inaccurate tolerance) |
+| `solved_inaccurate`      | the QP solution (OSQP within its inaccurate tolerance, DAQP's  |
+|                          | optimal-but-inexact exit)                                      |
 | `invalid_state`          | fallback: the error state is not 4 (5) finite numbers          |
 | `speed_out_of_range`     | fallback: speed <= 0, non-finite or above max_speed            |
 | `invalid_curvature`      | fallback: curvature preview of the wrong length or not finite  |
 | `invalid_previous_steer` | fallback: previous command not a finite real, or beyond 1.5 x  |
 |                          | the steering limit (the controller's own last command is used) |
 | `primal_infeasible`, `dual_infeasible`, `max_iter_reached`, `time_limit_reached`,           |
-| `non_convex`, `interrupted`, `unsolved`, `unknown`: fallback, OSQP gave no usable solution  |
+| `non_convex`, `interrupted`, `unsolved`, `unknown`: fallback, the QP solver (OSQP or DAQP, |
+| `vmpc_ros.core.qp_engines`) gave no usable solution                                         |
 | `solver_error`           | fallback: the QP data was refused or its set-up failed         |
 
 The fallback holds the previous steering, moved back inside the steering and rate limits.
