@@ -7,9 +7,9 @@
     vehicle_file: vehicle_sedan.yaml        # paper Table 1 (a name in config/ or a path)
     controller_file: controller.yaml        # schedules, weights, limits (Table 2 + ours)
     schedule: vmpc_nc16                     # vmpc (Table 2 as printed), vmpc_nc16, mpc, mpc_long
-    # QP solver: osqp (ADMM) or daqp (dual active-set on the dense QP, about 10x faster a
-    # solve here, same solutions within OSQP's tolerance: README "QP solvers"); "" = the
-    # controller file's solver.qp_solver
+    # QP solver: osqp (ADMM) or daqp (dual active-set on the dense QP: the QP's solve 3-6x
+    # faster in make bench, the same solutions within OSQP's tolerance; README "QP
+    # solvers"); "" = the controller file's solver.qp_solver (osqp)
     qp_solver: ""
     # odom (the default): a tick on each odometry (the command follows the odometry it
     # answers), the 0.02 s timer as the watchdog for missing odometry; timer: a tick every

@@ -6,9 +6,9 @@
     vehicle_file: vehicle_chassis.yaml
     controller_file: controller.yaml
     schedule: vmpc_nc16
-    # QP solver: osqp (ADMM) or daqp (dual active-set on the dense QP, about 10x faster a
-    # solve here, same solutions within OSQP's tolerance: README "QP solvers"); "" = the
-    # controller file's solver.qp_solver
+    # QP solver: osqp (ADMM) or daqp (dual active-set on the dense QP: the QP's solve 3-6x
+    # faster in make bench, the same solutions within OSQP's tolerance; README "QP
+    # solvers"); "" = the controller file's solver.qp_solver (osqp)
     qp_solver: ""
     weight_steer_increment: 5000.0          # 1/rad^2, as config/vmpc_controller.yaml
     steer_angle_limit: 0.45                 # rad

@@ -349,13 +349,8 @@ class PathTrackingController:
         """The model's state: the error state, with the wheel angle at t (relative to now)
         estimated from the commands when the model has it and the caller gave 4 entries."""
         n = self.num_states
-        a = _as_real_array(error_state)
-        if a is None:
-            return None
-        if a.shape == (n,) or a.shape == (NUM_STATES,):  # (the model's state, or without the
-            if not _bounded(a):                          # wheel angle)
-                return None
-        else:
+        a = _as_real_array(error_state)  # converted and checked once
+        if a is None or a.shape not in ((n,), (NUM_STATES,)) or not _bounded(a):
             return None
         if a.shape == (n,):
             return a
