@@ -211,3 +211,15 @@ def test_daqp_controller_tracks_the_curved_road_at_50_kmh(sedan, controller_file
     # the two solvers' closed loops agree far within the bound (same QP, OSQP's tolerance)
     assert runs["daqp"].max_abs_lateral_error_m == pytest.approx(
         runs["osqp"].max_abs_lateral_error_m, abs=1e-4)
+
+
+def test_the_nodes_qp_solver_parameter_replaces_the_files_in_every_band():
+    from vmpc_ros.loop.command_loop import loop_from_parameters
+
+    for value, engine in (("", OsqpQpEngine), ("osqp", OsqpQpEngine), ("daqp", DaqpQpEngine)):
+        controller = loop_from_parameters({"qp_solver": value}).controller
+        assert controller.params.qp_solver == (value or "osqp")  # controller.yaml: osqp
+        assert all(isinstance(h["qp"]._engine, engine) for h in controller._horizons)
+    with pytest.raises(ConfigError, match=r"qp_solver = 'cvx' is not one of '', 'osqp', "
+                                          r"'daqp'"):
+        loop_from_parameters({"qp_solver": "cvx"})
