@@ -28,6 +28,9 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
 
 
 def make_node(*params):
+    # the path intake in a thread of this process: the tests offer it the path topics' bytes
+    # (the child-process intake is tested through real processes, test_path_process.py)
+    params = ("path_intake_process:=false", *params)
     rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), *sum((["-p", p] for p in
                                                                        params), [])],
                domain_id=new_domain_id())

@@ -103,6 +103,7 @@ from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
+from vmpc_ros.ros.path_process import PathIntakeProcess
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -121,6 +122,10 @@ STRUCTURAL = (
     ParamSpec("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
               "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
               read_only=True),
+    ParamSpec("path_intake_process", True, "take the path topics in a child process (its own "
+              "DDS participant: a big path never reaches this process); false: in a worker "
+              "thread of this process (taking a big path then holds the interpreter lock, "
+              "delaying the commands)", read_only=True),
 )
 LIVE = SETTINGS + (
     ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -251,12 +256,22 @@ class VmpcControllerNode(Node):
         self._diag_values: dict[str, KeyValue] = {}  # one KeyValue per key, its value set
         self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
         self._pred_msg.header.frame_id = ifc.MAP_FRAME
-        self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
-        self._intake.start()
-        self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
-                                 ifc.QOS_LATCHED, raw=True)
-        self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
-                                 self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
+        self._intake_failure_reported = False
+        if s["path_intake_process"]:
+            # in a child process (vmpc_ros.ros.path_process), under the names resolved here
+            self._intake = PathIntakeProcess(
+                self.loop.prepare_path, self._path_ready.trigger,
+                self.resolve_topic_name(ifc.TOPIC_PATH),
+                self.resolve_topic_name(ifc.TOPIC_PATH_PROFILE),
+                f"{self.get_name()}_path_intake", self.get_namespace())
+            self._intake.start()
+        else:
+            self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
+            self._intake.start()
+            self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
+                                     ifc.QOS_LATCHED, raw=True)
+            self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
+                                     self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
         self._command_times: deque[int] = deque()   # node-clock ns of the recent commands
         # (end time ns, gap ns) of the gaps between them, gaps decreasing: the first is the
         # largest gap within the window (a sliding-window maximum)
@@ -378,6 +393,11 @@ class VmpcControllerNode(Node):
 
     def _on_path_ready(self) -> None:
         """A pair prepared by the intake: installed here, between two ticks."""
+        failure = self.intake_failure()
+        if failure is not None and not self._intake_failure_reported:
+            self._intake_failure_reported = True
+            self.get_logger().error(f"{failure}: no new path can arrive; the current one "
+                                    "stays in use")
         result = self._intake.take()
         if result is None:
             return
@@ -389,6 +409,10 @@ class VmpcControllerNode(Node):
         elif self.loop.install_path(result.prepared):
             self.get_logger().info(f"new path: {result.poses} poses, "
                                    f"{self.loop.path.length:.1f} m")
+
+    def intake_failure(self) -> str | None:
+        """Why the path intake's child process is gone (None: it runs, or a thread)."""
+        return getattr(self._intake, "failure", None)
 
     def destroy_node(self):
         if self._profiler is not None:
@@ -591,6 +615,10 @@ class VmpcControllerNode(Node):
             level = DiagnosticStatus.WARN
             message = (f"{message}; the latest odometry is undecodable "
                        f"({r.odom_undecodable} so far): {r.odom_bad_reason}")
+        failure = self.intake_failure()
+        if failure is not None:
+            values.append(("path_intake", failure))
+            level, message = DiagnosticStatus.ERROR, f"{message}; {failure}"
         pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))

@@ -44,6 +44,32 @@ class _Latest:
     received: float = 0.0            # time.monotonic() at receipt
 
 
+@dataclass(frozen=True)
+class Pairing:
+    """Whether the latest path and profile pair: since when they have not (monotonic s, None
+    while they do), which of them arrived, and their stamps (None: unreadable)."""
+    mismatch_since: float | None
+    have_path: bool
+    have_profile: bool
+    path_stamp_ns: int | None
+    profile_stamp_ns: int | None
+
+
+def pairing_problem(state: Pairing, timeout: float, now: float | None = None) -> str | None:
+    """Why no pair has formed for longer than `timeout` s at `now` (default: the monotonic
+    clock), or None."""
+    now = time.monotonic() if now is None else now
+    since = state.mismatch_since
+    if since is None or now - since <= timeout:
+        return None
+    if not (state.have_path and state.have_profile):
+        missing = "path" if not state.have_path else "path_profile"
+        return f"{missing} missing for {now - since:.1f} s: no path/profile pair"
+    return (f"path and path_profile stamps differ for {now - since:.1f} s (path "
+            f"{_fmt(state.path_stamp_ns)}, profile {_fmt(state.profile_stamp_ns)}): no pair "
+            "to use")
+
+
 def _fmt(ns: int | None) -> str:
     return "none" if ns is None else f"{ns / 1e9:.9f} s"
 
@@ -95,18 +121,16 @@ class PathIntake:
             result, self._ready = self._ready, None
             return result
 
+    def pairing(self) -> Pairing:
+        """The pairing state now (what `pairing_problem` reads)."""
+        with self._cond:
+            p, q = self._path, self._profile
+            return Pairing(self._mismatch_since, p.data is not None, q.data is not None,
+                           p.stamp_ns, q.stamp_ns)
+
     def pairing_problem(self, now: float | None = None) -> str | None:
         """Why no pair has formed for longer than pair_timeout, or None."""
-        now = time.monotonic() if now is None else now
-        with self._cond:
-            since, p, q = self._mismatch_since, self._path, self._profile
-            if since is None or now - since <= self.pair_timeout:
-                return None
-            if p.data is None or q.data is None:
-                missing = "path" if p.data is None else "path_profile"
-                return f"{missing} missing for {now - since:.1f} s: no path/profile pair"
-            return (f"path and path_profile stamps differ for {now - since:.1f} s (path "
-                    f"{_fmt(p.stamp_ns)}, profile {_fmt(q.stamp_ns)}): no pair to use")
+        return pairing_problem(self.pairing(), self.pair_timeout, now)
 
     # -- the worker thread --------------------------------------------------------------------
 

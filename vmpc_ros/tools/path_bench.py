@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -74,7 +75,7 @@ def _gaps(times: list[float], start: float, end: float) -> dict:
 
 
 def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
-            controller_cmd: list[str] | None = None) -> dict:
+            controller_cmd: list[str] | None = None, intake: str = "") -> dict:
     """Run the three phases (module docstring) and return their figures."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -87,12 +88,14 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
     cmd = controller_cmd or [str(Path(sys.executable).parent / "vmpc_controller")]
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as log_file:
-        proc = subprocess.Popen([*cmd, "--ros-args", "--params-file", str(CONFIG)],
+        extra = [] if not intake else ["-p", f"path_intake_process:={intake == 'process'}"]
+        proc = subprocess.Popen([*cmd, "--ros-args", "--params-file", str(CONFIG), *extra],
                                 stdout=log_file, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=dict(os.environ))
     rclpy.init()
     node = rclpy.create_node("vmpc_path_bench")
     times: list[float] = []
+    odom_times: list[float] = []     # when this process published each odometry
     diags: list[dict] = []
     node.create_subscription(JointState, ifc.TOPIC_COMMAND,
                              lambda m: times.append(time.monotonic()), ifc.QOS_DEFAULT)
@@ -116,6 +119,7 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         msg.pose.pose.orientation.w = 1.0
         msg.twist.twist.linear.x = SPEED
         pub_odom.publish(msg)
+        odom_times.append(time.monotonic())
 
     # the odometry from a thread of its own: publishing a big path takes this process tens of
     # milliseconds (400 000 poses: about 0.1 s), which must not delay the controller's input
@@ -144,30 +148,46 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         pub_path.publish(_stamped(pair[0], stamp[0]))
         pub_prof.publish(_stamped(pair[1], stamp[0]))
 
-    def send_big() -> subprocess.Popen:
-        """The big pair from a process of its own: publishing megabytes holds this process
-        (and its odometry thread) for tens of milliseconds, which would be the bench's stall,
-        not the controller's."""
-        stamp[0] += 1_000_000
+    def start_big() -> subprocess.Popen:
+        """The big pair's publisher, a process of its own (publishing megabytes holds this
+        process and its odometry thread for tens of milliseconds, which would be the bench's
+        stall, not the controller's), started before the phases: it builds the pair (seconds
+        of CPU for 100 000 poses) and discovers the graph, then waits for `go`."""
         return subprocess.Popen(
             [sys.executable, "-c", "import sys; from vmpc_ros.tools.path_bench import "
-             "publish_pair; publish_pair(int(sys.argv[1]), int(sys.argv[2]))",
-             str(big), str(stamp[0])], stdin=subprocess.DEVNULL, env=dict(os.environ))
+             "publish_pair; publish_pair(int(sys.argv[1]))", str(big)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=dict(os.environ), text=True)
 
-    result: dict = {"poses": poses, "rate_hz": rate, "big_poses": big, "seconds": seconds}
+    def send_big() -> None:
+        stamp[0] += 1_000_000
+        big_publisher[0].stdin.write(f"{stamp[0]}\n")
+        big_publisher[0].stdin.flush()
+
+    result: dict = {"poses": poses, "rate_hz": rate, "big_poses": big, "seconds": seconds,
+                    "intake": intake or "default"}
     try:
+        big_publisher.append(start_big())   # built while the controller starts
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and (pub_path.get_subscription_count() == 0
                                                or len(times) < 10):
             if proc.poll() is not None:
                 raise RuntimeError(f"vmpc_controller ended: {log.read_text()[-2000:]}")
             spin_for(0.1)
+        ready = ""
+        while ready != "ready":   # read without blocking: this process keeps spinning
+            if select.select([big_publisher[0].stdout], [], [], 0.0)[0]:
+                ready = big_publisher[0].stdout.readline().strip()
+            if not ready and big_publisher[0].poll() is not None:
+                raise RuntimeError("the big pair's publisher ended before it was ready")
+            spin_for(0.05)
         send(small)
-        spin_for(2.0)                 # the first path taken, tracking
+        # the first path taken, tracking; the controller's figures (over COMMAND_WINDOW s)
+        # then cover no start-up
+        spin_for(2.0)
         for phase, every, action, pre in (
                 ("idle", 0.0, None, None),
                 ("flood", 1.0 / rate, lambda: send(small), None),
-                ("big", 0.0, None, lambda: big_publisher.append(send_big()))):
+                ("big", 0.0, None, send_big)):
             n_diags, start = len(diags), time.monotonic()
             if pre is not None:
                 pre()
@@ -182,6 +202,7 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
                 while not answered() and time.monotonic() < end:
                     spin_for(0.1)
             figures = _gaps(times, start, time.monotonic())
+            figures["odom_max_gap_s"] = _gaps(odom_times, start, time.monotonic())["max_gap_s"]
             seen = diags[n_diags:]
             # tick diagnostics only: a refused path's diagnostic carries no command figures
             ticks = [d for d in seen if "command_rate_hz" in d]
@@ -204,9 +225,10 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
     return result
 
 
-def publish_pair(n: int, stamp_ns: int) -> None:
-    """Publish one path/profile pair of `n` poses stamped `stamp_ns`, latched, and keep it
-    until SIGINT (the big phase runs this in a process of its own)."""
+def publish_pair(n: int) -> None:
+    """Build one path/profile pair of `n` poses, print `ready`, then publish it (latched)
+    stamped with the nanoseconds of the first line read from stdin, and keep it until SIGINT
+    (the big phase runs this in a process of its own)."""
     import rclpy
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import PointCloud2
@@ -217,9 +239,16 @@ def publish_pair(n: int, stamp_ns: int) -> None:
     node = rclpy.create_node("vmpc_path_bench_big")
     pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
     pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED)
-    pub_path.publish(_stamped(path, stamp_ns))
-    pub_prof.publish(_stamped(profile, stamp_ns))
+    deadline = time.monotonic() + 10.0   # the controller's path subscriptions found
+    while pub_path.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    print("ready", flush=True)
     try:
+        line = sys.stdin.readline()
+        if line.strip():
+            stamp_ns = int(line)
+            pub_path.publish(_stamped(path, stamp_ns))
+            pub_prof.publish(_stamped(profile, stamp_ns))
         while rclpy.ok():
             time.sleep(0.05)
     except KeyboardInterrupt:
@@ -245,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--poses", type=int, default=3000, help="poses of the flood's paths")
     parser.add_argument("--rate", type=float, default=10.0, help="flood rate, pairs per second")
     parser.add_argument("--big", type=int, default=100_000, help="poses of the big path")
+    parser.add_argument("--intake", choices=("process", "thread"), default=None,
+                        help="the controller's path intake (its parameter "
+                             "path_intake_process; default: the controller's default)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--log", type=Path, default=Path("out/path_bench/vmpc_controller.log"))
     parser.add_argument("--controller-cmd", nargs="+", default=None, metavar="ARG",
@@ -257,13 +289,15 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{PROG}: error: --poses and --big must be in [3, 1000000]")
     if not 0.1 <= args.rate <= 100.0:
         raise SystemExit(f"{PROG}: error: --rate {args.rate:g} is out of range [0.1, 100]")
-    result = measure(args.seconds, args.poses, args.rate, args.big, args.log, args.controller_cmd)
+    result = measure(args.seconds, args.poses, args.rate, args.big, args.log, args.controller_cmd,
+                     args.intake or "")
     for phase in ("idle", "flood", "big"):
         f = result[phase]
         print(f"{PROG}: {phase:5s}: {f['commands']} commands, {f['rate_hz']:.1f} Hz, max gap "
               f"{1000 * f['max_gap_s']:.1f} ms, p99 gap {1000 * f['p99_gap_s']:.1f} ms; the "
               f"controller says {f['controller_command_rate_hz']:.1f} Hz, max gap "
-              f"{1000 * f['controller_command_max_gap_s']:.1f} ms; {'; '.join(f['messages'])}")
+              f"{1000 * f['controller_command_max_gap_s']:.1f} ms; odometry sent with max gap "
+              f"{1000 * f['odom_max_gap_s']:.1f} ms; {'; '.join(f['messages'])}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
