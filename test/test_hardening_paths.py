@@ -2,14 +2,14 @@
 
 A real vmpc_controller process, driven over DDS by `vmpc-path-bench`'s harness for a short
 while per phase: new 3000-pose path pairs at 10 Hz, then one pair above the 50 000-pose
-maximum. Before the path handling left the control thread, 3000-pose paths at 10 Hz dropped
+maximum, or one at it. Before the path handling left the control thread, 3000-pose paths at 10 Hz dropped
 the command rate to 28-35 Hz and a 100 000-pose path stopped the commands for 2 s (14 s on a
 loaded machine; measured with this harness on a machine with a load of 26: 1.0-1.8 Hz with
 gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, because the
 load of a shared 2-core machine varies from run to run (a 50 Hz rclpy timer's p99 measured
 27 ms here with both cores loaded, and the harness shares the cores): under the flood and after the
 big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
-phase's largest); the big path is refused from its pose count, with the reason. The decoder and the
+phase's largest); the big path is refused from its pose count, with the reason, or taken. The decoder and the
 intake are checked against rclpy's own serialization in-process.
 """
 
@@ -84,10 +84,13 @@ def test_the_intake_pairs_by_stamp_bounds_the_size_and_says_why():
     assert it.pairing_problem(time.monotonic() + 1.5) is None
 
 
-def test_floods_and_an_oversized_path_do_not_stop_the_commands(tmp_path, monkeypatch):
+@pytest.mark.parametrize("big", [60_000, 50_000])
+def test_floods_and_a_big_path_do_not_stop_the_commands(tmp_path, monkeypatch, big):
+    """A big path above the maximum (refused) and at it (taken): the controller's default
+    intake, a child process, takes it."""
     monkeypatch.setenv("ROS_DOMAIN_ID", str(new_domain_id()))
     seconds = 3.0
-    r = measure(seconds, poses=3000, rate=10.0, big=60_000, log=tmp_path / "controller.log")
+    r = measure(seconds, poses=3000, rate=10.0, big=big, log=tmp_path / "controller.log")
     idle = r["idle"]
     assert idle["commands"] >= 0.3 * 50 * seconds, idle     # the harness itself works
     for phase in ("flood", "big"):
@@ -100,4 +103,8 @@ def test_floods_and_an_oversized_path_do_not_stop_the_commands(tmp_path, monkeyp
         assert f["controller_command_max_gap_s"] < max(0.5, 3.0 * idle["max_gap_s"]), (phase, f)
     # the flood's paths were taken: the diagnostics name one of its last stamps
     assert int(r["flood"]["last_path_stamp_ns"]) >= int(r["flood"]["last_sent_stamp_ns"]) - 5e6
-    assert "path refused: path has 60000 poses, more than the maximum 50000" in r["big"]["messages"]
+    if big > 50_000:
+        assert "path refused: path has 60000 poses, more than the maximum 50000" in \
+            r["big"]["messages"]
+    else:   # taken: the diagnostics name its stamp
+        assert r["big"]["last_path_stamp_ns"] == r["big"]["last_sent_stamp_ns"], r["big"]

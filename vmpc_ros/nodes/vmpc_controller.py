@@ -263,7 +263,8 @@ class VmpcControllerNode(Node):
                 self.loop.prepare_path, self._path_ready.trigger,
                 self.resolve_topic_name(ifc.TOPIC_PATH),
                 self.resolve_topic_name(ifc.TOPIC_PATH_PROFILE),
-                f"{self.get_name()}_path_intake", self.get_namespace())
+                f"{self.get_name()}_path_intake", self.get_namespace(),
+                self.context.get_domain_id())
             self._intake.start()
         else:
             self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)

@@ -72,11 +72,12 @@ class PathIntakeProcess:
 
     def __init__(self, prepare: Callable[..., PreparedPath], deliver: Callable[[], None],
                  path_topic: str, profile_topic: str, node_name: str, namespace: str = "/",
-                 max_poses: int = MAX_PATH_POSES, pair_timeout: float = PAIR_TIMEOUT):
+                 domain_id: int | None = None, max_poses: int = MAX_PATH_POSES,
+                 pair_timeout: float = PAIR_TIMEOUT):
         self._prepare, self._deliver = prepare, deliver
         self.max_poses, self.pair_timeout = int(max_poses), float(pair_timeout)
-        self._args = (path_topic, profile_topic, node_name, namespace, self.max_poses,
-                      self.pair_timeout)
+        self._args = (path_topic, profile_topic, node_name, namespace, domain_id,
+                      self.max_poses, self.pair_timeout)
         self._lock = threading.Lock()
         self._pairing = Pairing(None, False, False, None, None)
         self._ready: IntakeResult | None = None
@@ -200,7 +201,7 @@ class PathIntakeProcess:
 # -- the child process --------------------------------------------------------------------------
 
 def child_main(conn, path_topic: str, profile_topic: str, node_name: str, namespace: str,
-               max_poses: int, pair_timeout: float) -> None:
+               domain_id: int | None, max_poses: int, pair_timeout: float) -> None:
     """The child's body (module docstring): subscriptions and intake until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -226,7 +227,7 @@ def child_main(conn, path_topic: str, profile_topic: str, node_name: str, namesp
 
         from vmpc_ros.ros import interfaces as ifc
         context = rclpy.Context()
-        rclpy.init(args=[], context=context)
+        rclpy.init(args=[], context=context, domain_id=domain_id)
         node = rclpy.create_node(node_name, namespace=namespace, context=context,
                                  start_parameter_services=False)
         intake: PathIntake

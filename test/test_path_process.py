@@ -1,0 +1,195 @@
+"""The path intake in a child process (vmpc_ros.ros.path_process), over real DDS.
+
+The test process publishes the path topics (latched) from its own participant; the child
+(spawned, its own rclpy context and participant) takes them. Reference values: the same bytes
+through the in-process PathIntake (the thread intake, checked against rclpy's serialization in
+test_hardening_paths.py), the maximum of 50 000 poses, the pairing timeout of 1 s, and the exit
+code of a process killed by SIGKILL (-9, multiprocessing's convention). Waits are on
+conditions with generous timeouts (a spawned interpreter importing rclpy and discovering the
+graph takes seconds on a busy 2-core host).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry, Path as PathMsg
+from sensor_msgs.msg import JointState, PointCloud2
+
+from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+from vmpc_ros.loop.command_loop import CommandLoop, load_configs
+from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.ros.path_intake import Pairing, PathIntake, pairing_problem
+from vmpc_ros.ros.path_process import PathIntakeProcess
+from vmpc_ros.tools.path_bench import _serialized_pair, _stamped
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
+
+
+def test_the_pairing_problem_says_what_is_missing_and_for_how_long():
+    none = Pairing(None, True, True, 5, 5)
+    assert pairing_problem(none, 1.0, 100.0) is None
+    only_path = Pairing(10.0, True, False, 5, None)
+    assert pairing_problem(only_path, 1.0, 10.9) is None            # within the timeout
+    assert pairing_problem(only_path, 1.0, 11.25) == \
+        "path_profile missing for 1.2 s: no path/profile pair"
+    differ = Pairing(10.0, True, True, 2_000_000_001, None)          # unreadable profile stamp
+    assert pairing_problem(differ, 1.0, 12.0) == (
+        "path and path_profile stamps differ for 2.0 s (path 2.000000001 s, profile none): "
+        "no pair to use")
+
+
+@pytest.fixture
+def published(monkeypatch):
+    """The test's publishers and a child intake on a domain of their own."""
+    domain = new_domain_id()
+    loop = CommandLoop(*load_configs("", "", "vmpc"))
+    delivered = threading.Event()
+    intake = PathIntakeProcess(loop.prepare_path, delivered.set, "/path", "/path_profile",
+                               "test_path_intake", "/", domain)
+    with test_node(domain) as node:
+        pub_path = node.create_publisher(PathMsg, "/path", ifc.QOS_LATCHED)
+        pub_prof = node.create_publisher(PointCloud2, "/path_profile", ifc.QOS_LATCHED)
+        intake.start()
+        try:
+            assert intake.wait_started(60.0), "the child did not start"
+            assert wait_for(lambda: pub_path.get_subscription_count() > 0
+                            and pub_prof.get_subscription_count() > 0, 30.0)
+            yield loop, intake, delivered, pub_path, pub_prof
+        finally:
+            intake.stop()
+
+
+def result_of(intake, delivered, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        delivered.wait(0.05)
+        delivered.clear()
+        r = intake.take()
+        if r is not None:
+            return r
+    raise AssertionError("no result from the child")
+
+
+def test_the_child_prepares_refuses_reports_pairing_and_its_own_death(published):
+    loop, intake, delivered, pub_path, pub_prof = published
+    path, prof = _serialized_pair(3000)
+    pub_path.publish(_stamped(path, 5))
+    pub_prof.publish(_stamped(prof, 5))
+    r = result_of(intake, delivered)
+    # the same bytes through the thread intake of this process: the same prepared path
+    want = PathIntake(loop.prepare_path, lambda: None).process(
+        _stamped(path, 5), _stamped(prof, 5), (5, 5))
+    assert (r.stamp_ns, r.poses, r.reason) == (5, 3000, "")
+    for key in ("x", "y", "heading", "curvature", "s"):
+        assert np.array_equal(getattr(r.prepared.path, key), getattr(want.prepared.path, key))
+    assert np.array_equal(r.prepared.speed, want.prepared.speed)
+    assert loop.install_path(r.prepared) and loop.path_stamp_ns == 5
+
+    # above the maximum: refused from its pose count, before its profile
+    big, _ = _serialized_pair(60_000)
+    pub_path.publish(_stamped(big, 7))
+    r = result_of(intake, delivered)
+    assert r.prepared is None and r.stamp_ns == 7
+    assert r.reason == "path has 60000 poses, more than the maximum 50000"
+    # path 7 and profile 5 do not pair: reported once the timeout (1 s) has passed
+    assert wait_for(lambda: intake.pairing_problem() is not None, 10.0)
+    assert intake.pairing_problem().startswith("path and path_profile stamps differ for 1.")
+    assert "(path 0.000000007 s, profile 0.000000005 s)" in intake.pairing_problem()
+    assert intake.failure is None
+
+    # the child killed: the intake says so (and tells the control thread)
+    delivered.clear()
+    os.kill(intake.pid, signal.SIGKILL)
+    assert delivered.wait(10.0)
+    assert intake.failure == "path intake process ended (exit code -9)"
+    assert intake.take() is None
+
+
+class Graph:
+    """The controller in its own process, odometry at 50 Hz from this one (see
+    test_controller_node.py), commands and diagnostics recorded with their receipt times."""
+
+    def __init__(self, node):
+        from vmpc_ros.sim.scenarios import built_in
+        self.node, self.road = node, built_in("double_lane").path
+        self.commands: list[tuple[float, ifc.Command]] = []
+        self.diags: list = []
+        self.pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
+        self.pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE,
+                                              ifc.QOS_LATCHED)
+        self.pub_odom = node.create_publisher(Odometry, ifc.TOPIC_ODOM, ifc.QOS_DEFAULT)
+        node.create_subscription(JointState, ifc.TOPIC_COMMAND, lambda m: self.commands.append(
+            (time.monotonic(), ifc.command_from_msg(m))), ifc.QOS_DEFAULT)
+        node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
+                                 lambda m: self.diags.append(m.status[0]), ifc.QOS_DEFAULT)
+        node.create_timer(0.02, self._odom)
+
+    def _odom(self):
+        msg = Odometry()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id, msg.child_frame_id = ifc.MAP_FRAME, ifc.BASE_FRAME
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(self.road.x[0]), \
+            float(self.road.y[0])
+        msg.pose.pose.orientation = ifc.yaw_to_quaternion(float(self.road.heading[0]))
+        msg.twist.twist.linear.x = 5.0
+        self.pub_odom.publish(msg)
+
+    def send_path(self, stamp_s: float):
+        m, c = ifc.path_to_msgs(self.road, 5.0, ifc.seconds_to_stamp(stamp_s))
+        self.pub_path.publish(m)
+        self.pub_prof.publish(c)
+
+
+def intake_children(pid: int) -> list[int]:
+    """The process's spawned children (multiprocessing's resource tracker is one too: not
+    those)."""
+    found = []
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        cmdline = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ")
+        if b"multiprocessing.spawn" in cmdline and b"resource_tracker" not in cmdline:
+            found.append(int(child))
+    return found
+
+
+def test_a_controller_whose_intake_dies_reports_it_and_keeps_commanding(tmp_path):
+    """Its child killed, the controller keeps its path and its commands, and says ERROR why
+    (the path_intake value). Bound: at least 25 commands in 1 s (50 Hz nominal; a busy host
+    delays this process's odometry timer, see test_controller_node.py)."""
+    domain = new_domain_id()
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG))
+    try:
+        with test_node(domain) as node:
+            g = Graph(node)
+            assert wait_for(lambda: g.pub_path.get_subscription_count() > 0, 60.0), proc.log()
+            g.send_path(100.0)
+            assert wait_for(lambda: any(d.message == "tracking" for d in g.diags), 30.0), \
+                proc.log()
+            assert wait_for(lambda: intake_children(proc.proc.pid), 10.0)
+            (child,) = intake_children(proc.proc.pid)
+            os.kill(child, signal.SIGKILL)       # the controller's own child: started here
+            reason = "path intake process ended (exit code -9)"
+
+            def reported():
+                return [d for d in g.diags if reason in d.message]
+            assert wait_for(reported, 10.0), [d.message for d in g.diags[-5:]]
+            d = reported()[-1]
+            values = {kv.key: kv.value for kv in d.values}
+            # "tracking; ...", or a stop's reason first when this busy host delayed the odometry
+            assert d.level == DiagnosticStatus.ERROR and d.message.endswith(f"; {reason}")
+            assert values["path_intake"] == reason
+            assert values["path_stamp_ns"] == str(100 * 10**9)     # the path is kept
+            n, t0 = len(g.commands), time.monotonic()
+            time.sleep(1.0)
+            assert len(g.commands) - n >= 25
+            assert all(np.isfinite([c.steer, c.speed]).all() for _, c in g.commands[n:])
+            assert proc.alive()
+    finally:
+        assert proc.stop() == 0, proc.log()
