@@ -2,11 +2,13 @@
 
 The package is copied into a temporary colcon workspace and built with the venv's
 colcon (colcon-core + colcon-python-setup-py + colcon-ros from PyPI). The test then
-checks what `ros2 run vmpc_ros <exe>` and `get_package_share_directory` rely on, and
-starts one installed executable from the install prefix. No DDS context is created.
+checks what `ros2 run vmpc_ros <exe>` and `get_package_share_directory` rely on, starts one
+installed executable from the install prefix, and runs the installed controller over DDS
+(its path intake is a child process that must start from the installed script).
 """
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -259,3 +261,49 @@ def test_launch_file_names_only_what_the_install_has(built, tmp_path):
     assert managed['can_bridge']['overrides']['autostart'] == {
         'launch_argument': 'can_bridge_autostart', 'type': 'bool'}
     assert described['arguments']['can_bridge_autostart'] == 'true'  # as before: it starts
+
+
+def test_installed_controller_takes_its_path_in_a_child_process(built, tmp_path):
+    """The installed vmpc_controller (what `ros2 run vmpc_ros vmpc_controller` starts): its
+    path intake, a spawned interpreter (multiprocessing re-imports the installed script as
+    `__mp_main__`), starts from it and takes a path (the node's "new path" log line), and
+    Ctrl-C (SIGINT) ends both with exit code 0."""
+    from nav_msgs.msg import Path as PathMsg
+    from sensor_msgs.msg import PointCloud2
+
+    from ros_graph import new_domain_id, test_node, wait_for
+    from vmpc_ros.ros import interfaces as ifc
+    from vmpc_ros.sim.scenarios import built_in
+    _, install, env = built
+    domain = new_domain_id()
+    env = dict(env, ROS_DOMAIN_ID=str(domain))
+    outside = tmp_path / 'elsewhere'
+    outside.mkdir()
+    exe = install / PKG / 'lib' / PKG / 'vmpc_controller'
+    log = tmp_path / 'vmpc_controller.log'
+    with log.open('w') as out:
+        proc = subprocess.Popen(_sourced(install, [str(exe)]), cwd=outside, env=env,
+                                stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        with test_node(domain) as node:
+            pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
+            pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE,
+                                             ifc.QOS_LATCHED)
+            assert wait_for(lambda: pub_path.get_subscription_count() > 0, 60.0), \
+                log.read_text()
+            path = built_in('double_lane').path
+            m, c = ifc.path_to_msgs(path, 5.0, node.get_clock().now().to_msg())
+            pub_path.publish(m)
+            pub_prof.publish(c)
+            assert wait_for(lambda: f'new path: {len(path.x)} poses' in log.read_text(),
+                            60.0), log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    assert proc.returncode == 0, log.read_text()
+    assert 'Traceback' not in log.read_text(), log.read_text()

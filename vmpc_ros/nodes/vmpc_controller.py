@@ -8,9 +8,12 @@ odometry is such, and they are ignored like a corrupt odometry: the odometry tim
 vehicle, and in lockstep, where they have no stamp to answer, the /clock watchdog answers the
 instant), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
-and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
-`vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
-than 1 s is a WARN in the diagnostics). Each tick runs
+and paired, bounded to MAX_PATH_POSES poses and decoded by `vmpc_ros.ros.path_intake` in a
+child process, `vmpc_ros.ros.path_process`, so that a big path never reaches this process
+(`path_intake_process: false`: in a worker thread of this one), checked in a thread of this
+process and installed between two ticks; a pair whose stamps differ for more than 1 s is a WARN
+in the diagnostics, a child that ended an ERROR, `path_intake`, with the path in use kept).
+Each tick runs
 one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
 command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
