@@ -8,7 +8,6 @@ installed executable from the install prefix, and runs the installed controller 
 """
 import os
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -265,15 +264,16 @@ def test_launch_file_names_only_what_the_install_has(built, tmp_path):
 
 def test_installed_controller_takes_its_path_in_a_child_process(built, tmp_path):
     """The installed vmpc_controller (what `ros2 run vmpc_ros vmpc_controller` starts): its
-    path intake, a spawned interpreter (multiprocessing re-imports the installed script as
-    `__mp_main__`), starts from it and takes a path (the node's "new path" log line), and
-    Ctrl-C (SIGINT) ends both with exit code 0."""
+    path intake, a child interpreter that imports vmpc_ros from where the installed script
+    found it, starts and takes a path (the node's "new path" log line), and Ctrl-C (SIGINT)
+    ends both with exit code 0."""
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import PointCloud2
 
     from ros_graph import new_domain_id, test_node, wait_for
     from vmpc_ros.ros import interfaces as ifc
     from vmpc_ros.sim.scenarios import built_in
+    from vmpc_ros.tools.path_bench import _end
     _, install, env = built
     domain = new_domain_id()
     env = dict(env, ROS_DOMAIN_ID=str(domain))
@@ -298,12 +298,6 @@ def test_installed_controller_takes_its_path_in_a_child_process(built, tmp_path)
             assert wait_for(lambda: f'new path: {len(path.x)} poses' in log.read_text(),
                             60.0), log.read_text()
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        _end(proc)       # SIGINT, as Ctrl-C
     assert proc.returncode == 0, log.read_text()
     assert 'Traceback' not in log.read_text(), log.read_text()

@@ -1,10 +1,10 @@
 """The path intake in a child process (vmpc_ros.ros.path_process), over real DDS.
 
 The test process publishes the path topics (latched) from its own participant; the child
-(spawned, its own rclpy context and participant) takes them. Reference values: the same bytes
+(a fresh interpreter, its own rclpy context and participant) takes them. Reference values: the same bytes
 through the in-process PathIntake (the thread intake, checked against rclpy's serialization in
 test_hardening_paths.py), the maximum of 50 000 poses, the pairing timeout of 1 s, and the exit
-code of a process killed by SIGKILL (-9, multiprocessing's convention). Waits are on
+code of a process killed by SIGKILL (-9, subprocess's convention). Waits are on
 conditions with generous timeouts (a spawned interpreter importing rclpy and discovering the
 graph takes seconds on a busy 2-core host).
 """
@@ -149,12 +149,11 @@ class Graph:
 
 
 def intake_children(pid: int) -> list[int]:
-    """The process's spawned children (multiprocessing's resource tracker is one too: not
-    those)."""
+    """The process's children that run the path intake."""
     found = []
     for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
         cmdline = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ")
-        if b"multiprocessing.spawn" in cmdline and b"resource_tracker" not in cmdline:
+        if b"vmpc_ros.ros.path_process" in cmdline:
             found.append(int(child))
     return found
 

@@ -4,7 +4,8 @@ control loop's process.
 rclpy takes a serialized message while holding the interpreter lock, copying the sample
 several times (a 7.2 MB path of 100 000 poses: 24 ms of CPU during which no other thread of
 the process runs Python), so no thread of the controller's process may take a big path. Here
-a child process (multiprocessing, "spawn": a fresh interpreter, its own rclpy context and DDS
+a child process (a fresh interpreter, `python -c` importing this module only, in a process
+group of its own so that a terminal's Ctrl-C does not reach it; its own rclpy context and DDS
 participant, a node named `<controller>_path_intake` in the controller's namespace) holds the
 raw `path` and `path_profile` subscriptions, under their names as the controller resolved
 them (remappings included), with `vmpc_ros.ros.path_intake.PathIntake`: it pairs them by
@@ -19,21 +20,26 @@ In the controller's process a reader thread receives them, runs `prepare`
 (`CommandLoop.prepare_path`: the checks and the geometry, off the control thread) and hands the
 result to the control thread as PathIntake does (`take`, `deliver`).
 
-The child ends when the controller stops it (`stop`), when the pipe closes (the controller
-died) or on its own signal (SIGINT is ignored: Ctrl-C reaches the whole process group, and
-the controller ends it in its shutdown). A child that ends otherwise (killed, or an error) is
+The pipe is a socket pair; the child's end is its inherited file descriptor, and its first
+message is the child's arguments. The child ends when the controller stops it (`stop`), when
+the pipe closes (the controller died) or on a signal of its own (SIGINT is ignored; rclpy
+installs no handlers there). A child that ends otherwise (killed, or an error) is
 `failure`: "path intake process ended (exit code N)"; the controller reports it (ERROR in
 its diagnostics) and keeps tracking the path it has, and no new path can arrive.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
 
 import numpy as np
 
@@ -100,13 +106,18 @@ class PathIntakeProcess:
             return self._failure
 
     def start(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        ours, theirs = ctx.Pipe(duplex=True)
-        self._process = ctx.Process(target=child_main, args=(theirs, *self._args),
-                                    name="path_intake", daemon=True)
-        self._process.start()
+        ours, theirs = socket.socketpair()
+        fd = theirs.fileno()
+        # this package where the controller found it (first), whatever its sys.path
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            p for p in (root, os.environ.get("PYTHONPATH", "")) if p))
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", CHILD_BOOT, str(fd)], pass_fds=(fd,), env=env,
+            stdin=subprocess.DEVNULL, process_group=0)
         theirs.close()              # the child's end: EOF here once the child is gone
-        self._conn = ours
+        self._conn = Connection(ours.detach())
+        self._conn.send(self._args)
         self._reader = threading.Thread(target=self._read, name="path_intake_reader",
                                         daemon=True)
         self._reader.start()
@@ -124,10 +135,11 @@ class PathIntakeProcess:
             conn.send(("stop",))
         except (OSError, ValueError):
             pass                      # the child is gone already
-        proc.join(STOP_TIMEOUT)
-        if proc.is_alive():
+        try:
+            proc.wait(STOP_TIMEOUT)
+        except subprocess.TimeoutExpired:
             proc.kill()
-            proc.join(STOP_TIMEOUT)
+            proc.wait(STOP_TIMEOUT)
         if self._reader is not None:
             self._reader.join(STOP_TIMEOUT)
         conn.close()
@@ -168,8 +180,11 @@ class PathIntakeProcess:
                 self._end(f"path intake process failed: {msg[1]}")
                 return
         proc = self._process
-        proc.join(STOP_TIMEOUT)
-        self._end(f"path intake process ended (exit code {proc.exitcode})")
+        try:
+            proc.wait(STOP_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            pass                      # closed its end and lives on: exit code None
+        self._end(f"path intake process ended (exit code {proc.returncode})")
 
     def _end(self, reason: str) -> None:
         if self._stopping:
@@ -200,10 +215,20 @@ class PathIntakeProcess:
 
 # -- the child process --------------------------------------------------------------------------
 
-def child_main(conn, path_topic: str, profile_topic: str, node_name: str, namespace: str,
-               domain_id: int | None, max_poses: int, pair_timeout: float) -> None:
+# the child's command: SIGINT ignored first, then this module, then child_main
+CHILD_BOOT = ("import signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+              "from vmpc_ros.ros.path_process import child_main; child_main(int(sys.argv[1]))")
+
+
+def child_main(fd: int) -> None:
     """The child's body (module docstring): subscriptions and intake until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conn = Connection(fd)
+    try:
+        (path_topic, profile_topic, node_name, namespace, domain_id, max_poses,
+         pair_timeout) = conn.recv()
+    except (EOFError, OSError, ValueError):
+        return                        # the controller is gone already
     try:
         os.nice(CHILD_NICE)
     except OSError:
@@ -227,7 +252,9 @@ def child_main(conn, path_topic: str, profile_topic: str, node_name: str, namesp
 
         from vmpc_ros.ros import interfaces as ifc
         context = rclpy.Context()
-        rclpy.init(args=[], context=context, domain_id=domain_id)
+        # rclpy's own SIGINT/SIGTERM handlers would replace the SIG_IGN above
+        rclpy.init(args=[], context=context, domain_id=domain_id,
+                   signal_handler_options=rclpy.SignalHandlerOptions.NO)
         node = rclpy.create_node(node_name, namespace=namespace, context=context,
                                  start_parameter_services=False)
         intake: PathIntake
