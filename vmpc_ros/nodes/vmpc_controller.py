@@ -106,7 +106,7 @@ from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
-from vmpc_ros.ros.path_process import PathIntakeProcess
+from vmpc_ros.ros.path_process import START_TIMEOUT, PathIntakeProcess
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -269,6 +269,12 @@ class VmpcControllerNode(Node):
                 f"{self.get_name()}_path_intake", self.get_namespace(),
                 self.context.get_domain_id())
             self._intake.start()
+            # the path subscriptions exist before the first tick, as the thread intake's do
+            # (a fresh interpreter importing rclpy: about 1 s, several on a busy host)
+            if not self._intake.wait_started(START_TIMEOUT):
+                self.get_logger().error(
+                    self._intake.failure or f"path intake process not started within "
+                    f"{START_TIMEOUT:g} s: paths are taken once it is")
         else:
             self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
             self._intake.start()

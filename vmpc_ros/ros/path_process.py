@@ -54,6 +54,7 @@ from vmpc_ros.ros.path_intake import (
 )
 
 CHILD_NICE = 19         # the child's nice increment: below the control thread's priority
+START_TIMEOUT = 30.0    # s: the controller waits this long for the child's subscriptions
 STOP_TIMEOUT = 5.0      # s: the child's clean end, then it is killed
 
 
@@ -123,8 +124,9 @@ class PathIntakeProcess:
         self._reader.start()
 
     def wait_started(self, timeout: float) -> bool:
-        """Wait until the child's subscriptions exist (for tests)."""
-        return self._started.wait(timeout)
+        """Wait until the child's subscriptions exist (False: not within `timeout` s, or the
+        child ended: `failure`)."""
+        return self._started.wait(timeout) and self.failure is None
 
     def stop(self) -> None:
         self._stopping = True
@@ -192,6 +194,7 @@ class PathIntakeProcess:
         with self._lock:
             if self._failure is None:
                 self._failure = reason
+        self._started.set()           # a start-up wait ends too
         self._deliver()
 
     def _result(self, stamp: int, reason: str, poses: int, decoded: Decoded | None) -> None:
