@@ -8,9 +8,12 @@ odometry is such, and they are ignored like a corrupt odometry: the odometry tim
 vehicle, and in lockstep, where they have no stamp to answer, the /clock watchdog answers the
 instant), `path` and
 `path_profile` (latched; paired by header stamp, see vmpc_ros.ros.interfaces; taken serialized
-and paired, bounded to MAX_PATH_POSES poses, decoded and checked in a worker thread by
-`vmpc_ros.ros.path_intake`, installed between two ticks; a pair whose stamps differ for more
-than 1 s is a WARN in the diagnostics). Each tick runs
+and paired, bounded to MAX_PATH_POSES poses and decoded by `vmpc_ros.ros.path_intake` in a
+child process, `vmpc_ros.ros.path_process`, so that a big path never reaches this process
+(`path_intake_process: false`: in a worker thread of this one), checked in a thread of this
+process and installed between two ticks; a pair whose stamps differ for more than 1 s is a WARN
+in the diagnostics, a child that ended an ERROR, `path_intake`, with the path in use kept).
+Each tick runs
 one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
 command (`command`, sensor_msgs/JointState: front wheel angle and speed, stamped with the tick's
@@ -104,6 +107,7 @@ from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
+from vmpc_ros.ros.path_process import START_TIMEOUT, PathIntakeProcess
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -123,6 +127,10 @@ STRUCTURAL = (
     ParamSpec("start_path_timeout", 10.0, "lockstep: the first answer waits this long (wall time) "
               "for the path, then answers without one (a stand-still)", "s", 0.0, 600.0,
               read_only=True),
+    ParamSpec("path_intake_process", True, "take the path topics in a child process (its own "
+              "DDS participant: a big path never reaches this process); false: in a worker "
+              "thread of this process (taking a big path then holds the interpreter lock, "
+              "delaying the commands)", read_only=True),
 )
 LIVE = SETTINGS + (
     ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -254,12 +262,29 @@ class VmpcControllerNode(Node):
         self._diag_values: dict[str, KeyValue] = {}  # one KeyValue per key, its value set
         self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
         self._pred_msg.header.frame_id = ifc.MAP_FRAME
-        self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
-        self._intake.start()
-        self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
-                                 ifc.QOS_LATCHED, raw=True)
-        self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
-                                 self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
+        self._intake_failure_reported = False
+        if s["path_intake_process"]:
+            # in a child process (vmpc_ros.ros.path_process), under the names resolved here
+            self._intake = PathIntakeProcess(
+                self.loop.prepare_path, self._path_ready.trigger,
+                self.resolve_topic_name(ifc.TOPIC_PATH),
+                self.resolve_topic_name(ifc.TOPIC_PATH_PROFILE),
+                f"{self.get_name()}_path_intake", self.get_namespace(),
+                self.context.get_domain_id())
+            self._intake.start()
+            # the path subscriptions exist before the first tick, as the thread intake's do
+            # (a fresh interpreter importing rclpy: about 1 s, several on a busy host)
+            if not self._intake.wait_started(START_TIMEOUT):
+                self.get_logger().error(
+                    self._intake.failure or f"path intake process not started within "
+                    f"{START_TIMEOUT:g} s: paths are taken once it is")
+        else:
+            self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
+            self._intake.start()
+            self.create_subscription(Path, ifc.TOPIC_PATH, self._intake.offer_path,
+                                     ifc.QOS_LATCHED, raw=True)
+            self.create_subscription(PointCloud2, ifc.TOPIC_PATH_PROFILE,
+                                     self._intake.offer_profile, ifc.QOS_LATCHED, raw=True)
         self._command_times: deque[int] = deque()   # node-clock ns of the recent commands
         # (end time ns, gap ns) of the gaps between them, gaps decreasing: the first is the
         # largest gap within the window (a sliding-window maximum)
@@ -381,6 +406,11 @@ class VmpcControllerNode(Node):
 
     def _on_path_ready(self) -> None:
         """A pair prepared by the intake: installed here, between two ticks."""
+        failure = self.intake_failure()
+        if failure is not None and not self._intake_failure_reported:
+            self._intake_failure_reported = True
+            self.get_logger().error(f"{failure}: no new path can arrive; the current one "
+                                    "stays in use")
         result = self._intake.take()
         if result is None:
             return
@@ -392,6 +422,10 @@ class VmpcControllerNode(Node):
         elif self.loop.install_path(result.prepared):
             self.get_logger().info(f"new path: {result.poses} poses, "
                                    f"{self.loop.path.length:.1f} m")
+
+    def intake_failure(self) -> str | None:
+        """Why the path intake's child process is gone (None: it runs, or a thread)."""
+        return getattr(self._intake, "failure", None)
 
     def destroy_node(self):
         if self._profiler is not None:
@@ -594,6 +628,10 @@ class VmpcControllerNode(Node):
             level = DiagnosticStatus.WARN
             message = (f"{message}; the latest odometry is undecodable "
                        f"({r.odom_undecodable} so far): {r.odom_bad_reason}")
+        failure = self.intake_failure()
+        if failure is not None:
+            values.append(("path_intake", failure))
+            level, message = DiagnosticStatus.ERROR, f"{message}; {failure}"
         pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))
