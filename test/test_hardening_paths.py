@@ -2,15 +2,15 @@
 
 A real vmpc_controller process, driven over DDS by `vmpc-path-bench`'s harness for a short
 while per phase: new 3000-pose path pairs at 10 Hz, then one pair above the 50 000-pose
-maximum, or one at it. Before the path handling left the control thread, 3000-pose paths at 10 Hz dropped
-the command rate to 28-35 Hz and a 100 000-pose path stopped the commands for 2 s (14 s on a
-loaded machine; measured with this harness on a machine with a load of 26: 1.0-1.8 Hz with
-gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, because the
-load of a shared 2-core machine varies from run to run (a 50 Hz rclpy timer's p99 measured
-27 ms here with both cores loaded, and the harness shares the cores): under the flood and after the
-big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
-phase's largest); the big path is refused from its pose count, with the reason, or taken. The decoder and the
-intake are checked against rclpy's own serialization in-process.
+maximum, or one at it. Before the path handling left the control thread, 3000-pose paths at
+10 Hz dropped the command rate to 28-35 Hz and a 100 000-pose path stopped the commands for 2 s
+(14 s on a loaded machine; measured with this harness on a machine with a load of 26: 1.0-1.8 Hz
+with gaps of 0.9-2.5 s). The bounds are relative to the idle phase of the same run, because
+the load of a shared 2-core machine varies from run to run (a 50 Hz rclpy timer's p99 measured
+27 ms here with both cores loaded, and the harness shares the cores): under the flood and after
+the big path at least 70 % of the idle phase's commands, no gap above max(0.5 s, 3 x the idle
+phase's largest); the big path is refused from its pose count, with the reason, or taken. The
+decoder and the intake are checked against rclpy's own serialization in-process.
 """
 
 from __future__ import annotations

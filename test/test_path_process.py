@@ -1,11 +1,11 @@
 """The path intake in a child process (vmpc_ros.ros.path_process), over real DDS.
 
-The test process publishes the path topics (latched) from its own participant; the child
-(a fresh interpreter, its own rclpy context and participant) takes them. Reference values: the same bytes
-through the in-process PathIntake (the thread intake, checked against rclpy's serialization in
-test_hardening_paths.py), the maximum of 50 000 poses, the pairing timeout of 1 s, and the exit
-code of a process killed by SIGKILL (-9, subprocess's convention). Waits are on
-conditions with generous timeouts (a spawned interpreter importing rclpy and discovering the
+The test process publishes the path topics (latched) from its own participant; the child (a
+fresh interpreter, its own rclpy context and participant) takes them. Reference values: the
+same bytes through the in-process PathIntake (the thread intake, checked against rclpy's
+serialization in test_hardening_paths.py), the maximum of 50 000 poses, the pairing timeout of
+1 s, and the exit code of a process killed by SIGKILL (-9, subprocess's convention). Waits are
+on conditions with generous timeouts (a spawned interpreter importing rclpy and discovering the
 graph takes seconds on a busy 2-core host).
 """
 
@@ -185,7 +185,7 @@ def test_a_controller_whose_intake_dies_reports_it_and_keeps_commanding(tmp_path
             assert d.level == DiagnosticStatus.ERROR and d.message.endswith(f"; {reason}")
             assert values["path_intake"] == reason
             assert values["path_stamp_ns"] == str(100 * 10**9)     # the path is kept
-            n, t0 = len(g.commands), time.monotonic()
+            n = len(g.commands)
             time.sleep(1.0)
             assert len(g.commands) - n >= 25
             assert all(np.isfinite([c.steer, c.speed]).all() for _, c in g.commands[n:])
