@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from ros_graph import graph_env, new_domain_id, wait_for
+from ros_graph import graph_env, new_domain_id, test_node, wait_for
+from vmpc_ros.core.params import config_dir
 
 BIN = Path(sys.executable).parent
 _started: list[tuple[subprocess.Popen, dict[str, int]]] = []
@@ -91,7 +92,8 @@ def test_can_graph_arguments():
     assert sim[sim.index("-r") + 1] == "command:=actuator_command"
     bridge = graph.ros_args("can_bridge")
     assert "channel:=vcan0" in bridge and "vehicle_file:=vehicle_sedan.yaml" in bridge
-    assert "autostart:=true" in bridge  # a lifecycle node without a manager: it starts itself
+    # a managed node: vmpc-bringup drives its transitions (test_lifecycle_client.py)
+    assert "autostart:=false" in bridge and "autostart:=true" not in bridge
     assert "plant:=chassis_sim" in graph.ros_args("mcu_emulator")
     assert EXECUTABLES["can_bridge"] == "vmpc_can_bridge"
     on_chassis = GraphSpec(sim=False, can_channel="can0")
@@ -129,8 +131,91 @@ def test_lockstep_graph_arguments():
 
 def test_bringup_bad_node_command_and_latency_exit_with_one_line():
     for args, words in ((["--node-command", "nosuchnode=foo"], "--node-command"),
-                        (["--command-latency", "2"], "--command-latency")):
+                        (["--command-latency", "2"], "--command-latency"),
+                        (["--lifecycle-timeout", "0"], "--lifecycle-timeout")):
         proc = subprocess.run([str(BIN / "vmpc-bringup"), *args], capture_output=True,
                               text=True, timeout=60, stdin=subprocess.DEVNULL)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode != 0 and len(lines) == 1 and words in lines[0], proc.stderr
+
+
+# -- --can: vmpc-bringup as the bridge's lifecycle manager -------------------------------------
+# the bridge is the real one on python-can's in-process virtual bus (a params dir whose
+# can_bridge.yaml says so); the other nodes are stand-ins that sleep until SIGINT
+
+STAND_IN = """\
+import signal, sys, time
+signal.signal(signal.SIGINT, lambda *_: sys.exit(0))
+while True:
+    time.sleep(1.0)
+"""
+
+
+def managed_bringup(tmp_path, *extra: str, bridge_stand_in: bool = False):
+    """vmpc-bringup --no-sim --can in its own process group (as a terminal's foreground job)."""
+    params = tmp_path / "params"
+    params.mkdir()
+    for f in config_dir().glob("*.yaml"):
+        text = f.read_text()
+        if f.name == "can_bridge.yaml":
+            text = text.replace("interface: socketcan", "interface: virtual")
+            text = text.replace("diagnostics_period: 0.5", "diagnostics_period: 0.1")
+        (params / f.name).write_text(text)
+    stand_in = tmp_path / "stand_in.py"
+    stand_in.write_text(STAND_IN)
+    replaced = ["path_server", "localization_bridge", "vmpc_controller"]
+    if bridge_stand_in:
+        replaced.append("can_bridge")
+    args = [str(BIN / "vmpc-bringup"), "--no-sim", "--can", "virtual0",
+            "--params-dir", str(params), *extra]
+    for node in replaced:
+        args += ["--node-command", f"{node}={sys.executable} {stand_in}"]
+    domain = new_domain_id()
+    err = (tmp_path / "bringup.err").open("w")
+    proc = subprocess.Popen(args, env=graph_env(domain), stdout=subprocess.DEVNULL, stderr=err,
+                            stdin=subprocess.DEVNULL, process_group=0)
+    _started.append((proc, {}))
+    text = lambda: (tmp_path / "bringup.err").read_text()  # noqa: E731
+    assert wait_for(lambda: "started" in text(), 20.0), text()
+    pids = {name: int(pid) for name, pid in re.findall(r"(\w+) \(pid (\d+)\)", text())}
+    _started[-1] = (proc, pids)
+    return proc, pids, text, domain
+
+
+def test_bringup_drives_the_bridge_and_deactivates_it_before_the_signal(tmp_path):
+    from test_can_bridge_lifecycle import Diagnostics
+
+    proc, pids, text, domain = managed_bringup(tmp_path)
+    with test_node(domain) as node:
+        diag = Diagnostics(node)
+        assert wait_for(lambda: "can_bridge: activate done" in text(), 60.0), text()
+        assert wait_for(lambda: diag.statuses and Diagnostics.values(
+            diag.statuses[-1])["lifecycle_state"] == "active", 20.0), text()
+        # a terminal's Ctrl-C: SIGINT to the foreground process group, which holds
+        # vmpc-bringup only (each node has a group of its own)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(45) == 0, text()
+    out = text()
+    lines = out.splitlines()
+    # the bridge's own log lines come through vmpc-bringup's stderr, in order: the configure
+    # and activate it was asked for, then the deactivate's stop frames, before its shutdown
+    # and before any node was signalled (the stand-ins exit 0 on SIGINT)
+    order = [next(i for i, line in enumerate(lines) if needle in line) for needle in (
+        "can_bridge: lifecycle services up", "can_bridge]: configured:",
+        "can_bridge: configure done", "can_bridge]: active: commanding",
+        "can_bridge: activate done", "can_bridge]: inactive: stop frames sent",
+        "can_bridge: deactivate done", "can_bridge: shutdown done", "vmpc-bringup: stopped")]
+    assert order == sorted(order), out
+    assert "signalling it" not in out and "error" not in out, out
+    assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)
+
+
+def test_bringup_exits_with_one_line_when_the_bridge_has_no_service(tmp_path):
+    proc, pids, text, _ = managed_bringup(tmp_path, "--lifecycle-timeout", "2",
+                                          bridge_stand_in=True)
+    assert proc.wait(45) == 1, text()
+    last = text().strip().splitlines()[-1]
+    assert last == ("vmpc-bringup: error: can_bridge configure failed: no /can_bridge/change_state"
+                    " service within 2 s (the node did not start, or is not a managed node); "
+                    "graph stopped"), text()
+    assert wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0)

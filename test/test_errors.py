@@ -31,12 +31,16 @@ EXPECTED = {
     "vmpc_ros.maps.route.MapError": ValueError,
     "vmpc_ros.nodes.chassis_sim.SetupError": RuntimeError,
     "vmpc_ros.ros.cdr.CdrError": ValueError,
+    "vmpc_ros.ros.lifecycle_client.LifecycleError": RuntimeError,
     "vmpc_ros.ros.parameters.ParameterError": ValueError,
     "vmpc_ros.ros.parameters.ParamsFileError": ValueError,
     "vmpc_ros.sim.scenarios.ScenarioError": ValueError,
+    "vmpc_ros.tools.bringup.GraphError": RuntimeError,
 }
-# not errors: a signal's way out of a tool's writing (tools/output.py), a BaseException on purpose
-NOT_ERRORS = {"vmpc_ros.tools.output._Terminated", "vmpc_ros.errors.VmpcError"}
+# not errors: a signal's way out of a tool's writing (tools/output.py), a BaseException on
+# purpose; a lifecycle client's wait ended by its caller (ros/lifecycle_client.py)
+NOT_ERRORS = {"vmpc_ros.tools.output._Terminated", "vmpc_ros.errors.VmpcError",
+              "vmpc_ros.ros.lifecycle_client.Interrupted"}
 
 
 def _exception_classes() -> dict[str, type]:

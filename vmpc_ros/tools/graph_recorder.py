@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -232,7 +233,14 @@ def record_run(prog: str, spec, out: Path, timeout: float, graph_class) -> int:
     rec = _Recording()
     rclpy.init()
     node = rclpy.create_node("vmpc_demo_recorder")
-    t0 = _start(node, rec, graph)
+    from vmpc_ros.tools.bringup import GraphError
+    try:
+        t0 = _start(node, rec, graph)
+    except GraphError as exc:  # the graph is stopped already (a node exited, the bridge failed)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        print(f"{prog}: error: {exc}; logs in {out / 'logs'}", file=sys.stderr)
+        return 1
     watch = _Watch(prog, rec, graph, t0)
     try:
         outcome = _watch(node, watch, t0, timeout)

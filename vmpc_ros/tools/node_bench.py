@@ -126,7 +126,13 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init()
     node = rclpy.create_node("vmpc_node_bench")
     node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag, ifc.QOS_DEFAULT)
-    graph.start()
+    from vmpc_ros.tools.bringup import GraphError
+    try:
+        graph.start()
+    except GraphError as exc:  # the graph is stopped already
+        node.destroy_node()
+        rclpy.try_shutdown()
+        raise SystemExit(f"{PROG}: error: {exc}") from None
     try:
         t0 = time.monotonic()
         while len(ticks) < 10 and time.monotonic() - t0 < 30.0:  # the graph warming up
