@@ -1,5 +1,7 @@
 """The whole graph through CAN on a real vcan: vmpc_controller -> can_bridge -> vcan0 ->
-mcu_emulator -> actuator_command -> chassis_sim (vmpc-bringup --can), in real processes.
+mcu_emulator -> actuator_command -> chassis_sim (vmpc-bringup --can), in real processes, the
+bridge driven through its lifecycle by vmpc-bringup's Graph (started unconfigured, configure and
+activate over its lifecycle services; deactivate and shutdown at the end, before the signals).
 
 The VM of make test-vcan emulates its CPUs in software (5-20x slower than the host), so the
 graph runs in slow motion: sim time at 0.1x wall time (chassis_sim's /clock). The CAN nodes keep
@@ -14,8 +16,10 @@ time).
 Then the controller dies (SIGKILL) and the graph must end in the MCU's stop: the bridge, still
 running, sends stop frames once the last command is older than its command timeout, and the
 MCU brakes its drive to 0; then the graph is stopped as vmpc-bringup stops it when a node has
-died (SIGINT to the others), and the bridge's last frames are stop frames too. (A bridge that
-dies itself leaves the stop to the MCU's own command timeout: test_can_bridge.py.)
+died: the bridge's deactivate (its last two frames, stop frames, sent between the request and
+the answer; nothing after them, no heartbeat either), its shutdown, then SIGINT to every node.
+(A bridge that dies itself leaves the stop to the MCU's own command timeout:
+test_can_bridge.py.)
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from can_frames import COMMAND_ID
+from can_frames import COMMAND_ID, HEARTBEAT_ID
 from ros_graph import graph_env, new_domain_id, test_node
 from vcan.bus import Frames, until
 from vcan.raw_socket import exact_id_filter
@@ -52,6 +56,10 @@ CAN_PARAMS = {
     "mcu_emulator": ["-p", f"feedback_period:={PERIOD}", "-p", f"command_timeout:={0.1 * SCALE}"],
 }
 SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
+# waits, not bounds: the bridge's lifecycle services appear when it has started (63-158 s in
+# the guest at host load 7-14, README), a transition's answer crosses the guest's DDS
+LIFECYCLE_STARTUP = 300.0
+TRANSITION_ANSWER = 60.0
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on a busy host
 
@@ -62,11 +70,13 @@ DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
-                     can_channel=can_interface, extra=CAN_PARAMS)
+                     can_channel=can_interface, extra=CAN_PARAMS,
+                     lifecycle_timeout=LIFECYCLE_STARTUP, transition_timeout=TRANSITION_ANSWER)
     road = load_road("double_lane")
     ref = ReferencePath.from_points(road.path.x, road.path.y)
     truth, actuator, bridge = [], [], {}
-    graph = Graph(spec, env=graph_env(domain), log_dir=tmp_path / "logs")
+    lines: list[str] = []
+    graph = Graph(spec, env=graph_env(domain), log_dir=tmp_path / "logs", log=lines.append)
     try:
         with test_node(domain) as node:
             node.create_subscription(
@@ -86,10 +96,14 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
                         bridge.update({kv.key: kv.value for kv in st.values})
             node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, on_diag,
                                      ifc.QOS_DEFAULT)
-            graph.start()
             started = time.monotonic()
+            # the whole graph starts at once; start() returns once the bridge is active
+            graph.start()
+            brought_up = [(t.transition, t.error) for t in graph.transitions]
+            active_after = time.monotonic() - started
             assert until(lambda: graph.dead() is not None
-                            or (truth and truth[-1][0] >= SIM_SECONDS), 400.0), \
+                            or (truth and truth[-1][0] >= SIM_SECONDS),
+                         400.0 - active_after), \
                 (truth[-1:] if truth else "no ground truth", bridge)
             wall = time.monotonic() - started
             dead = graph.dead()
@@ -113,14 +127,17 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             t_rest = next(t for t, v in actuator if t > first_stop and v == 0.0)
             assert until(lambda: bridge.get("state") == "stopping", 5.0), bridge
             stopping = bridge.get("state"), bridge.get("reason")
-            graph.stop()  # as vmpc-bringup does when a node died: SIGINT to the others
+            graph.stop()  # as vmpc-bringup does when a node died: deactivate, shutdown, SIGINT
             exit_code = graph.procs["can_bridge"].returncode
             frames.stop()
     finally:
         graph.stop()
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     truth = truth[:n_truth]  # tracking is judged up to the controller's death
-    print(f"{truth[-1][0]:.1f} s simulated in {wall:.0f} s wall; bridge: {bridge}")
+    print(f"{truth[-1][0]:.1f} s simulated in {wall:.0f} s wall; bridge active "
+          f"{active_after:.0f} s after the start; bridge: {bridge}")
+    assert brought_up == [("configure", ""), ("activate", "")], (lines, logs.get("can_bridge.log"))
+    assert "autostart:=false" in graph.ros_args("can_bridge")
     assert states == ("tracking", "auto"), (states, logs.get("can_bridge.log"))
     assert int(frames_sent) > 100 and malformed == "0"
     # the controller's death: its last command came at most a command period before the
@@ -136,24 +153,37 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
     # (measured 1.22 s at host load 4-6 where the braking itself takes 0.013 s: DDS_HOP)
     assert t_rest - first_stop <= speed_at_kill / STOP_DECEL + PERIOD + SLACK + DDS_HOP
     assert stopping[0] == "stopping" and "s old (timeout 1.0 s)" in stopping[1], stopping
-    # the bridge's goodbye on SIGINT: its last frames are stop frames, speed 0
+    # the graph's stop: the bridge's deactivate, then its shutdown, both answered, before the
+    # SIGINT; the deactivate's two stop frames (speed 0, StopRequest, both enabled) are its
+    # last frames, sent between the request and the answer, and nothing follows them
+    ends = {t.transition: t for t in graph.transitions[2:]}
+    assert [t.transition for t in graph.transitions[2:]] == ["deactivate", "shutdown"], lines
+    assert all(not t.error for t in graph.transitions), lines
     assert exit_code == 0, logs.get("can_bridge.log")
-    last = [f.data for _, f in frames.of(COMMAND_ID)[-2:]]
+    sent = frames.of(COMMAND_ID)
+    last = [f.data for _, f in sent[-2:]]
     assert all(d[2:4] == b"\x00\x00" and d[4] & 0b111 == 0b111 for d in last), last
+    deactivate = ends["deactivate"]
+    assert deactivate.requested <= sent[-2][0] and sent[-1][0] <= deactivate.answered, \
+        (deactivate, [t for t, _ in sent[-3:]])
+    assert frames.of(HEARTBEAT_ID, deactivate.answered) == []
+    print(f"deactivate: answered {deactivate.answered - deactivate.requested:.3f} s after the "
+          f"request, its stop frames {sent[-2][0] - deactivate.requested:.3f} s and "
+          f"{sent[-1][0] - deactivate.requested:.3f} s after it")
     assert len([a for a in actuator if a[0] < t_kill]) > 100  # the emulator drove the plant
     errors = [abs(tracking_error(ref, x, y, yaw, v, 0.0, 0.0).e_y)
               for _, x, y, yaw, v in truth if _ >= 1.0]
     print(f"max |e_y| {max(errors):.4f} m over {len(errors)} poses, final speed "
           f"{truth[-1][4]:.2f} m/s")
     assert max(errors) < 0.10
-    # the speed goes through the MCU too: until the controller's first command the bridge asks
-    # for a stop, and the emulated MCU brakes the rolling car (as the real one would; at its
-    # 3 m/s^2 of wall time, 30 m/s^2 of this slow-motion sim time); then the controller's speed
-    # command ramps up (max_accel 1.5 m/s^2, config/vmpc_controller.yaml) through the bridge
-    # and the MCU's drive. When in the 6 s the ramp starts depends on the VM's start-up
-    # timing (measured end speeds 0.40-3.53 m/s; 0.17 m/s above the lowest when the first
-    # command came late), so the check is that the car accelerates under CAN control by the
-    # end, and never beyond the reference speed.
+    # the speed goes through the MCU too: until the bridge is active and the controller's first
+    # command has come the MCU gets no command or a stop request, and brakes the rolling car (as the
+    # real one would; at its 3 m/s^2 of wall time, 30 m/s^2 of this slow-motion sim time); then the
+    # controller's speed command ramps up (max_accel 1.5 m/s^2, config/vmpc_controller.yaml) through
+    # the bridge and the MCU's drive. When in the 6 s the ramp starts depends on the VM's start-up
+    # timing (measured end speeds 0.40-3.53 m/s; 0.17 m/s above the lowest when the first command
+    # came late), so the check is that the car accelerates under CAN control by the end, and never
+    # beyond the reference speed.
     v_min = min(v for t, *_, v in truth if t >= 1.0)
     v_end = truth[-1][4]
     print(f"speed: lowest {v_min:.2f} m/s after 1 s, {v_end:.2f} m/s at the end")
