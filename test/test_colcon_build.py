@@ -141,9 +141,11 @@ def test_installed_executable_runs_from_install_prefix(built, tmp_path):
     assert share_dir == prefix / 'share' / PKG
 
 
-# `ros2 launch` (launch, launch_ros) has no PyPI wheel: the installed launch file is executed
-# with stand-ins for those two packages that record what it declares, and everything it names
-# is checked against the install prefix.
+# `ros2 launch` (launch, launch_ros) has no PyPI wheel (neither imports in the venv): the
+# installed launch file is executed with stand-ins for those two packages that record what it
+# declares, and everything it names is checked against the install prefix; so is the wiring of
+# can_bridge's lifecycle events (which action each event targets, which transition, which
+# condition, in which order). That the real launch_ros runs them is for a real install.
 _LAUNCH_PROBE = r'''
 import json, runpy, sys, types
 
@@ -175,11 +177,38 @@ class DeclareLaunchArgument(_Recorded):
 class LaunchDescription(_Recorded):
     pass
 
+class EmitEvent(_Recorded):
+    pass
+
+class RegisterEventHandler(_Recorded):
+    pass
+
+class LogInfo(_Recorded):
+    pass
+
+class UnlessCondition(_Recorded):
+    pass
+
+class OnStateTransition(_Recorded):
+    pass
+
+class ChangeState(_Recorded):
+    pass
+
+class _Matcher(_Recorded):
+    pass
+
 _module('launch', LaunchDescription=LaunchDescription)
-_module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument)
+_module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument, EmitEvent=EmitEvent,
+        RegisterEventHandler=RegisterEventHandler, LogInfo=LogInfo)
+_module('launch.conditions', UnlessCondition=UnlessCondition)
+_module('launch.events', matches_action=lambda action: _Matcher(action))
 _module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
 _module('launch_ros')
 _module('launch_ros.actions', Node=Node, LifecycleNode=LifecycleNode)
+_module('launch_ros.event_handlers', OnStateTransition=OnStateTransition)
+_module('launch_ros.events')
+_module('launch_ros.events.lifecycle', ChangeState=ChangeState)
 _module('launch_ros.parameter_descriptions', ParameterValue=ParameterValue)
 
 def _value(v):
@@ -189,10 +218,36 @@ def _value(v):
         return {'launch_argument': v.args[0].args[0], 'type': v.kwargs['value_type'].__name__}
     return v
 
+def _condition(action):
+    c = action.kwargs.get('condition')
+    return None if c is None else {type(c).__name__: c.args[0].args[0]}
+
+def _emit(action):
+    event = action.kwargs['event']
+    assert isinstance(event, ChangeState), event
+    matcher = event.kwargs['lifecycle_node_matcher']
+    return {'kind': 'emit', 'transition_id': event.kwargs['transition_id'],
+            'target': matcher.args[0].kwargs['name'], 'condition': _condition(action)}
+
 description = runpy.run_path(sys.argv[1])['generate_launch_description']()
-out = {'arguments': {}, 'nodes': []}
+out = {'arguments': {}, 'nodes': [], 'order': [], 'lifecycle': []}
 for entity in description.args[0]:
-    if isinstance(entity, DeclareLaunchArgument):
+    if isinstance(entity, Node):
+        out['order'].append(entity.kwargs['name'])
+    if isinstance(entity, EmitEvent):
+        out['lifecycle'].append(_emit(entity))
+        out['order'].append('emit')
+    elif isinstance(entity, RegisterEventHandler):
+        handler = entity.args[0]
+        assert isinstance(handler, OnStateTransition), handler
+        k = handler.kwargs
+        out['lifecycle'].append({
+            'kind': 'on_state_transition', 'target': k['target_lifecycle_node'].kwargs['name'],
+            'start_state': k.get('start_state'), 'goal_state': k.get('goal_state'),
+            'handle_once': k.get('handle_once', False), 'condition': _condition(entity),
+            'emits': [_emit(e) for e in k['entities'] if isinstance(e, EmitEvent)]})
+        out['order'].append('handler')
+    elif isinstance(entity, DeclareLaunchArgument):
         out['arguments'][entity.args[0]] = entity.kwargs.get('default_value')
     elif isinstance(entity, Node):
         k = entity.kwargs
@@ -258,4 +313,20 @@ def test_launch_file_names_only_what_the_install_has(built, tmp_path):
     assert set(managed) == {'can_bridge'} and managed['can_bridge']['namespace'] == ''
     assert managed['can_bridge']['overrides']['autostart'] == {
         'launch_argument': 'can_bridge_autostart', 'type': 'bool'}
-    assert described['arguments']['can_bridge_autostart'] == 'true'  # as before: it starts
+    # the launch file drives the bridge's lifecycle by default (launch/vmpc_chassis.launch.py's
+    # docstring); can_bridge_autostart:=true skips its events and the bridge starts itself
+    assert described['arguments']['can_bridge_autostart'] == 'false'
+    from lifecycle_msgs.msg import Transition
+    unless_autostart = {'UnlessCondition': 'can_bridge_autostart'}
+    configure = {'kind': 'emit', 'transition_id': Transition.TRANSITION_CONFIGURE,
+                 'target': 'can_bridge', 'condition': unless_autostart}
+    activate = {'kind': 'emit', 'transition_id': Transition.TRANSITION_ACTIVATE,
+                'target': 'can_bridge', 'condition': None}
+    assert described['lifecycle'] == [
+        {'kind': 'on_state_transition', 'target': 'can_bridge', 'start_state': 'configuring',
+         'goal_state': 'inactive', 'handle_once': True, 'condition': unless_autostart,
+         'emits': [activate]},
+        configure]
+    # the handler is registered before the bridge starts, the configure emitted after it
+    order = described['order']
+    assert order.index('handler') < order.index('can_bridge') < order.index('emit')
