@@ -21,15 +21,15 @@ A managed (lifecycle) node, rclpy.lifecycle (services `~/change_state`, `~/get_s
   that left. Commands received while not active are dropped, never framed later.
 - cleanup: receiving ends, the bus is closed. shutdown, from any state, and the node's
   destruction (Ctrl-C, SIGTERM): the stop frames if active, then the bus closed.
-`autostart` (default true) makes the node configure and activate itself at start-up, so that
-`ros2 run`, vmpc-bringup and launch files without a lifecycle manager behave as before: there
-a file problem (DBC, vehicle file) ends the node with its one-line reason and exit code 1, and
-a bus problem (no such interface, interface down) is retried, configure after configure, with
-the reconnect backoff, ERROR "CAN bus down: ..." in the diagnostics meanwhile (a USB adapter
-plugged in late, an interface brought up after the node). With `autostart: false` a manager
-(nav2_lifecycle_manager, a launch file's lifecycle events, `ros2 lifecycle set`) drives the
-transitions. The diagnostics are published in every state (`lifecycle_state`; WARN while
-unconfigured or inactive).
+`autostart` (default true) makes the node configure and activate itself at start-up, for `ros2
+run` and launch files without a lifecycle manager: there a file problem (DBC, vehicle file) ends
+the node with its one-line reason and exit code 1, and a bus problem (no such interface,
+interface down) is retried, configure after configure, with the reconnect backoff, ERROR "CAN
+bus down: ..." in the diagnostics meanwhile (a USB adapter plugged in late, an interface brought
+up after the node). With `autostart: false` a manager (vmpc-bringup --can,
+launch/vmpc_chassis.launch.py's lifecycle events, nav2_lifecycle_manager, `ros2 lifecycle set`)
+drives the transitions. The diagnostics are published in every state (`lifecycle_state`; WARN
+while unconfigured or inactive).
 
 While active:
 - Subscribes `command` (sensor_msgs/JointState, vmpc_ros.ros.interfaces convention: position of
@@ -117,8 +117,8 @@ PARAMS = (
               0.01, 10.0, read_only=True),
     ParamSpec("reconnect_backoff_max", 2.0, "longest wait between reopen attempts", "s", 0.01, 60.0,
               read_only=True),
-    ParamSpec("autostart", True, "configure and activate at start-up, as before lifecycle "
-              "management (false: wait for the lifecycle transitions of a manager)",
+    ParamSpec("autostart", True, "configure and activate at start-up (false: wait for the "
+              "lifecycle transitions of a manager: vmpc-bringup, the launch file)",
               read_only=True),
     ParamSpec("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
               0.05, 60.0, read_only=True),
