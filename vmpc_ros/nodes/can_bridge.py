@@ -21,9 +21,9 @@ A managed (lifecycle) node, rclpy.lifecycle (services `~/change_state`, `~/get_s
   that left. Commands received while not active are dropped, never framed later.
 - cleanup: receiving ends, the bus is closed. shutdown, from any state, and the node's
   destruction (Ctrl-C, SIGTERM): the stop frames if active, then the bus closed.
-`autostart` (default true) makes the node configure and activate itself at start-up, for `ros2
-run` and launch files without a lifecycle manager: there a file problem (DBC, vehicle file) ends
-the node with its one-line reason and exit code 1, and a bus problem (no such interface,
+`autostart` (default true) makes the node configure and activate itself at start-up, for
+`ros2 run` and launch files without a lifecycle manager: there a file problem (DBC, vehicle
+file) ends the node with its one-line reason and exit code 1, and a bus problem (no such interface,
 interface down) is retried, configure after configure, with the reconnect backoff, ERROR "CAN
 bus down: ..." in the diagnostics meanwhile (a USB adapter plugged in late, an interface brought
 up after the node). With `autostart: false` a manager (vmpc-bringup --can,
