@@ -37,7 +37,7 @@ from vcan.bus import Frames, until
 from vcan.raw_socket import exact_id_filter
 from vmpc_ros.core.path import ReferencePath, tracking_error
 from vmpc_ros.ros import interfaces as ifc
-from vmpc_ros.tools.bringup import Graph, GraphSpec, load_road
+from vmpc_ros.tools.bringup import Graph, GraphError, GraphSpec, load_road
 
 SPEED = 15 / 3.6
 SIM_SECONDS = 6.0
@@ -59,7 +59,7 @@ SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
 # waits, not bounds: the bridge's lifecycle services appear when it has started (63-158 s in
 # the guest at host load 7-14, README), a transition's answer crosses the guest's DDS
 LIFECYCLE_STARTUP = 300.0
-TRANSITION_ANSWER = 60.0
+TRANSITION_ANSWER = 120.0
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on a busy host
 
@@ -98,7 +98,13 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
                                      ifc.QOS_DEFAULT)
             started = time.monotonic()
             # the whole graph starts at once; start() returns once the bridge is active
-            graph.start()
+            try:
+                graph.start()
+            except GraphError as exc:  # the graph is stopped: its logs say why
+                log = tmp_path / "logs" / "can_bridge.log"
+                pytest.fail(f"{exc}\n{lines}\ncan_bridge.log:\n{log.read_text()[-3000:]}",
+                            pytrace=False)
+            print(f"bring-up: {lines}")
             brought_up = [(t.transition, t.error) for t in graph.transitions]
             active_after = time.monotonic() - started
             assert until(lambda: graph.dead() is not None

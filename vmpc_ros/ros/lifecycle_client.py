@@ -9,11 +9,17 @@ context must still be valid then), on the caller's ROS_DOMAIN_ID (the other DDS 
 this process's: scripts/run-isolated gives the caller and the graph the same). It spins its
 node only while it waits for an answer, in the calling thread.
 
+The node counts as up once its services are discovered and one get_state has been answered
+(idempotent, asked again every STATE_RETRY s): DDS can show this client the node's service
+before the node's side has matched this client's response reader, and an answer sent then is
+lost; a transition, which must not be sent twice, goes out only after that round trip.
+
 Transitions are requested by label (configure, activate, deactivate, cleanup, shutdown), as
 `ros2 lifecycle set` does; rcl maps `shutdown` to the shutdown transition of the node's current
 primary state. A transition that fails raises `LifecycleError`, one line naming the node, the
 transition and why:
-- the service does not appear within the bound (the node did not start, or is no managed node);
+- the service does not appear within the bound (the node did not start, or is no managed node),
+  or no get_state is answered within it;
 - the node refuses the transition (its reason from its own ERROR log line on /rosout, where it
   came within REASON_WAIT of the answer);
 - no answer within the bound; then the node's state is asked once, and a node that reached the
@@ -42,6 +48,7 @@ GOAL_STATE = {"configure": "inactive", "activate": "active", "deactivate": "inac
 POLL = 0.05          # s: the longest a wait goes without checking `abort` and its deadline
 REASON_WAIT = 1.0    # s after a refusal: how long the node's ERROR log line is waited for
 STATE_WAIT = 2.0     # s: the bound on the one get_state after an unanswered transition
+STATE_RETRY = 2.0    # s between get_state requests while waiting for the node to be up
 # /rosout: rcl publishes it reliable and transient local; a volatile reader sees what comes
 # after it matched, which is all the reasons that matter here
 ROSOUT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -105,13 +112,20 @@ class LifecycleClient:
 
     def wait_for_service(self, timeout: float, transition: str = "configure",
                          abort: Callable[[], bool] | None = None) -> None:
-        """Wait up to `timeout` s for the node's change_state and get_state services (its
-        start); LifecycleError naming `transition`, the one that could not be requested."""
+        """Wait up to `timeout` s for the node's change_state and get_state services and one
+        answered get_state (its start; module docstring); LifecycleError naming `transition`,
+        the one that could not be requested."""
+        deadline = time.monotonic() + timeout
         ready = lambda: self._change.service_is_ready() and self._get.service_is_ready()  # noqa: E731
         if not self._spin_until(ready, timeout, abort):
             raise LifecycleError(self.target, transition,
                                  f"no {self._change.srv_name} service within {timeout:g} s "
                                  "(the node did not start, or is not a managed node)")
+        while self.state(max(0.0, min(STATE_RETRY, deadline - time.monotonic())), abort) is None:
+            if time.monotonic() >= deadline:
+                raise LifecycleError(self.target, transition,
+                                     f"{self._get.srv_name} found but no answer within "
+                                     f"{timeout:g} s")
         self.service_seen = True
 
     def state(self, timeout: float, abort: Callable[[], bool] | None = None) -> str | None:
