@@ -58,15 +58,16 @@ CAN_PARAMS = {
 SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
 # waits, not bounds: the bridge's lifecycle services appear when it has started (63-158 s in
 # the guest at host load 7-14, README), a transition's answer crosses the guest's DDS
-LIFECYCLE_STARTUP = 300.0
+LIFECYCLE_STARTUP = 400.0
 TRANSITION_ANSWER = 120.0
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on a busy host
 
 
-# the graph's own wait is 400 s (six processes starting in the software-emulated guest):
-# pytest-timeout's 300 s default would cut it short
-@pytest.mark.timeout(480)
+# the graph's own waits: the bridge active (LIFECYCLE_STARTUP + two TRANSITION_ANSWERs: six
+# processes starting in the software-emulated guest; measured 349 s at host load 5-7), then
+# 400 s for SIM_SECONDS of tracking after that: pytest-timeout's 300 s default would cut it short
+@pytest.mark.timeout(LIFECYCLE_STARTUP + 2 * TRANSITION_ANSWER + 400.0 + 120.0)
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
@@ -107,10 +108,14 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             print(f"bring-up: {lines}")
             brought_up = [(t.transition, t.error) for t in graph.transitions]
             active_after = time.monotonic() - started
+            # simulated time runs from chassis_sim's start gate, which does not wait for the
+            # bridge (the MCU brakes the car until commands come): SIM_SECONDS of tracking are
+            # counted from the bridge's activation
+            sim_at_active = truth[-1][0] if truth else 0.0
             assert until(lambda: graph.dead() is not None
-                            or (truth and truth[-1][0] >= SIM_SECONDS),
-                         400.0 - active_after), \
-                (truth[-1:] if truth else "no ground truth", bridge)
+                            or (truth and truth[-1][0] >= sim_at_active + SIM_SECONDS), 400.0), \
+                (truth[-1:] if truth else "no ground truth", bridge,
+                 (tmp_path / "logs" / "can_bridge.log").read_text()[-2000:])
             wall = time.monotonic() - started
             dead = graph.dead()
             assert dead is None, (dead, (tmp_path / "logs" / f"{dead[0]}.log").read_text()[-3000:]
@@ -141,7 +146,8 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     truth = truth[:n_truth]  # tracking is judged up to the controller's death
     print(f"{truth[-1][0]:.1f} s simulated in {wall:.0f} s wall; bridge active "
-          f"{active_after:.0f} s after the start; bridge: {bridge}")
+          f"{active_after:.0f} s after the start, at {sim_at_active:.2f} s of sim time; "
+          f"bridge: {bridge}")
     assert brought_up == [("configure", ""), ("activate", "")], (lines, logs.get("can_bridge.log"))
     assert "autostart:=false" in graph.ros_args("can_bridge")
     assert states == ("tracking", "auto"), (states, logs.get("can_bridge.log"))
