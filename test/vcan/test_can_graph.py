@@ -136,7 +136,10 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             assert until(lambda: actuator[-1][0] > first_stop and actuator[-1][1] == 0.0,
                             10.0), actuator[-3:]
             t_rest = next(t for t, v in actuator if t > first_stop and v == 0.0)
-            assert until(lambda: bridge.get("state") == "stopping", 5.0), bridge
+            # a wait for the next diagnostics (every 0.5 s) across the guest's DDS: the stop
+            # itself was checked on the wire above; 5 s ran out at host load 5-6
+            assert until(lambda: bridge.get("state") == "stopping", 30.0), \
+                {k: bridge.get(k) for k in ("state", "reason", "lifecycle_state")}
             stopping = bridge.get("state"), bridge.get("reason")
             graph.stop()  # as vmpc-bringup does when a node died: deactivate, shutdown, SIGINT
             exit_code = graph.procs["can_bridge"].returncode
