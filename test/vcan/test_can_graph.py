@@ -60,6 +60,7 @@ SLACK = 0.25            # s: a thread's lateness in the VM (test_can_bridge.py)
 # the guest at host load 7-14, README), a transition's answer crosses the guest's DDS
 LIFECYCLE_STARTUP = 400.0
 TRANSITION_ANSWER = 120.0
+EXIT_WAIT = 90.0        # s: a wait for the nodes' exit after SIGINT, in the guest
 STOP_DECEL = 3.0        # m/s^2: the emulated MCU's (config/mcu_emulator.yaml)
 DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on a busy host
 
@@ -67,7 +68,7 @@ DDS_HOP = 1.5           # s: an emulator's message to this process in a guest on
 # the graph's own waits: the bridge active (LIFECYCLE_STARTUP + two TRANSITION_ANSWERs: six
 # processes starting in the software-emulated guest; measured 349 s at host load 5-7), then
 # 400 s for SIM_SECONDS of tracking after that: pytest-timeout's 300 s default would cut it short
-@pytest.mark.timeout(LIFECYCLE_STARTUP + 2 * TRANSITION_ANSWER + 400.0 + 120.0)
+@pytest.mark.timeout(LIFECYCLE_STARTUP + 4 * TRANSITION_ANSWER + 400.0 + EXIT_WAIT + 120.0)
 def test_graph_tracks_through_can(can_interface, tmp_path):
     domain = new_domain_id()
     spec = GraphSpec(road="double_lane", speed=SPEED, plant="st", real_time_factor=0.1,
@@ -141,7 +142,10 @@ def test_graph_tracks_through_can(can_interface, tmp_path):
             assert until(lambda: bridge.get("state") == "stopping", 30.0), \
                 {k: bridge.get(k) for k in ("state", "reason", "lifecycle_state")}
             stopping = bridge.get("state"), bridge.get("reason")
-            graph.stop()  # as vmpc-bringup does when a node died: deactivate, shutdown, SIGINT
+            # as vmpc-bringup does when a node died: deactivate, shutdown, SIGINT; then a wait
+            # for the processes to exit (a node's exit takes 0.4 s on the host and more than
+            # Graph.stop's default 10 s in the guest at host load 2-3, six exiting at once)
+            graph.stop(timeout=EXIT_WAIT)
             exit_code = graph.procs["can_bridge"].returncode
             frames.stop()
     finally:
