@@ -81,7 +81,12 @@ def graph(tmp_path, request):
 
 def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     h = graph
-    assert wait_for(lambda: len(h.commands) > 60, 20.0), h.proc.log()
+    # the path taken (its intake is a child process, at a lower priority once started: on a
+    # host with both cores busy it arrives later than the first commands), then 20 commands
+    # computed with it
+    assert wait_for(lambda: any(d.message == "tracking" for d in h.diags), 30.0), h.proc.log()
+    n = len(h.commands)
+    assert wait_for(lambda: len(h.commands) >= max(n + 20, 60), 20.0), h.proc.log()
     # rate: one command per 0.02 s tick (trigger timer), per odometry (trigger odom: this
     # process's 50 Hz timer, which a busy host delays)
     t = np.array([c[0] for c in h.commands[-50:]])

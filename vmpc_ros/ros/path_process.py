@@ -10,8 +10,12 @@ participant, a node named `<controller>_path_intake` in the controller's namespa
 raw `path` and `path_profile` subscriptions, under their names as the controller resolved
 them (remappings included), with `vmpc_ros.ros.path_intake.PathIntake`: it pairs them by
 stamp, refuses a path above the maximum size from its pose count, and decodes a pair with
-numpy. It runs at a lower priority (nice +CHILD_NICE) so that the control thread wins a
-contended core. It sends over a pipe only what the controller needs:
+numpy. Once its subscriptions exist it runs at a lower priority (nice +CHILD_NICE) so that
+the control thread wins a contended core; its start-up (importing rclpy, about 1 s of CPU) runs
+at the controller's priority. +10 leaves it about a tenth of a core against a busy process of
+normal priority (CFS weights 110 : 1024), so that a new path still arrives within a fraction
+of a second on a host with both cores busy (+19 would leave about 1.5 %: seconds). It sends
+over a pipe only what the controller needs:
   ("pairing", Pairing)                     after each message (for the pairing WARN);
   ("result", stamp, reason, poses, None)   a refusal;
   ("result", stamp, "", poses, Decoded)    a pair decoded: frame id and the x, y, curvature
@@ -53,7 +57,7 @@ from vmpc_ros.ros.path_intake import (
     pairing_problem,
 )
 
-CHILD_NICE = 19         # the child's nice increment: below the control thread's priority
+CHILD_NICE = 10         # the child's nice increment after start-up (module docstring)
 START_TIMEOUT = 30.0    # s: the controller waits this long for the child's subscriptions
 STOP_TIMEOUT = 5.0      # s: the child's clean end, then it is killed
 
@@ -232,10 +236,6 @@ def child_main(fd: int) -> None:
          pair_timeout) = conn.recv()
     except (EOFError, OSError, ValueError):
         return                        # the controller is gone already
-    try:
-        os.nice(CHILD_NICE)
-    except OSError:
-        pass                          # not permitted here: the same priority, still apart
     send_lock = threading.Lock()
 
     def send(msg) -> bool:
@@ -282,6 +282,10 @@ def child_main(fd: int) -> None:
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        try:
+            os.nice(CHILD_NICE)       # from here on below the control thread (docstring)
+        except OSError:
+            pass                      # not permitted here: the same priority, still apart
     except Exception as exc:  # noqa: BLE001 - reported to the controller, never a traceback
         send(("error", f"{type(exc).__name__}: {exc}"))
         return
