@@ -26,6 +26,9 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <!-- parameter descriptors (ros/parameters.py), /rosout logs (ros/lifecycle_client.py) -->
+  <exec_depend>rcl_interfaces</exec_depend>
   <!-- launch/vmpc_chassis.launch.py: `ros2 launch` and the Node action -->
   <exec_depend>ros2launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
