@@ -425,7 +425,7 @@ class VmpcControllerNode(Node):
 
     def intake_failure(self) -> str | None:
         """Why the path intake's child process is gone (None: it runs, or a thread)."""
-        return getattr(self._intake, "failure", None)
+        return self._intake.failure
 
     def destroy_node(self):
         if self._profiler is not None:

@@ -75,6 +75,8 @@ def _fmt(ns: int | None) -> str:
 
 
 class PathIntake:
+    failure: str | None = None  # a thread intake is never gone (PathIntakeProcess.failure)
+
     def __init__(self, prepare: Callable[..., PreparedPath], deliver: Callable[[], None],
                  max_poses: int = MAX_PATH_POSES, pair_timeout: float = PAIR_TIMEOUT):
         self._prepare, self._deliver = prepare, deliver
