@@ -107,7 +107,13 @@ from vmpc_ros.ros.cdr import CdrError
 from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
-from vmpc_ros.ros.path_process import START_TIMEOUT, PathIntakeProcess
+from vmpc_ros.ros.path_process import (
+    RESTART_DELAY,
+    RESTART_MAX_DELAY,
+    STABLE_RUN,
+    START_TIMEOUT,
+    PathIntakeProcess,
+)
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -131,6 +137,13 @@ STRUCTURAL = (
               "DDS participant: a big path never reaches this process); false: in a worker "
               "thread of this process (taking a big path then holds the interpreter lock, "
               "delaying the commands)", read_only=True),
+    ParamSpec("path_intake_restart_delay", RESTART_DELAY, "path_intake_process: the wait "
+              "before a new child is started after the intake's child ended, doubled after "
+              "each further end up to path_intake_restart_max_delay (back to this once a "
+              f"child ran {STABLE_RUN:g} s)", "s", 0.1, 3600.0, read_only=True),
+    ParamSpec("path_intake_restart_max_delay", RESTART_MAX_DELAY, "path_intake_process: the "
+              "longest wait between two starts of the intake's child (not below "
+              "path_intake_restart_delay)", "s", 0.1, 3600.0, read_only=True),
 )
 LIVE = SETTINGS + (
     ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -213,6 +226,10 @@ class VmpcControllerNode(Node):
         s = declare_all(self, STRUCTURAL)
         if s["trigger"] not in ("timer", "odom"):
             raise ConfigError(f"trigger = {s['trigger']!r} is not timer or odom")
+        if s["path_intake_restart_max_delay"] < s["path_intake_restart_delay"]:
+            raise ConfigError(
+                f"path_intake_restart_max_delay = {s['path_intake_restart_max_delay']:g} s is "
+                f"below path_intake_restart_delay = {s['path_intake_restart_delay']:g} s")
         vehicle, params = load_configs(s["vehicle_file"], s["controller_file"], s["schedule"],
                                        s["qp_solver"])
         self.tuning = retunable_specs(params)
@@ -262,7 +279,7 @@ class VmpcControllerNode(Node):
         self._diag_values: dict[str, KeyValue] = {}  # one KeyValue per key, its value set
         self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
         self._pred_msg.header.frame_id = ifc.MAP_FRAME
-        self._intake_failure_reported = False
+        self._intake_logged = (0, False)  # (restarts, down) the log has told of
         if s["path_intake_process"]:
             # in a child process (vmpc_ros.ros.path_process), under the names resolved here
             self._intake = PathIntakeProcess(
@@ -270,7 +287,9 @@ class VmpcControllerNode(Node):
                 self.resolve_topic_name(ifc.TOPIC_PATH),
                 self.resolve_topic_name(ifc.TOPIC_PATH_PROFILE),
                 f"{self.get_name()}_path_intake", self.get_namespace(),
-                self.context.get_domain_id())
+                self.context.get_domain_id(),
+                restart_delay=s["path_intake_restart_delay"],
+                restart_max_delay=s["path_intake_restart_max_delay"])
             self._intake.start()
             # the path subscriptions exist before the first tick, as the thread intake's do
             # (a fresh interpreter importing rclpy: about 1 s, several on a busy host)
@@ -406,11 +425,7 @@ class VmpcControllerNode(Node):
 
     def _on_path_ready(self) -> None:
         """A pair prepared by the intake: installed here, between two ticks."""
-        failure = self.intake_failure()
-        if failure is not None and not self._intake_failure_reported:
-            self._intake_failure_reported = True
-            self.get_logger().error(f"{failure}: no new path can arrive; the current one "
-                                    "stays in use")
+        self._log_intake()
         result = self._intake.take()
         if result is None:
             return
@@ -423,9 +438,19 @@ class VmpcControllerNode(Node):
             self.get_logger().info(f"new path: {result.poses} poses, "
                                    f"{self.loop.path.length:.1f} m")
 
-    def intake_failure(self) -> str | None:
-        """Why the path intake's child process is gone (None: it runs, or a thread)."""
-        return self._intake.failure
+    def _log_intake(self) -> None:
+        """Log once each end of the intake's child and each restarted child up."""
+        failure, restarts = self._intake.failure, self._intake.restarts
+        state = (restarts, failure is not None)
+        if state == self._intake_logged or (failure is None and restarts == 0):
+            return
+        self._intake_logged = state
+        if failure is not None:
+            self.get_logger().error(f"{failure}: no new path can arrive until then; the "
+                                    "current one stays in use")
+        else:
+            self.get_logger().info(f"path intake process restarted ({restarts}): new paths "
+                                   "are taken again")
 
     def destroy_node(self):
         if self._profiler is not None:
@@ -628,10 +653,19 @@ class VmpcControllerNode(Node):
             level = DiagnosticStatus.WARN
             message = (f"{message}; the latest odometry is undecodable "
                        f"({r.odom_undecodable} so far): {r.odom_bad_reason}")
-        failure = self.intake_failure()
+        intake = self._intake
+        values += [("path_intake_restarts", str(intake.restarts)),
+                   ("paths_processed", str(intake.processed))]
+        failure = intake.failure
+        restarted = None if failure is not None else intake.restarted(r.monotonic)
         if failure is not None:
             values.append(("path_intake", failure))
             level, message = DiagnosticStatus.ERROR, f"{message}; {failure}"
+        elif restarted is not None:
+            values.append(("path_intake", restarted))
+            if level != DiagnosticStatus.ERROR:
+                level = DiagnosticStatus.WARN
+            message = f"{message}; {restarted}"
         pairing = self._intake.pairing_problem(r.monotonic)
         if pairing is not None:
             values.append(("path_pairing", pairing))

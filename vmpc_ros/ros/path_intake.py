@@ -75,7 +75,14 @@ def _fmt(ns: int | None) -> str:
 
 
 class PathIntake:
-    failure: str | None = None  # a thread intake is never gone (PathIntakeProcess.failure)
+    # a thread intake is never gone nor restarted (PathIntakeProcess's attributes)
+    failure: str | None = None
+    restarts: int = 0
+
+    @staticmethod
+    def restarted(now: float | None = None) -> str | None:
+        return None
+
 
     def __init__(self, prepare: Callable[..., PreparedPath], deliver: Callable[[], None],
                  max_poses: int = MAX_PATH_POSES, pair_timeout: float = PAIR_TIMEOUT):

@@ -20,16 +20,29 @@ over a pipe only what the controller needs:
   ("result", stamp, reason, poses, None)   a refusal;
   ("result", stamp, "", poses, Decoded)    a pair decoded: frame id and the x, y, curvature
                                            and speed arrays (at most 4 x 8 B per pose).
-In the controller's process a reader thread receives them, runs `prepare`
-(`CommandLoop.prepare_path`: the checks and the geometry, off the control thread) and hands the
-result to the control thread as PathIntake does (`take`, `deliver`).
+In the controller's process one thread (`path_intake`) starts the child and reads it: it
+receives those messages, runs `prepare` (`CommandLoop.prepare_path`: the checks and the
+geometry, off the control thread) and hands the result to the control thread as PathIntake
+does (`take`, `deliver`).
 
 The pipe is a socket pair; the child's end is its inherited file descriptor, and its first
-message is the child's arguments. The child ends when the controller stops it (`stop`), when
-the pipe closes (the controller died) or on a signal of its own (SIGINT is ignored; rclpy
-installs no handlers there). A child that ends otherwise (killed, or an error) is
-`failure`: "path intake process ended (exit code N)"; the controller reports it (ERROR in
-its diagnostics) and keeps tracking the path it has, and no new path can arrive.
+message is the child's arguments. The child ends when the controller stops it (`stop`: a
+"stop" message, then SIGKILL after STOP_TIMEOUT s), when the pipe closes (the controller
+died) or on a signal of its own (SIGINT is ignored; rclpy installs no handlers there).
+
+A child that ends otherwise (killed, an error, a message that cannot be read) is restarted by
+the same thread, never by the control thread, which never waits for a start: after a wait of
+`restart_delay` s (1 s), doubling with each further end up to `restart_max_delay` s (30 s);
+a child that was up STABLE_RUN s (60 s) or longer makes the next wait `restart_delay` again.
+While no child is up, `failure` says why and when the next start is ("path intake process
+ended (exit code -9); restart 1 in 0.8 s", "...; restart 1 starting" while the new child
+imports rclpy and subscribes); for RESTARTED_WARN s (10 s) after a restarted child is up
+`restarted` says so; `restarts` counts the children started after the first. The new child
+receives the latched path topics again (transient local), so the path in use comes again
+with its stamp: the controller's `CommandLoop.install_path` returns False for it and nothing
+of the loop's state changes; a path of another stamp is taken as always. `stop` ends the
+restarts: a stop during a backoff ends it at once, and a child started while `stop` runs is
+stopped by the starting thread.
 """
 
 from __future__ import annotations
@@ -40,6 +53,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -58,8 +72,12 @@ from vmpc_ros.ros.path_intake import (
 )
 
 CHILD_NICE = 10         # the child's nice increment after start-up (module docstring)
-START_TIMEOUT = 30.0    # s: the controller waits this long for the child's subscriptions
+START_TIMEOUT = 30.0    # s: the controller waits this long for the first child's subscriptions
 STOP_TIMEOUT = 5.0      # s: the child's clean end, then it is killed
+RESTART_DELAY = 1.0     # s: the first restart's wait after a child ended (doubling ...)
+RESTART_MAX_DELAY = 30.0  # s: ... up to this
+STABLE_RUN = 60.0       # s: a child that ran this long makes the next wait RESTART_DELAY again
+RESTARTED_WARN = 10.0   # s: how long `restarted` reports a restarted child that is up
 
 
 @dataclass(frozen=True)
@@ -76,79 +94,124 @@ def _decoded(stamp: int, frame_id: str, x, y, curvature, speed) -> Decoded:
     return Decoded(frame_id, x, y, curvature, speed)
 
 
+_NO_PAIRING = Pairing(None, False, False, None, None)
+
+
+def restart_delays(first: float, longest: float):
+    """The waits before the restarts after a child's end: first, doubling, up to longest."""
+    delay = first
+    while True:
+        yield delay
+        delay = min(2.0 * delay, longest)
+
+
 class PathIntakeProcess:
-    """The controller's side: the child's start, its results and its end (module
+    """The controller's side: the children's starts, their results and their ends (module
     docstring). The same interface as PathIntake's for the node: start, stop, take,
-    pairing_problem, pair_timeout, max_poses."""
+    pairing_problem, failure, restarts, restarted, processed, pair_timeout, max_poses."""
 
     def __init__(self, prepare: Callable[..., PreparedPath], deliver: Callable[[], None],
                  path_topic: str, profile_topic: str, node_name: str, namespace: str = "/",
                  domain_id: int | None = None, max_poses: int = MAX_PATH_POSES,
-                 pair_timeout: float = PAIR_TIMEOUT):
+                 pair_timeout: float = PAIR_TIMEOUT, restart_delay: float = RESTART_DELAY,
+                 restart_max_delay: float = RESTART_MAX_DELAY, stable_run: float = STABLE_RUN):
+        if not 0.0 < restart_delay <= restart_max_delay:
+            raise ValueError(f"restart delays {restart_delay} s, {restart_max_delay} s: need "
+                             "0 < restart_delay <= restart_max_delay")
         self._prepare, self._deliver = prepare, deliver
         self.max_poses, self.pair_timeout = int(max_poses), float(pair_timeout)
+        self.restart_delay, self.restart_max_delay = float(restart_delay), \
+            float(restart_max_delay)
+        self.stable_run = float(stable_run)
         self._args = (path_topic, profile_topic, node_name, namespace, domain_id,
                       self.max_poses, self.pair_timeout)
         self._lock = threading.Lock()
-        self._pairing = Pairing(None, False, False, None, None)
+        self._pairing = _NO_PAIRING
         self._ready: IntakeResult | None = None
-        self._failure: str | None = None
+        self._ended: str | None = None        # why the last child ended (None: none has)
+        self._next_start: float | None = None  # monotonic time of the next start (backoff)
+        self._up_since: float | None = None   # monotonic time the running child came up
+        self._restarts = 0                    # children started after the first
         self._stopping = False
-        self._started = threading.Event()    # the child's subscriptions exist
-        self._process = None
-        self._conn = None
-        self._reader: threading.Thread | None = None
-        self.processed = 0                   # results received (accepted or refused)
+        self._wake = threading.Event()        # set by stop: ends a backoff at once
+        self._started = threading.Event()     # the first child is up, or it ended
+        self._process: subprocess.Popen | None = None
+        self._conn: Connection | None = None  # the running child's pipe
+        self._send_lock = threading.Lock()    # the pipe's sends: the arguments, "stop"
+        self._thread: threading.Thread | None = None
+        self.processed = 0                    # results received (accepted or refused)
+        self.delay: float | None = None       # s: the wait before the latest restart
 
     @property
     def pid(self) -> int | None:
-        return None if self._process is None else self._process.pid
+        """The running child's process id (None before the first start)."""
+        proc = self._process
+        return None if proc is None else proc.pid
+
+    @property
+    def restarts(self) -> int:
+        """Children started after the first one."""
+        with self._lock:
+            return self._restarts
 
     @property
     def failure(self) -> str | None:
-        """Why the child is gone (None while it runs, and after `stop`)."""
+        """Why no child takes the path topics now, with the restart it waits for (None while
+        a child's subscriptions exist, before the first child ended, and after `stop`)."""
         with self._lock:
-            return self._failure
+            ended, up, nxt, n = self._ended, self._up_since, self._next_start, self._restarts
+        if ended is None or up is not None:
+            return None
+        if nxt is None:
+            return f"{ended}; restart {n} starting"
+        return f"{ended}; restart {n + 1} in {max(nxt - time.monotonic(), 0.0):.1f} s"
+
+    def restarted(self, now: float | None = None) -> str | None:
+        """For RESTARTED_WARN s after a restarted child came up: which restart it was, since
+        when it is up and why the one before ended; else None."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            ended, up, n = self._ended, self._up_since, self._restarts
+        if n == 0 or up is None or now - up > RESTARTED_WARN:
+            return None
+        return (f"path intake process restarted ({n} restart{'s' if n > 1 else ''}), up "
+                f"{max(now - up, 0.0):.1f} s: the one before {_past(ended)}")
 
     def start(self) -> None:
-        ours, theirs = socket.socketpair()
-        fd = theirs.fileno()
-        # this package where the controller found it (first), whatever its sys.path
-        root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            p for p in (root, os.environ.get("PYTHONPATH", "")) if p))
-        self._process = subprocess.Popen(
-            [sys.executable, "-c", CHILD_BOOT, str(fd)], pass_fds=(fd,), env=env,
-            stdin=subprocess.DEVNULL, process_group=0)
-        theirs.close()              # the child's end: EOF here once the child is gone
-        self._conn = Connection(ours.detach())
-        self._conn.send(self._args)
-        self._reader = threading.Thread(target=self._read, name="path_intake_reader",
+        """Start the first child (from the supervising thread: `_supervise`)."""
+        self._thread = threading.Thread(target=self._supervise, name="path_intake",
                                         daemon=True)
-        self._reader.start()
+        self._thread.start()
 
     def wait_started(self, timeout: float) -> bool:
-        """Wait until the child's subscriptions exist (False: not within `timeout` s, or the
-        child ended: `failure`)."""
+        """Wait until the first child's subscriptions exist (False: not within `timeout` s,
+        or it ended: `failure`)."""
         return self._started.wait(timeout) and self.failure is None
 
+    def wait_up(self, timeout: float, restarts: int = 0) -> bool:
+        """Wait until a child started after `restarts` restarts or later is up (for tests
+        and tools; polls at 20 Hz)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                if self._up_since is not None and self._restarts >= restarts:
+                    return True
+            if time.monotonic() >= deadline or self._wake.wait(0.05):
+                return False
+
     def stop(self) -> None:
-        self._stopping = True
-        proc, conn = self._process, self._conn
-        if proc is None:
-            return
-        try:
-            conn.send(("stop",))
-        except (OSError, ValueError):
-            pass                      # the child is gone already
-        try:
-            proc.wait(STOP_TIMEOUT)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(STOP_TIMEOUT)
-        if self._reader is not None:
-            self._reader.join(STOP_TIMEOUT)
-        conn.close()
+        """End the intake: no restart from here on, the running child told to stop (killed
+        after STOP_TIMEOUT s), the supervising thread joined."""
+        with self._lock:
+            self._stopping = True
+            proc, conn = self._process, self._conn
+        self._wake.set()
+        if proc is not None:
+            self._stop_child(proc, conn)
+        if self._thread is not None:
+            self._thread.join(2 * STOP_TIMEOUT)
+        with self._lock:
+            self._ended = None            # stopped: no failure to report
 
     def take(self) -> IntakeResult | None:
         """The latest result not taken yet (the control thread installs it)."""
@@ -162,44 +225,114 @@ class PathIntakeProcess:
             state = self._pairing
         return pairing_problem(state, self.pair_timeout, now)
 
-    # -- the reader thread --------------------------------------------------------------------
+    # -- the supervising thread ---------------------------------------------------------------
 
-    def _read(self) -> None:
-        conn = self._conn
+    def _supervise(self) -> None:
+        """Start a child, read it until it ends, wait the backoff, start the next one; until
+        `stop`."""
+        delays = restart_delays(self.restart_delay, self.restart_max_delay)
+        while True:
+            reason, ran = self._run_child()
+            with self._lock:
+                if self._stopping:
+                    return
+                if ran >= self.stable_run:
+                    delays = restart_delays(self.restart_delay, self.restart_max_delay)
+                delay = self.delay = next(delays)
+                self._ended, self._up_since = reason, None
+                self._next_start = time.monotonic() + delay
+                self._pairing = _NO_PAIRING   # the next child pairs what it receives anew
+            self._started.set()           # a start-up wait ends too
+            self._deliver()
+            if self._wake.wait(delay):
+                return                    # stopped during the backoff
+            with self._lock:
+                if self._stopping:
+                    return
+                self._next_start = None
+                self._restarts += 1
+
+    def _run_child(self) -> tuple[str, float]:
+        """One child from its start to its end: (why it ended, s it was up)."""
+        ours, theirs = socket.socketpair()
+        fd = theirs.fileno()
+        # this package where the controller found it (first), whatever its sys.path
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            p for p in (root, os.environ.get("PYTHONPATH", "")) if p))
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", CHILD_BOOT, str(fd)], pass_fds=(fd,), env=env,
+                stdin=subprocess.DEVNULL, process_group=0)
+        except OSError as exc:
+            ours.close()
+            return f"path intake process not started: {exc}", 0.0
+        finally:
+            theirs.close()            # the child's end: EOF here once the child is gone
+        conn = Connection(ours.detach())
+        with self._lock:
+            self._process, self._conn = proc, conn
+            stopping = self._stopping
+        up, reason = None, ""
+        try:
+            if stopping:              # stop() came during the start: it may not have seen it
+                self._stop_child(proc, conn)
+                return "stopped", 0.0
+            with self._send_lock:
+                conn.send(self._args)
+            up, reason = self._read(conn, proc)
+        except (OSError, ValueError):
+            pass                      # the child is gone already: its exit code says why
+        finally:
+            with self._send_lock:
+                conn.close()
+        try:
+            proc.wait(STOP_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            _kill(proc)               # closed its end and lives on: no second one beside it
+        ran = 0.0 if up is None else time.monotonic() - up
+        return reason or f"path intake process ended (exit code {proc.returncode})", ran
+
+    def _read(self, conn: Connection, proc: subprocess.Popen) -> tuple[float | None, str]:
+        """The child's messages until its end: (monotonic time it came up or None, an error
+        it reported or "")."""
+        up, reason = None, ""
         while True:
             try:
                 msg = conn.recv()
             except (EOFError, OSError):
-                break
-            except Exception as exc:  # noqa: BLE001 - an unreadable message ends the intake
-                self._end(f"path intake: unreadable message from the child: "
-                          f"{type(exc).__name__}: {exc}")
-                return
+                return up, reason
+            except Exception as exc:  # noqa: BLE001 - an unreadable message ends the child
+                _kill(proc)
+                return up, (f"path intake: unreadable message from the child: "
+                            f"{type(exc).__name__}: {exc}")
             if msg[0] == "pairing":
                 with self._lock:
                     self._pairing = msg[1]
             elif msg[0] == "started":
+                up = time.monotonic()
+                with self._lock:
+                    self._up_since = up
                 self._started.set()
+                self._deliver()           # the node reports the restart
             elif msg[0] == "result":
                 self._result(*msg[1:])
             elif msg[0] == "error":
-                self._end(f"path intake process failed: {msg[1]}")
-                return
-        proc = self._process
+                reason = f"path intake process failed: {msg[1]}"
+
+    def _stop_child(self, proc: subprocess.Popen, conn: Connection | None) -> None:
+        """Tell a child to stop (its clean end: its node and participant destroyed), kill it
+        after STOP_TIMEOUT s, reap it."""
+        if conn is not None:
+            with self._send_lock:
+                try:
+                    conn.send(("stop",))
+                except (OSError, ValueError):
+                    pass                  # the child is gone already
         try:
             proc.wait(STOP_TIMEOUT)
         except subprocess.TimeoutExpired:
-            pass                      # closed its end and lives on: exit code None
-        self._end(f"path intake process ended (exit code {proc.returncode})")
-
-    def _end(self, reason: str) -> None:
-        if self._stopping:
-            return
-        with self._lock:
-            if self._failure is None:
-                self._failure = reason
-        self._started.set()           # a start-up wait ends too
-        self._deliver()
+            _kill(proc)
 
     def _result(self, stamp: int, reason: str, poses: int, decoded: Decoded | None) -> None:
         if decoded is None:
@@ -218,6 +351,22 @@ class PathIntakeProcess:
             self._ready = result
             self.processed += 1
         self._deliver()
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    proc.kill()
+    try:
+        proc.wait(STOP_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        pass                              # unkillable (uninterruptible sleep): not reaped
+
+
+def _past(reason: str | None) -> str:
+    """'path intake process ended (exit code -9)' -> 'ended (exit code -9)'."""
+    reason = reason or ""
+    prefix = "path intake process "
+    return reason[len(prefix):] if reason.startswith(prefix) else reason
+
 
 
 # -- the child process --------------------------------------------------------------------------
