@@ -11,7 +11,9 @@ graph takes seconds on a busy 2-core host).
 
 from __future__ import annotations
 
+import itertools
 import os
+import re
 import signal
 import threading
 import time
@@ -27,7 +29,7 @@ from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
 from vmpc_ros.loop.command_loop import CommandLoop, load_configs
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.path_intake import Pairing, PathIntake, pairing_problem
-from vmpc_ros.ros.path_process import PathIntakeProcess
+from vmpc_ros.ros.path_process import PathIntakeProcess, restart_delays
 from vmpc_ros.tools.path_bench import _serialized_pair, _stamped
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
@@ -46,14 +48,29 @@ def test_the_pairing_problem_says_what_is_missing_and_for_how_long():
         "no pair to use")
 
 
+def test_the_restart_waits_double_up_to_the_longest():
+    assert list(itertools.islice(restart_delays(1.0, 30.0), 7)) == [1, 2, 4, 8, 16, 30, 30]
+    assert list(itertools.islice(restart_delays(0.5, 0.5), 3)) == [0.5, 0.5, 0.5]
+    with pytest.raises(ValueError, match="0 < restart_delay <= restart_max_delay"):
+        PathIntakeProcess(lambda *a: None, lambda: None, "/p", "/q", "n", restart_delay=2.0,
+                          restart_max_delay=1.0)
+
+
 @pytest.fixture
-def published(monkeypatch):
+def intake_args():
+    """Keyword arguments of the fixture's PathIntakeProcess (a test parametrizes them)."""
+    return {}
+
+
+@pytest.fixture
+def published(intake_args):
     """The test's publishers and a child intake on a domain of their own."""
     domain = new_domain_id()
     loop = CommandLoop(*load_configs("", "", "vmpc"))
     delivered = threading.Event()
     intake = PathIntakeProcess(loop.prepare_path, delivered.set, "/path", "/path_profile",
-                               "test_path_intake", "/", domain)
+                               "test_path_intake", "/", domain,
+                               **intake_args)
     with test_node(domain) as node:
         pub_path = node.create_publisher(PathMsg, "/path", ifc.QOS_LATCHED)
         pub_prof = node.create_publisher(PointCloud2, "/path_profile", ifc.QOS_LATCHED)
@@ -78,7 +95,7 @@ def result_of(intake, delivered, timeout=30.0):
     raise AssertionError("no result from the child")
 
 
-def test_the_child_prepares_refuses_reports_pairing_and_its_own_death(published):
+def test_the_child_prepares_refuses_and_reports_pairing(published):
     loop, intake, delivered, pub_path, pub_prof = published
     path, prof = _serialized_pair(3000)
     pub_path.publish(_stamped(path, 5))
@@ -103,14 +120,73 @@ def test_the_child_prepares_refuses_reports_pairing_and_its_own_death(published)
     assert wait_for(lambda: intake.pairing_problem() is not None, 10.0)
     assert intake.pairing_problem().startswith("path and path_profile stamps differ for 1.")
     assert "(path 0.000000007 s, profile 0.000000005 s)" in intake.pairing_problem()
-    assert intake.failure is None
+    assert intake.failure is None and intake.restarts == 0 and intake.restarted() is None
 
-    # the child killed: the intake says so (and tells the control thread)
+
+def kill_child(intake, delivered) -> tuple[int, str]:
+    """SIGKILL the intake's child (started by this process); (its pid, the failure then)."""
+    pid = intake.pid
     delivered.clear()
-    os.kill(intake.pid, signal.SIGKILL)
-    assert delivered.wait(10.0)
-    assert intake.failure == "path intake process ended (exit code -9)"
-    assert intake.take() is None
+    os.kill(pid, signal.SIGKILL)
+    assert wait_for(lambda: intake.failure is not None, 10.0)
+    return pid, intake.failure
+
+
+@pytest.mark.parametrize("intake_args", [dict(restart_delay=0.5, restart_max_delay=1.5,
+                                              stable_run=4.0)])
+def test_a_killed_child_is_restarted_with_a_backoff_and_the_same_path_changes_nothing(
+        published):
+    """The child killed (SIGKILL: exit code -9, subprocess's convention): the intake says why
+    and when it restarts, a new child (another pid) comes up and is told of, the latched pair
+    comes again with its stamp and CommandLoop.install_path refuses it (False: the loop's state
+    stays), a new pair is taken. Waits: 0.5 s, doubled after each end (1.0), capped at 1.5;
+    back to 0.5 after a child that was up 4 s (stable_run)."""
+    loop, intake, delivered, pub_path, pub_prof = published
+    path, prof = _serialized_pair(300)
+    pub_path.publish(_stamped(path, 5))
+    pub_prof.publish(_stamped(prof, 5))
+    first = result_of(intake, delivered)
+    assert loop.install_path(first.prepared) and loop.path_stamp_ns == 5
+    loop.latched = "a latched stop (stands for the loop's state)"
+
+    pid, failure = kill_child(intake, delivered)
+    assert delivered.is_set()               # the control thread is told
+    assert re.fullmatch(r"path intake process ended \(exit code -9\); restart 1 in "
+                        r"0\.[0-5] s|.*restart 1 starting", failure), failure
+    assert intake.delay == 0.5
+    assert intake.wait_up(60.0, restarts=1), intake.failure
+    assert intake.pid != pid and intake.failure is None and intake.restarts == 1
+    note = intake.restarted()
+    assert note.startswith("path intake process restarted (1 restart), up ")
+    assert note.endswith(": the one before ended (exit code -9)")
+    assert intake.restarted(time.monotonic() + 10.5) is None   # RESTARTED_WARN = 10 s
+    # the latched pair again, from the new child: the same arrays, refused by the loop
+    again = result_of(intake, delivered)
+    assert (again.stamp_ns, again.poses, again.reason) == (5, 300, "")
+    assert np.array_equal(again.prepared.path.x, first.prepared.path.x)
+    assert not loop.install_path(again.prepared)
+    assert loop.path_stamp_ns == 5 and loop.latched.startswith("a latched stop")
+    # a new pair after the restart is taken (and releases the latch)
+    pub_path.publish(_stamped(path, 9))
+    pub_prof.publish(_stamped(prof, 9))
+    r = result_of(intake, delivered)
+    assert r.stamp_ns == 9 and loop.install_path(r.prepared)
+    assert loop.path_stamp_ns == 9 and loop.latched is None
+
+    # ended again right after its start: the wait doubles, then is capped
+    for n, delay in ((2, 1.0), (3, 1.5)):
+        pid, failure = kill_child(intake, delivered)
+        assert intake.delay == delay and f"restart {n}" in failure, failure
+        assert intake.wait_up(60.0, restarts=n), intake.failure
+        assert intake.pid != pid
+        assert intake.restarted().startswith(f"path intake process restarted ({n} restarts)")
+    # a child up for stable_run (4 s): the next wait is the first one again
+    up = time.monotonic()
+    assert wait_for(lambda: time.monotonic() - up > 4.2, 10.0)
+    kill_child(intake, delivered)
+    assert intake.delay == 0.5
+    assert intake.wait_up(60.0, restarts=4), intake.failure
+    assert result_of(intake, delivered).stamp_ns == 9      # pair 9 re-delivered
 
 
 class Graph:
