@@ -26,6 +26,7 @@ from nav_msgs.msg import Odometry, Path as PathMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
 from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
+from vmpc_ros.conventions import NS
 from vmpc_ros.loop.command_loop import CommandLoop, load_configs
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.path_intake import Pairing, PathIntake, pairing_problem
@@ -33,6 +34,7 @@ from vmpc_ros.ros.path_process import PathIntakeProcess, restart_delays
 from vmpc_ros.tools.path_bench import _serialized_pair, _stamped
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vmpc_controller.yaml"
+LATCH = re.compile(r"tracking error e_y -?3\.\d\d m")   # the loop's latched stop, 3 m off
 
 
 def test_the_pairing_problem_says_what_is_missing_and_for_how_long():
@@ -206,14 +208,16 @@ class Graph:
             (time.monotonic(), ifc.command_from_msg(m))), ifc.QOS_DEFAULT)
         node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
                                  lambda m: self.diags.append(m.status[0]), ifc.QOS_DEFAULT)
+        self.offset = 0.0      # m, the odometry's position left of the road's start
         node.create_timer(0.02, self._odom)
 
     def _odom(self):
         msg = Odometry()
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.header.frame_id, msg.child_frame_id = ifc.MAP_FRAME, ifc.BASE_FRAME
-        msg.pose.pose.position.x, msg.pose.pose.position.y = float(self.road.x[0]), \
-            float(self.road.y[0])
+        h = float(self.road.heading[0])
+        msg.pose.pose.position.x = float(self.road.x[0]) - self.offset * np.sin(h)
+        msg.pose.pose.position.y = float(self.road.y[0]) + self.offset * np.cos(h)
         msg.pose.pose.orientation = ifc.yaw_to_quaternion(float(self.road.heading[0]))
         msg.twist.twist.linear.x = 5.0
         self.pub_odom.publish(msg)
@@ -225,19 +229,59 @@ class Graph:
 
 
 def intake_children(pid: int) -> list[int]:
-    """The process's children that run the path intake."""
+    """The process's children that run the path intake (started by any of its threads:
+    /proc lists a child under the thread that started it)."""
     found = []
-    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
-        cmdline = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ")
-        if b"vmpc_ros.ros.path_process" in cmdline:
-            found.append(int(child))
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            children = (task / "children").read_text().split()
+        except OSError:
+            continue                          # the thread ended meanwhile
+        for child in children:
+            try:
+                cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"vmpc_ros.ros.path_process" in cmdline:
+                found.append(int(child))
+    return sorted(found)
+
+
+def intake_orphans(domain: int) -> list[int]:
+    """Path intake children of this test's controller (by its domain id) still running."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            cmdline = (entry / "cmdline").read_bytes()
+            environ = (entry / "environ").read_bytes().split(b"\0")
+        except (OSError, ValueError):
+            continue                          # not a process, or gone meanwhile
+        if b"vmpc_ros.ros.path_process" in cmdline and \
+                f"ROS_DOMAIN_ID={domain}".encode() in environ:
+            found.append(int(entry.name))
     return found
 
 
-def test_a_controller_whose_intake_dies_reports_it_and_keeps_commanding(tmp_path):
-    """Its child killed, the controller keeps its path and its commands, and says ERROR why
-    (the path_intake value). Bound: at least 25 commands in 1 s (50 Hz nominal; a busy host
-    delays this process's odometry timer, see test_controller_node.py)."""
+def values_of(d) -> dict[str, str]:
+    return {kv.key: kv.value for kv in d.values}
+
+
+def first_diag(g, since: int, predicate):
+    """The first diagnostics from g.diags[since:] that satisfy `predicate`, or None."""
+    return next((d for d in g.diags[since:] if predicate(d, values_of(d))), None)
+
+
+def test_a_controller_whose_intake_dies_restarts_it_and_keeps_its_path_and_commands(tmp_path):
+    """Its child killed, the controller keeps its path and its commands, says ERROR why and
+    when the restart comes, starts a new child (another pid), says it restarted (value
+    path_intake_restarts, a note for 10 s); the latched path comes again to the new child
+    (paths_processed 1 -> 2) and changes nothing (a latched stop stays latched: only a new
+    path releases it, CommandLoop.install_path); a new path published afterwards is taken;
+    SIGINT still ends it with exit code 0 and no child left. The latch: odometry 3 m off the
+    path, beyond max_lateral_error (2 m, config/vmpc_controller.yaml). Bounds: no gap above
+    0.75 s between two commands from the kill on (50 Hz nominal; a tick that waited for a
+    child's start would wait its restart delay of 1 s plus the start's seconds), at least 25
+    commands a second on average (see test_controller_node.py)."""
     domain = new_domain_id()
     proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG))
     try:
@@ -247,24 +291,110 @@ def test_a_controller_whose_intake_dies_reports_it_and_keeps_commanding(tmp_path
             g.send_path(100.0)
             assert wait_for(lambda: any(d.message == "tracking" for d in g.diags), 30.0), \
                 proc.log()
+            # a latched stop: 3 m off the path, then back on it (the latch stays)
+            g.offset = 3.0
+            assert wait_for(lambda: any(LATCH.match(d.message) for d in g.diags), 10.0), \
+                g.diags[-1].message
+            g.offset = 0.0
+            n = len(g.diags)
+            on_path = f"{float(g.road.x[0])!r} {float(g.road.y[0])!r} 5.0"
+
+            def latched(d, v):    # on the path again, the stop still latched
+                return (d.level == DiagnosticStatus.ERROR and LATCH.match(d.message)
+                        and v["odom_key"] == on_path)
+            assert wait_for(lambda: first_diag(g, n, latched), 10.0), g.diags[-1].message
+            assert values_of(g.diags[-1])["paths_processed"] == "1"
+            assert values_of(g.diags[-1])["path_intake_restarts"] == "0"
+
             assert wait_for(lambda: intake_children(proc.proc.pid), 10.0)
             (child,) = intake_children(proc.proc.pid)
+            n, n_cmd, killed = len(g.diags), len(g.commands), time.monotonic()
             os.kill(child, signal.SIGKILL)       # the controller's own child: started here
-            reason = "path intake process ended (exit code -9)"
+            ended = "path intake process ended (exit code -9); restart 1 "
 
-            def reported():
-                return [d for d in g.diags if reason in d.message]
-            assert wait_for(reported, 10.0), [d.message for d in g.diags[-5:]]
-            d = reported()[-1]
-            values = {kv.key: kv.value for kv in d.values}
-            # "tracking; ...", or a stop's reason first when this busy host delayed the odometry
-            assert d.level == DiagnosticStatus.ERROR and d.message.endswith(f"; {reason}")
-            assert values["path_intake"] == reason
-            assert values["path_stamp_ns"] == str(100 * 10**9)     # the path is kept
-            n = len(g.commands)
-            time.sleep(1.0)
-            assert len(g.commands) - n >= 25
-            assert all(np.isfinite([c.steer, c.speed]).all() for _, c in g.commands[n:])
+            def down(d, v):
+                return v.get("path_intake", "").startswith(ended)
+            assert wait_for(lambda: first_diag(g, n, down), 10.0), g.diags[-1].message
+            d = first_diag(g, n, down)
+            v = values_of(d)
+            assert d.level == DiagnosticStatus.ERROR and f"; {ended}" in d.message
+            assert re.fullmatch(re.escape(ended) + r"(in [01]\.\d s|starting)",
+                                v["path_intake"]), v["path_intake"]
+            assert v["path_intake_restarts"] == "0" and v["path_stamp_ns"] == str(100 * NS)
+
+            # a new child, and the pair it takes again changes nothing
+            assert wait_for(lambda: intake_children(proc.proc.pid) not in ([], [child]),
+                            60.0), proc.log()
+            (new_child,) = intake_children(proc.proc.pid)
+
+            def again(d, v):
+                return v["paths_processed"] == "2"
+            assert wait_for(lambda: first_diag(g, n, again), 60.0), g.diags[-1].message
+            m = g.diags.index(first_diag(g, n, again))
+            assert wait_for(lambda: len(g.diags) >= m + 5, 10.0)
+            for d in g.diags[m:m + 5]:     # this one and the next four: still latched
+                v = values_of(d)
+                assert d.level == DiagnosticStatus.ERROR and LATCH.match(d.message), d.message
+                assert v["odom_key"] == on_path
+                assert v["path_stamp_ns"] == str(100 * NS) and v["path_intake_restarts"] == "1"
+            assert intake_children(proc.proc.pid) == [new_child]
+
+            # a new path is taken: the latch released
+            n = len(g.diags)
+            g.send_path(200.0)
+
+            def taken(d, v):
+                return v["path_stamp_ns"] == str(200 * NS) and d.message.startswith("tracking")
+            assert wait_for(lambda: first_diag(g, n, taken), 30.0), g.diags[-1].message
+            # the restart was reported (for 10 s after the new child came up)
+            note = "path intake process restarted (1 restart), up "
+            noted = [d for d in g.diags if note in values_of(d).get("path_intake", "")]
+            assert noted and all(note in d.message for d in noted), g.diags[-1].message
+            assert values_of(noted[0])["path_intake"].endswith(
+                ": the one before ended (exit code -9)")
+            assert values_of(g.diags[-1])["path_intake_restarts"] == "1"
+
+            # commands throughout
+            times = [t for t, _ in g.commands[n_cmd:]]
+            span = times[-1] - killed
+            assert max(np.diff([killed, *times])) < 0.75, max(np.diff([killed, *times]))
+            assert len(times) >= 25 * span, (len(times), span)
+            assert all(np.isfinite([c.steer, c.speed]).all() for _, c in g.commands[n_cmd:])
             assert proc.alive()
-    finally:
         assert proc.stop() == 0, proc.log()
+        assert wait_for(lambda: not intake_orphans(domain), 10.0), intake_orphans(domain)
+    finally:
+        proc.stop()
+
+
+def test_a_controller_stopped_while_its_intake_waits_to_restart_ends_cleanly(tmp_path):
+    """The child killed with a restart 600 s away: ERROR says so, no child is started, and
+    SIGINT ends the controller at once (exit code 0, within NodeProcess.stop's 10 s: the
+    backoff does not hold the shutdown) with no child left behind."""
+    domain = new_domain_id()
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG),
+                       "-p", "path_intake_restart_delay:=600.0",
+                       "-p", "path_intake_restart_max_delay:=600.0")
+    try:
+        with test_node(domain) as node:
+            g = Graph(node)
+            assert wait_for(lambda: g.pub_path.get_subscription_count() > 0, 60.0), proc.log()
+            assert wait_for(lambda: intake_children(proc.proc.pid), 10.0)
+            (child,) = intake_children(proc.proc.pid)
+            n = len(g.diags)
+            os.kill(child, signal.SIGKILL)
+            waiting = "path intake process ended (exit code -9); restart 1 in 5"
+
+            def down(d, v):
+                return d.level == DiagnosticStatus.ERROR and \
+                    v.get("path_intake", "").startswith(waiting)
+            assert wait_for(lambda: first_diag(g, n, down), 10.0), g.diags[-1].message
+            assert intake_children(proc.proc.pid) == []
+            stopped = time.monotonic()
+            assert proc.stop() == 0, proc.log()
+            assert time.monotonic() - stopped < 10.0
+        log = proc.log_path.read_text()
+        assert "Traceback" not in log, log
+        assert intake_orphans(domain) == []
+    finally:
+        proc.stop()
