@@ -4,9 +4,11 @@ The test process publishes the path topics (latched) from its own participant; t
 fresh interpreter, its own rclpy context and participant) takes them. Reference values: the
 same bytes through the in-process PathIntake (the thread intake, checked against rclpy's
 serialization in test_hardening_paths.py), the maximum of 50 000 poses, the pairing timeout of
-1 s, and the exit code of a process killed by SIGKILL (-9, subprocess's convention). Waits are
-on conditions with generous timeouts (a spawned interpreter importing rclpy and discovering the
-graph takes seconds on a busy 2-core host).
+1 s, the exit code of a process killed by SIGKILL (-9, subprocess's convention), and the
+restart waits as the tests set them (first, doubled, capped; path_process's module docstring).
+The children are killed by their pids (processes this test's intake or controller started).
+Waits are on conditions with generous timeouts (a spawned interpreter importing rclpy and
+discovering the graph takes seconds on a busy 2-core host).
 """
 
 from __future__ import annotations
@@ -398,3 +400,16 @@ def test_a_controller_stopped_while_its_intake_waits_to_restart_ends_cleanly(tmp
         assert intake_orphans(domain) == []
     finally:
         proc.stop()
+
+
+def test_restart_delays_the_wrong_way_round_are_refused_at_start_up(capfd):
+    """A longest wait below the first: one line on stderr, exit code 1 (vmpc_ros.ros.main);
+    each value alone is inside its range [0.1, 3600] s."""
+    from vmpc_ros.nodes import vmpc_controller
+    capfd.readouterr()
+    code = vmpc_controller.main(["node", "--ros-args", "-p", "path_intake_restart_delay:=10.0",
+                                 "-p", "path_intake_restart_max_delay:=5.0"])
+    err = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
+    assert code == 1
+    assert err == ["vmpc_controller: path_intake_restart_max_delay = 5 s is below "
+                   "path_intake_restart_delay = 10 s"]

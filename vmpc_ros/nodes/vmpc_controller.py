@@ -12,7 +12,14 @@ and paired, bounded to MAX_PATH_POSES poses and decoded by `vmpc_ros.ros.path_in
 child process, `vmpc_ros.ros.path_process`, so that a big path never reaches this process
 (`path_intake_process: false`: in a worker thread of this one), checked in a thread of this
 process and installed between two ticks; a pair whose stamps differ for more than 1 s is a WARN
-in the diagnostics, a child that ended an ERROR, `path_intake`, with the path in use kept).
+in the diagnostics). A child that ends is started again by the intake's own thread after
+`path_intake_restart_delay` (1 s), doubling up to `path_intake_restart_max_delay` (30 s); until
+the new child is up the diagnostics say ERROR with why and when (`path_intake`: "path intake
+process ended (exit code -9); restart 1 in 0.8 s"), for 10 s after it is up WARN (`path_intake`:
+"path intake process restarted (1 restart), up 2.1 s: ..."), and `path_intake_restarts`
+counts the restarts in every report (`paths_processed`: the pairs the intake delivered,
+accepted or refused). The path in use is kept throughout: the new child receives the latched
+path again, which `CommandLoop.install_path` refuses for its stamp (the loop's state stays).
 Each tick runs
 one `vmpc_ros.loop.command_loop.CommandLoop.tick` (watchdogs, tracking error, delay
 compensation, `PathTrackingController.step`, speed command: see that module) and publishes the
@@ -449,8 +456,8 @@ class VmpcControllerNode(Node):
             self.get_logger().error(f"{failure}: no new path can arrive until then; the "
                                     "current one stays in use")
         else:
-            self.get_logger().info(f"path intake process restarted ({restarts}): new paths "
-                                   "are taken again")
+            self.get_logger().info(f"path intake process up again (restart {restarts}): new "
+                                   "paths are taken again")
 
     def destroy_node(self):
         if self._profiler is not None:
