@@ -281,9 +281,10 @@ def test_a_controller_whose_intake_dies_restarts_it_and_keeps_its_path_and_comma
     path releases it, CommandLoop.install_path); a new path published afterwards is taken;
     SIGINT still ends it with exit code 0 and no child left. The latch: odometry 3 m off the
     path, beyond max_lateral_error (2 m, config/vmpc_controller.yaml). Bounds: no gap above
-    0.75 s between two commands from the kill on (50 Hz nominal; a tick that waited for a
-    child's start would wait its restart delay of 1 s plus the start's seconds), at least 25
-    commands a second on average (see test_controller_node.py)."""
+    0.75 s between two commands from the kill on, as the controller's diagnostics measure it
+    (50 Hz nominal, up to 0.1 s seen at host load 4; a tick that waited for a child's start
+    would wait its restart delay of 1 s plus the start's seconds), at least 25 commands a
+    second received on average (see test_controller_node.py)."""
     domain = new_domain_id()
     proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG))
     try:
@@ -311,6 +312,7 @@ def test_a_controller_whose_intake_dies_restarts_it_and_keeps_its_path_and_comma
             assert wait_for(lambda: intake_children(proc.proc.pid), 10.0)
             (child,) = intake_children(proc.proc.pid)
             n, n_cmd, killed = len(g.diags), len(g.commands), time.monotonic()
+            n_kill = n
             os.kill(child, signal.SIGKILL)       # the controller's own child: started here
             ended = "path intake process ended (exit code -9); restart 1 "
 
@@ -356,10 +358,14 @@ def test_a_controller_whose_intake_dies_restarts_it_and_keeps_its_path_and_comma
                 ": the one before ended (exit code -9)")
             assert values_of(g.diags[-1])["path_intake_restarts"] == "1"
 
-            # commands throughout
+            # commands throughout: the controller's own largest gap (its diagnostics, over
+            # 5 s windows: this process's receipt may stall on a busy host) and the count
+            # received here
+            gaps = [float(values_of(d)["command_max_gap_s"]) for d in g.diags[n_kill:]
+                    if "command_max_gap_s" in values_of(d)]
+            assert gaps and max(gaps) < 0.75, max(gaps)
             times = [t for t, _ in g.commands[n_cmd:]]
             span = times[-1] - killed
-            assert max(np.diff([killed, *times])) < 0.75, max(np.diff([killed, *times]))
             assert len(times) >= 25 * span, (len(times), span)
             assert all(np.isfinite([c.steer, c.speed]).all() for _, c in g.commands[n_cmd:])
             assert proc.alive()

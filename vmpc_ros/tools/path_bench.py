@@ -8,11 +8,18 @@ in three phases:
   flood    a new --poses-pose path/profile pair (new stamp) every 1/--rate s;
   big      one pair of --big poses (above the controller's maximum it is refused from its
            pose count; below it, processed off the control thread); the phase lasts until
-           the controller has answered it, at most ANSWER_WAIT s more.
+           the controller has answered it, at most ANSWER_WAIT s more;
+  restart  with --kill-intake N (default 0, only with the process intake): N times, the
+           controller's path intake child killed (SIGKILL), the phase lasting until the
+           path in use has come again through the new child (the diagnostics'
+           paths_processed grows), at most RESTART_WAIT s; one after the other, so the
+           controller's restart waits double (1, 2, 4 ... s; vmpc_ros.ros.path_process).
 Per phase: commands, rate (Hz, over the phase), largest and p99 gap between commands (the
 phase's start and end included), and the controller's
-own view from its diagnostics (command_rate_hz, command_max_gap_s, the last message);
-`--json FILE` writes them. The target: 50 Hz with no gap above 30 ms whatever arrives.
+own view from its diagnostics (command_rate_hz, command_max_gap_s, the last message); per
+restart also the seconds from the kill to the new child up (`up_s`: the ERROR gone) and to the
+path again (`path_s`). `--json FILE` writes them. The target: 50 Hz with no gap above 30 ms
+whatever arrives.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ CONFIG = config_dir() / "vmpc_controller.yaml"
 SPEED = 5.0  # m/s
 ODOM_PERIOD = 0.02  # s: 50 Hz
 ANSWER_WAIT = 30.0  # s: the big phase's longest extension
+RESTART_WAIT = 120.0  # s: a restart phase's longest duration
 
 
 def _straight(n: int):
@@ -74,8 +82,36 @@ def _gaps(times: list[float], start: float, end: float) -> dict:
             "max_gap_s": float(d.max()), "p99_gap_s": float(np.percentile(d, 99))}
 
 
+def intake_child(pid: int) -> int | None:
+    """The path intake child among the descendants of process `pid` (/proc lists a child
+    under the thread that started it), or None."""
+    todo, seen = [pid], set()
+    while todo:
+        p = todo.pop()
+        seen.add(p)
+        try:
+            tasks = list(Path(f"/proc/{p}/task").iterdir())
+        except OSError:
+            continue
+        for task in tasks:
+            try:
+                children = [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            for c in children:
+                try:
+                    if b"vmpc_ros.ros.path_process" in Path(f"/proc/{c}/cmdline").read_bytes():
+                        return c
+                except OSError:
+                    continue
+                if c not in seen:
+                    todo.append(c)
+    return None
+
+
 def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
-            controller_cmd: list[str] | None = None, intake: str = "") -> dict:
+            controller_cmd: list[str] | None = None, intake: str = "",
+            kill_intake: int = 0) -> dict:
     """Run the three phases (module docstring) and return their figures."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -214,6 +250,39 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
             figures["last_path_stamp_ns"] = last.get("path_stamp_ns", "")
             figures["last_sent_stamp_ns"] = str(stamp[0])
             result[phase] = figures
+        restarts = []
+        for _ in range(kill_intake):
+            child = intake_child(proc.pid)
+            if child is None:
+                raise RuntimeError("no path intake child to kill (--intake thread?)")
+            n_diags = len(diags)
+            last = next((d for d in reversed(diags) if "paths_processed" in d), {})
+            before = int(last.get("paths_processed", 0))
+            restarted = int(last.get("path_intake_restarts", 0))
+            start = time.monotonic()
+            os.kill(child, signal.SIGKILL)   # the controller's child, started for this bench
+            up = path = None
+            while time.monotonic() < start + RESTART_WAIT and path is None:
+                spin_for(0.02)
+                for d in diags[n_diags:]:
+                    if "paths_processed" not in d:
+                        continue
+                    # up: restarted, and no "...; restart N in/starting" any more
+                    if up is None and int(d["path_intake_restarts"]) > restarted and \
+                            "; restart " not in d.get("path_intake", ""):
+                        up = time.monotonic() - start
+                    if int(d["paths_processed"]) > before:
+                        path = time.monotonic() - start
+                        break
+            figures = _gaps(times, start, time.monotonic())
+            seen = [d for d in diags[n_diags:] if "command_max_gap_s" in d]
+            figures["controller_command_max_gap_s"] = max(
+                (float(d["command_max_gap_s"]) for d in seen), default=float("nan"))
+            figures["up_s"] = float("nan") if up is None else up
+            figures["path_s"] = float("nan") if path is None else path
+            figures["messages"] = sorted({d.get("path_intake", "")[:60] for d in seen} - {""})
+            restarts.append(figures)
+        result["restart"] = restarts
     finally:
         for other in big_publisher:
             _end(other)
@@ -277,6 +346,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--intake", choices=("process", "thread"), default=None,
                         help="the controller's path intake (its parameter "
                              "path_intake_process; default: the controller's default)")
+    parser.add_argument("--kill-intake", type=int, default=0, metavar="N",
+                        help="then kill the controller's path intake child N times, one "
+                             "after the other (module docstring), default 0")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--log", type=Path, default=Path("out/path_bench/vmpc_controller.log"))
     parser.add_argument("--controller-cmd", nargs="+", default=None, metavar="ARG",
@@ -289,8 +361,11 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{PROG}: error: --poses and --big must be in [3, 1000000]")
     if not 0.1 <= args.rate <= 100.0:
         raise SystemExit(f"{PROG}: error: --rate {args.rate:g} is out of range [0.1, 100]")
+    if not 0 <= args.kill_intake <= 10 or (args.kill_intake and args.intake == "thread"):
+        raise SystemExit(f"{PROG}: error: --kill-intake {args.kill_intake} must be in [0, 10] "
+                         "and needs the process intake")
     result = measure(args.seconds, args.poses, args.rate, args.big, args.log, args.controller_cmd,
-                     args.intake or "")
+                     args.intake or "", args.kill_intake)
     for phase in ("idle", "flood", "big"):
         f = result[phase]
         print(f"{PROG}: {phase:5s}: {f['commands']} commands, {f['rate_hz']:.1f} Hz, max gap "
@@ -298,6 +373,12 @@ def main(argv: list[str] | None = None) -> int:
               f"controller says {f['controller_command_rate_hz']:.1f} Hz, max gap "
               f"{1000 * f['controller_command_max_gap_s']:.1f} ms; odometry sent with max gap "
               f"{1000 * f['odom_max_gap_s']:.1f} ms; {'; '.join(f['messages'])}")
+    for i, f in enumerate(result["restart"], 1):
+        print(f"{PROG}: restart {i}: {f['commands']} commands, {f['rate_hz']:.1f} Hz, max gap "
+              f"{1000 * f['max_gap_s']:.1f} ms, p99 gap {1000 * f['p99_gap_s']:.1f} ms; the "
+              f"controller says max gap {1000 * f['controller_command_max_gap_s']:.1f} ms; "
+              f"child up again {f['up_s']:.2f} s, the path again {f['path_s']:.2f} s after "
+              f"the kill")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
