@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import select
 import signal
 import subprocess
@@ -280,7 +281,9 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
                 (float(d["command_max_gap_s"]) for d in seen), default=float("nan"))
             figures["up_s"] = float("nan") if up is None else up
             figures["path_s"] = float("nan") if path is None else path
-            figures["messages"] = sorted({d.get("path_intake", "")[:60] for d in seen} - {""})
+            # what the diagnostics said of the intake, its seconds left out
+            figures["messages"] = sorted({re.sub(r"\d+\.\d s", "N s", d.get("path_intake", ""))
+                                          for d in seen} - {""})
             restarts.append(figures)
         result["restart"] = restarts
     finally:
