@@ -419,3 +419,19 @@ def test_restart_delays_the_wrong_way_round_are_refused_at_start_up(capfd):
     assert code == 1
     assert err == ["vmpc_controller: path_intake_restart_max_delay = 5 s is below "
                    "path_intake_restart_delay = 10 s"]
+
+
+def test_a_stop_during_the_childs_start_leaves_no_child():
+    """stop() right after start(), while the child imports rclpy (or before it is even
+    spawned): no restart, the child stopped and reaped (no process with its pid afterwards),
+    no failure reported (the child may have come up meanwhile: its "started" is read)."""
+    delivered = threading.Event()
+    intake = PathIntakeProcess(lambda *a: None, delivered.set, "/path", "/path_profile",
+                               "test_path_intake", "/", new_domain_id(), restart_delay=0.1,
+                               restart_max_delay=0.1)
+    intake.start()
+    assert wait_for(lambda: intake.pid is not None, 30.0)
+    pid = intake.pid
+    intake.stop()
+    assert not Path(f"/proc/{pid}").exists()
+    assert intake.restarts == 0 and intake.failure is None

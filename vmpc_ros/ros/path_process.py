@@ -232,7 +232,10 @@ class PathIntakeProcess:
         `stop`."""
         delays = restart_delays(self.restart_delay, self.restart_max_delay)
         while True:
-            reason, ran = self._run_child()
+            try:
+                reason, ran = self._run_child()
+            except Exception as exc:  # noqa: BLE001 - the restarts must outlive any error
+                reason, ran = f"path intake: {type(exc).__name__}: {exc}", 0.0
             with self._lock:
                 if self._stopping:
                     return
