@@ -83,7 +83,6 @@ class PathIntake:
     def restarted(now: float | None = None) -> str | None:
         return None
 
-
     def __init__(self, prepare: Callable[..., PreparedPath], deliver: Callable[[], None],
                  max_poses: int = MAX_PATH_POSES, pair_timeout: float = PAIR_TIMEOUT):
         self._prepare, self._deliver = prepare, deliver
