@@ -332,12 +332,13 @@ def test_a_path_with_non_physical_coordinates_is_refused_at_arrival(index, axis)
                          np.full(len(x), 8.0))
 
 
-@pytest.mark.parametrize("cold", [[], ["--cold"]])
+@pytest.mark.parametrize("cold", [[], ["--cold"], ["--gap", "0.003"]])
 def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys, cold):
     """vmpc-node-bench --in-process (a small version): 2 s of simulated driving at the 0.02 s
     period of config/controller.yaml are 100 ticks a round, each timed by wall clock and CPU;
     the JSON keeps the layout of the graph's figures (median_s, p99_s, max_s, samples). With
-    --cold the same ticks (the 2 ms pauses between them are not timed)."""
+    --cold or --gap the same ticks, the pauses before them not timed (timed, every tick of
+    --gap 0.003 would take 3 ms or more; a tick takes 0.1-0.5 ms)."""
     import json
 
     from vmpc_ros.tools import node_bench
@@ -349,7 +350,19 @@ def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys, c
     for f in result.values():
         assert f["samples"] == 2 * 100
         assert 0.0 < f["median_s"] <= f["p99_s"] <= f["max_s"] < 1.0
+        assert f["median_s"] < 0.003
     assert "command_loop_tick_cpu" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("gap", ["-0.01", "2", "nan"])
+def test_node_bench_refuses_a_gap_out_of_range(gap, capsys):
+    """--gap outside [0, 1] s: argparse's usage error (exit 2) naming the option and the range."""
+    from vmpc_ros.tools import node_bench
+    with pytest.raises(SystemExit) as exc:
+        node_bench.main(["--in-process", "--gap", gap])
+    assert exc.value.code == 2
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert "--gap" in last and "out of range [0, 1]" in last
 
 
 def test_node_bench_prints_a_profile(tmp_path, capsys):

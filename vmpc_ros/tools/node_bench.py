@@ -27,9 +27,12 @@ grid, the odometry's ages would repeat and the delay compensation's ZOH step of 
 from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
 fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
-layout). The replay runs its ticks back to back, with warm caches; `--cold` reads 16 MB of
-other data and sleeps 2 ms before each tick, nearer to the node, whose ticks run 20 ms apart
-between the other processes.
+layout). The replay runs its ticks back to back, with warm caches; `--gap S` sleeps S seconds
+before each tick (the node's thread sleeps about one control period, 0.02 s, between two
+odometry messages; a thread that has slept runs its next tick slower, the longer it slept: its
+caches and the processor's predictors were used by others meanwhile); `--cold` also reads 16 MB
+of other data before each tick (and sleeps 2 ms unless `--gap` says otherwise). The sleeps and
+the reading are not timed.
 
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
@@ -52,7 +55,7 @@ import numpy as np
 
 PROG = "vmpc-node-bench"
 COLD_BYTES = 16 * 2**20   # --cold: data read between two ticks (more than the caches)
-COLD_SLEEP = 0.002        # s, --cold: the pause between two ticks
+COLD_SLEEP = 0.002        # s, --cold without --gap: the pause before each tick
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,10 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true",
                         help="time CommandLoop.tick alone, without ROS (no graph)")
     parser.add_argument("--rounds", type=int, default=3, help="--in-process: replays timed")
+    parser.add_argument("--gap", type=float, default=None, metavar="SECONDS",
+                        help="--in-process: sleep this long before each tick (the node sleeps "
+                             "about one control period, 0.02 s, between two odometry messages; "
+                             "default: none, or 0.002 with --cold)")
     parser.add_argument("--cold", action="store_true",
-                        help="--in-process: between two ticks read 16 MB of other data and "
-                             "sleep 2 ms (the node's ticks run 20 ms apart, between the other "
-                             "processes: its caches are cold)")
+                        help="--in-process: before each tick read 16 MB of other data (and "
+                             "sleep --gap, default 2 ms: the node's ticks run 20 ms apart, "
+                             "between the other processes: its caches are cold)")
     parser.add_argument("--profile", type=Path, default=None,
                         help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
@@ -80,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.in_process:
         if not 1 <= args.rounds <= 100:
             parser.error(f"--rounds {args.rounds} is out of range [1, 100]")
+        if args.gap is not None and not 0.0 <= args.gap <= 1.0:  # also refuses NaN
+            parser.error(f"--gap {args.gap:g} s is out of range [0, 1]")
         try:
             result = in_process(args)
         except (OSError, ValueError) as exc:  # a params file or road that cannot be used
@@ -216,13 +225,15 @@ def in_process(args) -> dict:
     wall, cpu = [], []
     clock, cpu_clock = time.perf_counter, time.thread_time
     other = np.ones(COLD_BYTES // 8) if args.cold else None
+    gap = args.gap if args.gap is not None else COLD_SLEEP if args.cold else 0.0
     for _ in range(args.rounds):
         loop = setup.make_loop()
         loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speeds)
         for now_ns, odom, age in inputs:
             if other is not None:
                 other.sum()
-                time.sleep(COLD_SLEEP)
+            if gap > 0.0:
+                time.sleep(gap)
             t0, c0 = clock(), cpu_clock()
             loop.tick(now_ns, odom, age)
             c1, t1 = cpu_clock(), clock()
