@@ -20,6 +20,10 @@
     lockstep: false
     start_path_timeout: 10.0                # s of wall time (lockstep: the first answer waits
                                             # this long for the path)
+    # SCHED_FIFO priority of the node's threads (1-99; 0: the normal policy): no normal process
+    # preempts a tick. Needs CAP_SYS_NICE or `rtprio` in /etc/security/limits.conf (README
+    # Deployment); refused, the node warns once and runs with the normal policy
+    thread_priority: 50
     # weights and limits of the QP; defaults are controller.yaml's, listed here to tune live
     weight_lateral_error: 100.0             # Q on e_y, 1/m^2
     weight_heading_error: 100.0             # Q on e_phi, 1/rad^2

@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
     parser.add_argument("--trigger", default="odom", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
+    parser.add_argument("--thread-priority", type=int, default=None, metavar="P",
+                        help="the controller's thread_priority parameter (SCHED_FIFO priority, "
+                             "0: the normal policy; default: the params file's)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--in-process", action="store_true",
                         help="time CommandLoop.tick alone, without ROS (no graph)")
@@ -99,8 +102,12 @@ def main(argv: list[str] | None = None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
         return 0
+    if args.thread_priority is not None and not 0 <= args.thread_priority <= 99:
+        parser.error(f"--thread-priority {args.thread_priority} is out of range [0, 99]")
     spec = spec_from_args(args, True, 0.0)
     spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1", "-p", f"trigger:={args.trigger}"]
+    if args.thread_priority is not None:
+        spec.extra["vmpc_controller"] += ["-p", f"thread_priority:={args.thread_priority}"]
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -109,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ticks, cpu, latencies, steps, loop_cpu = [], [], [], [], []
     triggers: dict[str, int] = {}
     reused = [0]  # ticks on an odometry already answered (no odom_to_command)
+    priority = ["?"]  # the controller's thread_priority in force (its diagnostics)
 
     def on_diag(m):
         for st in m.status:
@@ -120,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     loop_cpu.append(float(v["loop_cpu_time_s"]))
                     steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
+                    priority[0] = v.get("thread_priority", "?")
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
                     else:
@@ -172,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     report(result)
     print(f"{PROG}: ticks by trigger: "
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
-          + f"; on an odometry already answered: {reused[0]}")
+          + f"; on an odometry already answered: {reused[0]}; the controller's "
+          f"thread_priority in force: {priority[0]}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -1,0 +1,86 @@
+"""Real-time scheduling of a node's threads: SCHED_FIFO at a priority (Linux; no rclpy).
+
+A node's command follows its odometry by the tick's CPU time plus whatever keeps the tick from
+running: under the normal policy (SCHED_OTHER) the threads of the other processes on the same
+cores (localization, simulation, recorders, a build) share the CPU with the tick and preempt it.
+A SCHED_FIFO thread of priority p (1..99) runs as soon as it is runnable, ahead of every normal
+thread and every FIFO thread of a lower priority, until it blocks; the kernel's real-time
+throttling (`/proc/sys/kernel/sched_rt_runtime_us`, 0.95 s of each second by default) still
+leaves the normal threads some CPU should a FIFO thread never block.
+
+`apply_fifo(p)` sets SCHED_FIFO at p for every thread the calling process has: the executor's,
+which runs the tick, and those of the DDS middleware, which receive the messages and wake it.
+With SCHED_RESET_ON_FORK: threads and processes created afterwards start with the normal policy
+(a child process such as the controller's path intake does not inherit the priority). The
+caller needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least p (`rtprio` in
+/etc/security/limits.conf); a refusal changes nothing and is returned with its reason.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+MAX_PRIORITY = 99   # SCHED_FIFO's highest priority on Linux (sched_get_priority_max)
+TASKS = Path("/proc/self/task")
+
+
+@dataclass(frozen=True)
+class Scheduling:
+    """What `apply_fifo` did: `priority` the SCHED_FIFO priority the threads run at (0: the
+    normal policy), `threads` how many were set, `refusal` why the priority was not applied
+    ("" when it was, or when none was asked for)."""
+    priority: int
+    threads: int
+    refusal: str = ""
+
+
+def apply_fifo(priority: int, tasks: Path = TASKS) -> Scheduling:
+    """SCHED_FIFO | SCHED_RESET_ON_FORK at `priority` (1..MAX_PRIORITY) for every thread of
+    this process (`tasks`: its /proc task directory); 0 changes nothing. A refusal (no
+    permission, no such policy on this platform) restores the threads already set and returns
+    the reason; never raises for one."""
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"priority {priority} is out of range [0, {MAX_PRIORITY}]")
+    if priority == 0:
+        return Scheduling(0, 0)
+    fifo = getattr(os, "SCHED_FIFO", None)
+    if fifo is None or not hasattr(os, "sched_setscheduler"):
+        return Scheduling(0, 0, "SCHED_FIFO is not available on this platform")
+    policy = fifo | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    done: list[tuple[int, int, os.sched_param]] = []
+    try:
+        thread_ids = sorted(int(p.name) for p in tasks.iterdir())
+    except OSError as exc:
+        return Scheduling(0, 0, f"cannot list the threads in {tasks}: {exc.strerror}")
+    for tid in thread_ids:
+        try:
+            before = os.sched_getscheduler(tid), os.sched_getparam(tid)
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        except ProcessLookupError:
+            continue  # the thread ended meanwhile
+        except OSError as exc:
+            for t, old_policy, old_param in done:
+                try:
+                    os.sched_setscheduler(t, old_policy, old_param)
+                except OSError:
+                    pass  # ended meanwhile; a thread that may go FIFO may go back
+            return Scheduling(0, 0, f"SCHED_FIFO priority {priority} refused: "
+                              f"{exc.strerror or exc}")
+        done.append((tid, *before))
+    return Scheduling(priority, len(done))
+
+
+def thread_policies(pid: int | str = "self") -> dict[int, tuple[int, int]]:
+    """{thread id: (policy, priority)} of the threads of process `pid` (the policy without
+    the SCHED_RESET_ON_FORK flag)."""
+    flag = getattr(os, "SCHED_RESET_ON_FORK", 0)
+    out = {}
+    for p in Path(f"/proc/{pid}/task").iterdir():
+        tid = int(p.name)
+        try:
+            out[tid] = (os.sched_getscheduler(tid) & ~flag, os.sched_getparam(tid).sched_priority)
+        except ProcessLookupError:
+            continue
+    return out
