@@ -18,5 +18,7 @@
     reconnect_backoff_initial: 0.1    # s
     reconnect_backoff_max: 2.0        # s
     diagnostics_period: 0.5           # s (steady time)
+    thread_priority: 50               # SCHED_FIFO priority of the node's threads (1..99; 0: the
+                                      # normal policy; README Deployment: rtprio)
     autostart: true                   # lifecycle: configure + activate at start-up (false: a
                                       # lifecycle manager or `ros2 lifecycle set` drives it)

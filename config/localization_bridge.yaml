@@ -2,8 +2,8 @@
 # [x, y, yaw, v_x, v_y, yaw_rate, gyro_bias] (equations: vmpc_ros/estimation/pose_imu_filter.py).
 # SI units.
 #   ros2 run vmpc_ros localization_bridge --ros-args --params-file config/localization_bridge.yaml
-# odom_trigger, odom_rate, the frames and diagnostics_period are read-only; every other parameter can be
-# changed on the running node (it applies to new inputs; an inconsistent set is rejected).
+# odom_trigger, odom_rate, thread_priority, the frames and diagnostics_period are read-only; every
+# other parameter can be changed on the running node (it applies to new inputs; an inconsistent set is rejected).
 # The noise values are matched to the chassis_sim sensors (config/chassis_sim.yaml: gyro
 # 0.005 rad/s and accelerometer 0.05 m/s^2 white noise per 100 Hz sample, lidar 0.02 m /
 # 0.005 rad with its covariance in the message) with a factor of 2 of margin for a real vehicle.
@@ -21,6 +21,8 @@
     map_frame: map                  # frame of the lidar poses (others are refused) and of odom
     base_frame: base_link           # child_frame_id of odom: the twist's frame (centre of mass)
     diagnostics_period: 1.0         # s, DiagnosticArray on diagnostics (0.05..60)
+    thread_priority: 50             # SCHED_FIFO priority of the node's threads (1..99; 0: the
+                                    # normal policy; README Deployment: rtprio)
     # -- history, gating --------------------------------------------------------------------
     history_window: 1.0             # s (0.1..10): a late or out-of-order input stamped within
                                     # this of the newest one is fused at its stamp by

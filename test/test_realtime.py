@@ -1,9 +1,11 @@
-"""SCHED_FIFO for a node's threads (vmpc_ros.ros.realtime) and the controller's thread_priority.
+"""SCHED_FIFO for a node's threads (vmpc_ros.ros.realtime) and the thread_priority of the
+controller, the localization bridge and the CAN bridge (applied by ros.main.run).
 
 Reference values: the Linux scheduling API (sched(7): SCHED_OTHER = 0, SCHED_FIFO = 1;
 SCHED_RESET_ON_FORK makes new threads and children start with SCHED_OTHER; without
 CAP_SYS_NICE and with RLIMIT_RTPRIO 0 setting SCHED_FIFO fails with EPERM) and the node's
-parameter (config/vmpc_controller.yaml: thread_priority 50). The refused case drops
+parameter (config/vmpc_controller.yaml, localization_bridge.yaml, can_bridge.yaml:
+thread_priority 50). The refused case drops
 CAP_SYS_NICE from the process's bounding set with util-linux `setpriv`.
 """
 
@@ -242,3 +244,50 @@ def test_controller_refused_the_priority_warns_and_keeps_commanding(tmp_path):
              in line]
     assert len(warns) == 1 and "WARN" in warns[0], text
     assert code == 0, text
+
+
+def test_localization_bridge_threads_run_at_the_parameter(tmp_path):
+    """localization_bridge with config/localization_bridge.yaml (thread_priority 50): every
+    thread SCHED_FIFO 50, its diagnostics say 50."""
+    if not fifo_permitted(50):
+        pytest.skip("this user may not set SCHED_FIFO 50: the refusal is tested above")
+    domain = new_domain_id()
+    config = CONFIG.parent / "localization_bridge.yaml"
+    proc = NodeProcess("localization_bridge", domain, tmp_path, "--params-file", str(config),
+                       "-p", "diagnostics_period:=0.1")
+    try:
+        with test_node(domain) as node:
+            value = diagnostics_value(node, "thread_priority")
+            policies = thread_policies(proc.proc.pid)
+        assert value == "50", proc.log()
+        assert len(policies) >= 3 and set(policies.values()) == {(FIFO, 50)}
+    finally:
+        assert proc.stop() == 0, proc.log()
+
+
+def test_can_bridge_threads_started_by_its_transitions_run_at_the_priority(tmp_path):
+    """can_bridge managed (autostart false) on a virtual bus: at start every thread FIFO 50;
+    configure and activate start its receive and send threads, which inherit it (after them
+    the process has more threads, all FIFO 50); the diagnostics say 50."""
+    if not fifo_permitted(50):
+        pytest.skip("this user may not set SCHED_FIFO 50: the refusal is tested above")
+    from lifecycle_msgs.msg import Transition
+
+    from ros_graph import Lifecycle
+    domain = new_domain_id()
+    proc = NodeProcess("vmpc_can_bridge", domain, tmp_path, "-p", "interface:=virtual",
+                       "-p", f"channel:=realtime{domain}", "-p", "diagnostics_period:=0.1",
+                       "-p", "autostart:=false")
+    try:
+        with test_node(domain) as node:
+            life = Lifecycle(node, "can_bridge", 60.0)
+            assert diagnostics_value(node, "thread_priority") == "50", proc.log()
+            before = thread_policies(proc.proc.pid)
+            assert life.set(Transition.TRANSITION_CONFIGURE), proc.log()
+            assert life.set(Transition.TRANSITION_ACTIVATE), proc.log()
+            after = thread_policies(proc.proc.pid)
+        assert set(before.values()) == {(FIFO, 50)}
+        assert len(after) >= len(before) + 2   # can_recv and can_send at least
+        assert set(after.values()) == {(FIFO, 50)}
+    finally:
+        assert proc.stop() == 0, proc.log()

@@ -92,6 +92,7 @@ from vmpc_ros.core.params import ConfigError, ParamSpec, config_file, load_vehic
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import declare_all
+from vmpc_ros.ros.realtime import Scheduling, thread_priority_spec
 
 PARAMS = (
     *BUS_PARAMS,
@@ -122,6 +123,9 @@ PARAMS = (
               read_only=True),
     ParamSpec("diagnostics_period", 0.5, "period of the diagnostics status (steady time)", "s",
               0.05, 60.0, read_only=True),
+    thread_priority_spec("the executor's, which takes the commands, the CAN send and receive "
+                         "threads, and the DDS threads; the send and receive threads that the "
+                         "transitions start later inherit it"),
 )
 
 
@@ -130,6 +134,9 @@ HEARTBEAT_STATES = {"disengaged": "init"}
 
 
 class CanBridgeNode(LifecycleNode):
+    # its transitions start threads that must run at the node's priority (ros.main.run)
+    new_threads_inherit_priority = True
+
     def __init__(self, **node_options):
         super().__init__("can_bridge", **node_options)
         self.p = p = declare_all(self, PARAMS)
@@ -150,6 +157,10 @@ class CanBridgeNode(LifecycleNode):
         self._retry_timer = None           # autostart's next configure after a bus failure
         self._retry_backoff = p["reconnect_backoff_initial"]
         self._counter = self._hb_counter = 0  # AliveCounters: they run on across transitions
+        # the thread_priority in force: ros.main.run sets it once the node is built, for every
+        # thread there is then (after an autostart the send and receive threads too); the send
+        # and receive threads that later transitions start inherit it from the executor's
+        self.scheduling = Scheduling(0, 0)
         self._reset_bookkeeping()
 
         self.pub_feedback = self.create_lifecycle_publisher(
@@ -523,6 +534,7 @@ class CanBridgeNode(LifecycleNode):
         arr.header.stamp = self.get_clock().now().to_msg()
         status = DiagnosticStatus(level=level, name="can_bridge", message=message,
                                   hardware_id=hardware)
+        values["thread_priority"] = str(self.scheduling.priority)
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr.status = [status]
         self.pub_diag.publish(arr)

@@ -86,6 +86,7 @@ from vmpc_ros.estimation.pose_imu_filter import CHI2_3DOF_999, ImuInput, PoseInp
 from vmpc_ros.ros import interfaces as ifc
 from vmpc_ros.ros.main import run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
+from vmpc_ros.ros.realtime import Scheduling, thread_priority_spec
 
 ODOM_TRIGGERS = ("timer", "imu")
 
@@ -97,6 +98,8 @@ PARAMS = (
               "lockstep simulation)", read_only=True),
     ParamSpec("odom_rate", 50.0, "rate of odom (timer on the node clock; odom_trigger timer)", "Hz",
               50.0, 200.0, read_only=True),
+    thread_priority_spec("the executor's, which fuses the IMU and lidar poses and publishes "
+                         "odom, and the DDS threads that receive them"),
     ParamSpec("map_frame", ifc.MAP_FRAME, "frame of the poses in and out (header.frame_id)",
               read_only=True),
     ParamSpec("base_frame", ifc.BASE_FRAME, "body frame of the twist (child_frame_id)",
@@ -211,6 +214,7 @@ class LocalizationBridge(Node):
             self.create_timer(1.0 / float(self._values["odom_rate"]), self._on_odom_timer)
         self.create_timer(float(self._values["diagnostics_period"]), self._on_diag_timer)
         handle_changes(self, PARAMS, self._check, self._apply)
+        self.scheduling = Scheduling(0, 0)  # ros.main.run applies thread_priority
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -278,6 +282,7 @@ class LocalizationBridge(Node):
         st = DiagnosticStatus(level=bytes([d.level]), name=f"{self.get_name()}: filter",
                               message=d.message, hardware_id="")
         st.values = [KeyValue(key=k, value=v) for k, v in d.values]
+        st.values.append(KeyValue(key="thread_priority", value=str(self.scheduling.priority)))
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]

@@ -59,13 +59,13 @@ Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering h
   until a new path arrives;
 - `max_qp_failures` consecutive ticks without a QP solution: stop and ERROR, latched likewise.
 
-Scheduling: once built, the node runs every thread of its process (the executor's, which
-ticks, and the DDS middleware's, which receive the odometry) with SCHED_FIFO at
-`thread_priority` (default 50; 0: the normal policy), so that no normal process of the host
-preempts a tick (`vmpc_ros.ros.realtime`; the diagnostics' `thread_priority` is the priority in
-force, 0 when refused: without CAP_SYS_NICE or an rtprio limit the node warns once and keeps
-the normal policy). Threads and processes started later (the path intake's child) get the
-normal policy.
+Scheduling: once the node is built, its main (`ros.main.run`) runs every thread of the process
+(the executor's, which ticks, and the DDS middleware's, which receive the odometry) with
+SCHED_FIFO at `thread_priority` (default 50; 0: the normal policy), so that no normal process of
+the host preempts a tick (`vmpc_ros.ros.realtime`; the diagnostics' `thread_priority` is the
+priority in force, 0 when refused: without CAP_SYS_NICE or an rtprio limit the node warns once
+and keeps the normal policy). Threads and processes started later (the path intake's child)
+get the normal policy.
 
 Parameters: the structural ones (files, schedule) are read-only; the weights and limits of the
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
@@ -116,7 +116,7 @@ from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
 from vmpc_ros.ros.path_process import START_TIMEOUT, PathIntakeProcess
-from vmpc_ros.ros.realtime import MAX_PRIORITY, apply_fifo
+from vmpc_ros.ros.realtime import Scheduling, thread_priority_spec
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -140,11 +140,7 @@ STRUCTURAL = (
               "DDS participant: a big path never reaches this process); false: in a worker "
               "thread of this process (taking a big path then holds the interpreter lock, "
               "delaying the commands)", read_only=True),
-    ParamSpec("thread_priority", 50, "SCHED_FIFO priority of this process's threads (the "
-              "tick's and the DDS threads that receive the odometry), so that no normal "
-              "process preempts a tick; 0: the normal policy. Needs CAP_SYS_NICE or an rtprio "
-              "limit of at least this (README Deployment); refused: a WARN, the normal policy",
-              "", 0, MAX_PRIORITY, read_only=True),
+    thread_priority_spec("the tick's and the DDS threads that receive the odometry"),
 )
 LIVE = SETTINGS + (
     ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -277,6 +273,9 @@ class VmpcControllerNode(Node):
         self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
         self._pred_msg.header.frame_id = ifc.MAP_FRAME
         self._intake_failure_reported = False
+        # the thread_priority in force: ros.main.run sets it once the node is built (threads
+        # and processes started later, the intake's child, keep the normal policy)
+        self.scheduling = Scheduling(0, 0)
         if s["path_intake_process"]:
             # in a child process (vmpc_ros.ros.path_process), under the names resolved here
             self._intake = PathIntakeProcess(
@@ -335,16 +334,6 @@ class VmpcControllerNode(Node):
             f"{params.name}: {params.schedule.num_steps} steps over "
             f"{params.schedule.horizon:.2f} s, N_c = {params.control_horizon}, "
             f"period {self.period} s, vehicle {vehicle.name}")
-        # last: every thread of the process exists (the DDS middleware's, the intake's)
-        self.scheduling = apply_fifo(int(s["thread_priority"]))
-        if self.scheduling.refusal:
-            self.get_logger().warning(
-                f"thread_priority {s['thread_priority']}: {self.scheduling.refusal}; the "
-                "threads keep the normal policy (a busy host then delays the commands; "
-                "README Deployment: rtprio)")
-        elif self.scheduling.priority:
-            self.get_logger().info(f"SCHED_FIFO priority {self.scheduling.priority} for the "
-                                   f"{self.scheduling.threads} threads of this process")
 
     # -- parameters -------------------------------------------------------------------------
 

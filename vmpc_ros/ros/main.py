@@ -5,10 +5,11 @@ rcl refuses (a missing or malformed params file), a parameter value its declarat
 (named with the params file or `-p` it came from, the key, the value and the range), a
 configuration file the node reads (`ConfigError`: file, key, value, range), an osqp the
 controller cannot drive (`OsqpEngineError`), a QP solver that is not installed
-(`QpEngineError`) and the node's own `setup_errors`. A params file
-key that is no parameter of the node is warned about, with the file and the key, and the node
-starts. A signal that ends the context while a callback runs ends the node cleanly too (exit
-code 0).
+(`QpEngineError`) and the node's own `setup_errors`. A node with a `thread_priority`
+parameter gets its threads that SCHED_FIFO priority once built (`apply_thread_priority`). A
+params file key that is no parameter of the node is warned about, with the file and the key,
+and the node starts. A signal that ends the context while a callback runs ends the node
+cleanly too (exit code 0).
 """
 
 from __future__ import annotations
@@ -30,11 +31,23 @@ from vmpc_ros.ros.parameters import (
     parameter_overrides,
     unknown_overrides,
 )
+from vmpc_ros.ros.realtime import apply_fifo, log_scheduling
 
 
 def rcl_message(exc: Exception) -> str:
     """rcl's error text without its source locations (", at /project/src/...c:415")."""
     return " ".join(str(exc).split(", at /")[0].split())
+
+
+def apply_thread_priority(node) -> None:
+    """The node's `thread_priority` for every thread of this process (`ros.realtime`), in
+    `node.scheduling`, with its one log line: in the process's main only, so that a node built
+    inside another program (a test) leaves that program's scheduling alone. New threads and
+    processes keep the normal policy unless the node's `new_threads_inherit_priority`."""
+    asked = node.get_parameter("thread_priority").value
+    node.scheduling = apply_fifo(
+        asked, reset_on_fork=not getattr(node, "new_threads_inherit_priority", False))
+    log_scheduling(node.get_logger(), node.scheduling, asked)
 
 
 def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
@@ -55,6 +68,8 @@ def run(node_class, args=None, setup_errors: tuple[type[Exception], ...] = (),
     node = None
     try:
         node = node_class()
+        if node.has_parameter("thread_priority"):
+            apply_thread_priority(node)
         if freeze_gc:
             gc.collect()
             gc.freeze()

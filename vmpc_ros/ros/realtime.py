@@ -10,10 +10,12 @@ leaves the normal threads some CPU should a FIFO thread never block.
 
 `apply_fifo(p)` sets SCHED_FIFO at p for every thread the calling process has: the executor's,
 which runs the tick, and those of the DDS middleware, which receive the messages and wake it.
-With SCHED_RESET_ON_FORK: threads and processes created afterwards start with the normal policy
-(a child process such as the controller's path intake does not inherit the priority). The
-caller needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least p (`rtprio` in
-/etc/security/limits.conf); a refusal changes nothing and is returned with its reason.
+With `reset_on_fork` (SCHED_RESET_ON_FORK): threads and processes created afterwards start with
+the normal policy (a child process such as the controller's path intake does not inherit the
+priority); without it they inherit their creator's (the CAN bridge's send and receive threads,
+started by its lifecycle transitions). The caller needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at
+least p (`rtprio` in /etc/security/limits.conf); a refusal changes nothing and is returned with
+its reason. `thread_priority_spec` is the nodes' parameter, `log_scheduling` their one line.
 """
 
 from __future__ import annotations
@@ -22,8 +24,21 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from vmpc_ros.core.params import ParamSpec
+
 MAX_PRIORITY = 99   # SCHED_FIFO's highest priority on Linux (sched_get_priority_max)
+DEFAULT_PRIORITY = 50
 TASKS = Path("/proc/self/task")
+
+
+def thread_priority_spec(threads: str) -> ParamSpec:
+    """The read-only `thread_priority` parameter of a node whose `threads` (what they do) should
+    not wait behind normal processes."""
+    return ParamSpec("thread_priority", DEFAULT_PRIORITY,
+                     f"SCHED_FIFO priority of this process's threads ({threads}), so that no "
+                     "normal process preempts them; 0: the normal policy. Needs CAP_SYS_NICE or "
+                     "an rtprio limit of at least this (README Deployment); refused: a WARN, "
+                     "the normal policy", "", 0, MAX_PRIORITY, read_only=True)
 
 
 @dataclass(frozen=True)
@@ -36,11 +51,11 @@ class Scheduling:
     refusal: str = ""
 
 
-def apply_fifo(priority: int, tasks: Path = TASKS) -> Scheduling:
-    """SCHED_FIFO | SCHED_RESET_ON_FORK at `priority` (1..MAX_PRIORITY) for every thread of
-    this process (`tasks`: its /proc task directory); 0 changes nothing. A refusal (no
-    permission, no such policy on this platform) restores the threads already set and returns
-    the reason; never raises for one."""
+def apply_fifo(priority: int, tasks: Path = TASKS, reset_on_fork: bool = True) -> Scheduling:
+    """SCHED_FIFO (with SCHED_RESET_ON_FORK if `reset_on_fork`) at `priority`
+    (1..MAX_PRIORITY) for every thread of this process (`tasks`: its /proc task directory); 0
+    changes nothing. A refusal (no permission, no such policy on this platform) restores the
+    threads already set and returns the reason; never raises for one."""
     if not 0 <= priority <= MAX_PRIORITY:
         raise ValueError(f"priority {priority} is out of range [0, {MAX_PRIORITY}]")
     if priority == 0:
@@ -48,7 +63,7 @@ def apply_fifo(priority: int, tasks: Path = TASKS) -> Scheduling:
     fifo = getattr(os, "SCHED_FIFO", None)
     if fifo is None or not hasattr(os, "sched_setscheduler"):
         return Scheduling(0, 0, "SCHED_FIFO is not available on this platform")
-    policy = fifo | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    policy = fifo | (getattr(os, "SCHED_RESET_ON_FORK", 0) if reset_on_fork else 0)
     done: list[tuple[int, int, os.sched_param]] = []
     try:
         thread_ids = sorted(int(p.name) for p in tasks.iterdir())
@@ -70,6 +85,17 @@ def apply_fifo(priority: int, tasks: Path = TASKS) -> Scheduling:
                               f"{exc.strerror or exc}")
         done.append((tid, *before))
     return Scheduling(priority, len(done))
+
+
+def log_scheduling(logger, scheduling: Scheduling, asked: int) -> None:
+    """One line on `logger` (an rclpy logger): the refusal as a WARN, the priority applied as
+    an INFO, nothing for 0 asked."""
+    if scheduling.refusal:
+        logger.warning(f"thread_priority {asked}: {scheduling.refusal}; the threads keep the "
+                       "normal policy (a busy host then delays them; README Deployment: rtprio)")
+    elif scheduling.priority:
+        logger.info(f"SCHED_FIFO priority {scheduling.priority} for the {scheduling.threads} "
+                    "threads of this process")
 
 
 def thread_policies(pid: int | str = "self") -> dict[int, tuple[int, int]]:
