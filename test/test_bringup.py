@@ -105,7 +105,8 @@ def test_can_graph_arguments():
 def test_lockstep_graph_arguments():
     """With the simulator the graph runs in lockstep: chassis_sim is the time source and waits
     (real_time_factor an upper bound, 100 for 0 = unbounded), the bridge publishes odometry
-    after every IMU message, the controller ticks on it; --free-running and --can do not."""
+    after every IMU message, the controller ticks on it, no node at a real-time priority;
+    --free-running and --can do not."""
     from vmpc_ros.tools.bringup import LOCKSTEP_UNBOUNDED, Graph, GraphSpec
     spec = GraphSpec(road="double_lane", plant="st", command_latency=0.03, gate_subscribers=2,
                      lockstep=True)
@@ -119,7 +120,11 @@ def test_lockstep_graph_arguments():
     assert "lockstep:=true" in graph.ros_args("vmpc_controller")
     assert "odom_trigger:=imu" in graph.ros_args("localization_bridge")
     assert all("use_sim_time:=true" in graph.ros_args(n) for n in spec.nodes())
+    # no real-time priority in lockstep; free-running, the nodes' own (their params files')
+    for n in ("vmpc_controller", "localization_bridge"):
+        assert "thread_priority:=0" in graph.ros_args(n)
     free = Graph(GraphSpec(lockstep=False, real_time_factor=2.0))
+    assert not any("thread_priority" in a for n in spec.nodes() for a in free.ros_args(n))
     assert "lockstep:=true" not in free.ros_args("chassis_sim")
     assert "real_time_factor:=2.0" in free.ros_args("chassis_sim")
     assert "odom_trigger:=imu" not in free.ros_args("localization_bridge")

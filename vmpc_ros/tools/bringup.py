@@ -6,7 +6,9 @@ is the time source (/clock, every node with use_sim_time), starts simulated time
 is connected and the controller has answered, and advances one control period only when the
 command answering its sensor data has come (chassis_sim `lockstep`, localization_bridge
 `odom_trigger: imu`, vmpc_controller `lockstep`); --real-time-factor is then an upper bound
-(0: as fast as the graph answers) and a run's outcome does not depend on the host's load.
+(0: as fast as the graph answers) and a run's outcome does not depend on the host's load; the
+nodes' `thread_priority` is then 0 (no deadline to keep; a real-time priority would take the CPU
+from the graph's recorders and probes).
 --free-running runs the simulation against the wall clock instead (with --real-time-factor R
 as the time source at R x real time; 0: wall-clock time, no /clock). With --can CHANNEL the command
 goes through CAN: vmpc_controller -> can_bridge (executable vmpc_can_bridge) -> CHANNEL ->
@@ -73,6 +75,7 @@ CAN_NODES = ("can_bridge", "mcu_emulator")  # with GraphSpec.can_channel
 EXECUTABLES = {"can_bridge": "vmpc_can_bridge"}  # python-can owns the name can_bridge
 LOCKSTEP_UNBOUNDED = 100.0  # chassis_sim's real_time_factor bound for "as fast as it answers"
 BRIDGE = "can_bridge"      # the managed node vmpc-bringup drives (module docstring)
+PRIORITY_NODES = ("localization_bridge", "vmpc_controller", "can_bridge")  # thread_priority
 
 
 class GraphError(VmpcError, RuntimeError):
@@ -167,6 +170,10 @@ class Graph:
             args += ["-p", "lockstep:=true"]
         if node == "localization_bridge" and lockstep:
             args += ["-p", "odom_trigger:=imu"]  # odometry after every IMU message
+        if node in PRIORITY_NODES and lockstep:
+            # simulated time waits for the loop: a real-time priority keeps no deadline there
+            # and would only take the CPU from the recorders and probes of the graph
+            args += ["-p", "thread_priority:=0"]
         if node in CAN_NODES:
             args += ["-p", f"channel:={s.can_channel}", "-p", f"vehicle_file:={s.vehicle_file}"]
             if node == BRIDGE:
