@@ -66,6 +66,14 @@ Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering h
   until a new path arrives;
 - `max_qp_failures` consecutive ticks without a QP solution: stop and ERROR, latched likewise.
 
+Scheduling: once the node is built, its main (`ros.main.run`) runs every thread of the process
+(the executor's, which ticks, and the DDS middleware's, which receive the odometry) with
+SCHED_FIFO at `thread_priority` (default 50; 0: the normal policy), so that no normal process of
+the host preempts a tick (`vmpc_ros.ros.realtime`; the diagnostics' `thread_priority` is the
+priority in force, 0 when refused: without CAP_SYS_NICE or an rtprio limit the node warns once
+and keeps the normal policy). Threads and processes started later (the path intake's child)
+get the normal policy.
+
 Parameters: the structural ones (files, schedule) are read-only; the weights and limits of the
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
 rejected with its reason and the old value kept), and so can the speed and watchdog settings.
@@ -121,6 +129,7 @@ from vmpc_ros.ros.path_process import (
     START_TIMEOUT,
     PathIntakeProcess,
 )
+from vmpc_ros.ros.realtime import Scheduling, thread_priority_spec
 
 _D = STRUCTURAL_DEFAULTS
 STRUCTURAL = (
@@ -151,6 +160,7 @@ STRUCTURAL = (
     ParamSpec("path_intake_restart_max_delay", RESTART_MAX_DELAY, "path_intake_process: the "
               "longest wait between two starts of the intake's child (not below "
               "path_intake_restart_delay)", "s", 0.1, 3600.0, read_only=True),
+    thread_priority_spec("the tick's and the DDS threads that receive the odometry"),
 )
 LIVE = SETTINGS + (
     ParamSpec("diagnostics_every", 5, "publish diagnostics and the predicted path every N ticks",
@@ -287,6 +297,9 @@ class VmpcControllerNode(Node):
         self._pred_msg = Path()  # the predicted path, its poses kept from tick to tick
         self._pred_msg.header.frame_id = ifc.MAP_FRAME
         self._intake_logged = (0, False)  # (restarts, down) the log has told of
+        # the thread_priority in force: ros.main.run sets it once the node is built (threads
+        # and processes started later, the intake's children, keep the normal policy)
+        self.scheduling = Scheduling(0, 0)
         if s["path_intake_process"]:
             # in a child process (vmpc_ros.ros.path_process), under the names resolved here
             self._intake = PathIntakeProcess(
@@ -637,6 +650,7 @@ class VmpcControllerNode(Node):
         values += [("command_rate_hz", f"{rate:.2f}"), ("command_max_gap_s", f"{gap:.4f}"),
                    ("odom_fallback_decoded", str(r.odom_fallback_decoded)),
                    ("gc_frozen_objects", str(gc.get_freeze_count())),
+                   ("thread_priority", str(self.scheduling.priority)),
                    ("odom_undecodable", str(r.odom_undecodable))]
         if r.odom_undecodable:
             values.append(("odom_undecodable_reason", r.odom_bad_reason))

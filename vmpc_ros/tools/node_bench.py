@@ -27,9 +27,12 @@ grid, the odometry's ages would repeat and the delay compensation's ZOH step of 
 from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
 fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
-layout). The replay runs its ticks back to back, with warm caches; `--cold` reads 16 MB of
-other data and sleeps 2 ms before each tick, nearer to the node, whose ticks run 20 ms apart
-between the other processes.
+layout). The replay runs its ticks back to back, with warm caches; `--gap S` sleeps S seconds
+before each tick (the node's thread sleeps about one control period, 0.02 s, between two
+odometry messages; a thread that has slept runs its next tick slower, the longer it slept: its
+caches and the processor's predictors were used by others meanwhile); `--cold` also reads 16 MB
+of other data before each tick (and sleeps 2 ms unless `--gap` says otherwise). The sleeps and
+the reading are not timed.
 
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
@@ -52,7 +55,7 @@ import numpy as np
 
 PROG = "vmpc-node-bench"
 COLD_BYTES = 16 * 2**20   # --cold: data read between two ticks (more than the caches)
-COLD_SLEEP = 0.002        # s, --cold: the pause between two ticks
+COLD_SLEEP = 0.002        # s, --cold without --gap: the pause before each tick
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,14 +67,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to measure")
     parser.add_argument("--trigger", default="odom", choices=("timer", "odom"),
                         help="the controller's trigger parameter")
+    parser.add_argument("--thread-priority", type=int, default=None, metavar="P",
+                        help="the controller's thread_priority parameter (SCHED_FIFO priority, "
+                             "0: the normal policy; default: the params file's)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--in-process", action="store_true",
                         help="time CommandLoop.tick alone, without ROS (no graph)")
     parser.add_argument("--rounds", type=int, default=3, help="--in-process: replays timed")
+    parser.add_argument("--gap", type=float, default=None, metavar="SECONDS",
+                        help="--in-process: sleep this long before each tick (the node sleeps "
+                             "about one control period, 0.02 s, between two odometry messages; "
+                             "default: none, or 0.002 with --cold)")
     parser.add_argument("--cold", action="store_true",
-                        help="--in-process: between two ticks read 16 MB of other data and "
-                             "sleep 2 ms (the node's ticks run 20 ms apart, between the other "
-                             "processes: its caches are cold)")
+                        help="--in-process: before each tick read 16 MB of other data (and "
+                             "sleep --gap, default 2 ms: the node's ticks run 20 ms apart, "
+                             "between the other processes: its caches are cold)")
     parser.add_argument("--profile", type=Path, default=None,
                         help="profile the controller with cProfile, write the statistics here")
     args = parser.parse_args(argv)
@@ -80,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.in_process:
         if not 1 <= args.rounds <= 100:
             parser.error(f"--rounds {args.rounds} is out of range [1, 100]")
+        if args.gap is not None and not 0.0 <= args.gap <= 1.0:  # also refuses NaN
+            parser.error(f"--gap {args.gap:g} s is out of range [0, 1]")
         try:
             result = in_process(args)
         except (OSError, ValueError) as exc:  # a params file or road that cannot be used
@@ -90,8 +102,12 @@ def main(argv: list[str] | None = None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
         return 0
+    if args.thread_priority is not None and not 0 <= args.thread_priority <= 99:
+        parser.error(f"--thread-priority {args.thread_priority} is out of range [0, 99]")
     spec = spec_from_args(args, True, 0.0)
     spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1", "-p", f"trigger:={args.trigger}"]
+    if args.thread_priority is not None:
+        spec.extra["vmpc_controller"] += ["-p", f"thread_priority:={args.thread_priority}"]
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -100,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ticks, cpu, latencies, steps, loop_cpu = [], [], [], [], []
     triggers: dict[str, int] = {}
     reused = [0]  # ticks on an odometry already answered (no odom_to_command)
+    priority = ["?"]  # the controller's thread_priority in force (its diagnostics)
 
     def on_diag(m):
         for st in m.status:
@@ -111,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     loop_cpu.append(float(v["loop_cpu_time_s"]))
                     steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
+                    priority[0] = v.get("thread_priority", "?")
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
                     else:
@@ -163,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     report(result)
     print(f"{PROG}: ticks by trigger: "
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
-          + f"; on an odometry already answered: {reused[0]}")
+          + f"; on an odometry already answered: {reused[0]}; the controller's "
+          f"thread_priority in force: {priority[0]}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
@@ -216,13 +235,15 @@ def in_process(args) -> dict:
     wall, cpu = [], []
     clock, cpu_clock = time.perf_counter, time.thread_time
     other = np.ones(COLD_BYTES // 8) if args.cold else None
+    gap = args.gap if args.gap is not None else COLD_SLEEP if args.cold else 0.0
     for _ in range(args.rounds):
         loop = setup.make_loop()
         loop.set_path(PATH_STAMP_NS, "map", path.x, path.y, path.curvature, speeds)
         for now_ns, odom, age in inputs:
             if other is not None:
                 other.sum()
-                time.sleep(COLD_SLEEP)
+            if gap > 0.0:
+                time.sleep(gap)
             t0, c0 = clock(), cpu_clock()
             loop.tick(now_ns, odom, age)
             c1, t1 = cpu_clock(), clock()
