@@ -184,3 +184,37 @@ def test_actuator_grid_metrics_do_not_depend_on_the_worker_count(tmp_path):
              for r in runs[1]]
     assert cells == [(0.1, 0.04, 0.1, 0.02), (0.3, 0.04, 0.3, 0.02)]
     assert all(r["controller"] == "default" and r["completed"] for r in runs[1])
+
+
+def test_eval_repeats_the_runs_per_seed_and_each_seed_is_its_own_run(tmp_path):
+    # realistic sensing on the single-track plant: two seeds in one call give two noise
+    # realisations, and the seed-1 run is the run a call with --seed 1 alone makes
+    road = s_bend(tmp_path)
+    common = ("--path-file", str(road), "--speed-kmh", "40", "--plant", "st",
+              "--controller", "vmpc", "--quiet", "--workers", "1")
+    proc = run(*common, "--seed", "0", "--seed", "1", "--out", str(tmp_path / "both"))
+    assert proc.returncode == 0, proc.stderr
+    both = json.loads((tmp_path / "both" / "metrics.json").read_text())
+    proc = run(*common, "--seed", "1", "--out", str(tmp_path / "one"))
+    assert proc.returncode == 0, proc.stderr
+    (one,) = json.loads((tmp_path / "one" / "metrics.json").read_text())
+    assert [(r["seed"], r["qp_solver"]) for r in both] == [(0, "osqp"), (1, "osqp")]
+    timing = {"solve_time_mean_s", "solve_time_p99_s", "solve_time_max_s", "wall_s", "cpu_s"}
+    assert {k: v for k, v in both[1].items() if k not in timing} == \
+        {k: v for k, v in one.items() if k not in timing}
+    assert both[0]["rms_lateral_error_m"] != both[1]["rms_lateral_error_m"]
+    report = (tmp_path / "both" / "report.md").read_text()
+    assert "| road (seed 0) | 40 km/h | vmpc |" in report
+    assert "| road (seed 1) | 40 km/h | vmpc |" in report
+    assert "seed 0, 1," in report
+    assert {p.name for p in (tmp_path / "both").glob("*_trajectory.png")} == {
+        "road_40kmh_seed0_trajectory.png", "road_40kmh_seed1_trajectory.png"}
+
+
+def test_eval_several_seeds_need_realistic_sensing(tmp_path):
+    proc = run("--scenario", "highway", "--sensing", "ideal", "--seed", "0", "--seed", "1",
+               "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("vmpc-eval: error: several --seed values need --sensing "
+                                   "realistic (ideal has no noise)")
+    assert not (tmp_path / "o").exists()

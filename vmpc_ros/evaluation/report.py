@@ -1,6 +1,7 @@
 """report.md: the comparison table of the paper's kind, and VMPC's change against the baselines.
 
-Per scenario and speed, one row per controller with the metrics of `vmpc_ros.sim.metrics`, then
+Per scenario and speed (and sensor noise seed, when the records hold several), one row per
+controller with the metrics of `vmpc_ros.sim.metrics`, then
 the relative change of each VMPC variant (controllers named vmpc*) against each baseline,
 (vmpc - baseline) / baseline (negative = VMPC smaller), for the four quantities of the paper's
 abstract: max |e_y|, max |e_phi|, max |beta| and mean solve time.
@@ -34,14 +35,16 @@ def _speed(v) -> str:
 
 def render(records: list[dict], title: str, notes: list[str]) -> str:
     groups: dict[tuple, list[dict]] = defaultdict(list)
+    several = len({r.get("seed") for r in records}) > 1
     for r in records:
-        groups[(r["scenario"], str(r["speed_kmh"]))].append(r)
+        groups[(r["scenario"], str(r["speed_kmh"]), r.get("seed"))].append(r)
     out = [f"# {title}", ""]
     out += notes + [""]
     out.append("| scenario | speed | controller | " + " | ".join(c[1] for c in COLUMNS)
                + " | completed |")
     out.append("|" + "---|" * (len(COLUMNS) + 4))
-    for (scenario, _), rows in groups.items():
+    for (road, _, seed), rows in groups.items():
+        scenario = f"{road} (seed {seed})" if several else road
         for r in rows:
             cells = [c[3].format(r[c[0]] * c[2]) for c in COLUMNS]
             done = "yes" if r["completed"] else "NO: " + r.get("outcome", "")
@@ -54,7 +57,8 @@ def render(records: list[dict], title: str, notes: list[str]) -> str:
     out.append("| scenario | speed | controller | baseline | " + " | ".join(c[1] for c in CLAIMS)
                + " |")
     out.append("|" + "---|" * (len(CLAIMS) + 4))
-    for (scenario, _), rows in groups.items():
+    for (road, _, seed), rows in groups.items():
+        scenario = f"{road} (seed {seed})" if several else road
         by = {r["controller"]: r for r in rows}
         for name in (n for n in by if n.startswith("vmpc")):
             for base in (b for b in ("mpc", "mpc_long") if b in by):

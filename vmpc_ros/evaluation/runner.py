@@ -8,7 +8,8 @@ Sensing: `sensing=None` (ideal) feeds the plant's ground truth straight to the c
 every control period (`sim.closed_loop.run_closed_loop`); a `Sensing` runs the graph's parts in
 one process (`sim.sensed_loop.run_sensed_loop`): the simulated lidar and IMU with that seed,
 the Localizer with localization_bridge's defaults (= config/localization_bridge.yaml) and the
-controller node's tick (`CommandLoop` with its default settings).
+controller node's tick (`CommandLoop` with its default settings). A run's `RunSpec.seed`, when
+set, replaces the Sensing's seed (the noise realisation), so one matrix may hold several.
 
 A run's actuator (`RunSpec.actuator`): the plant's steering lag and dead time, and the values the
 controller is told (its vehicle's `steer_time_constant` and `steer_dead_time`; equal to the
@@ -55,6 +56,7 @@ class RunSpec:
     controller: ControllerParams
     actuator: Actuator | None = None  # None: the plant's default, the vehicle file's model
     label: str | None = None          # the controller's name in the records (default: its own)
+    seed: int | None = None           # sensor noise seed (with sensing; None: the Sensing's)
 
 
 @dataclass(frozen=True)
@@ -83,10 +85,11 @@ class RunResult:
             act = {"steer_lag_s": s.actuator.steer_lag, "dead_time_s": s.actuator.dead_time,
                    "model_steer_lag_s": s.actuator.model_steer_lag,
                    "model_dead_time_s": s.actuator.model_dead_time}
+        seed = {} if s.seed is None else {"seed": s.seed}
         return {"scenario": s.scenario.name,
                 "speed_kmh": s.speed_kmh if s.speed_kmh is not None else "profile",
                 "controller": s.label or s.controller.name, "schedule": s.controller.name,
-                **act, **self.metrics.as_dict(),
+                "qp_solver": s.controller.qp_solver, **seed, **act, **self.metrics.as_dict(),
                 "outcome": self.trace.outcome,
                 "simulated_s": float(self.trace.time[-1]) if len(self.trace.time) else 0.0,
                 "wall_s": self.wall_time, "cpu_s": self.cpu_time}
@@ -109,6 +112,8 @@ def run_one(spec: RunSpec, vehicle: VehicleParams, make_plant: Callable[..., Pla
                                             steer_dead_time=a.model_dead_time)
         plant = make_plant(vehicle, ActuatorParams(a.steer_lag, a.dead_time))
     plant = make_plant(vehicle) if plant is None else plant
+    if sensing is not None and spec.seed is not None:
+        sensing = dataclasses.replace(sensing, seed=spec.seed)
     t0, c0 = time.perf_counter(), time.process_time()
     if sensing is None:
         trace = run_closed_loop(PathTrackingController(model_vehicle, spec.controller), plant,

@@ -5,7 +5,8 @@ Runs every requested controller at every requested speed on a built-in road (`do
 vmpc_ros.tools.road_options), on CommonRoad's multi-body plant (`--plant mb`, default)
 or single-track plant (`--plant st`), with `--sensing realistic` (default: the graph's parts in
 one process, so the figures are the ones the node would give: simulated lidar pose and IMU with
-noise, bias and latency, seeded by --seed, the localization filter, the controller node's tick
+noise, bias and latency, seeded by --seed (repeatable: the runs are repeated per seed, the
+records carry it), the localization filter, the controller node's tick
 with its delay compensation, speed command and watchdogs, and --command-latency) or
 `--sensing ideal` (the plant's ground truth straight into the controller core every period: the
 paper's Section 4 set-up, kept for comparison with it), and writes to --out DIR:
@@ -112,8 +113,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="realistic (default: sensors, localization filter and the node's "
                              "tick, as in the ROS graph: what the vehicle would do) or ideal "
                              "(ground truth straight into the controller: the paper's set-up)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the sensor noise (--sensing realistic; default 0)")
+    parser.add_argument("--seed", type=int, action="append", default=None,
+                        help="seed of the sensor noise (--sensing realistic; repeatable: every "
+                             "run once per seed; default 0)")
     parser.add_argument("--command-latency", type=float, default=0.0,
                         help="s from a command's stamp to the actuators (--sensing realistic; "
                              "default 0, range 0..2)")
@@ -137,12 +139,17 @@ def _check_mode(args) -> Sensing | None:
         fail(PROG, f"unknown plant {args.plant!r} (choose from {', '.join(PLANTS)})")
     if args.sensing not in SENSING:
         fail(PROG, f"unknown sensing {args.sensing!r} (choose from {', '.join(SENSING)})")
+    args.seed = list(dict.fromkeys(args.seed or [0]))
     if args.sensing != "realistic":
+        if len(args.seed) > 1:
+            fail(PROG, "several --seed values need --sensing realistic (ideal has no noise)")
         return None
     try:
-        return Sensing(seed=args.seed, command_latency=args.command_latency)
+        for seed in args.seed:
+            sensing = Sensing(seed=seed, command_latency=args.command_latency)
     except ValueError as exc:
         fail(PROG, f"--seed / --command-latency: {exc}")
+    return sensing
 
 
 def _speeds(args, scenario, road_name, controllers) -> list[float | None]:
@@ -193,8 +200,9 @@ def _print_done(res) -> None:
     m, a = res.metrics, res.spec.actuator
     cell = "" if a is None else (f" lag {a.steer_lag:g} s dead {a.dead_time:g} s "
                                  f"(model {a.model_steer_lag:g}/{a.model_dead_time:g})")
+    seed = "" if res.spec.seed is None else f" seed {res.spec.seed}"
     print(f"{PROG}: done {res.spec.label} {res.spec.scenario.name} "
-          f"{res.record()['speed_kmh']}{cell}: max|e_y| "
+          f"{res.record()['speed_kmh']}{cell}{seed}: max|e_y| "
           f"{m.max_abs_lateral_error_m:.4f} m, {res.trace.outcome}, "
           f"{res.real_time_factor:.1f}x real time "
           f"({res.cpu_real_time_factor:.1f}x per CPU second)", file=sys.stderr,
@@ -210,7 +218,8 @@ def _notes(args, vehicle, conditions, sensing: Sensing | None) -> list[str]:
                         for sc in {id(c[0]): c[0] for c in conditions}.values())
             + ("; sensing: ideal (ground truth into the controller core)"
                if sensing is None else
-               f"; sensing: realistic (simulated lidar + IMU, seed {sensing.seed}, "
+               "; sensing: realistic (simulated lidar + IMU, seed "
+               f"{', '.join(str(s) for s in args.seed)}, "
                "localization filter, the node's tick, command latency "
                f"{sensing.command_latency:g} s)")
             + "; metrics from the plant's ground truth; step time = controller build + "
@@ -225,12 +234,15 @@ def _write_report(args, staging: Path, results, grid, notes: list[str], scenario
     names = list(dict.fromkeys(r.spec.label for r in results))
     figures = 0
     if len(grid) == 1:
+        several = len(args.seed) > 1
         groups = defaultdict(list)
         for r in results:
-            groups[(r.spec.scenario.name, r.spec.speed_kmh)].append(r)
-        for (road, speed), rs in groups.items():
-            label = "profile" if speed is None else f"{speed:g}kmh"
-            title = f"{road}, {'speed profile' if speed is None else f'{speed:g} km/h'}"
+            groups[(r.spec.scenario.name, r.spec.speed_kmh, r.spec.seed)].append(r)
+        for (road, speed, seed), rs in groups.items():
+            label = ("profile" if speed is None else f"{speed:g}kmh") + \
+                (f"_seed{seed}" if several else "")
+            title = f"{road}, {'speed profile' if speed is None else f'{speed:g} km/h'}" + \
+                (f", seed {seed}" if several else "")
             figures += len(plot_set([(r.spec.label, r.trace) for r in rs],
                                     rs[0].spec.scenario.path, staging, f"{road}_{label}",
                                     title))
@@ -280,8 +292,9 @@ def main(argv: list[str] | None = None) -> int:
         conditions = [(roads[name], v) for name, v in sweep.PAPER_CONDITIONS]
     else:
         conditions = [(scenario, v) for v in speeds]
-    specs = [RunSpec(sc, v, c, act, label=c.name) for act in grid for sc, v in conditions
-             for c in controllers]
+    seeds = [None] if sensing is None else args.seed
+    specs = [RunSpec(sc, v, c, act, label=c.name, seed=seed) for act in grid
+             for sc, v in conditions for seed in seeds for c in controllers]
     progress = _progress_printer(args, specs)
 
     remote = contextlib.ExitStack()
