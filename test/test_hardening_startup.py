@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -87,6 +88,18 @@ def test_vmpc_controller_ends_a_bad_config_file_with_one_line(files, case, param
     code, lines = start_up_in_process(vmpc_controller.main, "-p", f"{parameter}:={files[case]}",
                                       capfd=capfd)
     assert code == 1 and lines == ["vmpc_controller: " + expected.format(f=files[case])]
+
+
+def test_vmpc_controller_without_daqp_refuses_qp_solver_daqp_naming_the_fix(capfd,
+                                                                          monkeypatch):
+    # daqp is pip-only (no rosdep key): a chassis install without it must say what to do
+    monkeypatch.setitem(sys.modules, "daqp", None)  # `import daqp` raises ImportError
+    code, lines = start_up_in_process(vmpc_controller.main, "-p", "qp_solver:=daqp",
+                                      capfd=capfd)
+    assert code == 1 and len(lines) == 1, lines
+    assert lines[0].startswith("vmpc_controller: qp_solver daqp needs the Python package daqp (")
+    assert lines[0].endswith("): pip install daqp==0.11.0 (README \"Deployment\"), or "
+                             "qp_solver osqp")
 
 
 def test_a_real_process_prints_that_line_and_nothing_else(files):

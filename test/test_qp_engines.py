@@ -16,6 +16,7 @@ QPs; 1.7e-6 rad for the warm-started OSQP of the running loop).
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 import pytest
@@ -223,3 +224,18 @@ def test_the_nodes_qp_solver_parameter_replaces_the_files_in_every_band():
     with pytest.raises(ConfigError, match=r"qp_solver = 'cvx' is not one of '', 'osqp', "
                                           r"'daqp'"):
         loop_from_parameters({"qp_solver": "cvx"})
+
+
+def test_qp_solver_daqp_without_the_package_is_refused_naming_the_fix(monkeypatch):
+    from vmpc_ros.core.qp_engines import QpEngineError
+    from vmpc_ros.loop.command_loop import loop_from_parameters
+
+    monkeypatch.setitem(sys.modules, "daqp", None)  # `import daqp` raises ImportError
+    fix = r"\): pip install daqp==0.11.0 \(README \"Deployment\"\), or qp_solver osqp$"
+    with pytest.raises(QpEngineError, match=r"^qp_solver daqp needs the Python package daqp \("
+                                            + r".*" + fix):
+        DaqpQpEngine(2, 3, max_iter=10)
+    with pytest.raises(QpEngineError, match=fix):
+        loop_from_parameters({"qp_solver": "daqp"})
+    # osqp needs no daqp
+    assert loop_from_parameters({"qp_solver": "osqp"}).controller.params.qp_solver == "osqp"

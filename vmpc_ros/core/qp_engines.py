@@ -130,8 +130,9 @@ class DaqpQpEngine:
         try:
             import daqp  # only when chosen: the osqp default does not need it installed
         except ImportError as exc:
-            raise QpEngineError(f"qp_solver daqp needs the Python package daqp ({exc}); "
-                                "requirements.txt pins daqp==0.11.0") from None
+            raise QpEngineError(f"qp_solver daqp needs the Python package daqp ({exc}): "
+                                "pip install daqp==0.11.0 (README \"Deployment\"), or "
+                                "qp_solver osqp") from None
         self._daqp = daqp
         self._nz = int(num_bounds)
         self._max_iter = int(max_iter)
