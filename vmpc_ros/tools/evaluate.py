@@ -10,7 +10,8 @@ records carry it), the localization filter, the controller node's tick
 with its delay compensation, speed command and watchdogs, and --command-latency) or
 `--sensing ideal` (the plant's ground truth straight into the controller core every period: the
 paper's Section 4 set-up, kept for comparison with it), and writes to --out DIR:
-  metrics.json  a list of runs (scenario, speed_kmh, controller, the tracking metrics, ...)
+  metrics.json  a list of runs (scenario, speed_kmh, controller, qp_solver, seed with realistic
+                sensing, the tracking metrics, ...)
   report.md     the comparison table and VMPC's change against each baseline
   <road>_reference.csv  the reference tracked: x, y, s, kappa[, v]
   <scenario>_<speed>kmh_<figure>.png  trajectory, lateral error, heading error, sideslip,
