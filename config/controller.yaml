@@ -120,7 +120,8 @@ model:
 solver:
   # the QP solver: osqp (ADMM on the sparse QP, warm-started from the shifted previous
   # solution) or daqp (DAQP's dual active-set method on the dense QP, warm-started from the
-  # previous active set; an exact solution, within OSQP's tolerance of OSQP's). The node's
+  # previous active set; an exact solution, within OSQP's tolerance of OSQP's; with sensor
+  # noise it steers 0-2.6 % busier than osqp with these weights, README "QP solvers"). The node's
   # qp_solver parameter, when set, replaces this. eps_abs, eps_rel, check_termination and
   # polish are OSQP's; max_iter caps either (OSQP: ADMM iterations, DAQP: active-set changes)
   qp_solver: osqp
