@@ -365,6 +365,19 @@ def test_node_bench_refuses_a_gap_out_of_range(gap, capsys):
     assert "--gap" in last and "out of range [0, 1]" in last
 
 
+@pytest.mark.parametrize("args, named", [(["--in-process", "--thread-priority", "10"],
+                                          "--thread-priority"),
+                                         (["--gap", "0.01"], "--gap"), (["--cold"], "--cold")])
+def test_node_bench_refuses_an_option_of_the_other_mode(args, named, capsys):
+    """--thread-priority is the graph's, --gap and --cold the in-process replay's: given in the
+    other mode, argparse's usage error (exit 2) naming it, before anything starts."""
+    from vmpc_ros.tools import node_bench
+    with pytest.raises(SystemExit) as exc:
+        node_bench.main(args)
+    assert exc.value.code == 2
+    assert named in capsys.readouterr().err.splitlines()[-1]
+
+
 def test_node_bench_prints_a_profile(tmp_path, capsys):
     """--profile's report: the functions of a cProfile statistics file, by cumulative and by
     own time."""

@@ -103,9 +103,8 @@ def test_a_refusal_changes_nothing():
     assert lines[2] == str([(OTHER, 0)])
 
 
-def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path):
-    """The second of two threads refused: the first gets its old policy back (recorded calls;
-    nothing is really changed in this process)."""
+def _two_threads(tmp_path):
+    """A task directory with this thread and one other waiting thread of this process."""
     own = threading.get_native_id()
     stop = threading.Event()
     other = threading.Thread(target=stop.wait, daemon=True)
@@ -114,12 +113,24 @@ def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path
     tasks.mkdir()
     (tasks / str(own)).mkdir()
     (tasks / str(other.native_id)).mkdir()
-    first, second = sorted((own, other.native_id))
+    return tasks, sorted((own, other.native_id)), stop
+
+
+RESET = os.SCHED_RESET_ON_FORK
+
+
+def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path):
+    """The second of two threads refused: the first gets its old policy back, with
+    SCHED_RESET_ON_FORK still set (the kernel refuses to clear it without CAP_SYS_NICE: the
+    fake refuses that too). Recorded calls; nothing really changes in this process."""
+    tasks, (first, second), stop = _two_threads(tmp_path)
     calls = []
 
     def fake_set(tid, policy, param):
-        calls.append((tid, policy & ~os.SCHED_RESET_ON_FORK, param.sched_priority))
-        if tid == second and policy & ~os.SCHED_RESET_ON_FORK == FIFO:
+        calls.append((tid, policy, param.sched_priority))
+        if tid == second and policy & ~RESET == FIFO:
+            raise PermissionError(1, "Operation not permitted")
+        if not policy & RESET:  # clearing the flag: EPERM as sched(7) says
             raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(realtime.os, "sched_setscheduler", fake_set)
@@ -128,7 +139,65 @@ def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path
     finally:
         stop.set()
     assert result == Scheduling(0, 0, "SCHED_FIFO priority 20 refused: Operation not permitted")
-    assert calls == [(first, FIFO, 20), (second, FIFO, 20), (first, OTHER, 0)]
+    assert calls == [(first, FIFO | RESET, 20), (second, FIFO | RESET, 20),
+                     (first, OTHER | RESET, 0)]
+
+
+def test_a_thread_that_cannot_go_back_is_named(monkeypatch, tmp_path):
+    """The second thread refused and the first refused its way back too: the result says the
+    first stays at the priority (1 thread, its id in the refusal)."""
+    tasks, (first, second), stop = _two_threads(tmp_path)
+
+    def fake_set(tid, policy, param):
+        if tid == second or policy & ~RESET == OTHER:
+            raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", fake_set)
+    try:
+        result = apply_fifo(20, tasks)
+    finally:
+        stop.set()
+    assert result.priority == 20 and result.threads == 1
+    assert result.refusal == ("SCHED_FIFO priority 20 refused: Operation not permitted; 1 "
+                              "thread(s) already set could not be put back and stay at "
+                              f"SCHED_FIFO 20 (ids {first})")
+
+
+def test_excluded_threads_keep_their_policy():
+    """exclude: a background thread's id is passed over (it stays SCHED_OTHER), the others go
+    FIFO 10."""
+    if not fifo_permitted(10):
+        pytest.skip("this user may not set SCHED_FIFO (no CAP_SYS_NICE, rtprio < 10)")
+    out = run_python("""
+        import threading
+        from vmpc_ros.ros.realtime import apply_fifo, thread_policies
+        stop = threading.Event()
+        background = threading.Thread(target=stop.wait, daemon=True)
+        background.start()
+        r = apply_fifo(10, exclude=frozenset({background.native_id}))
+        p = thread_policies()
+        print(r.priority, r.threads, p.pop(background.native_id), sorted(set(p.values())))
+        stop.set()
+    """)
+    assert out.strip() == f"10 1 {(OTHER, 0)} {[(FIFO, 10)]}"
+
+
+def test_a_node_built_in_another_program_leaves_its_scheduling_alone():
+    """thread_priority is applied by the node's main (ros.main.run) only: a localization_bridge
+    built in a program (here a fresh interpreter, as in a test) leaves that program's threads
+    SCHED_OTHER, its `scheduling` 0."""
+    out = run_python("""
+        import rclpy
+        from vmpc_ros.nodes.localization_bridge import LocalizationBridge
+        from vmpc_ros.ros.realtime import thread_policies
+        rclpy.init()
+        node = LocalizationBridge()
+        print(node.get_parameter("thread_priority").value, node.scheduling.priority,
+              sorted(set(thread_policies().values())))
+        node.destroy_node()
+        rclpy.shutdown()
+    """)
+    assert out.strip().splitlines()[-1] == f"50 0 {[(OTHER, 0)]}"
 
 
 def test_a_thread_that_ends_meanwhile_is_passed_over(tmp_path):
@@ -172,13 +241,17 @@ def children(pid: int) -> list[int]:
 @pytest.mark.parametrize("priority", [None, 0])
 def test_controller_threads_run_at_the_parameter(tmp_path, priority):
     """The controller with config/vmpc_controller.yaml (thread_priority 50): every thread of its
-    process SCHED_FIFO 50, its path-intake child SCHED_OTHER, the diagnostics say 50;
-    `thread_priority:=0`: every thread SCHED_OTHER, the diagnostics say 0."""
+    process SCHED_FIFO 50 but one, the path intake's (background work: SCHED_OTHER), its
+    path-intake child SCHED_OTHER, and so is the child the intake starts after that one was
+    killed (another pid); the diagnostics say 50. `thread_priority:=0`: every thread
+    SCHED_OTHER, the diagnostics say 0."""
     if priority is None and not fifo_permitted(50):
         pytest.skip("this user may not set SCHED_FIFO 50: the refusal is tested below")
+    import signal
     domain = new_domain_id()
     extra = () if priority is None else ("-p", f"thread_priority:={priority}")
-    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG), *extra)
+    proc = NodeProcess("vmpc_controller", domain, tmp_path, "--params-file", str(CONFIG),
+                       "-p", "path_intake_restart_delay:=0.1", *extra)
     try:
         with test_node(domain) as node:
             value = diagnostics_value(node, "thread_priority")
@@ -187,11 +260,22 @@ def test_controller_threads_run_at_the_parameter(tmp_path, priority):
             kids = children(proc.proc.pid)
             assert len(kids) == 1, kids   # the path intake's child process
             child = set(thread_policies(kids[0]).values())
+            os.kill(kids[0], signal.SIGKILL)
+            assert wait_for(lambda: children(proc.proc.pid) not in ([], kids), 60.0), \
+                proc.log()
+            (restarted,) = children(proc.proc.pid)
+            restarted_child = set(thread_policies(restarted).values())
         expected = 50 if priority is None else 0
         assert value == str(expected)
-        assert set(policies.values()) == {(FIFO, 50) if expected else (OTHER, 0)}
-        assert len(policies) >= 3   # the executor's thread and the DDS middleware's
-        assert child == {(OTHER, 0)}
+        values = sorted(policies.values())
+        assert len(values) >= 3   # the executor's thread and the DDS middleware's
+        if expected:
+            assert values.count((OTHER, 0)) == 1, values  # the path intake's thread
+            assert set(values) == {(OTHER, 0), (FIFO, 50)}
+        else:
+            assert set(values) == {(OTHER, 0)}
+        assert child == restarted_child == {(OTHER, 0)}
+        assert restarted != kids[0]
     finally:
         assert proc.stop() == 0, proc.log()
 

@@ -71,8 +71,8 @@ Scheduling: once the node is built, its main (`ros.main.run`) runs every thread 
 SCHED_FIFO at `thread_priority` (default 50; 0: the normal policy), so that no normal process of
 the host preempts a tick (`vmpc_ros.ros.realtime`; the diagnostics' `thread_priority` is the
 priority in force, 0 when refused: without CAP_SYS_NICE or an rtprio limit the node warns once
-and keeps the normal policy). Threads and processes started later (the path intake's child)
-get the normal policy.
+and keeps the normal policy). The path intake's thread (background work) and the threads and
+processes started later (the intake's children) keep the normal policy.
 
 Parameters: the structural ones (files, schedule) are read-only; the weights and limits of the
 controller can be re-tuned live (the same ranges as config/controller.yaml; a bad value is
@@ -238,6 +238,11 @@ def command_bytes() -> control_cdr.CommandBytes | None:
 
 
 class VmpcControllerNode(Node):
+    # background work that keeps the normal policy under thread_priority (ros.main.run): the
+    # path intake's thread (it prepares a new path, up to 25 ms of CPU for a big one, and starts
+    # the intake's children)
+    background_threads = ("path_intake",)
+
     def __init__(self):
         super().__init__("vmpc_controller")
         s = declare_all(self, STRUCTURAL)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gc
 import sys
+import threading
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -43,10 +44,15 @@ def apply_thread_priority(node) -> None:
     """The node's `thread_priority` for every thread of this process (`ros.realtime`), in
     `node.scheduling`, with its one log line: in the process's main only, so that a node built
     inside another program (a test) leaves that program's scheduling alone. New threads and
-    processes keep the normal policy unless the node's `new_threads_inherit_priority`."""
+    processes keep the normal policy unless the node's `new_threads_inherit_priority`; the
+    threads named in its `background_threads` (Python thread names) keep theirs."""
     asked = node.get_parameter("thread_priority").value
+    background = getattr(node, "background_threads", ())  # Python thread names
+    exclude = frozenset(t.native_id for t in threading.enumerate()
+                        if t.name in background and t.native_id is not None)
     node.scheduling = apply_fifo(
-        asked, reset_on_fork=not getattr(node, "new_threads_inherit_priority", False))
+        asked, reset_on_fork=not getattr(node, "new_threads_inherit_priority", False),
+        exclude=exclude)
     log_scheduling(node.get_logger(), node.scheduling, asked)
 
 

@@ -5,8 +5,8 @@ running: under the normal policy (SCHED_OTHER) the threads of the other processe
 cores (localization, simulation, recorders, a build) share the CPU with the tick and preempt it.
 A SCHED_FIFO thread of priority p (1..99) runs as soon as it is runnable, ahead of every normal
 thread and every FIFO thread of a lower priority, until it blocks; the kernel's real-time
-throttling (`/proc/sys/kernel/sched_rt_runtime_us`, 0.95 s of each second by default) still
-leaves the normal threads some CPU should a FIFO thread never block.
+throttling (`/proc/sys/kernel/sched_rt_runtime_us`, 0.95 s of each second by default; -1 turns
+it off) still leaves the normal threads some CPU should a FIFO thread never block.
 
 `apply_fifo(p)` sets SCHED_FIFO at p for every thread the calling process has: the executor's,
 which runs the tick, and those of the DDS middleware, which receive the messages and wake it.
@@ -44,18 +44,24 @@ def thread_priority_spec(threads: str) -> ParamSpec:
 @dataclass(frozen=True)
 class Scheduling:
     """What `apply_fifo` did: `priority` the SCHED_FIFO priority the threads run at (0: the
-    normal policy), `threads` how many were set, `refusal` why the priority was not applied
-    ("" when it was, or when none was asked for)."""
+    normal policy), `threads` how many run at it, `refusal` why the priority was not applied
+    ("" when it was, or when none was asked for; a refusal with `priority` > 0: some threads
+    set before it could not be put back)."""
     priority: int
     threads: int
     refusal: str = ""
 
 
-def apply_fifo(priority: int, tasks: Path = TASKS, reset_on_fork: bool = True) -> Scheduling:
+def apply_fifo(priority: int, tasks: Path = TASKS, reset_on_fork: bool = True,
+               exclude: frozenset[int] = frozenset()) -> Scheduling:
     """SCHED_FIFO (with SCHED_RESET_ON_FORK if `reset_on_fork`) at `priority`
-    (1..MAX_PRIORITY) for every thread of this process (`tasks`: its /proc task directory); 0
-    changes nothing. A refusal (no permission, no such policy on this platform) restores the
-    threads already set and returns the reason; never raises for one."""
+    (1..MAX_PRIORITY) for every thread of this process (`tasks`: its /proc task directory)
+    but those whose thread ids are in `exclude` (background work: they keep their policy); 0
+    changes nothing. A refusal (no permission, no such policy on this platform) puts the
+    threads already set back and returns the reason; never raises for one. The way back keeps
+    SCHED_RESET_ON_FORK set (the kernel lets only CAP_SYS_NICE clear it); a thread that still
+    cannot go back is named in the refusal and counted in the result's `threads`, with the
+    priority it stays at."""
     if not 0 <= priority <= MAX_PRIORITY:
         raise ValueError(f"priority {priority} is out of range [0, {MAX_PRIORITY}]")
     if priority == 0:
@@ -63,26 +69,35 @@ def apply_fifo(priority: int, tasks: Path = TASKS, reset_on_fork: bool = True) -
     fifo = getattr(os, "SCHED_FIFO", None)
     if fifo is None or not hasattr(os, "sched_setscheduler"):
         return Scheduling(0, 0, "SCHED_FIFO is not available on this platform")
-    policy = fifo | (getattr(os, "SCHED_RESET_ON_FORK", 0) if reset_on_fork else 0)
+    flag = getattr(os, "SCHED_RESET_ON_FORK", 0) if reset_on_fork else 0
     done: list[tuple[int, int, os.sched_param]] = []
     try:
         thread_ids = sorted(int(p.name) for p in tasks.iterdir())
     except OSError as exc:
         return Scheduling(0, 0, f"cannot list the threads in {tasks}: {exc.strerror}")
     for tid in thread_ids:
+        if tid in exclude:
+            continue
         try:
             before = os.sched_getscheduler(tid), os.sched_getparam(tid)
-            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            os.sched_setscheduler(tid, fifo | flag, os.sched_param(priority))
         except ProcessLookupError:
             continue  # the thread ended meanwhile
         except OSError as exc:
+            reason = f"SCHED_FIFO priority {priority} refused: {exc.strerror or exc}"
+            stuck = []
             for t, old_policy, old_param in done:
                 try:
-                    os.sched_setscheduler(t, old_policy, old_param)
+                    os.sched_setscheduler(t, old_policy | flag, old_param)
+                except ProcessLookupError:
+                    pass  # ended meanwhile
                 except OSError:
-                    pass  # ended meanwhile; a thread that may go FIFO may go back
-            return Scheduling(0, 0, f"SCHED_FIFO priority {priority} refused: "
-                              f"{exc.strerror or exc}")
+                    stuck.append(t)
+            if stuck:
+                return Scheduling(priority, len(stuck), f"{reason}; {len(stuck)} thread(s) "
+                                  f"already set could not be put back and stay at SCHED_FIFO "
+                                  f"{priority} (ids {', '.join(map(str, stuck))})")
+            return Scheduling(0, 0, reason)
         done.append((tid, *before))
     return Scheduling(priority, len(done))
 

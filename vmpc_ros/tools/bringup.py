@@ -38,9 +38,11 @@ vmpc-bringup starts it, every node also with `-p use_sim_time:=true`):
     ros2 run vmpc_ros path_server --ros-args \
         --params-file <share>/config/path_server.yaml -p road:=highway
     ros2 run vmpc_ros localization_bridge --ros-args \
-        --params-file <share>/config/localization_bridge.yaml -p odom_trigger:=imu
+        --params-file <share>/config/localization_bridge.yaml -p odom_trigger:=imu \
+        -p thread_priority:=0
     ros2 run vmpc_ros vmpc_controller --ros-args \
-        --params-file <share>/config/vmpc_controller.yaml -p lockstep:=true
+        --params-file <share>/config/vmpc_controller.yaml -p lockstep:=true \
+        -p thread_priority:=0
     # simulation only:
     ros2 run vmpc_ros chassis_sim --ros-args --params-file <share>/config/chassis_sim.yaml \
         -p publish_clock:=true -p lockstep:=true -p real_time_factor:=100.0
@@ -75,7 +77,9 @@ CAN_NODES = ("can_bridge", "mcu_emulator")  # with GraphSpec.can_channel
 EXECUTABLES = {"can_bridge": "vmpc_can_bridge"}  # python-can owns the name can_bridge
 LOCKSTEP_UNBOUNDED = 100.0  # chassis_sim's real_time_factor bound for "as fast as it answers"
 BRIDGE = "can_bridge"      # the managed node vmpc-bringup drives (module docstring)
-PRIORITY_NODES = ("localization_bridge", "vmpc_controller", "can_bridge")  # thread_priority
+# the nodes with a thread_priority that lockstep sets to 0 (can_bridge has one too, but a graph
+# through CAN is never in lockstep)
+PRIORITY_NODES = ("localization_bridge", "vmpc_controller")
 
 
 class GraphError(VmpcError, RuntimeError):

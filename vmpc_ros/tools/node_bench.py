@@ -87,6 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not 2.0 <= args.seconds <= 600.0:
         raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [2, 600]")
+    if args.in_process and args.thread_priority is not None:
+        parser.error("--thread-priority is the graph's (the controller's parameter), not "
+                     "--in-process's")
+    if not args.in_process and (args.gap is not None or args.cold):
+        parser.error("--gap and --cold are --in-process's")
     if args.in_process:
         if not 1 <= args.rounds <= 100:
             parser.error(f"--rounds {args.rounds} is out of range [1, 100]")
