@@ -19,7 +19,8 @@ interval mean +- t_{0.975, n-1} s / sqrt(n), n the number of pairs.
 
 The pooled row ("all") is blocked by seed: the cells differ in their mean d and reuse the
 same seeds, so the pooled pairs are neither one population nor independent. For each seed k
-the block value is D_k = the mean of d over the cells that hold seed k, and the row is the
+the block value is D_k = the mean of d over the cells that hold seed k (a cell with several
+pairs of seed k, e.g. an actuator sweep, entering with their mean), and the row is the
 mean of the D_k with the t-interval over the seeds (n = the number of seeds, df = n - 1):
 an interval of the mean over the cells of d, treating the seeds as the independent draws.
 With every seed in every cell (a full matrix) its mean equals the mean of all pooled d.
