@@ -17,6 +17,7 @@ import itertools
 import os
 import re
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -30,7 +31,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from ros_graph import NodeProcess, new_domain_id, test_node, wait_for
 from vmpc_ros.conventions import NS
 from vmpc_ros.loop.command_loop import CommandLoop, load_configs
-from vmpc_ros.ros import interfaces as ifc
+from vmpc_ros.ros import interfaces as ifc, path_process
 from vmpc_ros.ros.path_intake import Pairing, PathIntake, pairing_problem
 from vmpc_ros.ros.path_process import PathIntakeProcess, restart_delays
 from vmpc_ros.tools.path_bench import _serialized_pair, _stamped
@@ -422,9 +423,9 @@ def test_restart_delays_the_wrong_way_round_are_refused_at_start_up(capfd):
 
 
 def test_a_stop_during_the_childs_start_leaves_no_child():
-    """stop() right after start(), while the child imports rclpy (or before it is even
-    spawned): no restart, the child stopped and reaped (no process with its pid afterwards),
-    no failure reported (the child may have come up meanwhile: its "started" is read)."""
+    """stop() right after start(), while the child imports rclpy: no restart, the child
+    stopped and reaped (no process with its pid afterwards), no failure reported (the child
+    may have come up meanwhile: its "started" is read)."""
     delivered = threading.Event()
     intake = PathIntakeProcess(lambda *a: None, delivered.set, "/path", "/path_profile",
                                "test_path_intake", "/", new_domain_id(), restart_delay=0.1,
@@ -435,3 +436,69 @@ def test_a_stop_during_the_childs_start_leaves_no_child():
     intake.stop()
     assert not Path(f"/proc/{pid}").exists()
     assert intake.restarts == 0 and intake.failure is None
+
+
+def test_a_stop_before_the_child_is_spawned_stops_it_before_its_arguments(monkeypatch):
+    """stop() while the supervising thread is in Popen (held there until stop has begun): the
+    thread sees the stop once the child exists and stops it itself; the child reads "stop"
+    where its arguments belong and returns (exit code 0, child_main; a kill would be -9); it
+    is reaped, never comes up, no restart, no failure."""
+    real_popen = subprocess.Popen
+    spawning, go, spawned = threading.Event(), threading.Event(), []
+
+    def held_popen(*args, **kwargs):
+        spawning.set()
+        go.wait(30.0)
+        spawned.append(real_popen(*args, **kwargs))
+        return spawned[-1]
+    monkeypatch.setattr(path_process.subprocess, "Popen", held_popen)
+    intake = PathIntakeProcess(lambda *a: None, lambda: None, "/path", "/path_profile",
+                               "test_path_intake", "/", new_domain_id(), restart_delay=0.1,
+                               restart_max_delay=0.1)
+    intake.start()
+    assert spawning.wait(30.0)
+    stopper = threading.Thread(target=intake.stop)
+    stopper.start()
+    assert wait_for(lambda: intake._stopping, 10.0)   # stop() has begun, saw no child
+    go.set()
+    stopper.join(30.0)
+    assert not stopper.is_alive()
+    (child,) = spawned
+    assert child.returncode == 0
+    assert not Path(f"/proc/{child.pid}").exists()
+    assert intake.restarts == 0 and intake.failure is None
+    assert not intake.wait_started(0.0)               # never up
+
+
+def test_a_deliver_that_raises_ends_the_child_which_is_reaped_and_restarted():
+    """`deliver` raising when the first child is up (its "started"), then again when told of
+    that child's end: the error is the child's reason of its end, the old child is reaped
+    (no process with its pid afterwards: not a zombie, not running beside the new one), the
+    supervising thread lives on (the second error kept in deliver_error) and restarts a new
+    child after the wait (0.2 s), which is up and told of."""
+    calls, first_pid = [], []
+    intake: PathIntakeProcess
+
+    def deliver():
+        calls.append(1)
+        if len(calls) == 1:
+            first_pid.append(intake.pid)
+        if len(calls) <= 2:
+            raise RuntimeError(f"deliver failed ({len(calls)})")
+    intake = PathIntakeProcess(lambda *a: None, deliver, "/path", "/path_profile",
+                               "test_path_intake", "/", new_domain_id(), restart_delay=0.2,
+                               restart_max_delay=0.2)
+    intake.start()
+    try:
+        assert intake.wait_up(60.0, restarts=1), intake.failure
+        (pid,) = first_pid
+        assert intake.pid != pid and not Path(f"/proc/{pid}").exists()
+        assert intake.restarts == 1 and intake.failure is None and intake.delay == 0.2
+        assert intake.restarted().endswith(
+            ": the one before path intake: RuntimeError: deliver failed (1)"), \
+            intake.restarted()
+        assert intake.deliver_error == "RuntimeError: deliver failed (2)"
+        assert len(calls) == 3                          # the new child's "started" told
+    finally:
+        intake.stop()
+    assert not Path(f"/proc/{intake.pid}").exists()

@@ -30,19 +30,22 @@ message is the child's arguments. The child ends when the controller stops it (`
 "stop" message, then SIGKILL after STOP_TIMEOUT s), when the pipe closes (the controller
 died) or on a signal of its own (SIGINT is ignored; rclpy installs no handlers there).
 
-A child that ends otherwise (killed, an error, a message that cannot be read) is restarted by
-the same thread, never by the control thread, which never waits for a start: after a wait of
-`restart_delay` s (1 s), doubling with each further end up to `restart_max_delay` s (30 s);
-a child that was up STABLE_RUN s (60 s) or longer makes the next wait `restart_delay` again.
-While no child is up, `failure` says why and when the next start is ("path intake process
-ended (exit code -9); restart 1 in 0.8 s", "...; restart 1 starting" while the new child
-imports rclpy and subscribes); for RESTARTED_WARN s (10 s) after a restarted child is up
-`restarted` says so; `restarts` counts the children started after the first. The new child
-receives the latched path topics again (transient local), so the path in use comes again
-with its stamp: the controller's `CommandLoop.install_path` returns False for it and nothing
-of the loop's state changes; a path of another stamp is taken as always. `stop` ends the
-restarts: a stop during a backoff ends it at once, and a child started while `stop` runs is
-stopped by the starting thread.
+A child that ends otherwise (killed, an error, a message that cannot be read or of the wrong
+shape, the `deliver` callback raising while the child runs) is restarted by the same thread
+(before that, the old child is reaped: its pipe closed, which ends it, and killed after
+STOP_TIMEOUT s; the error's text is the reason of its end), never by the control thread, which
+never waits for a start: after a wait of `restart_delay` s (1 s), doubling with each further
+end up to `restart_max_delay` s (30 s); a child that was up STABLE_RUN s (60 s) or longer makes
+the next wait `restart_delay` again. While no child is up, `failure` says why and when the next
+start is ("path intake process ended (exit code -9); restart 1 in 0.8 s", "...; restart 1
+starting" while the new child imports rclpy and subscribes); for RESTARTED_WARN s (10 s) after
+a restarted child is up `restarted` says so; `restarts` counts the children started after the
+first. `deliver` raising when told of a child's end does not end the restarts: `deliver_error`
+keeps it. The new child receives the latched path topics again (transient local), so the path
+in use comes again with its stamp: the controller's `CommandLoop.install_path` returns False
+for it and nothing of the loop's state changes; a path of another stamp is taken as always.
+`stop` ends the restarts: a stop during a backoff ends it at once, and a child started while
+`stop` runs is stopped by the starting thread.
 """
 
 from __future__ import annotations
@@ -141,6 +144,7 @@ class PathIntakeProcess:
         self._thread: threading.Thread | None = None
         self.processed = 0                    # results received (accepted or refused)
         self.delay: float | None = None       # s: the wait before the latest restart
+        self.deliver_error: str | None = None  # the latest error of `deliver` after an end
 
     @property
     def pid(self) -> int | None:
@@ -229,16 +233,19 @@ class PathIntakeProcess:
 
     def _supervise(self) -> None:
         """Start a child, read it until it ends, wait the backoff, start the next one; until
-        `stop`."""
+        `stop`. An error here (the `deliver` callback raising, a message of the wrong shape)
+        ends the child like its exit; its text is the reason."""
         delays = restart_delays(self.restart_delay, self.restart_max_delay)
         while True:
             try:
-                reason, ran = self._run_child()
+                reason = self._run_child()
             except Exception as exc:  # noqa: BLE001 - the restarts must outlive any error
-                reason, ran = f"path intake: {type(exc).__name__}: {exc}", 0.0
+                reason = f"path intake: {type(exc).__name__}: {exc}"
             with self._lock:
                 if self._stopping:
                     return
+                up = self._up_since           # set by _read when this child came up
+                ran = 0.0 if up is None else time.monotonic() - up
                 if ran >= self.stable_run:
                     delays = restart_delays(self.restart_delay, self.restart_max_delay)
                 delay = self.delay = next(delays)
@@ -246,7 +253,10 @@ class PathIntakeProcess:
                 self._next_start = time.monotonic() + delay
                 self._pairing = _NO_PAIRING   # the next child pairs what it receives anew
             self._started.set()           # a start-up wait ends too
-            self._deliver()
+            try:
+                self._deliver()
+            except Exception as exc:  # noqa: BLE001 - e.g. the node's guard condition gone
+                self.deliver_error = f"{type(exc).__name__}: {exc}"
             if self._wake.wait(delay):
                 return                    # stopped during the backoff
             with self._lock:
@@ -255,8 +265,9 @@ class PathIntakeProcess:
                 self._next_start = None
                 self._restarts += 1
 
-    def _run_child(self) -> tuple[str, float]:
-        """One child from its start to its end: (why it ended, s it was up)."""
+    def _run_child(self) -> str:
+        """One child from its start to its end: why it ended. The child is reaped (killed
+        after STOP_TIMEOUT s) whatever ends the reading, an exception included."""
         ours, theirs = socket.socketpair()
         fd = theirs.fileno()
         # this package where the controller found it (first), whatever its sys.path
@@ -269,53 +280,53 @@ class PathIntakeProcess:
                 stdin=subprocess.DEVNULL, process_group=0)
         except OSError as exc:
             ours.close()
-            return f"path intake process not started: {exc}", 0.0
+            return f"path intake process not started: {exc}"
         finally:
             theirs.close()            # the child's end: EOF here once the child is gone
-        conn = Connection(ours.detach())
-        with self._lock:
-            self._process, self._conn = proc, conn
-            stopping = self._stopping
-        up, reason = None, ""
+        reason = ""
         try:
-            if stopping:              # stop() came during the start: it may not have seen it
-                self._stop_child(proc, conn)
-                return "stopped", 0.0
-            with self._send_lock:
-                conn.send(self._args)
-            up, reason = self._read(conn, proc)
-        except (OSError, ValueError):
-            pass                      # the child is gone already: its exit code says why
+            conn = Connection(ours.detach())
+            with self._lock:
+                self._process, self._conn = proc, conn
+                stopping = self._stopping
+            try:
+                if stopping:          # stop() came during the start: it may not have seen it
+                    self._stop_child(proc, conn)
+                    return "stopped"
+                with self._send_lock:
+                    conn.send(self._args)
+                reason = self._read(conn, proc)
+            except (OSError, ValueError):
+                pass                  # the child is gone already: its exit code says why
+            finally:
+                with self._send_lock:
+                    conn.close()      # a child still running sees EOF and ends
         finally:
-            with self._send_lock:
-                conn.close()
-        try:
-            proc.wait(STOP_TIMEOUT)
-        except subprocess.TimeoutExpired:
-            _kill(proc)               # closed its end and lives on: no second one beside it
-        ran = 0.0 if up is None else time.monotonic() - up
-        return reason or f"path intake process ended (exit code {proc.returncode})", ran
+            try:
+                proc.wait(STOP_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                _kill(proc)           # closed its end and lives on: no second one beside it
+        return reason or f"path intake process ended (exit code {proc.returncode})"
 
-    def _read(self, conn: Connection, proc: subprocess.Popen) -> tuple[float | None, str]:
-        """The child's messages until its end: (monotonic time it came up or None, an error
-        it reported or "")."""
-        up, reason = None, ""
+    def _read(self, conn: Connection, proc: subprocess.Popen) -> str:
+        """The child's messages until its end: an error it reported or "" (the time it came
+        up is `_up_since`)."""
+        reason = ""
         while True:
             try:
                 msg = conn.recv()
             except (EOFError, OSError):
-                return up, reason
+                return reason
             except Exception as exc:  # noqa: BLE001 - an unreadable message ends the child
                 _kill(proc)
-                return up, (f"path intake: unreadable message from the child: "
-                            f"{type(exc).__name__}: {exc}")
+                return (f"path intake: unreadable message from the child: "
+                        f"{type(exc).__name__}: {exc}")
             if msg[0] == "pairing":
                 with self._lock:
                     self._pairing = msg[1]
             elif msg[0] == "started":
-                up = time.monotonic()
                 with self._lock:
-                    self._up_since = up
+                    self._up_since = time.monotonic()
                 self._started.set()
                 self._deliver()           # the node reports the restart
             elif msg[0] == "result":
