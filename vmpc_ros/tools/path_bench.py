@@ -19,7 +19,9 @@ phase's start and end included), and the controller's
 own view from its diagnostics (command_rate_hz, command_max_gap_s, the last message); per
 restart also the seconds from the kill to the new child up (`up_s`: the ERROR gone) and to the
 path again (`path_s`). `--json FILE` writes them. The target: 50 Hz with no gap above 30 ms
-whatever arrives.
+whatever arrives. A run that cannot be measured (an argument out of range, the controller not
+started or ended before it answered, no intake child to kill) ends with one line on stderr
+and exit code 2.
 """
 
 from __future__ import annotations
@@ -208,7 +210,10 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         while time.monotonic() < deadline and (pub_path.get_subscription_count() == 0
                                                or len(times) < 10):
             if proc.poll() is not None:
-                raise RuntimeError(f"vmpc_controller ended: {log.read_text()[-2000:]}")
+                lines = [x for x in log.read_text(errors="replace").splitlines() if x.strip()]
+                raise RuntimeError(f"vmpc_controller ended (exit code {proc.returncode}) "
+                                   f"before it answered: {lines[-1] if lines else 'no output'}"
+                                   f" (its log: {log})")
             spin_for(0.1)
         ready = ""
         while ready != "ready":   # read without blocking: this process keeps spinning
@@ -255,7 +260,9 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         for _ in range(kill_intake):
             child = intake_child(proc.pid)
             if child is None:
-                raise RuntimeError("no path intake child to kill (--intake thread?)")
+                raise RuntimeError("no path intake child to kill: the controller runs its "
+                                   "path intake in a thread (path_intake_process false), or "
+                                   f"its child has not been restarted yet (its log: {log})")
             n_diags = len(diags)
             last = next((d for d in reversed(diags) if "paths_processed" in d), {})
             before = int(last.get("paths_processed", 0))
@@ -340,6 +347,12 @@ def _end(proc: subprocess.Popen) -> None:
             proc.wait(5)
 
 
+def _error(reason: str) -> int:
+    """One line on stderr; the exit code of a bad run (2)."""
+    print(f"{PROG}: error: {' '.join(reason.split())}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds per phase")
@@ -359,16 +372,19 @@ def main(argv: list[str] | None = None) -> int:
                              "vmpc_controller), e.g. to measure another checkout")
     args = parser.parse_args(argv)
     if not 1.0 <= args.seconds <= 600.0:
-        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 600]")
+        return _error(f"--seconds {args.seconds:g} is out of range [1, 600]")
     if not (3 <= args.poses <= 1_000_000 and 3 <= args.big <= 1_000_000):
-        raise SystemExit(f"{PROG}: error: --poses and --big must be in [3, 1000000]")
+        return _error("--poses and --big must be in [3, 1000000]")
     if not 0.1 <= args.rate <= 100.0:
-        raise SystemExit(f"{PROG}: error: --rate {args.rate:g} is out of range [0.1, 100]")
+        return _error(f"--rate {args.rate:g} is out of range [0.1, 100]")
     if not 0 <= args.kill_intake <= 10 or (args.kill_intake and args.intake == "thread"):
-        raise SystemExit(f"{PROG}: error: --kill-intake {args.kill_intake} must be in [0, 10] "
-                         "and needs the process intake")
-    result = measure(args.seconds, args.poses, args.rate, args.big, args.log, args.controller_cmd,
-                     args.intake or "", args.kill_intake)
+        return _error(f"--kill-intake {args.kill_intake} must be in [0, 10] and needs the "
+                      "process intake")
+    try:
+        result = measure(args.seconds, args.poses, args.rate, args.big, args.log,
+                         args.controller_cmd, args.intake or "", args.kill_intake)
+    except (RuntimeError, OSError) as exc:   # the controller not started, ended, no child
+        return _error(str(exc))
     for phase in ("idle", "flood", "big"):
         f = result[phase]
         print(f"{PROG}: {phase:5s}: {f['commands']} commands, {f['rate_hz']:.1f} Hz, max gap "
