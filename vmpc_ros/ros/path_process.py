@@ -12,9 +12,11 @@ them (remappings included), with `vmpc_ros.ros.path_intake.PathIntake`: it pairs
 stamp, refuses a path above the maximum size from its pose count, and decodes a pair with
 numpy. Once its subscriptions exist it runs at a lower priority (nice +CHILD_NICE) so that
 the control thread wins a contended core; its start-up (importing rclpy, about 1 s of CPU) runs
-at the controller's priority. +10 leaves it about a tenth of a core against a busy process of
-normal priority (CFS weights 110 : 1024), so that a new path still arrives within a fraction
-of a second on a host with both cores busy (+19 would leave about 1.5 %: seconds). It sends
+at nice 0 with the normal policy (the intake's thread that starts it keeps the normal policy
+under the controller's thread_priority). +10 leaves it about a tenth of a core against a busy
+process of normal priority (CFS weights 110 : 1024), so that a new path still arrives within a
+fraction of a second on a host with both cores busy (+19 would leave about 1.5 %: seconds). It
+sends
 over a pipe only what the controller needs:
   ("pairing", Pairing)                     after each message (for the pairing WARN);
   ("result", stamp, reason, poses, None)   a refusal;
