@@ -16,8 +16,7 @@ at nice 0 with the normal policy (the intake's thread that starts it keeps the n
 under the controller's thread_priority). +10 leaves it about a tenth of a core against a busy
 process of normal priority (CFS weights 110 : 1024), so that a new path still arrives within a
 fraction of a second on a host with both cores busy (+19 would leave about 1.5 %: seconds). It
-sends
-over a pipe only what the controller needs:
+sends over a pipe only what the controller needs:
   ("pairing", Pairing)                     after each message (for the pairing WARN);
   ("result", stamp, reason, poses, None)   a refusal;
   ("result", stamp, "", poses, Decoded)    a pair decoded: frame id and the x, y, curvature
