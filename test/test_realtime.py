@@ -103,8 +103,10 @@ def test_a_refusal_changes_nothing():
     assert lines[2] == str([(OTHER, 0)])
 
 
-def _two_threads(tmp_path):
-    """A task directory with this thread and one other waiting thread of this process."""
+@pytest.fixture
+def two_threads(tmp_path):
+    """(a task directory with this thread and one other waiting thread of this process, their
+    ids in order); the other thread ends after the test."""
     own = threading.get_native_id()
     stop = threading.Event()
     other = threading.Thread(target=stop.wait, daemon=True)
@@ -113,17 +115,18 @@ def _two_threads(tmp_path):
     tasks.mkdir()
     (tasks / str(own)).mkdir()
     (tasks / str(other.native_id)).mkdir()
-    return tasks, sorted((own, other.native_id)), stop
+    yield tasks, sorted((own, other.native_id))
+    stop.set()
 
 
 RESET = os.SCHED_RESET_ON_FORK
 
 
-def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path):
+def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, two_threads):
     """The second of two threads refused: the first gets its old policy back, with
     SCHED_RESET_ON_FORK still set (the kernel refuses to clear it without CAP_SYS_NICE: the
     fake refuses that too). Recorded calls; nothing really changes in this process."""
-    tasks, (first, second), stop = _two_threads(tmp_path)
+    tasks, (first, second) = two_threads
     calls = []
 
     def fake_set(tid, policy, param):
@@ -134,29 +137,23 @@ def test_a_refusal_midway_restores_the_threads_already_set(monkeypatch, tmp_path
             raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(realtime.os, "sched_setscheduler", fake_set)
-    try:
-        result = apply_fifo(20, tasks)
-    finally:
-        stop.set()
+    result = apply_fifo(20, tasks)
     assert result == Scheduling(0, 0, "SCHED_FIFO priority 20 refused: Operation not permitted")
     assert calls == [(first, FIFO | RESET, 20), (second, FIFO | RESET, 20),
                      (first, OTHER | RESET, 0)]
 
 
-def test_a_thread_that_cannot_go_back_is_named(monkeypatch, tmp_path):
+def test_a_thread_that_cannot_go_back_is_named(monkeypatch, two_threads):
     """The second thread refused and the first refused its way back too: the result says the
     first stays at the priority (1 thread, its id in the refusal)."""
-    tasks, (first, second), stop = _two_threads(tmp_path)
+    tasks, (first, second) = two_threads
 
     def fake_set(tid, policy, param):
         if tid == second or policy & ~RESET == OTHER:
             raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(realtime.os, "sched_setscheduler", fake_set)
-    try:
-        result = apply_fifo(20, tasks)
-    finally:
-        stop.set()
+    result = apply_fifo(20, tasks)
     assert result.priority == 20 and result.threads == 1
     assert result.refusal == ("SCHED_FIFO priority 20 refused: Operation not permitted; 1 "
                               "thread(s) already set could not be put back and stay at "
