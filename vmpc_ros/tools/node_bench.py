@@ -107,8 +107,10 @@ def main(argv: list[str] | None = None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
         return 0
-    if args.thread_priority is not None and not 0 <= args.thread_priority <= 99:
-        parser.error(f"--thread-priority {args.thread_priority} is out of range [0, 99]")
+    from vmpc_ros.ros.realtime import MAX_PRIORITY
+    if args.thread_priority is not None and not 0 <= args.thread_priority <= MAX_PRIORITY:
+        parser.error(f"--thread-priority {args.thread_priority} is out of range "
+                     f"[0, {MAX_PRIORITY}]")
     spec = spec_from_args(args, True, 0.0)
     spec.extra["vmpc_controller"] = ["-p", "diagnostics_every:=1", "-p", f"trigger:={args.trigger}"]
     if args.thread_priority is not None:
