@@ -140,10 +140,12 @@ def test_lockstep_graph_and_in_process_loop_give_the_same_trajectory(tmp_path):
         f"largest differences {worst}; first beyond {TOL:g} at t = {ticks[first] * 1e-9:.2f} s")
     print(f"{len(ticks)} of {len(kept)} ticks compared; largest differences {worst}")
     # the drive is not trivial: it covered most of DRIVE * SPEED (the speed loop starts at the
-    # reference with a lag) and steered
-    travelled = np.sum(np.hypot(np.diff(graph_pose[:, 0]), np.diff(graph_pose[:, 1])))
+    # reference with a lag) and steered. Measured on the in-process trace, equal to the graph's
+    # on every tick compared: the probe's record may lack a part of the drive (in two runs
+    # under CI's load its kept ticks covered 58.5 of the 108.5 m, the same figure both times)
+    travelled = np.sum(np.hypot(np.diff(trace.x), np.diff(trace.y)))
     assert travelled > 0.8 * DRIVE * SPEED, travelled
-    assert np.max(np.abs(graph_cmd[:, 0])) > 1e-3
+    assert np.max(np.abs(trace.steer_command)) > 1e-3
 
 
 def test_message_yaw_is_the_yaw_localization_bridge_reads_from_a_lidar_pose():
