@@ -116,6 +116,10 @@ model:
   # last build (0: every tick). 1 % of speed is far below the model's own uncertainty
   # (cornering stiffness).
   relinearize_speed_change: 0.01
+  # When: after_command solves the tick that crossed the tolerance with the last build and
+  # re-linearizes once its command is out (the model lags the speed by one tick's change; a
+  # tick's latency never carries a build), before_solve re-linearizes before the solve.
+  relinearize: after_command
 
 solver:
   # the QP solver: osqp (ADMM on the sparse QP, warm-started from the shifted previous

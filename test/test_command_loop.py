@@ -346,9 +346,10 @@ def test_node_bench_in_process_times_every_tick_of_the_drive(tmp_path, capsys, c
     assert node_bench.main(["--in-process", "--seconds", "2", "--rounds", "2",
                             "--json", str(out), *cold]) == 0
     result = json.loads(out.read_text())
-    assert set(result) == {"command_loop_tick", "command_loop_tick_cpu"}
+    ticks = {"command_loop_tick", "command_loop_tick_cpu"}
+    assert ticks <= set(result) <= ticks | {"relinearize_cpu"}
     for f in result.values():
-        assert f["samples"] == 2 * 100
+        assert f["samples"] == 2 * 100 or f is result.get("relinearize_cpu")
         assert 0.0 < f["median_s"] <= f["p99_s"] <= f["max_s"] < 1.0
         assert f["median_s"] < 0.003
     assert "command_loop_tick_cpu" in capsys.readouterr().out

@@ -233,14 +233,89 @@ def test_low_speed_uses_the_minimum_model_speed(sedan, controller_file):
 
 
 def test_relinearization_tolerance(sedan, controller_file):
-    ctl = make(sedan, controller_file)
-    for v in (10.0, 10.05, 10.09, 10.2):  # 1 % of 10 m/s = 0.1 m/s
-        ctl.step(ZERO, v, np.zeros(25), 0.0)
-    assert ctl.rebuilds == 2
-    every = make(sedan, controller_file, relinearize_speed_change=0.0)
+    # before_solve: a step beyond the 1 % tolerance of the last build's speed builds first
+    ctl = make(sedan, controller_file, relinearize="before_solve")
+    speeds = [ctl.step(ZERO, v, np.zeros(25), 0.0).model_speed
+              for v in (10.0, 10.05, 10.09, 10.2)]  # 1 % of 10 m/s = 0.1 m/s
+    assert ctl.rebuilds == 2 and speeds == [10.0, 10.0, 10.0, 10.2]
+    assert not ctl.relinearize()  # nothing left to build
+    every = make(sedan, controller_file, relinearize="before_solve",
+                 relinearize_speed_change=0.0)
     for v in (10.0, 10.0, 10.05):
         every.step(ZERO, v, np.zeros(25), 0.0)
     assert every.rebuilds == 2  # the same speed is never rebuilt, any change is
+
+
+def test_after_command_solves_with_the_last_build_and_builds_in_relinearize(
+        sedan, controller_file):
+    # after_command (default): the step that crosses the tolerance uses the last build (10 m/s)
+    # and leaves the build at its speed to relinearize(); the next step uses it
+    ctl = make(sedan, controller_file)
+    assert ctl.params.relinearize == "after_command"
+    speeds = [ctl.step(ZERO, v, np.zeros(25), 0.0).model_speed for v in (10.0, 10.05, 10.2)]
+    assert speeds == [10.0, 10.0, 10.0] and ctl.rebuilds == 1
+    assert ctl.relinearize() and ctl.rebuilds == 2
+    assert not ctl.relinearize()  # once
+    assert ctl.step(ZERO, 10.25, np.zeros(25), 0.0).model_speed == 10.2  # within 1 % of 10.2
+    # beyond MAX_DEFERRED_SPEED_CHANGE (10 %) of the build's speed: built before the solve
+    assert ctl.step(ZERO, 11.3, np.zeros(25), 0.0).model_speed == 11.3
+    assert ctl.rebuilds == 3 and not ctl.relinearize()
+    # a step after one whose build was left, without relinearize() between: built first
+    ctl.step(ZERO, 11.5, np.zeros(25), 0.0)
+    assert ctl.step(ZERO, 11.5, np.zeros(25), 0.0).model_speed == 11.5 and ctl.rebuilds == 4
+    # a retune drops the build left (the next step builds with the new weights)
+    ctl.step(ZERO, 11.7, np.zeros(25), 0.0)
+    ctl.retune(weight_steer_increment=300.0)
+    assert not ctl.relinearize()
+    assert ctl.step(ZERO, 11.7, np.zeros(25), 0.0).model_speed == 11.7 and ctl.rebuilds == 5
+
+
+def _drive(ctl, speeds, kappa_of, call_relinearize):
+    """Steer and model speed of a controller stepping through `speeds` with a previewed
+    curvature, on a state that follows the commands (a fixed linear map, enough to couple the
+    ticks); relinearize() after each step or never."""
+    x, u, out = np.array([0.3, 0.0, 0.02, 0.0]), 0.0, []
+    for k, v in enumerate(speeds):
+        n = len(ctl.preview_arc_lengths(0.0, v))
+        r = ctl.step(x, v, np.full(n, kappa_of(k)), u)
+        if call_relinearize:
+            ctl.relinearize()
+        u = r.steer
+        x = 0.98 * x + np.array([0.0, 0.0, 0.01, 0.0]) * u
+        out.append((r.steer, r.model_speed, r.status))
+    ctl.relinearize()  # the last step's build, if it left one
+    return out, ctl.rebuilds
+
+
+def test_relinearize_after_the_command_or_at_the_next_tick_gives_the_same_commands(
+        sedan, controller_file):
+    # The node calls relinearize() after each command, the in-process loops do not (the next
+    # step builds first): the same commands bit for bit, through a speed ramp that crosses the
+    # tolerance many times and a speed band change with its hysteresis (up and down).
+    speeds = np.concatenate((np.linspace(5.0, 25.0, 200), np.linspace(25.0, 5.0, 200)))
+    for params in (banded_params(controller_file), load_controller(controller_file, "vmpc")):
+        a = _drive(PathTrackingController(sedan, params), speeds, lambda k: 0.01, True)
+        b = _drive(PathTrackingController(sedan, params), speeds, lambda k: 0.01, False)
+        assert a == b
+        lagged = [m for (_, m, _), v in zip(a[0], speeds) if m != v]
+        assert a[1] > 20 and len(lagged) > 100  # the ramp re-linearized, lagging the speed
+        # the model's speed lags by at most the tolerance plus one tick's change (0.1 m/s)
+        assert all(abs(m - v) <= 0.01 * m + 0.101 for (_, m, _), v in zip(a[0], speeds))
+
+
+def test_a_failing_relinearize_never_raises_and_the_next_step_rebuilds(
+        sedan, controller_file, monkeypatch):
+    ctl = make(sedan, controller_file)
+    ctl.step(ZERO, 10.0, np.zeros(25), 0.0)
+    ctl.step(ZERO, 10.5, np.zeros(25), 0.0)  # leaves a build at 10.5 m/s
+    monkeypatch.setattr(ctl.dynamics, "at_speed", lambda v: (_ for _ in ()).throw(
+        np.linalg.LinAlgError("singular")))
+    assert not ctl.relinearize()  # dropped, not raised
+    r = ctl.step(ZERO, 10.5, np.zeros(25), 0.0)
+    assert r.status == "solver_error" and not r.used_solution
+    monkeypatch.undo()
+    r = ctl.step(ZERO, 10.5, np.zeros(25), 0.0)
+    assert r.used_solution and r.model_speed == 10.5
 
 
 def test_retune_changes_the_solution_and_rejects_bad_values(sedan, controller_file):

@@ -35,7 +35,16 @@ rest, so a retune of a weight changes only the bands without their own value of 
 Steps 1-3 and the QP's matrices depend on the speed only, so they are redone only when the speed
 has moved by more than `relinearize_speed_change` (a fraction, 1 % by default; 0 re-linearizes
 every tick) since the last build; otherwise a tick costs the free response and one warm-started
-solve. `rebuilds` counts the re-linearizations.
+solve. `rebuilds` counts the re-linearizations. With `relinearize = after_command` (default)
+a tick whose speed moved beyond the tolerance is still solved with the matrices of the last
+build, and the build at its speed is left for `relinearize()`, which the caller runs once the
+command is out (a caller that does not is served the same: the next tick's first use of the
+model builds it first). So the model a tick uses is the one of the speed of the tick that last
+crossed the tolerance: one tick's speed change later than with `before_solve`, which builds
+before the solve. A tick builds before its solve in both modes when there is no build (the
+first tick, after `retune` or a failed build), when the last step ran on another speed band's
+horizon (the band's matrices are as old as its last use), or when its speed moved by more than
+MAX_DEFERRED_SPEED_CHANGE (10 %) since the last build (a jump in the measured speed).
 
 Every input is checked first; a bad input or a solver failure returns a status and the safe
 fallback (hold the previous steering, moved back inside the steering and rate limits), never an
@@ -82,6 +91,9 @@ MAX_COMPENSATED_DELAY = 1.5
 # a speed-scheduled controller changes its horizon once the speed is this fraction beyond a
 # band's limits (no switching back and forth at a band edge)
 HORIZON_HYSTERESIS = 0.03
+# with relinearize = after_command, a speed that moved by more than this fraction since the last
+# build is built before the solve all the same
+MAX_DEFERRED_SPEED_CHANGE = 0.1
 # the attributes that belong to one horizon (one speed band)
 _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
                   "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref",
@@ -150,6 +162,9 @@ class PathTrackingController:
         self._apply_limits()
         self._last_steer = 0.0
         self.rebuilds = 0  # how many ticks re-linearized (diagnostics)
+        self._defers_builds = params.relinearize == "after_command"
+        self._pending_speed: float | None = None  # the speed of the build relinearize() does
+        self._stepped_band = 0  # the speed band of the last step that reached the model
         self._heading_gain: float | None = None  # e_phi_ss per unit curvature (steady_state)
         # one horizon (schedule, predictor, QP and their buffers) per speed band
         self._bands = params.bands
@@ -201,6 +216,7 @@ class PathTrackingController:
         if low * (1.0 - HORIZON_HYSTERESIS) < speed <= upper * (1.0 + HORIZON_HYSTERESIS):
             return
         j = self.params.band_index(speed)
+        self.relinearize()  # the build left for the band being left
         self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(j)
 
@@ -252,6 +268,7 @@ class PathTrackingController:
             self._prediction = None  # P and A carry the weights and bounds: refresh next tick
             self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(current)
+        self._pending_speed = None  # (a build of the old matrices)
 
     def _apply_limits(self) -> None:
         p, v = self.params, self.vehicle
@@ -331,7 +348,7 @@ class PathTrackingController:
                 return self._propagator.advance(x0, min(delay, 1.0), previous_steer,
                                                 curvature), delay
             except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-                self._prediction = None
+                self._drop_prediction()
                 return x0, delay
         self.actuation_delay = min(max(extra, 0.0), MAX_COMPENSATED_DELAY)
         x0 = self._full_state(error_state, -age)  # the wheel angle at the measurement
@@ -342,7 +359,7 @@ class PathTrackingController:
                                     self.params.max_speed))
             return self._roll(x0, -age, 0.0, curvature), age
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            self._prediction = None
+            self._drop_prediction()
             return np.asarray(error_state, dtype=float), 0.0
 
     def _full_state(self, error_state, t: float = 0.0) -> np.ndarray | None:
@@ -413,7 +430,7 @@ class PathTrackingController:
             return self._fallback(previous_steer, status, t0)
         v_model = max(speed, self.params.min_model_speed)
         try:
-            pm = self._prediction_at(v_model)
+            pm = self._prediction_at(v_model, ends_tick=True)
             dead_time = self._dead_time
             if dead_time > 0.0:  # to the moment the new command starts acting
                 x0 = self._roll(x0, 0.0, dead_time, float(kappa[0]))
@@ -432,7 +449,7 @@ class PathTrackingController:
             sol = self.qp.solve(y_free, previous_steer, y_ref)
             t2 = time.perf_counter()
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            self._prediction = None
+            self._drop_prediction()
             return self._fallback(previous_steer, StepStatus.SOLVER_ERROR, t0)
         v_model = self._prediction_speed
         if not sol.accepted:
@@ -459,13 +476,48 @@ class PathTrackingController:
             return StepStatus.INVALID_PREVIOUS_STEER
         return None
 
-    def _prediction_at(self, v_model: float) -> PredictionMatrices:
-        """Prediction matrices at `v_model`; rebuilt (model, discretization, rolling, QP matrix
-        refresh) only when the speed moved by more than the re-linearization tolerance."""
+    def relinearize(self) -> bool:
+        """The build the last `step()` left (`relinearize = after_command`, module docstring):
+        run it once the command is out. True when it built; never raises (a failed build is
+        dropped: the next step builds before its solve, and reports a failure then)."""
+        if self._pending_speed is None:
+            return False
+        try:
+            self._build(self._pending_speed)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            self._drop_prediction()
+            return False
+        return True
+
+    def _drop_prediction(self) -> None:
+        self._prediction = None
+        self._pending_speed = None
+
+    def _prediction_at(self, v_model: float, ends_tick: bool = False) -> PredictionMatrices:
+        """Prediction matrices for `v_model`: the last build's while the speed is within the
+        re-linearization tolerance of its speed; beyond it, a build at `v_model` now
+        (`before_solve`), or left for `relinearize()` when `ends_tick` (`after_command`,
+        the module docstring's rules). A build left by the previous tick is done first."""
+        if self._pending_speed is not None:  # relinearize() was not called after the last tick
+            self._build(self._pending_speed)
         pm, v_built = self._prediction, self._prediction_speed
-        if pm is not None and abs(v_model - v_built) <= (
-                self.params.relinearize_speed_change * v_built):
-            return pm
+        same_horizon = self._stepped_band == self._band  # the last step used these matrices
+        if ends_tick:
+            self._stepped_band = self._band
+        if pm is not None:
+            change = abs(v_model - v_built)
+            if change <= self.params.relinearize_speed_change * v_built:
+                return pm
+            if (self._defers_builds and same_horizon
+                    and change <= MAX_DEFERRED_SPEED_CHANGE * v_built):
+                if ends_tick:
+                    self._pending_speed = v_model
+                return pm
+        return self._build(v_model)
+
+    def _build(self, v_model: float) -> PredictionMatrices:
+        """Re-linearize at `v_model`: model, discretization, rolling, QP matrix refresh."""
+        self._pending_speed = None
         model = self.dynamics.at_speed(v_model)
         pm = self.predictor.matrices([discretize(model, st) for st in self._distinct])
         if self.params.heading_reference == "steady_state":

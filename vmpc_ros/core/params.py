@@ -30,6 +30,8 @@ from vmpc_ros.core.schedule import HOLDS, Schedule, Step
 from vmpc_ros.errors import VmpcError
 
 HEADING_REFERENCES = ("steady_state", "zero")
+# vmpc_ros.core.controller: when a re-linearization runs
+RELINEARIZE_TIMINGS = ("after_command", "before_solve")
 QP_SOLVERS = ("osqp", "daqp")  # vmpc_ros.core.qp_engines: the engines of the tracking QP
 OUTPUT_WEIGHTINGS = ("per_point", "per_time")
 
@@ -238,6 +240,10 @@ CONTROLLER_FIELDS: tuple[ParamSpec, ...] = (
     ParamSpec("model.relinearize_speed_change", None,
               "re-linearize when the speed moved by more than this fraction since the last "
               "build", "1", 0.0, 0.2),
+    ParamSpec("model.relinearize", "after_command",
+              "when a tick whose speed moved beyond relinearize_speed_change re-linearizes: "
+              "after_command (its command is solved with the last build, the build runs once "
+              "the command is out) or before_solve", choices=RELINEARIZE_TIMINGS),
     ParamSpec("solver.qp_solver", "osqp", "the QP solver: osqp (ADMM, sparse, warm-started "
               "from the shifted previous solution) or daqp (dual active-set on the dense QP, "
               "warm-started from the previous active set)", choices=QP_SOLVERS),
@@ -340,6 +346,7 @@ class ControllerParams:
     min_model_speed: float
     max_speed: float
     relinearize_speed_change: float = 0.01
+    relinearize: str = "after_command"
     heading_reference: str = "steady_state"
     output_weighting: str = "per_point"
     solver_eps_abs: float = 1e-5
@@ -384,6 +391,9 @@ class ControllerParams:
         if ups and (ups != sorted(set(ups)) or ups[-1] < self.max_speed):
             raise ConfigError(f"{self.name}: by_speed up_to = {ups} must increase and the last "
                               f"reach model.max_speed = {self.max_speed} m/s")
+        if self.relinearize not in RELINEARIZE_TIMINGS:
+            raise ConfigError(f"{self.name}: model.relinearize = {self.relinearize!r} is not "
+                              f"one of {', '.join(RELINEARIZE_TIMINGS)}")
         if self.min_model_speed >= self.max_speed:
             raise ConfigError(f"{self.name}: model.min_speed = {self.min_model_speed} "
                               f"must be below model.max_speed = {self.max_speed}")
@@ -581,6 +591,7 @@ def controller_from_mapping(tree: Mapping[str, Any], schedule_name: str | None =
         min_model_speed=v["model.min_speed"],
         max_speed=v["model.max_speed"],
         relinearize_speed_change=v["model.relinearize_speed_change"],
+        relinearize=v["model.relinearize"],
         heading_reference=heading_ref,
         output_weighting=weighting,
         solver_eps_abs=v["solver.eps_abs"],

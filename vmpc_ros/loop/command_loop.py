@@ -31,7 +31,9 @@ One tick (in this order):
    (vehicle dead time plus `actuation_delay`) with the commands sent but not yet acting. The
    arc length advances by v_x times the time predicted.
 4. `PathTrackingController.step` with the curvature previewed from there; `max_qp_failures`
-   consecutive ticks without a QP solution latch a stop.
+   consecutive ticks without a QP solution latch a stop. A re-linearization the step left
+   (the controller's `relinearize = after_command`) is `relinearize()`'s, after the command is
+   out.
 5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
    previewed curvature, v <= sqrt(a_lat,max / max|kappa|), and moved towards that target by at
    most max_accel T up or max_decel T down per tick (T = the control period). The first tick
@@ -399,6 +401,13 @@ class CommandLoop:
                           odom_age=math.nan if odom is None else now - stamp,
                           path_stamp_ns=self.path_stamp_ns,
                           speed_command_set=self.speed_command is not None)
+
+    def relinearize(self) -> bool:
+        """The controller's re-linearization left by this tick
+        (`PathTrackingController.relinearize`): run it once the tick's command is out; True
+        when it built. A caller that does not is served the same commands: the next tick
+        builds first."""
+        return self.controller.relinearize()
 
     def _step(self, now: float, odom: OdomSample, err: PathErrorState):
         cfg, controller = self.settings, self.controller

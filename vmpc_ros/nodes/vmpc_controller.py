@@ -593,6 +593,7 @@ class VmpcControllerNode(Node):
                 self._command_rate(), self.odom_fallback_decoded, self.odom_undecodable,
                 self._odom_bad_reason, self._odom_bad_last))
             self._reports_ready.trigger()
+        self.loop.relinearize()  # the build this tick left, off the command's path
 
     def publish_reports(self) -> None:
         """Publish the diagnostics and predicted paths of the ticks since the last call (the

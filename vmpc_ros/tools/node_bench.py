@@ -13,7 +13,9 @@ every tick, and reports for `--seconds` of driving:
         (with `--trigger timer` this includes waiting for the next tick; a watchdog tick that
         reuses an odometry already answered has none: its count is printed);
   step: the controller core's build + solve time of the same ticks (the part of the tick that
-        is PathTrackingController.step's QP; it grows on ticks that re-linearize).
+        is PathTrackingController.step's QP; it grows on ticks that re-linearize before the
+        solve: with the default `relinearize: after_command` only the first tick, a speed band
+        change and a jump in speed, the node re-linearizing after the command otherwise).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
 step, loop_cpu, each with median_s, p99_s, max_s, samples).
 
@@ -27,7 +29,8 @@ grid, the odometry's ages would repeat and the delay compensation's ZOH step of 
 from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
 fresh loops replay the ticks, each timed by
 wall clock and thread CPU time: JSON keys command_loop_tick, command_loop_tick_cpu (same
-layout). The replay runs its ticks back to back, with warm caches; `--gap S` sleeps S seconds
+layout); after each tick, untimed in those, `CommandLoop.relinearize` as the node runs it once
+the command is out: the CPU time of those that built, relinearize_cpu (when any did). The replay runs its ticks back to back, with warm caches; `--gap S` sleeps S seconds
 before each tick (the node's thread sleeps about one control period, 0.02 s, between two
 odometry messages; a thread that has slept runs its next tick slower, the longer it slept: its
 caches and the processor's predictors were used by others meanwhile); `--cold` also reads 16 MB
@@ -239,7 +242,7 @@ def in_process(args) -> dict:
                     sensing=setup.sensing, max_time=args.seconds)
     offsets = np.random.default_rng(0).integers(0, 3_000_000, len(inputs))
     inputs = [(n + int(d), o, a) for (n, o, a), d in zip(inputs, offsets)]
-    wall, cpu = [], []
+    wall, cpu, builds = [], [], []
     clock, cpu_clock = time.perf_counter, time.thread_time
     other = np.ones(COLD_BYTES // 8) if args.cold else None
     gap = args.gap if args.gap is not None else COLD_SLEEP if args.cold else 0.0
@@ -254,9 +257,14 @@ def in_process(args) -> dict:
             t0, c0 = clock(), cpu_clock()
             loop.tick(now_ns, odom, age)
             c1, t1 = cpu_clock(), clock()
+            if loop.relinearize():  # after the command, as the node does
+                builds.append(cpu_clock() - c1)
             wall.append(t1 - t0)
             cpu.append(c1 - c0)
-    return {"command_loop_tick": figures(wall), "command_loop_tick_cpu": figures(cpu)}
+    result = {"command_loop_tick": figures(wall), "command_loop_tick_cpu": figures(cpu)}
+    if builds:
+        result["relinearize_cpu"] = figures(builds)
+    return result
 
 
 def print_profile(path: Path, top: int = 30) -> None:
