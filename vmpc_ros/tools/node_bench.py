@@ -19,23 +19,23 @@ every tick, and reports for `--seconds` of driving:
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
 step, loop_cpu, each with median_s, p99_s, max_s, samples).
 
-`--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same
-params files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
+`--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same params
+files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
 chassis_sim.yaml and localization_bridge.yaml, single-track plant). One drive of the in-process
 sensed loop (`vmpc_ros.sim.sensed_loop`, `--seconds` of simulated time on `--road` at
-`--speed-kmh`) records every tick's inputs; each tick time is then moved a uniform 0-3 ms
-(seed 0) after its control instant, as the node's ticks come after the odometry's stamp (on the
-grid, the odometry's ages would repeat and the delay compensation's ZOH step of each would come
-from the propagator's cache of durations; in the node they are new every tick), and `--rounds`
-fresh loops replay the ticks, each timed by wall clock and thread CPU time: JSON keys
+`--speed-kmh`) records every tick's inputs; each tick time is then moved a uniform 0-3 ms (seed
+0) after its control instant, as the node's ticks come after the odometry's stamp (on the grid,
+the odometry's ages would repeat and the delay compensation's ZOH step of each would come from
+the propagator's cache of durations; in the node they are new every tick), and `--rounds` fresh
+loops replay the ticks, each timed by wall clock and thread CPU time: JSON keys
 command_loop_tick, command_loop_tick_cpu (same layout); after each tick, untimed in those,
 `CommandLoop.relinearize` as the node runs it once the command is out: the CPU time of those
 that built, relinearize_cpu (when any did). The replay runs its ticks back to back, with warm
-caches; `--gap S` sleeps S seconds before each tick (the node's thread sleeps about one control period, 0.02 s, between two
-odometry messages; a thread that has slept runs its next tick slower, the longer it slept: its
-caches and the processor's predictors were used by others meanwhile); `--cold` also reads 16 MB
-of other data before each tick (and sleeps 2 ms unless `--gap` says otherwise). The sleeps and
-the reading are not timed.
+caches; `--gap S` sleeps S seconds before each tick (the node's thread sleeps about one control
+period, 0.02 s, between two odometry messages; a thread that has slept runs its next tick
+slower, the longer it slept: its caches and the processor's predictors were used by others
+meanwhile); `--cold` also reads 16 MB of other data before each tick (and sleeps 2 ms unless
+`--gap` says otherwise). The sleeps and the reading are not timed.
 
 `--profile FILE` runs the controller under cProfile (its executor thread, start-up to shutdown;
 vmpc_controller's PROFILE_ENV), writes the statistics to FILE (pstats) and prints the functions
