@@ -17,7 +17,11 @@ every tick, and reports for `--seconds` of driving:
         solve: with the default `relinearize: after_command` only the first tick, a speed band
         change and a jump in speed, the node re-linearizing after the command otherwise).
 Median, p99 and max of each; `--json FILE` writes them (keys tick, tick_cpu, odom_to_command,
-step, loop_cpu, each with median_s, p99_s, max_s, samples).
+step, loop_cpu, each with median_s, p99_s, max_s, samples). The figures are of the reports
+received: the controller numbers its ticks, and the bench prints how many ticks the controller
+made between the first and the last report seen and how many of their reports did not arrive
+(the bench's own process runs at the normal priority: on a busy host it falls behind and the
+diagnostics' queue of 10 drops the oldest; a graph that stalls shows as few ticks made).
 
 `--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same params
 files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
@@ -124,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from vmpc_ros.ros import interfaces as ifc
     ticks, cpu, latencies, steps, loop_cpu = [], [], [], [], []
+    numbers: list[int] = []  # the controller's own tick numbers of the reports seen
     triggers: dict[str, int] = {}
     reused = [0]  # ticks on an odometry already answered (no odom_to_command)
     priority = ["?"]  # the controller's thread_priority in force (its diagnostics)
@@ -139,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
                     steps.append(float(v["build_time_s"]) + float(v["solve_time_s"]))
                     triggers[v.get("trigger", "")] = triggers.get(v.get("trigger", ""), 0) + 1
                     priority[0] = v.get("thread_priority", "?")
+                    numbers.append(int(v["tick"]))
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
                     else:
@@ -171,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         latencies.clear()
         steps.clear()
         triggers.clear()
+        numbers.clear()
         reused[0] = 0
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
@@ -193,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
           + f"; on an odometry already answered: {reused[0]}; the controller's "
           f"thread_priority in force: {priority[0]}")
+    span = max(numbers) - min(numbers) + 1
+    print(f"{PROG}: the controller ticked {span} times from the first report seen to the "
+          f"last; reports not received: {span - len(numbers)}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
