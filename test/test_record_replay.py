@@ -34,11 +34,12 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # the replay; the median removes the constant latency). Measured here on 2 cores (a 2 s run at 50
 # Hz, mcap and sqlite3 runs): median |e| 0.1-0.5 ms on an idle machine; with two qemu VMs of
 # another job loading both cores, single messages came 50-150 ms late (a 50 Hz rclpy timer's p99
-# measured 27 ms on this 2-core machine with both cores loaded). Hence: median |e| < 5 ms (the
-# rhythm is kept), 90 % of the messages within 30 ms, none later than 250 ms (what a loaded machine
-# gives, not a lost rhythm).
+# measured 27 ms on this 2-core machine with both cores loaded; in a full test run beside other
+# jobs at load 3-7 one mcap run's p90 was 47 ms). Hence: median |e| < 5 ms (the rhythm is kept),
+# 90 % of the messages within 75 ms, none later than 250 ms (what a loaded machine gives, not a
+# lost rhythm: a replay that lost it is off by its whole period ratio, seconds over 2 s of play).
 MEDIAN_TOLERANCE_S = 0.005
-P90_TOLERANCE_S = 0.030
+P90_TOLERANCE_S = 0.075
 MAX_TOLERANCE_S = 0.250
 
 
