@@ -26,7 +26,8 @@ SPEED = 10.0
 class Harness:
     def __init__(self, node):
         self.node = node
-        self.commands: list[tuple[float, ifc.Command]] = []
+        self.commands: list[tuple[float, ifc.Command]] = []  # (receipt time, command)
+        self.command_stamps: list[float] = []  # s: the commands' stamps (the controller's tick)
         self.diags: list = []
         self.pub_path = node.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED)
         self.pub_prof = node.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED)
@@ -41,6 +42,7 @@ class Harness:
 
     def _on_cmd(self, msg):
         self.commands.append((time.monotonic(), ifc.command_from_msg(msg)))
+        self.command_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def send_path(self, path, speed=SPEED):
         m, c = ifc.path_to_msgs(path, speed, self.node.get_clock().now().to_msg())
@@ -88,8 +90,10 @@ def test_commands_diagnostics_watchdog_retune_and_bad_path(graph):
     n = len(h.commands)
     assert wait_for(lambda: len(h.commands) >= max(n + 20, 60), 20.0), h.proc.log()
     # rate: one command per 0.02 s tick (trigger timer), per odometry (trigger odom: this
-    # process's 50 Hz timer, which a busy host delays)
-    t = np.array([c[0] for c in h.commands[-50:]])
+    # process's 50 Hz timer, which a busy host delays), by the commands' stamps (the
+    # controller's tick times: a busy host also delays this process's receipt of them, and a
+    # late batch received at once has receipt gaps near 0)
+    t = np.array(h.command_stamps[-50:])
     period = 0.02 if h.trigger == "timer" else np.median(np.diff(h.odom_sent[-50:]))
     assert np.median(np.diff(t)) == pytest.approx(period, abs=0.004)
     # 0.2 m left of the path: steers right, inside the limits; speed held near the profile
