@@ -194,6 +194,80 @@ def test_a_killed_child_is_restarted_with_a_backoff_and_the_same_path_changes_no
     assert result_of(intake, delivered).stamp_ns == 9      # pair 9 re-delivered
 
 
+def hanging_boot(marker: Path) -> str:
+    """path_process.CHILD_BOOT for children of which the first hangs at its start: it creates
+    `marker` and sleeps (its pipe unread, never "started"); a child that finds `marker` there
+    starts as always."""
+    m = repr(str(marker))
+    return (f"import os, time\nif not os.path.exists({m}):\n    open({m}, 'w').close()\n"
+            f"    time.sleep(3600)\n{path_process.CHILD_BOOT}")
+
+
+def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_replaced(
+        tmp_path, monkeypatch):
+    """The first child hangs at its start (a real process started by the real supervising
+    thread, its command line patched to sleep first: hanging_boot): at the start timeout
+    (3 s here) it is killed and reaped (no process with its pid afterwards), its end is a
+    failure naming the timeout with the restart's wait (1.0 s, the default
+    path_intake_restart_delay); during that wait `pid` is None; a new child (another pid)
+    comes up and the latched pair arrives through it. Bounds: the end comes no earlier than
+    the timeout after the spawn (the deadline), and within 30 s of it (the kill's wait is
+    STOP_TIMEOUT, 5 s; the rest is a busy host's slack)."""
+    marker = tmp_path / "hung"
+    monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
+    domain = new_domain_id()
+    loop = CommandLoop(*load_configs("", "", "vmpc"))
+    delivered = threading.Event()
+    intake = PathIntakeProcess(loop.prepare_path, delivered.set, "/path", "/path_profile",
+                               "test_path_intake", "/", domain, start_timeout=3.0)
+    assert intake.start_timeout == 3.0 and intake.restart_delay == 1.0
+    with test_node(domain) as node:
+        pub_path = node.create_publisher(PathMsg, "/path", ifc.QOS_LATCHED)
+        pub_prof = node.create_publisher(PointCloud2, "/path_profile", ifc.QOS_LATCHED)
+        path, prof = _serialized_pair(300)
+        pub_path.publish(_stamped(path, 5))
+        pub_prof.publish(_stamped(prof, 5))
+        spawned = time.monotonic()
+        intake.start()
+        try:
+            assert wait_for(lambda: intake.pid is not None, 30.0)
+            hung = intake.pid
+            assert wait_for(marker.exists, 30.0)          # the hung child, sleeping
+            assert Path(f"/proc/{hung}").exists()
+            assert not intake.wait_started(60.0)          # ended: the start wait ends too
+            ended = time.monotonic()
+            failure = intake.failure
+            pid_then, restarts_then = intake.pid, intake.restarts
+            assert 3.0 <= ended - spawned < 30.0, ended - spawned
+            assert re.fullmatch(r"path intake process not up within 3 s; restart 1 in "
+                                r"(1\.0|0\.\d) s", failure), failure
+            assert delivered.is_set()                     # the control thread is told
+            assert not Path(f"/proc/{hung}").exists()     # killed and reaped
+            # read in the backoff (no restart counted yet): no child, no pid
+            assert (pid_then, restarts_then) == (None, 0)
+            assert intake.wait_up(60.0, restarts=1), intake.failure
+            new = intake.pid
+            assert new not in (None, hung) and intake.failure is None
+            assert intake.restarted().endswith(": the one before not up within 3 s")
+            r = result_of(intake, delivered)
+            arrived = time.monotonic()
+            assert (r.stamp_ns, r.poses, r.reason) == (5, 300, "")
+            assert loop.install_path(r.prepared) and loop.path_stamp_ns == 5
+            print(f"\nhung child killed {ended - spawned:.2f} s after its spawn (timeout 3 s); "
+                  f"the path through the new child {arrived - ended:.2f} s after that, "
+                  f"{arrived - spawned:.2f} s after the hung child's spawn")
+        finally:
+            intake.stop()
+    assert intake.pid is None and not Path(f"/proc/{new}").exists()
+
+
+def test_the_start_timeout_must_be_positive():
+    with pytest.raises(ValueError, match=r"start timeout 0.0 s: need > 0"):
+        PathIntakeProcess(lambda *a: None, lambda: None, "/p", "/q", "n", start_timeout=0.0)
+    assert PathIntakeProcess(lambda *a: None, lambda: None, "/p", "/q", "n").start_timeout \
+        == path_process.CHILD_START_TIMEOUT == 300.0
+
+
 class Graph:
     """The controller in its own process, odometry at 50 Hz from this one (see
     test_controller_node.py), commands and diagnostics recorded with their receipt times."""
@@ -499,6 +573,7 @@ def test_a_deliver_that_raises_ends_the_child_which_is_reaped_and_restarted():
             intake.restarted()
         assert intake.deliver_error == "RuntimeError: deliver failed (2)"
         assert len(calls) == 3                          # the new child's "started" told
+        last = intake.pid
     finally:
         intake.stop()
-    assert not Path(f"/proc/{intake.pid}").exists()
+    assert intake.pid is None and not Path(f"/proc/{last}").exists()

@@ -12,7 +12,8 @@ and paired, bounded to MAX_PATH_POSES poses and decoded by `vmpc_ros.ros.path_in
 child process, `vmpc_ros.ros.path_process`, so that a big path never reaches this process
 (`path_intake_process: false`: in a worker thread of this one), checked in a thread of this
 process and installed between two ticks; a pair whose stamps differ for more than 1 s is a WARN
-in the diagnostics). A child that ends is started again by the intake's own thread after
+in the diagnostics). A child that ends, or is not up within `path_intake_start_timeout`
+(300 s: then killed), is started again by the intake's own thread after
 `path_intake_restart_delay` (1 s), doubling up to `path_intake_restart_max_delay` (30 s); until
 the new child is up the diagnostics say ERROR with why and when (`path_intake`: "path intake
 process ended (exit code -9); restart 1 in 0.8 s"), for 10 s after it is up WARN (`path_intake`:
@@ -123,6 +124,7 @@ from vmpc_ros.ros.main import rcl_message, run
 from vmpc_ros.ros.parameters import declare_all, handle_changes
 from vmpc_ros.ros.path_intake import PathIntake
 from vmpc_ros.ros.path_process import (
+    CHILD_START_TIMEOUT,
     RESTART_DELAY,
     RESTART_MAX_DELAY,
     STABLE_RUN,
@@ -160,6 +162,11 @@ STRUCTURAL = (
     ParamSpec("path_intake_restart_max_delay", RESTART_MAX_DELAY, "path_intake_process: the "
               "longest wait between two starts of the intake's child (not below "
               "path_intake_restart_delay)", "s", 0.1, 3600.0, read_only=True),
+    ParamSpec("path_intake_start_timeout", CHILD_START_TIMEOUT, "path_intake_process: a child "
+              "not up (its subscriptions) this long after its spawn is killed and counts as "
+              "ended (the same restart as a crash); far above a start's time on the machine "
+              "(1-3 s on a PC, minutes in a software-emulated VM)", "s", 1.0, 3600.0,
+              read_only=True),
     thread_priority_spec("the tick's and the DDS threads that receive the odometry"),
 )
 LIVE = SETTINGS + (
@@ -314,14 +321,22 @@ class VmpcControllerNode(Node):
                 f"{self.get_name()}_path_intake", self.get_namespace(),
                 self.context.get_domain_id(),
                 restart_delay=s["path_intake_restart_delay"],
-                restart_max_delay=s["path_intake_restart_max_delay"])
+                restart_max_delay=s["path_intake_restart_max_delay"],
+                start_timeout=s["path_intake_start_timeout"])
             self._intake.start()
             # the path subscriptions exist before the first tick, as the thread intake's do
-            # (a fresh interpreter importing rclpy: about 1 s, several on a busy host)
+            # (a fresh interpreter importing rclpy: about 1 s, several on a busy host); the
+            # wait ends early if the child ends (killed at path_intake_start_timeout if that
+            # is shorter)
             if not self._intake.wait_started(START_TIMEOUT):
-                self.get_logger().error(
-                    self._intake.failure or f"path intake process not started within "
-                    f"{START_TIMEOUT:g} s: paths are taken once it is")
+                if self._intake.failure is not None:
+                    self._log_intake()    # the child ended: said once (not again at its
+                                          # notification, _on_path_ready)
+                else:
+                    self.get_logger().error(
+                        f"path intake process not up after {START_TIMEOUT:g} s: paths are "
+                        "taken once it is (a child not up within path_intake_start_timeout "
+                        f"= {s['path_intake_start_timeout']:g} s is replaced)")
         else:
             self._intake = PathIntake(self.loop.prepare_path, self._path_ready.trigger)
             self._intake.start()
@@ -471,8 +486,9 @@ class VmpcControllerNode(Node):
             return
         self._intake_logged = state
         if failure is not None:
-            self.get_logger().error(f"{failure}: no new path can arrive until then; the "
-                                    "current one stays in use")
+            kept = "the current one stays in use" if self.loop.path is not None else \
+                "no path yet"
+            self.get_logger().error(f"{failure}: no new path can arrive until then; {kept}")
         else:
             self.get_logger().info(f"path intake process up again (restart {restarts}): new "
                                    "paths are taken again")

@@ -32,7 +32,10 @@ message is the child's arguments. The child ends when the controller stops it (`
 died) or on a signal of its own (SIGINT is ignored; rclpy installs no handlers there).
 
 A child that ends otherwise (killed, an error, a message that cannot be read or of the wrong
-shape, the `deliver` callback raising while the child runs) is restarted by the same thread
+shape, the `deliver` callback raising while the child runs), or that is not up (its "started"
+not received) within `start_timeout` s of its spawn (300 s: a hung start; it is then killed
+with SIGKILL at once, since a child still starting reads no "stop", and the reason is "path
+intake process not up within 300 s"), is restarted by the same thread
 (before that, the old child is reaped: its pipe closed, which ends it, and killed after
 STOP_TIMEOUT s; the error's text is the reason of its end), never by the control thread, which
 never waits for a start: after a wait of `restart_delay` s (1 s), doubling with each further
@@ -47,6 +50,13 @@ in use comes again with its stamp: the controller's `CommandLoop.install_path` r
 for it and nothing of the loop's state changes; a path of another stamp is taken as always.
 `stop` ends the restarts: a stop during a backoff ends it at once, and a child started while
 `stop` runs is stopped by the starting thread.
+
+The start timeout's default is far above a healthy start: about 1 s of CPU on a PC (1-3 s of
+wall time on a busy 2-core host), 60-115 s for a Python process's start inside the software-
+emulated VM of the CAN tests at host load 7-14; a timeout below a machine's start time would
+kill every child before it is up. The controller's own wait for the first child at its start
+(START_TIMEOUT, 30 s) is shorter: a slower first child is not killed then, the controller ticks
+without a path until it is up (or replaced after `start_timeout`).
 """
 
 from __future__ import annotations
@@ -77,6 +87,7 @@ from vmpc_ros.ros.path_intake import (
 
 CHILD_NICE = 10         # the child's nice increment after start-up (module docstring)
 START_TIMEOUT = 30.0    # s: the controller waits this long for the first child's subscriptions
+CHILD_START_TIMEOUT = 300.0  # s: a child not up this long after its spawn is killed (docstring)
 STOP_TIMEOUT = 5.0      # s: the child's clean end, then it is killed
 RESTART_DELAY = 1.0     # s: the first restart's wait after a child ended (doubling ...)
 RESTART_MAX_DELAY = 30.0  # s: ... up to this
@@ -118,15 +129,18 @@ class PathIntakeProcess:
                  path_topic: str, profile_topic: str, node_name: str, namespace: str = "/",
                  domain_id: int | None = None, max_poses: int = MAX_PATH_POSES,
                  pair_timeout: float = PAIR_TIMEOUT, restart_delay: float = RESTART_DELAY,
-                 restart_max_delay: float = RESTART_MAX_DELAY, stable_run: float = STABLE_RUN):
+                 restart_max_delay: float = RESTART_MAX_DELAY, stable_run: float = STABLE_RUN,
+                 start_timeout: float = CHILD_START_TIMEOUT):
         if not 0.0 < restart_delay <= restart_max_delay:
             raise ValueError(f"restart delays {restart_delay} s, {restart_max_delay} s: need "
                              "0 < restart_delay <= restart_max_delay")
+        if not start_timeout > 0.0:
+            raise ValueError(f"start timeout {start_timeout} s: need > 0")
         self._prepare, self._deliver = prepare, deliver
         self.max_poses, self.pair_timeout = int(max_poses), float(pair_timeout)
         self.restart_delay, self.restart_max_delay = float(restart_delay), \
             float(restart_max_delay)
-        self.stable_run = float(stable_run)
+        self.stable_run, self.start_timeout = float(stable_run), float(start_timeout)
         self._args = (path_topic, profile_topic, node_name, namespace, domain_id,
                       self.max_poses, self.pair_timeout)
         self._lock = threading.Lock()
@@ -139,7 +153,7 @@ class PathIntakeProcess:
         self._stopping = False
         self._wake = threading.Event()        # set by stop: ends a backoff at once
         self._started = threading.Event()     # the first child is up, or it ended
-        self._process: subprocess.Popen | None = None
+        self._process: subprocess.Popen | None = None  # the child from spawn to reaping
         self._conn: Connection | None = None  # the running child's pipe
         self._send_lock = threading.Lock()    # the pipe's sends: the arguments, "stop"
         self._thread: threading.Thread | None = None
@@ -149,8 +163,10 @@ class PathIntakeProcess:
 
     @property
     def pid(self) -> int | None:
-        """The running child's process id (None before the first start)."""
-        proc = self._process
+        """The child's process id from its spawn until it is reaped, starting or up (None
+        before the first spawn, during a backoff and after `stop`)."""
+        with self._lock:
+            proc = self._process
         return None if proc is None else proc.pid
 
     @property
@@ -268,7 +284,8 @@ class PathIntakeProcess:
 
     def _run_child(self) -> str:
         """One child from its start to its end: why it ended. The child is reaped (killed
-        after STOP_TIMEOUT s) whatever ends the reading, an exception included."""
+        after STOP_TIMEOUT s) whatever ends the reading, an exception included; `pid` is
+        None from then on."""
         ours, theirs = socket.socketpair()
         fd = theirs.fileno()
         # this package where the controller found it (first), whatever its sys.path
@@ -279,6 +296,7 @@ class PathIntakeProcess:
             proc = subprocess.Popen(
                 [sys.executable, "-c", CHILD_BOOT, str(fd)], pass_fds=(fd,), env=env,
                 stdin=subprocess.DEVNULL, process_group=0)
+            deadline = time.monotonic() + self.start_timeout
         except OSError as exc:
             ours.close()
             return f"path intake process not started: {exc}"
@@ -296,7 +314,7 @@ class PathIntakeProcess:
                     return "stopped"
                 with self._send_lock:
                     conn.send(self._args)
-                reason = self._read(conn, proc)
+                reason = self._read(conn, proc, deadline)
             except (OSError, ValueError):
                 pass                  # the child is gone already: its exit code says why
             finally:
@@ -307,14 +325,20 @@ class PathIntakeProcess:
                 proc.wait(STOP_TIMEOUT)
             except subprocess.TimeoutExpired:
                 _kill(proc)           # closed its end and lives on: no second one beside it
+            with self._lock:
+                self._process = self._conn = None
         return reason or f"path intake process ended (exit code {proc.returncode})"
 
-    def _read(self, conn: Connection, proc: subprocess.Popen) -> str:
+    def _read(self, conn: Connection, proc: subprocess.Popen, deadline: float) -> str:
         """The child's messages until its end: an error it reported or "" (the time it came
-        up is `_up_since`)."""
-        reason = ""
+        up is `_up_since`). A child not up at `deadline` (monotonic) is killed (it reads no
+        "stop" before it is up)."""
+        reason, up = "", False
         while True:
             try:
+                if not up and not conn.poll(max(deadline - time.monotonic(), 0.0)):
+                    _kill(proc)
+                    return f"path intake process not up within {self.start_timeout:g} s"
                 msg = conn.recv()
             except (EOFError, OSError):
                 return reason
@@ -326,6 +350,7 @@ class PathIntakeProcess:
                 with self._lock:
                     self._pairing = msg[1]
             elif msg[0] == "started":
+                up = True
                 with self._lock:
                     self._up_since = time.monotonic()
                 self._started.set()
