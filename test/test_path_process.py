@@ -577,3 +577,68 @@ def test_a_deliver_that_raises_ends_the_child_which_is_reaped_and_restarted():
     finally:
         intake.stop()
     assert intake.pid is None and not Path(f"/proc/{last}").exists()
+
+
+def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_through_the_next(
+        tmp_path, monkeypatch, capfd):
+    """vmpc_controller in this process (its intake a real child process), the first child
+    hanging at its start (hanging_boot) and path_intake_start_timeout 2 s: the node's start
+    wait ends with that child's kill (before START_TIMEOUT, 30 s), the ERROR naming the
+    timeout is logged once (not again when the intake's notification is served), the next
+    child comes up ("up again" logged) and the latched path published here is installed
+    through it. Bounds: the start no shorter than the timeout; within 30 s (START_TIMEOUT)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from vmpc_ros.nodes.vmpc_controller import VmpcControllerNode
+    marker = tmp_path / "hung"
+    monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
+    rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer",
+                     "-p", "path_intake_start_timeout:=2.0"], domain_id=new_domain_id())
+    node = pub = executor = None
+    try:
+        t0 = time.monotonic()
+        node = VmpcControllerNode()
+        built = time.monotonic() - t0
+        assert marker.exists() and node._intake.start_timeout == 2.0
+        assert 2.0 <= built < path_process.START_TIMEOUT, built
+        pub = rclpy.create_node("test_path_publisher")
+        from vmpc_ros.sim.scenarios import built_in
+        road = built_in("double_lane").path
+        m, c = ifc.path_to_msgs(road, 5.0, ifc.seconds_to_stamp(100.0))
+        pub.create_publisher(PathMsg, ifc.TOPIC_PATH, ifc.QOS_LATCHED).publish(m)
+        pub.create_publisher(PointCloud2, ifc.TOPIC_PATH_PROFILE, ifc.QOS_LATCHED).publish(c)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.add_node(pub)
+        deadline = time.monotonic() + 60.0
+        while node.loop.path_stamp_ns != 100 * NS and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert node.loop.path_stamp_ns == 100 * NS, node._intake.failure
+        assert node._intake.restarts == 1 and node._intake.failure is None
+        err = capfd.readouterr().err
+        said = [line for line in err.splitlines() if "not up within 2 s" in line]
+        assert len(said) == 1, err
+        assert "[ERROR]" in said[0] and re.search(
+            r"path intake process not up within 2 s; restart 1 in (1\.0|0\.\d) s: no new path "
+            r"can arrive until then; no path yet$", said[0]), said[0]
+        assert "path intake process up again (restart 1): new paths are taken again" in err
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for n in (pub, node):
+            if n is not None:
+                n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_a_start_timeout_out_of_range_is_refused_at_start_up(capfd):
+    """path_intake_start_timeout below its range [1, 3600] s: one line on stderr naming the
+    key, value and range, exit code 1 (vmpc_ros.ros.main), like the restart delays."""
+    from vmpc_ros.nodes import vmpc_controller
+    capfd.readouterr()
+    code = vmpc_controller.main(["node", "--ros-args", "-p", "path_intake_start_timeout:=0.5"])
+    err = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
+    assert code == 1
+    assert err == ["vmpc_controller: -p: path_intake_start_timeout = 0.5 is out of range "
+                   "[1, 3600] s"]
