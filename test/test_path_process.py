@@ -207,20 +207,22 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
         tmp_path, monkeypatch):
     """The first child hangs at its start (a real process started by the real supervising
     thread, its command line patched to sleep first: hanging_boot): at the start timeout
-    (3 s here) it is killed and reaped (no process with its pid afterwards), its end is a
+    (10 s here: the next child's start, 1-3 s on a busy 2-core host, must fit in it) it is
+    killed and reaped (no process with its pid afterwards), its end is a
     failure naming the timeout with the restart's wait (1.0 s, the default
     path_intake_restart_delay); during that wait `pid` is None; a new child (another pid)
     comes up and the latched pair arrives through it. Bounds: the end comes no earlier than
     the timeout after the spawn (the deadline), and within 30 s of it (the kill's wait is
     STOP_TIMEOUT, 5 s; the rest is a busy host's slack)."""
+    timeout = 10.0
     marker = tmp_path / "hung"
     monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
     domain = new_domain_id()
     loop = CommandLoop(*load_configs("", "", "vmpc"))
     delivered = threading.Event()
     intake = PathIntakeProcess(loop.prepare_path, delivered.set, "/path", "/path_profile",
-                               "test_path_intake", "/", domain, start_timeout=3.0)
-    assert intake.start_timeout == 3.0 and intake.restart_delay == 1.0
+                               "test_path_intake", "/", domain, start_timeout=timeout)
+    assert intake.restart_delay == 1.0
     with test_node(domain) as node:
         pub_path = node.create_publisher(PathMsg, "/path", ifc.QOS_LATCHED)
         pub_prof = node.create_publisher(PointCloud2, "/path_profile", ifc.QOS_LATCHED)
@@ -238,8 +240,8 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
             ended = time.monotonic()
             failure = intake.failure
             pid_then, restarts_then = intake.pid, intake.restarts
-            assert 3.0 <= ended - spawned < 30.0, ended - spawned
-            assert re.fullmatch(r"path intake process not up within 3 s; restart 1 in "
+            assert timeout <= ended - spawned < timeout + 30.0, ended - spawned
+            assert re.fullmatch(r"path intake process not up within 10 s; restart 1 in "
                                 r"(1\.0|0\.\d) s", failure), failure
             assert delivered.is_set()                     # the control thread is told
             assert not Path(f"/proc/{hung}").exists()     # killed and reaped
@@ -248,12 +250,12 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
             assert intake.wait_up(60.0, restarts=1), intake.failure
             new = intake.pid
             assert new not in (None, hung) and intake.failure is None
-            assert intake.restarted().endswith(": the one before not up within 3 s")
+            assert intake.restarted().endswith(": the one before not up within 10 s")
             r = result_of(intake, delivered)
             arrived = time.monotonic()
             assert (r.stamp_ns, r.poses, r.reason) == (5, 300, "")
             assert loop.install_path(r.prepared) and loop.path_stamp_ns == 5
-            print(f"\nhung child killed {ended - spawned:.2f} s after its spawn (timeout 3 s); "
+            print(f"\nhung child killed {ended - spawned:.2f} s after its spawn (timeout 10 s); "
                   f"the path through the new child {arrived - ended:.2f} s after that, "
                   f"{arrived - spawned:.2f} s after the hung child's spawn")
         finally:
@@ -582,7 +584,8 @@ def test_a_deliver_that_raises_ends_the_child_which_is_reaped_and_restarted():
 def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_through_the_next(
         tmp_path, monkeypatch, capfd):
     """vmpc_controller in this process (its intake a real child process), the first child
-    hanging at its start (hanging_boot) and path_intake_start_timeout 2 s: the node's start
+    hanging at its start (hanging_boot) and path_intake_start_timeout 10 s (the next child's
+    start, 1-3 s on a busy 2-core host, must fit in it): the node's start
     wait ends with that child's kill (before START_TIMEOUT, 30 s), the ERROR naming the
     timeout is logged once (not again when the intake's notification is served), the next
     child comes up ("up again" logged) and the latched path published here is installed
@@ -594,14 +597,14 @@ def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_th
     marker = tmp_path / "hung"
     monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
     rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer",
-                     "-p", "path_intake_start_timeout:=2.0"], domain_id=new_domain_id())
+                     "-p", "path_intake_start_timeout:=10.0"], domain_id=new_domain_id())
     node = pub = executor = None
     try:
         t0 = time.monotonic()
         node = VmpcControllerNode()
         built = time.monotonic() - t0
-        assert marker.exists() and node._intake.start_timeout == 2.0
-        assert 2.0 <= built < path_process.START_TIMEOUT, built
+        assert marker.exists() and node._intake.start_timeout == 10.0
+        assert 10.0 <= built < path_process.START_TIMEOUT, built
         pub = rclpy.create_node("test_path_publisher")
         from vmpc_ros.sim.scenarios import built_in
         road = built_in("double_lane").path
@@ -617,10 +620,10 @@ def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_th
         assert node.loop.path_stamp_ns == 100 * NS, node._intake.failure
         assert node._intake.restarts == 1 and node._intake.failure is None
         err = capfd.readouterr().err
-        said = [line for line in err.splitlines() if "not up within 2 s" in line]
+        said = [line for line in err.splitlines() if "not up within 10 s" in line]
         assert len(said) == 1, err
         assert "[ERROR]" in said[0] and re.search(
-            r"path intake process not up within 2 s; restart 1 in (1\.0|0\.\d) s: no new path "
+            r"path intake process not up within 10 s; restart 1 in (1\.0|0\.\d) s: no new path "
             r"can arrive until then; no path yet$", said[0]), said[0]
         assert "path intake process up again (restart 1): new paths are taken again" in err
     finally:
