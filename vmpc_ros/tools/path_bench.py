@@ -49,6 +49,9 @@ SPEED = 5.0  # m/s
 ODOM_PERIOD = 0.02  # s: 50 Hz
 ANSWER_WAIT = 30.0  # s: the big phase's longest extension
 RESTART_WAIT = 120.0  # s: a restart phase's longest duration
+# the big pair's publisher process (`publish_pair`); a SIGINT during its imports ends it quietly
+PUBLISHER_BOOT = ("import sys\ntry:\n    from vmpc_ros.tools.path_bench import publish_pair\n"
+                  "    publish_pair(int(sys.argv[1]))\nexcept KeyboardInterrupt:\n    pass\n")
 
 
 def _straight(n: int):
@@ -191,10 +194,11 @@ def measure(seconds: float, poses: int, rate: float, big: int, log: Path,
         """The big pair's publisher, a process of its own (publishing megabytes holds this
         process and its odometry thread for tens of milliseconds, which would be the bench's
         stall, not the controller's), started before the phases: it builds the pair (seconds
-        of CPU for 100 000 poses) and discovers the graph, then waits for `go`."""
+        of CPU for 100 000 poses) and discovers the graph, then waits for `go`. The bench's
+        SIGINT (`_end`) may come while it still imports (a run that ends early): quiet then
+        too, no traceback on the bench's stderr."""
         return subprocess.Popen(
-            [sys.executable, "-c", "import sys; from vmpc_ros.tools.path_bench import "
-             "publish_pair; publish_pair(int(sys.argv[1]))", str(big)],
+            [sys.executable, "-c", PUBLISHER_BOOT, str(big)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=dict(os.environ), text=True)
 
     def send_big() -> None:
