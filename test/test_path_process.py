@@ -645,3 +645,16 @@ def test_a_start_timeout_out_of_range_is_refused_at_start_up(capfd):
     assert code == 1
     assert err == ["vmpc_controller: -p: path_intake_start_timeout = 0.5 is out of range "
                    "[1, 3600] s"]
+
+
+def test_the_childs_imports_leave_out_the_controller_and_scipy():
+    """The child imports what CHILD_BOOT imports: path_process with the intake and the message
+    decoding, not the controller (scipy, the QP solvers): 1.5 of its 2.9 s of imports at load 7
+    (python -X importtime), which a software-emulated VM multiplies."""
+    import sys
+    probe = ("import sys; from vmpc_ros.ros.path_process import child_main; "
+             "print(sorted(m for m in ('scipy', 'osqp', 'vmpc_ros.core.controller', "
+             "'vmpc_ros.loop.command_loop') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, timeout=120).stdout
+    assert out.strip() == "[]"

@@ -72,7 +72,7 @@ from vmpc_ros.core.params import (
     node_qp_solver_spec,
 )
 from vmpc_ros.core.path import PathError, PathErrorState, ReferencePath, tracking_error
-from vmpc_ros.errors import VmpcError
+from vmpc_ros.loop.prepared_path import PathRefused, PreparedPath
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
 # m/s: odometry slower than this says the vehicle rolls backwards (a forward-only controller
@@ -232,18 +232,6 @@ def loop_from_parameters(values: Mapping[str, Any]) -> "CommandLoop":
     if tuning:
         loop.controller.retune(**tuning)
     return loop
-
-
-class PathRefused(VmpcError, ValueError):
-    """A path the loop does not take (the reason names the problem); the previous one is kept."""
-
-
-@dataclass(frozen=True)
-class PreparedPath:
-    """A checked path, ready for `CommandLoop.install_path`."""
-    stamp_ns: int
-    path: ReferencePath
-    speed: np.ndarray      # m/s, the profile speed per point
 
 
 @dataclass(frozen=True)

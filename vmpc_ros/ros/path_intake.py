@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from vmpc_ros.loop.command_loop import PathRefused, PreparedPath
+from vmpc_ros.loop.prepared_path import PathRefused, PreparedPath
 from vmpc_ros.ros import cdr
 from vmpc_ros.ros.interfaces import MessageError, profile_from_msg
 

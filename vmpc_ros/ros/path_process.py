@@ -75,7 +75,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vmpc_ros.loop.command_loop import PathRefused, PreparedPath
+from vmpc_ros.loop.prepared_path import PathRefused, PreparedPath
 from vmpc_ros.ros.path_intake import (
     MAX_PATH_POSES,
     PAIR_TIMEOUT,
