@@ -172,9 +172,9 @@ def test_geometry_is_checked_whatever_the_claimed_curvature():
 
 @pytest.mark.parametrize("name", list(ROADS))
 def test_chassis_tracks_the_conditioned_road_at_15_kmh(name, chassis, controller_file):
-    # the Section 5 chassis on the multi-body plant; measured max |e_y| 0.006 (arc),
-    # 0.004 (clothoids), 0.049 m (roundabout) against the reference, 0.07-0.08 m against the
-    # true road (the reference itself is up to 0.1 m off it)
+    # the Section 5 chassis on the multi-body plant; measured max |e_y| 0.005 (arc),
+    # 0.003 (clothoids), 0.040 m (roundabout) against the reference, 0.066-0.088 m against the
+    # true road (the reference itself is up to 0.1 m off it; map_bench --track)
     truth = truth_of(name)
     c = condition(*sparse_vertices(truth, np.random.default_rng(0)))
     ctl = load_controller(controller_file, "vmpc")

@@ -141,7 +141,7 @@ def test_a_map_route_too_tight_for_the_vehicle_is_refused():
 
 @pytest.mark.parametrize("path", [OSM, XML], ids=["lanelet2", "commonroad"])
 def test_chassis_drives_the_routed_map_road(path, chassis, controller_file):
-    # measured: max |e_y| 0.045 m against the reference at 15 km/h (multi-body plant; the
+    # measured: max |e_y| 0.041 m against the reference at 15 km/h (multi-body plant; the
     # R 12 m arc of lanelet 1006 joins its straights with steps in curvature)
     ref = load_reference(RoadSource(str(path), parse_route(start=1001, goal=1007), ORIGIN),
                          1.0 / R_MIN_CHASSIS)
