@@ -1,18 +1,30 @@
 """vmpc-can-bench: command-to-frame latency of the can_bridge node on a real SocketCAN bus.
 
-Starts `vmpc_can_bridge` as its own process on CHANNEL (default vcan0), plays the MCU (feedback
-frames at 50 Hz, so the bridge tracks), publishes commands at 50 Hz from this process with a
-unique, increasing speed each (1.00, 1.01, ... m/s), and timestamps (CLOCK_MONOTONIC, shared
-by all processes) the publish and the first command frame on the bus that carries that speed
-or a newer one (the bridge frames the latest command; one overtaken before the next frame is
-not sent itself). Two
-phases of --seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id
-0x6F0; from can-utils' `cangen` where installed, else from a thread of this process, which
-costs this process CPU). The foreign frames reported are the ones counted on the bus, and the
-bridge's CPU time per phase is read from /proc.
+Starts `vmpc_can_bridge` as its own process on CHANNEL (default vcan0) with its
+`thread_priority` parameter at --thread-priority (SCHED_FIFO priority of its threads, 0: the
+normal policy; default the node's, 50), plays the MCU (feedback frames at 50 Hz, so the bridge
+tracks), publishes commands at 50 Hz from this process with a unique, increasing speed each
+(1.00, 1.01, ... m/s), and timestamps (CLOCK_MONOTONIC, shared by all processes) the publish
+and the first command frame on the bus that carries that speed or a newer one (the bridge
+frames the latest command; one overtaken before the next frame is not sent itself). A frame's
+time is the kernel's stamp (taken in the bridge's send call on a vcan; CLOCK_REALTIME, moved
+onto the monotonic clock by the offset between the two measured when the bench's bus opens),
+so that this process's own receiving thread does not enter the latency. Two phases of
+--seconds each: a quiet bus, then --foreign-rate frames/s of foreign traffic (id 0x6F0; from
+can-utils' `cangen` where installed, else from a thread of this process, which costs this
+process CPU). With --busy N the two phases run again with N CPU-bound processes beside the
+bridge (each a plain shell loop, `while :; do :; done`, at the normal policy; started before
+those phases and ended by their PIDs after them): a busy host. --bench-priority P puts this
+process's own threads (the MCU's and the controller's stand-ins: on the chassis the MCU is
+hardware that no host load delays, the controller runs at SCHED_FIFO) at SCHED_FIFO P, and
+so the foreign traffic's generator (the other ECUs); the loops keep the normal policy.
+The foreign frames reported are the ones counted on the bus, and the CPU time per phase of the
+bridge and of the loops is read from /proc; so are the scheduling policies of the bridge's
+threads (the priority in force: a refused priority leaves them at the normal policy, and the
+bridge's WARN is printed).
 Prints per phase the latency's median, p99 and max, the command frames' rate and largest gap
 (the kernel's receive stamps; the DBC's period is 20 ms, the MCU stops after 100 ms without a
-frame), and JSON with --json.
+frame), and JSON with --json (a list of the phases, each a Phase's fields).
 
 Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
 a VM where the kernel has none). Without it: exit 2 with the reason.
@@ -35,9 +47,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vmpc_ros.can.foreign import ForeignFrameCounter
+from vmpc_ros.ros.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, apply_fifo, thread_policies
+from vmpc_ros.tools.cli import fail
 
 PROG = "vmpc-can-bench"
 FOREIGN_ID = 0x6F0
+RATE = 50.0              # commands per second
+MAX_RAW = 4000           # the DBC's SpeedTarget range: 0..40 m/s in 0.01 m/s
+MAX_COMMAND_TIME = 60.0  # s: the phases' commands in all (1.00 m/s + 0.01 per command, with
+#                          the warm-up's, stay below 40 m/s)
+MAX_BUSY = 8
+BUSY_LOOP = ["sh", "-c", "while :; do :; done"]   # a plain CPU loop, no system calls
 
 
 @dataclass(frozen=True)
@@ -53,6 +73,14 @@ class Phase:
     bridge_cpu: float        # s of CPU time the bridge process used during the phase
     frame_rate: float        # command frames per second on the wire
     max_frame_gap: float     # s: the largest gap between two command frames (kernel stamps)
+    busy: int = 0            # CPU-bound processes beside the bridge during the phase
+    busy_cpu: float = 0.0    # s of CPU time they used during the phase, all together
+    thread_priority: int = DEFAULT_PRIORITY  # the bridge's thread_priority parameter
+    bridge_priority: int = 0      # the SCHED_FIFO priority its threads ran at (0: normal)
+    bridge_fifo_threads: int = 0  # how many of its threads ran at SCHED_FIFO ...
+    bridge_threads: int = 0       # ... of all its threads (at the phase's end, /proc)
+    bench_priority: int = 0       # the SCHED_FIFO priority of this process's threads in force
+    bench_cpu: float = 0.0        # s of CPU time this process used during the phase
 
 
 def cpu_seconds(pid: int) -> float:
@@ -60,6 +88,13 @@ def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def fifo_threads(pid: int | str) -> tuple[int, int, int]:
+    """(highest SCHED_FIFO priority, threads at SCHED_FIFO, all threads) of process `pid`."""
+    fifo = [prio for policy, prio in thread_policies(pid).values()
+            if policy == getattr(os, "SCHED_FIFO", -1)]
+    return max(fifo, default=0), len(fifo), len(thread_policies(pid))
 
 
 def _p99(values: list[float]) -> float:
@@ -83,7 +118,10 @@ class _Bus:
                                                      codec.heartbeat.frame_id,
                                                      codec.feedback.frame_id})
         self.codec = codec
-        # (monotonic at receipt, SpeedTarget raw, the kernel's receive stamp: CLOCK_REALTIME)
+        # the kernel's stamps are CLOCK_REALTIME; this moves them onto the monotonic clock (no
+        # time service steps the realtime clock in the test VM during a run)
+        self.offset = time.time() - time.monotonic()
+        # (the kernel's stamp on the monotonic clock, SpeedTarget raw, the kernel's stamp)
         self.frames: list[tuple[float, int, float]] = []
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=f, daemon=True)
@@ -112,8 +150,8 @@ class _Bus:
             msg = self.bus.recv(0.02)
             self.counter.drain()
             if msg is not None and msg.arbitration_id == command_id:
-                self.frames.append((time.monotonic(), int.from_bytes(msg.data[2:4], "little"),
-                                    msg.timestamp))
+                self.frames.append((msg.timestamp - self.offset,
+                                    int.from_bytes(msg.data[2:4], "little"), msg.timestamp))
 
     @property
     def foreign_seen(self) -> int:
@@ -136,7 +174,7 @@ class _Bus:
 
 
 class _Commands:
-    """This process's command publisher: 50 Hz, each with a unique, increasing speed (1.00,
+    """This process's command publisher: RATE (50 Hz), each with a unique, increasing speed (1.00,
     1.01, ... m/s, the frame's raw SpeedTarget 100, 101, ...), each send time recorded."""
 
     def __init__(self, node, pub):
@@ -153,7 +191,7 @@ class _Commands:
         t0 = time.monotonic()
         t_next = t0
         while time.monotonic() < t0 + duration:
-            t_next += 0.02
+            t_next += 1.0 / RATE
             time.sleep(max(0.0, t_next - time.monotonic()))
             raw = 100 + self.k                 # 1.00, 1.01, ... m/s: increasing, unique
             self.k += 1
@@ -164,8 +202,16 @@ class _Commands:
         return t0, time.monotonic()
 
 
-def _start_foreign(channel: str, rate: float, bus: _Bus):
-    """Foreign traffic at `rate` frames/s: (cangen process or None, thread or None, its stop
+def _with_priority(tid: int, priority: int) -> None:
+    """SCHED_FIFO at `priority` for thread or process `tid` (0: leave it at its policy)."""
+    if priority:
+        os.sched_setscheduler(tid, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                              os.sched_param(priority))
+
+
+def _start_foreign(channel: str, rate: float, bus: _Bus, priority: int = 0):
+    """Foreign traffic at `rate` frames/s, at SCHED_FIFO `priority` (the other ECUs on the
+    bus: no host load delays them): (cangen process or None, thread or None, its stop
     event)."""
     stop = threading.Event()
     thread = generator = None
@@ -177,9 +223,11 @@ def _start_foreign(channel: str, rate: float, bus: _Bus):
             ["cangen", channel, "-g", f"{1e3 * burst / rate:g}", "-c", str(burst),
              "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "i"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _with_priority(generator.pid, priority)
     elif rate > 0:
         thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
         thread.start()
+        _with_priority(thread.native_id, priority)
     return generator, thread, stop
 
 
@@ -192,14 +240,37 @@ def _stop_foreign(generator, thread, stop: threading.Event) -> None:
         generator.wait(5)
 
 
+def _start_busy(n: int) -> list[subprocess.Popen]:
+    """`n` CPU-bound processes (BUSY_LOOP; the normal policy: this process's SCHED_FIFO, if
+    any, is reset on fork)."""
+    return [subprocess.Popen(BUSY_LOOP, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL) for _ in range(n)]
+
+
+def _stop_busy(procs: list[subprocess.Popen]) -> None:
+    for proc in procs:   # each by its own PID
+        proc.kill()
+    for proc in procs:
+        proc.wait(5)
+
+
 def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
-           commands: _Commands, bridge) -> Phase:
-    """One phase: commands for `seconds` with `rate` foreign frames/s; the figures."""
-    foreign = _start_foreign(channel, rate, bus)
+           commands: _Commands, bridge, busy: list[subprocess.Popen], thread_priority: int,
+           bench_priority: int) -> Phase:
+    """One phase: commands for `seconds` with `rate` foreign frames/s and the `busy` loops
+    running; the figures."""
+    if commands.next_raw + (seconds + 1.0) * RATE > MAX_RAW:
+        raise RuntimeError(f"phase {name}: the commands' speeds would pass the DBC's 40 m/s "
+                           "(a warm-up that long?)")
+    foreign = _start_foreign(channel, rate, bus, bench_priority)
     n_before = bus.foreign_seen
-    cpu0 = cpu_seconds(bridge.pid)
+    cpu0, own0 = cpu_seconds(bridge.pid), cpu_seconds(os.getpid())
+    busy0 = sum(cpu_seconds(p.pid) for p in busy)
     t0, t1 = commands.publish_for(seconds)
     cpu = cpu_seconds(bridge.pid) - cpu0
+    bench_cpu = cpu_seconds(os.getpid()) - own0
+    busy_cpu = sum(cpu_seconds(p.pid) for p in busy) - busy0
+    bridge_priority, n_fifo, n_threads = fifo_threads(bridge.pid)
     _stop_foreign(*foreign)
     time.sleep(0.1)
     foreign_frames = bus.foreign_seen - n_before
@@ -213,20 +284,34 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
         if t_frame is not None:
             latencies.append(t_frame - t)
     if not latencies:
-        raise RuntimeError(f"no command frame matched in phase {name}")
+        speeds = [r for tf, r, _ in frames if t0 <= tf <= t1]
+        raise RuntimeError(
+            f"no command frame matched in phase {name}: {len(speeds)} command frames in it"
+            + (f", SpeedTarget raw {min(speeds)}-{max(speeds)}" if speeds else "")
+            + (f" for commands {window[0][1]}-{window[-1][1]}" if window else ""))
     stamps = [ts for tf, _, ts in frames if t0 <= tf <= t1]
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
     frame_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     return Phase(name, rate, len(window), len(latencies), statistics.median(latencies),
                  _p99(latencies), max(latencies), foreign_frames, cpu, frame_rate,
-                 max(gaps, default=float("nan")))
+                 max(gaps, default=float("nan")), len(busy), busy_cpu, thread_priority,
+                 bridge_priority, n_fifo, n_threads, bench_priority, bench_cpu)
 
 
-def _start_bridge(channel: str, log):
+def _start_bridge(channel: str, thread_priority: int, log):
     exe = Path(sys.executable).parent / "vmpc_can_bridge"
     return subprocess.Popen([str(exe), "--ros-args", "-p", f"channel:={channel}",
-                             "-p", "max_speed:=40.0"], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
+                             "-p", "max_speed:=40.0", "-p", f"thread_priority:={thread_priority}"],
+                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def scheduling_warnings(log: Path) -> list[str]:
+    """The bridge's log lines about its thread_priority that are not INFO (a refusal's WARN)."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    return [line.strip() for line in lines if "thread_priority" in line and "INFO" not in line]
 
 
 def _stop_bridge(bridge) -> None:
@@ -238,8 +323,11 @@ def _stop_bridge(bridge) -> None:
 
 
 def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
-              startup_timeout: float = 120.0) -> list[Phase]:
-    """Both phases against a freshly started bridge; raises RuntimeError if it cannot run."""
+              thread_priority: int = DEFAULT_PRIORITY, busy: int = 0, bench_priority: int = 0,
+              startup_timeout: float = 120.0) -> tuple[list[Phase], str]:
+    """The phases against a freshly started bridge (quiet, foreign; with `busy` > 0 the two
+    again beside `busy` CPU loops) and the refusal of `bench_priority` ("" if none); raises
+    RuntimeError if it cannot run."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
@@ -251,7 +339,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
     codec = McuCodec(config_dir() / "mcu_chassis.dbc")
     bus = _Bus(channel, codec)
     log = (log_dir / "vmpc_can_bridge.log").open("w")
-    bridge = _start_bridge(channel, log)
+    bridge = _start_bridge(channel, thread_priority, log)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("can_bench", context=context)
@@ -259,6 +347,11 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
     executor.add_node(node)
     pub = node.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
     commands = _Commands(node, pub)
+    # after every thread of this process has started (rclpy's, the bus's); threads and
+    # processes started later begin at the normal policy (the loops), the foreign traffic's
+    # generator is given this priority when it starts
+    own = apply_fifo(bench_priority, reset_on_fork=True)
+    loops: list[subprocess.Popen] = []
     try:
         deadline = time.monotonic() + startup_timeout
         while pub.get_subscription_count() == 0:
@@ -273,9 +366,16 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
                 raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
             commands.publish_for(0.5)
         commands.publish_for(0.5)
-        return [_phase(name, rate, channel, seconds, bus, commands, bridge)
-                for name, rate in (("quiet", 0.0), ("foreign", foreign_rate))]
+        args = (channel, seconds, bus, commands, bridge)
+        phases = [_phase(name, rate, *args, [], thread_priority, own.priority)
+                  for name, rate in (("quiet", 0.0), ("foreign", foreign_rate))]
+        if busy:
+            loops = _start_busy(busy)
+            phases += [_phase(name, rate, *args, loops, thread_priority, own.priority)
+                       for name, rate in (("quiet_busy", 0.0), ("foreign_busy", foreign_rate))]
+        return phases, own.refusal
     finally:
+        _stop_busy(loops)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -291,33 +391,70 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each phase")
     parser.add_argument("--foreign-rate", type=float, default=1000.0,
                         help="foreign frames per second in the second phase")
+    parser.add_argument("--thread-priority", type=int, default=DEFAULT_PRIORITY, metavar="P",
+                        help="the bridge's thread_priority parameter (SCHED_FIFO priority of its "
+                             f"threads, 0: the normal policy; default {DEFAULT_PRIORITY}, the "
+                             "node's)")
+    parser.add_argument("--busy", type=int, default=0, metavar="N",
+                        help="run both phases again with N CPU-bound processes beside the "
+                             "bridge (default 0: no busy phases)")
+    parser.add_argument("--bench-priority", type=int, default=0, metavar="P",
+                        help="SCHED_FIFO priority of this process's threads (the MCU's and the "
+                             "controller's stand-ins; default 0: the normal policy)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     parser.add_argument("--log-dir", type=Path, default=Path("/tmp"),
                         help="where the bridge's log goes")
     args = parser.parse_args(argv)
-    if not 1.0 <= args.seconds <= 30.0:  # 50 Hz x (1 + 2 x 30) s of speeds up to 40 m/s
-        raise SystemExit(f"{PROG}: error: --seconds {args.seconds:g} is out of range [1, 30]")
+    if not 0 <= args.busy <= MAX_BUSY:
+        fail(PROG, f"--busy {args.busy} is out of range [0, {MAX_BUSY}]")
+    n_phases = 4 if args.busy else 2
+    # RATE x (warm-up + n_phases x seconds) commands, 0.01 m/s apart, stay below 40 m/s
+    top = MAX_COMMAND_TIME / n_phases
+    if not 1.0 <= args.seconds <= top:  # also refuses NaN
+        fail(PROG, f"--seconds {args.seconds:g} is out of range [1, {top:g}]"
+                   + (" with --busy (four phases)" if args.busy else ""))
     if not 1.0 <= args.foreign_rate <= 5000.0:
-        raise SystemExit(f"{PROG}: error: --foreign-rate {args.foreign_rate:g} is out of range "
-                         "[1, 5000]")
+        fail(PROG, f"--foreign-rate {args.foreign_rate:g} is out of range [1, 5000]")
+    for flag, value in (("--thread-priority", args.thread_priority),
+                        ("--bench-priority", args.bench_priority)):
+        if not 0 <= value <= MAX_PRIORITY:
+            fail(PROG, f"{flag} {value} is out of range [0, {MAX_PRIORITY}]")
     try:
         socket.if_nametoindex(args.channel)
     except OSError:
-        print(f"{PROG}: error: no CAN interface {args.channel!r} here (`make can-bench` runs "
-              "this on a vcan, in a VM where the kernel has none)", file=sys.stderr)
-        return 2
+        fail(PROG, f"no CAN interface {args.channel!r} here (`make can-bench` runs this on a "
+                   "vcan, in a VM where the kernel has none)")
     try:
-        phases = run_bench(args.channel, args.seconds, args.foreign_rate, args.log_dir)
+        phases, refusal = run_bench(args.channel, args.seconds, args.foreign_rate,
+                                    args.log_dir, args.thread_priority, args.busy,
+                                    args.bench_priority)
     except (RuntimeError, OSError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        fail(PROG, str(exc))
+    first = phases[0]
+    print(f"{PROG}: {os.cpu_count()} CPUs here; the bridge's thread_priority "
+          f"{args.thread_priority}: its threads at "
+          + (f"SCHED_FIFO {first.bridge_priority} ({first.bridge_fifo_threads} of "
+             f"{first.bridge_threads})" if first.bridge_fifo_threads else
+             f"the normal policy (all {first.bridge_threads})")
+          + "; this process's threads at "
+          + (f"SCHED_FIFO {first.bench_priority}" if first.bench_priority else "the normal policy")
+          + (f" (--bench-priority {args.bench_priority} refused: {refusal})" if refusal else ""))
+    for line in scheduling_warnings(args.log_dir / "vmpc_can_bridge.log"):
+        print(f"{PROG}: the bridge logged: {line}")
     for p in phases:
-        print(f"{p.name:8s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
+        busy = (f"; {p.busy} busy loops: {p.busy_cpu / args.seconds * 100:.0f} % of a core"
+                if p.busy else "")
+        print(f"{p.name:12s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
               f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
               f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames "
               f"counted = {p.foreign_frames / args.seconds:.0f}/s); bridge CPU "
-              f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core; command frames "
-              f"{p.frame_rate:.1f}/s, largest gap {p.max_frame_gap * 1e3:.1f} ms")
+              f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core, the bench's "
+              f"{p.bench_cpu / args.seconds * 100:.0f} %; command frames "
+              f"{p.frame_rate:.1f}/s, largest gap {p.max_frame_gap * 1e3:.1f} ms{busy}")
+        if (p.bridge_priority, p.bridge_fifo_threads) != (first.bridge_priority,
+                                                          first.bridge_fifo_threads):
+            print(f"{PROG}: note: in phase {p.name} {p.bridge_fifo_threads} of the bridge's "
+                  f"{p.bridge_threads} threads at SCHED_FIFO {p.bridge_priority}")
     if args.json:
         args.json.write_text(json.dumps([asdict(p) for p in phases], indent=2) + "\n")
     return 0
