@@ -113,3 +113,33 @@ def test_scheduling_warnings_are_the_refusal_lines(tmp_path):
     assert can_bench.scheduling_warnings(log) == refused.lines
     assert "thread_priority 50: SCHED_FIFO priority 50 refused" in refused.lines[0]
     assert can_bench.scheduling_warnings(tmp_path / "missing.log") == []
+
+
+def test_match_takes_the_first_frame_after_the_publish_with_that_speed_or_newer():
+    """Commands at 50 Hz (raw 100, 101, ...) and frames by hand: each command's latency is the
+    stamp of the first later frame whose speed is at least its own (closed form below); a
+    frame before the publish, or one with an older speed, does not count; the last 50 ms of
+    commands are left out; the phase's frames are those stamped in [t0, t1]."""
+    sent = [(10.0 + 0.02 * k, 100 + k) for k in range(6)]     # 10.00 .. 10.10 s
+    frames = [
+        (9.99, 100, 0.0, False),     # before every publish: matches nothing
+        (10.005, 100, 0.0, False),   # command 0: 5 ms
+        (10.021, 100, 0.0, False),   # an old speed after command 1's publish: not its frame
+        (10.030, 102, 0.0, False),   # command 1: 10 ms (a newer speed: 1 was overtaken)
+        (10.047, 102, 0.0, False),   # command 2 (published 10.04): 7 ms
+        (10.065, 104, 0.0, False),   # command 3 (10.06): 5 ms (4 overtook it)
+        (10.200, 0, 0.0, True),      # a stop frame after t1
+    ]
+    # the frames out of order: match sorts them by their stamps
+    window, latencies, in_phase = can_bench.match(sent, list(reversed(frames)), 10.0, 10.12)
+    assert [raw for _, raw in window] == [100, 101, 102, 103]   # 10.08, 10.10 > t1 - 50 ms
+    assert latencies == pytest.approx([0.005, 0.010, 0.007, 0.005])
+    assert [f[0] for f in in_phase] == [10.005, 10.021, 10.030, 10.047, 10.065]
+
+
+def test_match_without_a_framed_command():
+    """Only stop frames (speed 0) after the commands: no latency, the frames still counted."""
+    sent = [(1.0 + 0.02 * k, 500 + k) for k in range(10)]
+    frames = [(1.0 + 0.02 * k + 0.001, 0, 0.0, True) for k in range(10)]
+    window, latencies, in_phase = can_bench.match(sent, frames, 1.0, 1.2)
+    assert len(window) == 8 and latencies == [] and len(in_phase) == 10

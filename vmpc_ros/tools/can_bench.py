@@ -22,9 +22,11 @@ The foreign frames reported are the ones counted on the bus, and the CPU time pe
 bridge and of the loops is read from /proc; so are the scheduling policies of the bridge's
 threads (the priority in force: a refused priority leaves them at the normal policy, and the
 bridge's WARN is printed).
-Prints per phase the latency's median, p99 and max, the command frames' rate and largest gap
-(the kernel's receive stamps; the DBC's period is 20 ms, the MCU stops after 100 ms without a
-frame), and JSON with --json (a list of the phases, each a Phase's fields).
+Prints per phase the latency's median, p99 and max (NaN in a phase that framed no command),
+the command frames' rate and largest gap (the kernel's receive stamps; the DBC's period is
+20 ms, the MCU stops after 100 ms without a frame) and how many were stop frames (StopRequest:
+the bridge's command or feedback timeout ran out), and JSON with --json (a list of the phases,
+each a Phase's fields).
 
 Needs the CAN interface in this network namespace: `make can-bench` provides one (a vcan, in
 a VM where the kernel has none). Without it: exit 2 with the reason.
@@ -33,6 +35,7 @@ a VM where the kernel has none). Without it: exit 2 with the reason.
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import os
 import shutil
@@ -57,6 +60,7 @@ MAX_RAW = 4000           # the DBC's SpeedTarget range: 0..40 m/s in 0.01 m/s
 MAX_COMMAND_TIME = 60.0  # s: the phases' commands in all (1.00 m/s + 0.01 per command, with
 #                          the warm-up's, stay below 40 m/s)
 MAX_BUSY = 8
+STOP_REQUEST = 0b100     # the command frame's StopRequest bit in byte 4 (config/mcu_chassis.dbc)
 BUSY_LOOP = ["sh", "-c", "while :; do :; done"]   # a plain CPU loop, no system calls
 
 
@@ -81,6 +85,8 @@ class Phase:
     bridge_threads: int = 0       # ... of all its threads (at the phase's end, /proc)
     bench_priority: int = 0       # the SCHED_FIFO priority of this process's threads in force
     bench_cpu: float = 0.0        # s of CPU time this process used during the phase
+    stop_frames: int = 0          # command frames with StopRequest set (the bridge's command
+    #                               or feedback timeout: the MCU brakes)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -121,8 +127,9 @@ class _Bus:
         # the kernel's stamps are CLOCK_REALTIME; this moves them onto the monotonic clock (no
         # time service steps the realtime clock in the test VM during a run)
         self.offset = time.time() - time.monotonic()
-        # (the kernel's stamp on the monotonic clock, SpeedTarget raw, the kernel's stamp)
-        self.frames: list[tuple[float, int, float]] = []
+        # (the kernel's stamp on the monotonic clock, SpeedTarget raw, the kernel's stamp,
+        # StopRequest)
+        self.frames: list[tuple[float, int, float, bool]] = []
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=f, daemon=True)
                          for f in (self._mcu, self._listen)]
@@ -151,7 +158,8 @@ class _Bus:
             self.counter.drain()
             if msg is not None and msg.arbitration_id == command_id:
                 self.frames.append((msg.timestamp - self.offset,
-                                    int.from_bytes(msg.data[2:4], "little"), msg.timestamp))
+                                    int.from_bytes(msg.data[2:4], "little"), msg.timestamp,
+                                    bool(msg.data[4] & STOP_REQUEST)))
 
     @property
     def foreign_seen(self) -> int:
@@ -240,6 +248,26 @@ def _stop_foreign(generator, thread, stop: threading.Event) -> None:
         generator.wait(5)
 
 
+def match(sent: list[tuple[float, int]], frames: list[tuple[float, int, float, bool]],
+          t0: float, t1: float):
+    """The commands published in [t0, t1 - 50 ms] (`sent`: (monotonic time, raw speed)), the
+    latency of each that a frame carried, and the frames stamped in [t0, t1] (`frames`: the
+    bus's tuples, the kernel's stamp on the monotonic clock first). A command's frame is the
+    first one after its publish that carries its speed or a higher one (a command that a newer
+    one overtook before the next frame is never framed itself); the last 50 ms of commands are
+    left out (their frames may come after t1)."""
+    frames = sorted(frames)   # by the kernel's stamps (a socket's are in order anyway)
+    times = [f[0] for f in frames]
+    window = [(t, raw) for t, raw in sent if t0 <= t <= t1 - 0.05]
+    latencies = []
+    for t, raw in window:
+        t_frame = next((tf for tf, r, _, _ in frames[bisect.bisect_left(times, t):]
+                        if r >= raw), None)
+        if t_frame is not None:
+            latencies.append(t_frame - t)
+    return window, latencies, frames[bisect.bisect_left(times, t0):bisect.bisect_right(times, t1)]
+
+
 def _start_busy(n: int) -> list[subprocess.Popen]:
     """`n` CPU-bound processes (BUSY_LOOP; the normal policy: this process's SCHED_FIFO, if
     any, is reset on fork)."""
@@ -274,28 +302,17 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
     _stop_foreign(*foreign)
     time.sleep(0.1)
     foreign_frames = bus.foreign_seen - n_before
-    frames = list(bus.frames)
-    latencies = []
-    window = [(t, raw) for t, raw in commands.sent if t0 <= t <= t1 - 0.05]
-    for t, raw in window:
-        # the first frame that carries this command or a newer one (a command that a
-        # newer one overtook before the next frame is never framed itself)
-        t_frame = next((tf for tf, r, _ in frames if r >= raw and tf >= t), None)
-        if t_frame is not None:
-            latencies.append(t_frame - t)
-    if not latencies:
-        speeds = [r for tf, r, _ in frames if t0 <= tf <= t1]
-        raise RuntimeError(
-            f"no command frame matched in phase {name}: {len(speeds)} command frames in it"
-            + (f", SpeedTarget raw {min(speeds)}-{max(speeds)}" if speeds else "")
-            + (f" for commands {window[0][1]}-{window[-1][1]}" if window else ""))
-    stamps = [ts for tf, _, ts in frames if t0 <= tf <= t1]
+    window, latencies, in_phase = match(commands.sent, bus.frames, t0, t1)
+    stamps = [ts for _, _, ts, _ in in_phase]
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
     frame_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
-    return Phase(name, rate, len(window), len(latencies), statistics.median(latencies),
-                 _p99(latencies), max(latencies), foreign_frames, cpu, frame_rate,
-                 max(gaps, default=float("nan")), len(busy), busy_cpu, thread_priority,
-                 bridge_priority, n_fifo, n_threads, bench_priority, bench_cpu)
+    nan = float("nan")   # no command framed in the phase: no latency
+    return Phase(name, rate, len(window), len(latencies),
+                 statistics.median(latencies) if latencies else nan,
+                 _p99(latencies) if latencies else nan, max(latencies, default=nan),
+                 foreign_frames, cpu, frame_rate, max(gaps, default=nan), len(busy), busy_cpu,
+                 thread_priority, bridge_priority, n_fifo, n_threads, bench_priority, bench_cpu,
+                 sum(stop for *_, stop in in_phase))
 
 
 def _start_bridge(channel: str, thread_priority: int, log):
@@ -361,7 +378,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         # warm-up: until the bridge frames the commands (it tracks once it has both the MCU's
         # feedback and a command)
         first = commands.next_raw
-        while not any(r >= first for _, r, _ in bus.frames):
+        while not any(r >= first for _, r, _, _ in bus.frames):
             if bridge.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
             commands.publish_for(0.5)
@@ -444,13 +461,15 @@ def main(argv: list[str] | None = None) -> int:
     for p in phases:
         busy = (f"; {p.busy} busy loops: {p.busy_cpu / args.seconds * 100:.0f} % of a core"
                 if p.busy else "")
-        print(f"{p.name:12s} foreign {p.foreign_rate:6.0f} frames/s: command-to-frame median "
-              f"{p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, max {p.max * 1e3:.3f} ms "
+        latency = (f"command-to-frame median {p.median * 1e3:.3f} ms, p99 {p.p99 * 1e3:.3f} ms, "
+                   f"max {p.max * 1e3:.3f} ms" if p.matched else "no command framed")
+        print(f"{p.name:12s} foreign {p.foreign_rate:6.0f} frames/s: {latency} "
               f"({p.matched}/{p.commands} commands matched, {p.foreign_frames} foreign frames "
               f"counted = {p.foreign_frames / args.seconds:.0f}/s); bridge CPU "
               f"{p.bridge_cpu / args.seconds * 100:.1f} % of a core, the bench's "
               f"{p.bench_cpu / args.seconds * 100:.0f} %; command frames "
-              f"{p.frame_rate:.1f}/s, largest gap {p.max_frame_gap * 1e3:.1f} ms{busy}")
+              f"{p.frame_rate:.1f}/s, largest gap {p.max_frame_gap * 1e3:.1f} ms, "
+              f"{p.stop_frames} stop frames{busy}")
         if (p.bridge_priority, p.bridge_fifo_threads) != (first.bridge_priority,
                                                           first.bridge_fifo_threads):
             print(f"{PROG}: note: in phase {p.name} {p.bridge_fifo_threads} of the bridge's "
