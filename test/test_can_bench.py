@@ -34,6 +34,8 @@ def run(*args):
     (["--seconds", "31"], "--seconds 31 is out of range [1, 30]"),
     (["--seconds", "nan"], "--seconds nan is out of range [1, 30]"),
     (["--foreign-rate", "0"], "--foreign-rate 0 is out of range [1, 5000]"),
+    (["--scale", "0.5"], "--scale 0.5 is out of range [1, 10]"),
+    (["--scale", "11"], "--scale 11 is out of range [1, 10]"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, words):
     proc = run(*args)
@@ -46,7 +48,7 @@ def test_the_ranges_ends_are_accepted():
     """Every flag at the end of its range passes the checks: the error is then the missing
     interface's (the last check before the bench starts)."""
     proc = run("--thread-priority", "99", "--bench-priority", "0", "--busy", "8",
-               "--seconds", "15")
+               "--seconds", "15", "--scale", "10")
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"vmpc-can-bench: error: no CAN interface '{NO_CAN}' here")

@@ -18,6 +18,10 @@ those phases and ended by their PIDs after them): a busy host. --bench-priority 
 process's own threads (the MCU's and the controller's stand-ins: on the chassis the MCU is
 hardware that no host load delays, the controller runs at SCHED_FIFO) at SCHED_FIFO P, and
 so the foreign traffic's generator (the other ECUs); the loops keep the normal policy.
+--scale K runs the bus in slow motion, as test/vcan does for an emulated host that cannot keep
+the DBC's 20 ms: the bridge's command and heartbeat periods and its command, feedback and
+enable timeouts, and this process's command and feedback periods, are K times the DBC's and
+the bridge's defaults (the latencies are then to be read against a period of K x 20 ms).
 The foreign frames reported are the ones counted on the bus, and the CPU time per phase of the
 bridge and of the loops is read from /proc; so are the scheduling policies of the bridge's
 threads (the priority in force: a refused priority leaves them at the normal policy, and the
@@ -55,7 +59,12 @@ from vmpc_ros.tools.cli import fail
 
 PROG = "vmpc-can-bench"
 FOREIGN_ID = 0x6F0
-RATE = 50.0              # commands per second
+RATE = 50.0              # commands (and the MCU's feedback frames) per second at --scale 1
+# --scale K: these CAN times of the bridge x K (its defaults; the DBC's periods: command frame
+# 20 ms, heartbeat 100 ms)
+SCALED_BRIDGE_TIMES = {"command_period": 0.02, "heartbeat_period": 0.1, "command_timeout": 0.2,
+                       "feedback_timeout": 0.1, "enable_timeout": 0.5}
+MAX_SCALE = 10.0         # enable_timeout's range ends at 5 s
 MAX_RAW = 4000           # the DBC's SpeedTarget range: 0..40 m/s in 0.01 m/s
 MAX_COMMAND_TIME = 60.0  # s: the phases' commands in all (1.00 m/s + 0.01 per command, with
 #                          the warm-up's, stay below 40 m/s)
@@ -87,6 +96,7 @@ class Phase:
     bench_cpu: float = 0.0        # s of CPU time this process used during the phase
     stop_frames: int = 0          # command frames with StopRequest set (the bridge's command
     #                               or feedback timeout: the MCU brakes)
+    scale: float = 1.0            # the CAN times' factor (--scale)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -112,8 +122,9 @@ class _Bus:
     """The bench's own python-can socketcan bus: the MCU's feedback and the foreign traffic
     out, the bridge's command frames in (timestamped at receipt)."""
 
-    def __init__(self, channel: str, codec):
+    def __init__(self, channel: str, codec, period: float):
         import can
+        self.period = period   # s between two feedback frames
         self.can = can
         # kernel filter: only the command frames reach this process in Python; the foreign
         # frames on the bus are counted by a raw socket in batches
@@ -139,7 +150,7 @@ class _Bus:
     def _mcu(self):
         from vmpc_ros.can.codec import McuFeedback
         n = 0
-        while not self._stop.wait(0.02):
+        while not self._stop.wait(self.period):
             frame = self.codec.encode_feedback(McuFeedback(0.0, 1.0, "auto", True, True, (), n), n)
             self._send(frame.arbitration_id, frame.data)
             n += 1
@@ -182,11 +193,12 @@ class _Bus:
 
 
 class _Commands:
-    """This process's command publisher: RATE (50 Hz), each with a unique, increasing speed (1.00,
-    1.01, ... m/s, the frame's raw SpeedTarget 100, 101, ...), each send time recorded."""
+    """This process's command publisher: one every `period` (1 / RATE, 50 Hz, at --scale 1),
+    each with a unique, increasing speed (1.00, 1.01, ... m/s, the frame's raw SpeedTarget 100,
+    101, ...), each send time recorded."""
 
-    def __init__(self, node, pub):
-        self.node, self.pub = node, pub
+    def __init__(self, node, pub, period: float):
+        self.node, self.pub, self.period = node, pub, period
         self.sent: list[tuple[float, int]] = []   # (monotonic at publish, raw speed)
         self.k = 0
 
@@ -199,7 +211,7 @@ class _Commands:
         t0 = time.monotonic()
         t_next = t0
         while time.monotonic() < t0 + duration:
-            t_next += 1.0 / RATE
+            t_next += self.period
             time.sleep(max(0.0, t_next - time.monotonic()))
             raw = 100 + self.k                 # 1.00, 1.01, ... m/s: increasing, unique
             self.k += 1
@@ -287,7 +299,7 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
            bench_priority: int) -> Phase:
     """One phase: commands for `seconds` with `rate` foreign frames/s and the `busy` loops
     running; the figures."""
-    if commands.next_raw + (seconds + 1.0) * RATE > MAX_RAW:
+    if commands.next_raw + (seconds + 1.0) / commands.period > MAX_RAW:
         raise RuntimeError(f"phase {name}: the commands' speeds would pass the DBC's 40 m/s "
                            "(a warm-up that long?)")
     foreign = _start_foreign(channel, rate, bus, bench_priority)
@@ -312,13 +324,15 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
                  _p99(latencies) if latencies else nan, max(latencies, default=nan),
                  foreign_frames, cpu, frame_rate, max(gaps, default=nan), len(busy), busy_cpu,
                  thread_priority, bridge_priority, n_fifo, n_threads, bench_priority, bench_cpu,
-                 sum(stop for *_, stop in in_phase))
+                 sum(stop for *_, stop in in_phase), commands.period * RATE)
 
 
-def _start_bridge(channel: str, thread_priority: int, log):
+def _start_bridge(channel: str, thread_priority: int, scale: float, log):
     exe = Path(sys.executable).parent / "vmpc_can_bridge"
-    return subprocess.Popen([str(exe), "--ros-args", "-p", f"channel:={channel}",
-                             "-p", "max_speed:=40.0", "-p", f"thread_priority:={thread_priority}"],
+    params = [f"channel:={channel}", "max_speed:=40.0", f"thread_priority:={thread_priority}"]
+    if scale != 1.0:
+        params += [f"{k}:={v * scale:g}" for k, v in SCALED_BRIDGE_TIMES.items()]
+    return subprocess.Popen([str(exe), "--ros-args", *(a for p in params for a in ("-p", p))],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
@@ -341,7 +355,7 @@ def _stop_bridge(bridge) -> None:
 
 def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
               thread_priority: int = DEFAULT_PRIORITY, busy: int = 0, bench_priority: int = 0,
-              startup_timeout: float = 120.0) -> tuple[list[Phase], str]:
+              scale: float = 1.0, startup_timeout: float = 120.0) -> tuple[list[Phase], str]:
     """The phases against a freshly started bridge (quiet, foreign; with `busy` > 0 the two
     again beside `busy` CPU loops) and the refusal of `bench_priority` ("" if none); raises
     RuntimeError if it cannot run."""
@@ -354,16 +368,16 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
     from vmpc_ros.ros import interfaces as ifc
 
     codec = McuCodec(config_dir() / "mcu_chassis.dbc")
-    bus = _Bus(channel, codec)
+    bus = _Bus(channel, codec, scale / RATE)
     log = (log_dir / "vmpc_can_bridge.log").open("w")
-    bridge = _start_bridge(channel, thread_priority, log)
+    bridge = _start_bridge(channel, thread_priority, scale, log)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("can_bench", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     pub = node.create_publisher(JointState, ifc.TOPIC_COMMAND, ifc.QOS_DEFAULT)
-    commands = _Commands(node, pub)
+    commands = _Commands(node, pub, scale / RATE)
     # after every thread of this process has started (rclpy's, the bus's); threads and
     # processes started later begin at the normal policy (the loops), the foreign traffic's
     # generator is given this priority when it starts
@@ -418,6 +432,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bench-priority", type=int, default=0, metavar="P",
                         help="SCHED_FIFO priority of this process's threads (the MCU's and the "
                              "controller's stand-ins; default 0: the normal policy)")
+    parser.add_argument("--scale", type=float, default=1.0, metavar="K",
+                        help="every CAN time x K: the bridge's command and heartbeat periods "
+                             "and timeouts, this process's command and feedback periods (slow "
+                             f"motion for a slow, emulated host; [1, {MAX_SCALE:g}], default 1)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     parser.add_argument("--log-dir", type=Path, default=Path("/tmp"),
                         help="where the bridge's log goes")
@@ -430,6 +448,8 @@ def main(argv: list[str] | None = None) -> int:
     if not 1.0 <= args.seconds <= top:  # also refuses NaN
         fail(PROG, f"--seconds {args.seconds:g} is out of range [1, {top:g}]"
                    + (" with --busy (four phases)" if args.busy else ""))
+    if not 1.0 <= args.scale <= MAX_SCALE:
+        fail(PROG, f"--scale {args.scale:g} is out of range [1, {MAX_SCALE:g}]")
     if not 1.0 <= args.foreign_rate <= 5000.0:
         fail(PROG, f"--foreign-rate {args.foreign_rate:g} is out of range [1, 5000]")
     for flag, value in (("--thread-priority", args.thread_priority),
@@ -444,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         phases, refusal = run_bench(args.channel, args.seconds, args.foreign_rate,
                                     args.log_dir, args.thread_priority, args.busy,
-                                    args.bench_priority)
+                                    args.bench_priority, args.scale)
     except (RuntimeError, OSError) as exc:
         fail(PROG, str(exc))
     first = phases[0]
@@ -455,7 +475,10 @@ def main(argv: list[str] | None = None) -> int:
              f"the normal policy (all {first.bridge_threads})")
           + "; this process's threads at "
           + (f"SCHED_FIFO {first.bench_priority}" if first.bench_priority else "the normal policy")
-          + (f" (--bench-priority {args.bench_priority} refused: {refusal})" if refusal else ""))
+          + (f" (--bench-priority {args.bench_priority} refused: {refusal})" if refusal else "")
+          + (f"; every CAN time x {args.scale:g} (command period "
+             f"{SCALED_BRIDGE_TIMES['command_period'] * args.scale * 1e3:g} ms)"
+             if args.scale != 1.0 else ""))
     for line in scheduling_warnings(args.log_dir / "vmpc_can_bridge.log"):
         print(f"{PROG}: the bridge logged: {line}")
     for p in phases:
