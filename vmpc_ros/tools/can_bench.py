@@ -355,7 +355,7 @@ def _stop_bridge(bridge) -> None:
 
 def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
               thread_priority: int = DEFAULT_PRIORITY, busy: int = 0, bench_priority: int = 0,
-              scale: float = 1.0, startup_timeout: float = 120.0) -> tuple[list[Phase], str]:
+              scale: float = 1.0, startup_timeout: float = 300.0) -> tuple[list[Phase], str]:
     """The phases against a freshly started bridge (quiet, foreign; with `busy` > 0 the two
     again beside `busy` CPU loops) and the refusal of `bench_priority` ("" if none); raises
     RuntimeError if it cannot run."""
@@ -384,6 +384,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
     own = apply_fifo(bench_priority, reset_on_fork=True)
     loops: list[subprocess.Popen] = []
     try:
+        # a wait, not a bound: a bridge starts in 60-160 s in the emulated VM on a busy host
         deadline = time.monotonic() + startup_timeout
         while pub.get_subscription_count() == 0:
             if bridge.poll() is not None or time.monotonic() > deadline:
