@@ -331,7 +331,8 @@ def _start_bridge(channel: str, thread_priority: int, scale: float, log):
     exe = Path(sys.executable).parent / "vmpc_can_bridge"
     params = [f"channel:={channel}", "max_speed:=40.0", f"thread_priority:={thread_priority}"]
     if scale != 1.0:
-        params += [f"{k}:={v * scale:g}" for k, v in SCALED_BRIDGE_TIMES.items()]
+        # repr of a float: "1.0", never "1" (ROS would take that for an integer parameter)
+        params += [f"{k}:={round(v * scale, 9)!r}" for k, v in SCALED_BRIDGE_TIMES.items()]
     return subprocess.Popen([str(exe), "--ros-args", *(a for p in params for a in ("-p", p))],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
@@ -343,6 +344,18 @@ def scheduling_warnings(log: Path) -> list[str]:
     except OSError:
         return []
     return [line.strip() for line in lines if "thread_priority" in line and "INFO" not in line]
+
+
+def _ended(bridge, log: str) -> str:
+    """Why the bridge is not there: its exit code and last log line, or its log's name."""
+    if bridge.poll() is None:
+        return f" in time (see {log})"
+    try:
+        lines = Path(log).read_text(errors="replace").strip().splitlines()
+    except OSError:
+        lines = []
+    return (f": it exited with code {bridge.returncode}"
+            + (f" ({log}: {lines[-1].strip()})" if lines else f" (see {log})"))
 
 
 def _stop_bridge(bridge) -> None:
@@ -388,14 +401,14 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         deadline = time.monotonic() + startup_timeout
         while pub.get_subscription_count() == 0:
             if bridge.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"the bridge did not come up (see {log.name})")
+                raise RuntimeError(f"the bridge did not come up{_ended(bridge, log.name)}")
             executor.spin_once(timeout_sec=0.1)
         # warm-up: until the bridge frames the commands (it tracks once it has both the MCU's
         # feedback and a command)
         first = commands.next_raw
         while not any(r >= first for _, r, _, _ in bus.frames):
             if bridge.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"the bridge did not start tracking (see {log.name})")
+                raise RuntimeError(f"the bridge did not start tracking{_ended(bridge, log.name)}")
             commands.publish_for(0.5)
         commands.publish_for(0.5)
         args = (channel, seconds, bus, commands, bridge)
