@@ -206,7 +206,9 @@ class _Commands:
     def next_raw(self) -> int:
         return 100 + self.k
 
-    def publish_for(self, duration: float) -> tuple[float, float]:
+    def publish_for(self, duration: float, fixed: bool = False) -> tuple[float, float]:
+        """Commands for `duration`, each a new speed, or (`fixed`: the warm-up, however long
+        it takes, uses up none of the speeds below the DBC's 40 m/s) all the current one."""
         from vmpc_ros.ros import interfaces as ifc
         t0 = time.monotonic()
         t_next = t0
@@ -214,7 +216,7 @@ class _Commands:
             t_next += self.period
             time.sleep(max(0.0, t_next - time.monotonic()))
             raw = 100 + self.k                 # 1.00, 1.01, ... m/s: increasing, unique
-            self.k += 1
+            self.k += 0 if fixed else 1
             msg = ifc.command_to_msg(ifc.Command(0.0, raw / 100.0),
                                      self.node.get_clock().now().to_msg())
             self.sent.append((time.monotonic(), raw))
@@ -300,8 +302,7 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
     """One phase: commands for `seconds` with `rate` foreign frames/s and the `busy` loops
     running; the figures."""
     if commands.next_raw + (seconds + 1.0) / commands.period > MAX_RAW:
-        raise RuntimeError(f"phase {name}: the commands' speeds would pass the DBC's 40 m/s "
-                           "(a warm-up that long?)")
+        raise RuntimeError(f"phase {name}: the commands' speeds would pass the DBC's 40 m/s")
     foreign = _start_foreign(channel, rate, bus, bench_priority)
     n_before = bus.foreign_seen
     cpu0, own0 = cpu_seconds(bridge.pid), cpu_seconds(os.getpid())
@@ -409,8 +410,9 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         while not any(r >= first for _, r, _, _ in bus.frames):
             if bridge.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the bridge did not start tracking{_ended(bridge, log.name)}")
-            commands.publish_for(0.5)
-        commands.publish_for(0.5)
+            commands.publish_for(0.5, fixed=True)
+        commands.publish_for(0.5, fixed=True)
+        commands.k += 1   # the phases' speeds: all above the warm-up's
         args = (channel, seconds, bus, commands, bridge)
         phases = [_phase(name, rate, *args, [], thread_priority, own.priority)
                   for name, rate in (("quiet", 0.0), ("foreign", foreign_rate))]
