@@ -108,9 +108,9 @@ def cpu_seconds(pid: int) -> float:
 
 def fifo_threads(pid: int | str) -> tuple[int, int, int]:
     """(highest SCHED_FIFO priority, threads at SCHED_FIFO, all threads) of process `pid`."""
-    fifo = [prio for policy, prio in thread_policies(pid).values()
-            if policy == getattr(os, "SCHED_FIFO", -1)]
-    return max(fifo, default=0), len(fifo), len(thread_policies(pid))
+    policies = thread_policies(pid)
+    fifo = [prio for policy, prio in policies.values() if policy == getattr(os, "SCHED_FIFO", -1)]
+    return max(fifo, default=0), len(fifo), len(policies)
 
 
 def _p99(values: list[float]) -> float:
@@ -120,7 +120,7 @@ def _p99(values: list[float]) -> float:
 
 class _Bus:
     """The bench's own python-can socketcan bus: the MCU's feedback and the foreign traffic
-    out, the bridge's command frames in (timestamped at receipt)."""
+    out, the bridge's command frames in (with the kernel's stamps)."""
 
     def __init__(self, channel: str, codec, period: float):
         import can
