@@ -303,6 +303,87 @@ def test_relinearize_after_the_command_or_at_the_next_tick_gives_the_same_comman
         assert all(abs(m - v) <= 0.01 * m + 0.101 for (_, m, _), v in zip(a[0], speeds))
 
 
+def _drive_actuated(ctl, speeds, call_relinearize):
+    """As _drive, through the node's order of calls on a vehicle with a steering lag, a dead
+    time and speed-dependent bounds: compensate_delays (an odometry 5 ms old), the preview (which
+    may change the band between the two), step; every 7th tick a NaN curvature (a fallback
+    before the model), a retune at tick 150."""
+    x, u, out = np.array([-0.8, 0.0, 0.0, 0.0]), 0.0, []
+    for k, v in enumerate(speeds):
+        if k == 150:
+            ctl.retune(weight_steer_increment=150.0)
+        x0, ahead = ctl.compensate_delays(x, v, 0.01, u, 0.005, 0.0)
+        n = len(ctl.preview_arc_lengths(v * ahead, v))
+        kappa = np.full(n, math.nan if k % 7 == 6 else 0.01)
+        r = ctl.step(x0, v, kappa, u)
+        if call_relinearize:
+            ctl.relinearize()
+        u = r.steer
+        x = 0.99 * x + np.array([0.0, 0.0, 0.02, 0.0]) * u
+        out.append((r.steer, r.model_speed, r.status))
+    return out
+
+
+def test_the_same_commands_with_an_actuator_delays_fallbacks_and_a_retune(
+        sedan_actuated, controller_file):
+    # the vehicle file as shipped (steering lag, speed-dependent bounds, which the steering
+    # reaches: 0.8 m off the path) with a dead time; the default controller's speed bands
+    vehicle = dataclasses.replace(sedan_actuated, steer_dead_time=0.04)
+    params = load_controller(controller_file)
+    speeds = np.concatenate((np.linspace(12.0, 30.0, 250), np.linspace(30.0, 12.0, 250)))
+    a = _drive_actuated(PathTrackingController(vehicle, params), speeds, True)
+    b = _drive_actuated(PathTrackingController(vehicle, params), speeds, False)
+    assert a == b
+    statuses = {st for _, _, st in a}
+    assert "invalid_curvature" in statuses and "solved" in statuses
+    bound = [abs(st) >= 0.999 * vehicle.steer_bounds_at(v)[0] for (st, _, _), v in zip(a, speeds)]
+    assert sum(bound) > 10  # the speed-dependent bound was reached on many ticks
+
+
+def test_a_fallback_after_a_left_build_limits_as_if_relinearize_had_run(
+        sedan_actuated, controller_file):
+    # the steering at the 25 m/s bound, then a tick at 26 m/s (its build left), then a NaN
+    # curvature: the fallback's hold is limited by the 26 m/s bounds with or without the call
+    def run(call):
+        ctl = PathTrackingController(sedan_actuated, load_controller(controller_file, "vmpc"))
+        x, u, n = np.array([-3.0, 0.0, 0.0, 0.0]), 0.0, 25
+        for v in [25.0] * 40 + [26.0]:
+            u = ctl.step(x, v, np.zeros(n), u).steer
+            if call:
+                ctl.relinearize()
+        r = ctl.step(x, 26.0, np.full(n, math.nan), u)
+        assert r.status == "invalid_curvature"
+        return u, r.steer
+    with_call, without = run(True), run(False)
+    assert with_call == without
+    u, held = with_call
+    angle, rate = sedan_actuated.steer_bounds_at(26.0)
+    assert u > angle > 0.0                      # the 25 m/s command is beyond the 26 m/s bound
+    assert held == pytest.approx(max(angle, u - rate * 0.02), abs=1e-12)  # moved back by rate
+
+
+def test_a_left_build_that_fails_is_dropped_alike_with_or_without_relinearize(
+        sedan, controller_file, monkeypatch):
+    # the build at 10.5 m/s fails (only that speed): dropped by relinearize() or at the next
+    # step's start alike; that step builds at its own speed
+    def run(call):
+        ctl = make(sedan, controller_file)
+        at_speed = ctl.dynamics.at_speed
+
+        def failing(v):
+            if v == 10.5:
+                raise np.linalg.LinAlgError("singular")
+            return at_speed(v)
+        monkeypatch.setattr(ctl.dynamics, "at_speed", failing)
+        ctl.step(ZERO, 10.0, np.zeros(25), 0.0)
+        ctl.step(ZERO, 10.5, np.zeros(25), 0.0)  # leaves the build at 10.5 m/s
+        if call:
+            assert not ctl.relinearize()
+        r = ctl.step(ZERO, 10.6, np.zeros(25), 0.0)
+        return r.status, r.model_speed, r.steer
+    assert run(True) == run(False) == ("solved", 10.6, run(True)[2])
+
+
 def test_a_failing_relinearize_never_raises_and_the_next_step_rebuilds(
         sedan, controller_file, monkeypatch):
     ctl = make(sedan, controller_file)

@@ -27,7 +27,7 @@ EXPECTED = {
     "vmpc_ros.evaluation.cluster.ClusterError": RuntimeError,
     "vmpc_ros.identification.actuator.ExcitationError": ValueError,
     "vmpc_ros.identification.actuator.IdentificationError": ValueError,
-    "vmpc_ros.loop.command_loop.PathRefused": ValueError,
+    "vmpc_ros.loop.prepared_path.PathRefused": ValueError,
     "vmpc_ros.maps.reference.RoadError": ValueError,
     "vmpc_ros.maps.route.MapError": ValueError,
     "vmpc_ros.nodes.chassis_sim.SetupError": RuntimeError,

@@ -41,10 +41,13 @@ build, and the build at its speed is left for `relinearize()`, which the caller 
 command is out (a caller that does not is served the same: the next tick's first use of the
 model builds it first). So the model a tick uses is the one of the speed of the tick that last
 crossed the tolerance: one tick's speed change later than with `before_solve`, which builds
-before the solve. A tick builds before its solve in both modes when there is no build (the
-first tick, after `retune` or a failed build), when the last step ran on another speed band's
-horizon (the band's matrices are as old as its last use), or when its speed moved by more than
-MAX_DEFERRED_SPEED_CHANGE (10 %) since the last build (a jump in the measured speed).
+before the solve (after ticks that did not reach the model, e.g. stops or fallbacks, up to
+MAX_DEFERRED_SPEED_CHANGE later). A tick builds before its solve in both modes when there is
+no build (the first tick, after `retune` or a failed build), when the last step ran on another
+speed band's horizon (the band's matrices are as old as its last use), or when its speed
+moved by more than MAX_DEFERRED_SPEED_CHANGE (10 %) since the last build (a jump in the
+measured speed). `rebuilds` may differ between the two kinds of caller by the builds that a
+retune made useless (diagnostics only).
 
 Every input is checked first; a bad input or a solver failure returns a status and the safe
 fallback (hold the previous steering, moved back inside the steering and rate limits), never an
@@ -404,6 +407,8 @@ class PathTrackingController:
         return d.A @ x0 + d.B1 * steer + d.W_per_curvature * curvature
 
     def reset(self, steer: float = 0.0) -> None:
+        """Start again from the steering command `steer` (the command history); the
+        linearization is kept."""
         self._last_steer = float(steer) if math.isfinite(steer) else 0.0
         self.history.reset(self._last_steer)
 
@@ -427,6 +432,9 @@ class PathTrackingController:
             elif kappa is None:
                 status = StepStatus.INVALID_CURVATURE
         if status is not None:
+            # the build left by the last tick first: the fallback's limits are the speed's
+            # bounds of the last build, whether or not the caller ran relinearize()
+            self.relinearize()
             return self._fallback(previous_steer, status, t0)
         v_model = max(speed, self.params.min_model_speed)
         try:
@@ -498,8 +506,7 @@ class PathTrackingController:
         re-linearization tolerance of its speed; beyond it, a build at `v_model` now
         (`before_solve`), or left for `relinearize()` when `ends_tick` (`after_command`,
         the module docstring's rules). A build left by the previous tick is done first."""
-        if self._pending_speed is not None:  # relinearize() was not called after the last tick
-            self._build(self._pending_speed)
+        self.relinearize()  # a build the last tick left when the caller did not run it
         pm, v_built = self._prediction, self._prediction_speed
         same_horizon = self._stepped_band == self._band  # the last step used these matrices
         if ends_tick:
