@@ -58,8 +58,9 @@ def test_busy_loops_burn_cpu_at_the_normal_policy_and_end_by_pid():
     """--busy's processes: each a CPU loop at SCHED_OTHER (their CPU time grows by about the
     wall time they run, bounded below by a tenth of it for a shared 2-core machine), gone once
     stopped (SIGKILL: exit code -9)."""
-    loops = can_bench._start_busy(2)
+    loops: list = []
     try:
+        can_bench._start_busy(2, loops)
         for p in loops:
             assert os.sched_getscheduler(p.pid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) \
                 == os.SCHED_OTHER
@@ -81,11 +82,12 @@ def test_busy_loops_burn_cpu_at_the_normal_policy_and_end_by_pid():
 def test_fifo_threads_of_a_normal_process():
     """A process at the normal policy (a child of the tests, which run at it): no thread at
     SCHED_FIFO, and every thread counted (the shell loop has one)."""
-    (loop,) = can_bench._start_busy(1)
+    loops: list = []
     try:
-        assert can_bench.fifo_threads(loop.pid) == (0, 0, 1)
+        can_bench._start_busy(1, loops)
+        assert can_bench.fifo_threads(loops[0].pid) == (0, 0, 1)
     finally:
-        can_bench._stop_busy([loop])
+        can_bench._stop_busy(loops)
 
 
 class _Logger:

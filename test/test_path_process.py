@@ -221,8 +221,9 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
     loop = CommandLoop(*load_configs("", "", "vmpc"))
     delivered = threading.Event()
     intake = PathIntakeProcess(loop.prepare_path, delivered.set, "/path", "/path_profile",
-                               "test_path_intake", "/", domain, start_timeout=timeout)
-    assert intake.restart_delay == 1.0
+                               "test_path_intake", "/", domain, start_timeout=timeout,
+                               restart_delay=5.0, restart_max_delay=5.0)
+    # (a 5 s backoff: read within it on a host that stalls this process for a second)
     with test_node(domain) as node:
         pub_path = node.create_publisher(PathMsg, "/path", ifc.QOS_LATCHED)
         pub_prof = node.create_publisher(PointCloud2, "/path_profile", ifc.QOS_LATCHED)
@@ -242,7 +243,7 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
             pid_then, restarts_then = intake.pid, intake.restarts
             assert timeout <= ended - spawned < timeout + 30.0, ended - spawned
             assert re.fullmatch(r"path intake process not up within 10 s; restart 1 in "
-                                r"(1\.0|0\.\d) s", failure), failure
+                                r"[0-5]\.\d s", failure), failure
             assert delivered.is_set()                     # the control thread is told
             assert not Path(f"/proc/{hung}").exists()     # killed and reaped
             # read in the backoff (no restart counted yet): no child, no pid
@@ -597,7 +598,8 @@ def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_th
     marker = tmp_path / "hung"
     monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
     rclpy.init(args=["--ros-args", "--params-file", str(CONFIG), "-p", "trigger:=timer",
-                     "-p", "path_intake_start_timeout:=10.0"], domain_id=new_domain_id())
+                     "-p", "path_intake_start_timeout:=10.0", "-p",
+                     "path_intake_restart_delay:=5.0"], domain_id=new_domain_id())
     node = pub = executor = None
     try:
         t0 = time.monotonic()
@@ -623,7 +625,7 @@ def test_a_controller_whose_first_child_hangs_logs_it_once_and_takes_the_path_th
         said = [line for line in err.splitlines() if "not up within 10 s" in line]
         assert len(said) == 1, err
         assert "[ERROR]" in said[0] and re.search(
-            r"path intake process not up within 10 s; restart 1 in (1\.0|0\.\d) s: no new path "
+            r"path intake process not up within 10 s; restart 1 in [0-5]\.\d s: no new path "
             r"can arrive until then; no path yet$", said[0]), said[0]
         assert "path intake process up again (restart 1): new paths are taken again" in err
     finally:

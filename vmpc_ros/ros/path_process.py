@@ -163,8 +163,8 @@ class PathIntakeProcess:
 
     @property
     def pid(self) -> int | None:
-        """The child's process id from its spawn until it is reaped, starting or up (None
-        before the first spawn, during a backoff and after `stop`)."""
+        """The child's process id from just after its spawn until it is reaped, starting or
+        up (None before the first spawn, during a backoff and after `stop`)."""
         with self._lock:
             proc = self._process
         return None if proc is None else proc.pid

@@ -245,7 +245,10 @@ def _start_foreign(channel: str, rate: float, bus: _Bus, priority: int = 0):
             ["cangen", channel, "-g", f"{1e3 * burst / rate:g}", "-c", str(burst),
              "-I", f"{FOREIGN_ID:X}", "-L", "8", "-D", "i"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        _with_priority(generator.pid, priority)
+        try:
+            _with_priority(generator.pid, priority)
+        except OSError:       # it ended at once (its exit shows as no foreign frames)
+            pass
     elif rate > 0:
         thread = threading.Thread(target=bus.foreign, args=(rate, stop), daemon=True)
         thread.start()
@@ -282,11 +285,13 @@ def match(sent: list[tuple[float, int]], frames: list[tuple[float, int, float, b
     return window, latencies, frames[bisect.bisect_left(times, t0):bisect.bisect_right(times, t1)]
 
 
-def _start_busy(n: int) -> list[subprocess.Popen]:
+def _start_busy(n: int, procs: list[subprocess.Popen]) -> None:
     """`n` CPU-bound processes (BUSY_LOOP; the normal policy: this process's SCHED_FIFO, if
-    any, is reset on fork)."""
-    return [subprocess.Popen(BUSY_LOOP, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL) for _ in range(n)]
+    any, is reset on fork), appended to `procs` as each starts (a failed start leaves the
+    ones started there for `_stop_busy`)."""
+    for _ in range(n):
+        procs.append(subprocess.Popen(BUSY_LOOP, stdin=subprocess.DEVNULL,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
 
 def _stop_busy(procs: list[subprocess.Popen]) -> None:
@@ -304,15 +309,17 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
     if commands.next_raw + (seconds + 1.0) / commands.period > MAX_RAW:
         raise RuntimeError(f"phase {name}: the commands' speeds would pass the DBC's 40 m/s")
     foreign = _start_foreign(channel, rate, bus, bench_priority)
-    n_before = bus.foreign_seen
-    cpu0, own0 = cpu_seconds(bridge.pid), cpu_seconds(os.getpid())
-    busy0 = sum(cpu_seconds(p.pid) for p in busy)
-    t0, t1 = commands.publish_for(seconds)
-    cpu = cpu_seconds(bridge.pid) - cpu0
-    bench_cpu = cpu_seconds(os.getpid()) - own0
-    busy_cpu = sum(cpu_seconds(p.pid) for p in busy) - busy0
-    bridge_priority, n_fifo, n_threads = fifo_threads(bridge.pid)
-    _stop_foreign(*foreign)
+    try:   # the foreign traffic's generator ended whatever happens (the bridge gone, Ctrl-C)
+        n_before = bus.foreign_seen
+        cpu0, own0 = cpu_seconds(bridge.pid), cpu_seconds(os.getpid())
+        busy0 = sum(cpu_seconds(p.pid) for p in busy)
+        t0, t1 = commands.publish_for(seconds)
+        cpu = cpu_seconds(bridge.pid) - cpu0
+        bench_cpu = cpu_seconds(os.getpid()) - own0
+        busy_cpu = sum(cpu_seconds(p.pid) for p in busy) - busy0
+        bridge_priority, n_fifo, n_threads = fifo_threads(bridge.pid)
+    finally:
+        _stop_foreign(*foreign)
     time.sleep(0.1)
     foreign_frames = bus.foreign_seen - n_before
     window, latencies, in_phase = match(commands.sent, bus.frames, t0, t1)
@@ -325,7 +332,7 @@ def _phase(name: str, rate: float, channel: str, seconds: float, bus: _Bus,
                  _p99(latencies) if latencies else nan, max(latencies, default=nan),
                  foreign_frames, cpu, frame_rate, max(gaps, default=nan), len(busy), busy_cpu,
                  thread_priority, bridge_priority, n_fifo, n_threads, bench_priority, bench_cpu,
-                 sum(stop for *_, stop in in_phase), commands.period * RATE)
+                 sum(stop for *_, stop in in_phase), round(commands.period * RATE, 9))
 
 
 def _start_bridge(channel: str, thread_priority: int, scale: float, log):
@@ -417,7 +424,7 @@ def run_bench(channel: str, seconds: float, foreign_rate: float, log_dir: Path,
         phases = [_phase(name, rate, *args, [], thread_priority, own.priority)
                   for name, rate in (("quiet", 0.0), ("foreign", foreign_rate))]
         if busy:
-            loops = _start_busy(busy)
+            _start_busy(busy, loops)
             phases += [_phase(name, rate, *args, loops, thread_priority, own.priority)
                        for name, rate in (("quiet_busy", 0.0), ("foreign_busy", foreign_rate))]
         return phases, own.refusal

@@ -50,7 +50,7 @@ ODOM_PERIOD = 0.02  # s: 50 Hz
 ANSWER_WAIT = 30.0  # s: the big phase's longest extension
 RESTART_WAIT = 120.0  # s: a restart phase's longest duration
 # the big pair's publisher process (`publish_pair`); a SIGINT during its imports ends it quietly
-PUBLISHER_BOOT = ("import sys\ntry:\n    from vmpc_ros.tools.path_bench import publish_pair\n"
+PUBLISHER_BOOT = ("try:\n    import sys\n    from vmpc_ros.tools.path_bench import publish_pair\n"
                   "    publish_pair(int(sys.argv[1]))\nexcept KeyboardInterrupt:\n    pass\n")
 
 
