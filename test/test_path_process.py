@@ -264,6 +264,70 @@ def test_a_child_that_hangs_at_its_start_is_killed_at_the_start_timeout_and_repl
     assert intake.pid is None and not Path(f"/proc/{new}").exists()
 
 
+def test_a_stop_while_the_first_child_hangs_at_its_start_kills_it_and_starts_none(
+        tmp_path, monkeypatch):
+    """stop() while the first child hangs before it reads anything (hanging_boot; the start
+    timeout, 300 s, far away): the child cannot read "stop", so it is killed after
+    STOP_TIMEOUT (5 s) and reaped (no process with its pid afterwards); the supervising thread
+    ends (no restart, no failure reported, never up). stop() returns after about STOP_TIMEOUT:
+    no earlier (the clean end's wait), and within STOP_TIMEOUT + 20 s (the kill's own wait is
+    up to STOP_TIMEOUT more; the rest a busy host's slack)."""
+    marker = tmp_path / "hung"
+    monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
+    intake = PathIntakeProcess(lambda *a: None, lambda: None, "/path", "/path_profile",
+                               "test_path_intake", "/", new_domain_id(), restart_delay=0.1,
+                               restart_max_delay=0.1)
+    assert intake.start_timeout == path_process.CHILD_START_TIMEOUT == 300.0
+    intake.start()
+    try:
+        assert wait_for(lambda: intake.pid is not None, 30.0)
+        hung = intake.pid
+        assert wait_for(marker.exists, 30.0)          # the child sleeps in its start
+    except BaseException:
+        intake.stop()
+        raise
+    began = time.monotonic()
+    intake.stop()
+    took = time.monotonic() - began
+    assert path_process.STOP_TIMEOUT <= took < path_process.STOP_TIMEOUT + 20.0, took
+    assert not Path(f"/proc/{hung}").exists()         # killed and reaped
+    assert not intake._thread.is_alive()
+    assert intake.pid is None and intake.restarts == 0 and intake.failure is None
+    assert not intake.wait_started(0.0)               # never up
+
+
+def test_a_child_the_kill_does_not_end_is_named_and_the_next_one_started(tmp_path,
+                                                                          monkeypatch):
+    """A child that outlives its kill (as one in an uninterruptible sleep would: `_kill`
+    patched to do nothing, the child hung at its start, start timeout 1 s): its end names
+    its pid and that it was not reaped STOP_TIMEOUT s after SIGKILL, with why it was killed;
+    the next child is started beside it (SIGKILL ends the first one when it wakes) and comes
+    up. The test kills the first child itself."""
+    marker = tmp_path / "hung"
+    monkeypatch.setattr(path_process, "CHILD_BOOT", hanging_boot(marker))
+    monkeypatch.setattr(path_process, "_kill", lambda proc: None)
+    intake = PathIntakeProcess(lambda *a: None, lambda: None, "/path", "/path_profile",
+                               "test_path_intake", "/", new_domain_id(), start_timeout=1.0,
+                               restart_delay=5.0, restart_max_delay=5.0)
+    intake.start()
+    hung = None
+    try:
+        assert wait_for(lambda: intake.pid is not None, 30.0)
+        hung = intake.pid
+        assert not intake.wait_started(60.0)
+        assert re.fullmatch(rf"path intake process {hung} not reaped 5 s after SIGKILL "
+                            r"\(path intake process not up within 1 s\); restart 1 in "
+                            r"[0-5]\.\d s", intake.failure), intake.failure
+        assert Path(f"/proc/{hung}").exists()          # still there, as the reason says
+        assert intake.wait_up(60.0, restarts=1), intake.failure
+        assert intake.pid not in (None, hung)
+    finally:
+        if hung is not None:
+            os.kill(hung, signal.SIGKILL)
+        monkeypatch.undo()                             # the real _kill for stop()
+        intake.stop()
+
+
 def test_the_start_timeout_must_be_positive():
     with pytest.raises(ValueError, match=r"start timeout 0.0 s: need > 0"):
         PathIntakeProcess(lambda *a: None, lambda: None, "/p", "/q", "n", start_timeout=0.0)

@@ -21,7 +21,10 @@ step, loop_cpu, each with median_s, p99_s, max_s, samples). The figures are of t
 received: the controller numbers its ticks, and the bench prints how many ticks the controller
 made between the first and the last report seen and how many of their reports did not arrive
 (the bench's own process runs at the normal priority: on a busy host it falls behind and the
-diagnostics' queue of 10 drops the oldest; a graph that stalls shows as few ticks made).
+diagnostics' queue of 10 drops the oldest; a graph that stalls shows as few ticks made). The
+JSON has those counts too: controller_ticks, reports_received, reports_lost,
+ticks_by_trigger (the reports by the tick's trigger), reused_odometry (ticks on an odometry
+already answered) and thread_priority (the controller's, in force; null if not reported).
 
 `--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same params
 files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
@@ -204,8 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{PROG}: the controller ticked {span} times from the first report seen to the "
           f"last; reports not received: {span - len(numbers)}")
     if args.json is not None:
+        counts = {"controller_ticks": span, "reports_received": len(numbers),
+                  "reports_lost": span - len(numbers), "ticks_by_trigger": dict(triggers),
+                  "reused_odometry": reused[0],
+                  "thread_priority": int(priority[0]) if priority[0].isdigit() else None}
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        args.json.write_text(json.dumps({**result, **counts}, indent=2) + "\n")
     if args.profile is not None:
         if not args.profile.is_file():
             raise SystemExit(f"{PROG}: error: the controller wrote no profile to {args.profile}")
