@@ -526,6 +526,37 @@ def test_speed_scheduled_controller_uses_the_band_of_the_speed(sedan, controller
     assert a.steer == pytest.approx(b.steer, abs=1e-9)
 
 
+def test_each_bands_qp_is_bounded_at_the_speed_of_its_own_build(sedan, controller_file):
+    """Bands up to 5 m/s and above: the upper band built at 10 m/s (the sedan's angle bound
+    there 0.2436 rad, VehicleParams.steer_bounds_at: (L / v^2 + K_us) a_lat,max), the lower one
+    at 4.5 m/s, the upper one again at 5.3 m/s, where the bounds are the static caps (0.5236 rad,
+    0.6 rad/s) as at 4.5 m/s: the upper band's QP takes them too, not its 10 m/s ones (the bounds
+    of the build before, the lower band's, are the same, which must not hide that). Reference:
+    steer_bounds_at at each speed, and the increments the rate bound times each move's step.
+    With 1.5 m of lateral error the plan then steers beyond 0.2436 rad."""
+    from vmpc_ros.core.params import SpeedBand
+    # the vehicle file's bounds (9 m/s^2, 50 m/s^3), without its steering actuator
+    sedan = dataclasses.replace(sedan, max_lateral_accel=9.0, max_lateral_jerk=50.0)
+    base = load_controller(controller_file, "vmpc")
+    short = load_controller(controller_file, "mpc").schedule
+    ctl = PathTrackingController(sedan, dataclasses.replace(base, speed_bands=(
+        SpeedBand(5.0, short, 12), SpeedBand(base.max_speed, base.schedule, 16))))
+    assert sedan.steer_bounds_at(10.0)[0] == pytest.approx(0.24358, abs=1e-5)
+    steer = 0.0
+    for speed, band in ((10.0, 1), (4.5, 0), (5.3, 1)):
+        n = len(ctl.preview_arc_lengths(0.0, speed))
+        r = ctl.step(ZERO, speed, np.zeros(n), steer)
+        angle, rate = sedan.steer_bounds_at(speed)
+        assert r.used_solution and ctl._band == band
+        assert ctl.qp.limits.steer_angle == angle
+        np.testing.assert_allclose(ctl.qp.limits.increment, rate * ctl._move_dts, rtol=1e-12)
+        steer = r.steer
+    assert angle == sedan.max_steer_angle and rate == sedan.max_steer_rate
+    n = len(ctl.preview_arc_lengths(0.0, 5.3))
+    r = ctl.step(np.array([-1.5, 0.0, 0.0, 0.0]), 5.3, np.full(n, 0.05), 0.2)
+    assert r.used_solution and r.predicted_steer.max() > 0.3
+
+
 def test_a_band_with_its_own_weights_solves_as_a_controller_with_those_weights(
         sedan, controller_file):
     # Reference: the same band's schedule alone, with the band's weights as the global ones

@@ -100,7 +100,7 @@ MAX_DEFERRED_SPEED_CHANGE = 0.1
 # the attributes that belong to one horizon (one speed band)
 _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
                   "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref",
-                  "_model", "_propagator")
+                  "_model", "_propagator", "_qp_speed_bounds")
 
 
 @dataclass(frozen=True)
@@ -192,6 +192,7 @@ class PathTrackingController:
         # move i changes u between points i-1 and i: its step length is dt_{i-1}; move 0 follows
         # the last applied command by one control period
         self._move_dts = np.concatenate(([p.control_period], dts[: nc - 1]))
+        self._qp_speed_bounds = (self._speed_steer_limit, self._speed_steer_rate)  # the QP's
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
                              QpSettings(p.solver_eps_abs, p.solver_eps_rel, p.solver_max_iter,
                                         p.solver_polish, p.solver_check_termination,
@@ -268,6 +269,7 @@ class PathTrackingController:
             self._load_horizon(i)
             self.qp.set_weights(self._weights())
             self.qp.set_limits(self._limits())
+            self._qp_speed_bounds = (self._speed_steer_limit, self._speed_steer_rate)
             self._prediction = None  # P and A carry the weights and bounds: refresh next tick
             self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(current)
@@ -531,10 +533,11 @@ class PathTrackingController:
             self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
         self._model = model
         self._propagator = ZohPropagator(model)
-        bounds = (self._speed_steer_limit, self._speed_steer_rate)
         self._set_speed_bounds(v_model)
-        if (self._speed_steer_limit, self._speed_steer_rate) != bounds:
+        bounds = (self._speed_steer_limit, self._speed_steer_rate)
+        if bounds != self._qp_speed_bounds:  # this horizon's QP was last set at another speed
             self.qp.set_limits(self._limits())
+            self._qp_speed_bounds = bounds
         self.qp.set_prediction(pm.theta)
         self._free_response = np.hstack((pm.psi, pm.gamma))
         self._prediction, self._prediction_speed = pm, v_model
