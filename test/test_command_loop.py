@@ -206,6 +206,39 @@ def test_parameters_and_corrupt_odometry():
     assert s.yaw == pytest.approx(0.5, abs=1e-15) and s.stamp_ns == 7
 
 
+def test_odometry_beyond_the_maps_bound_is_refused_by_name_without_overflow():
+    """An odometry position beyond +-MAX_ABS_COORDINATE (1e8 m, where no path can be: the path
+    checks' bound; e.g. a unit error or a corrupt fix, finite so odom_sample takes it) is refused
+    like no odometry, by name, before the projection squares it (1e200 m overflowed there: a
+    numpy RuntimeWarning, now an error here); a take-over waits for usable odometry, which is
+    then tracked as always. A position at the bound is usable (the path checks' <=)."""
+    import warnings
+
+    from vmpc_ros.core.path import MAX_ABS_COORDINATE
+    loop = make_loop()
+    path = straight()
+    give_path(loop, path)
+    o = odom_at(path, 10.0, T0, offset=0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for x, y in ((1e200, o.y), (o.x, -1.5e8), (math.nextafter(MAX_ABS_COORDINATE, math.inf),
+                                                   0.0)):
+            far = dataclasses.replace(o, x=x, y=y)
+            r = loop.tick(T0, far)
+            assert (r.speed, r.steer, r.step, r.error) == (0.0, 0.0, None, None)
+            assert not r.speed_command_set
+            assert r.stop_reason == (f"odometry not usable: position x={x:.6g} m, y={y:.6g} m "
+                                     "beyond +-1e+08 m (a path's coordinates are within it)")
+    r = loop.tick(T0 + 20 * MS, dataclasses.replace(o, stamp_ns=T0 + 20 * MS))
+    assert r.stop_reason == "" and r.step is not None and r.steer < 0.0
+    assert r.error.s == pytest.approx(10.0, abs=1e-9) and r.speed_command_set
+    # on the straight path's line, 1e8 m out: past its end (a stop by the path, not the bound)
+    other = make_loop()
+    give_path(other, path)
+    at_bound = other.tick(T0, dataclasses.replace(o, x=MAX_ABS_COORDINATE, y=0.0))
+    assert at_bound.stop_reason == "end of path"
+
+
 def test_odometry_beyond_the_standard_deviation_limits_is_refused_like_no_odometry():
     """max_odom_position_std / max_odom_velocity_std (defaults 0.1 m, 0.2 m/s): odometry whose
     covariance says it is not usable (localization_bridge's encoding with odom_trigger imu: 1e6

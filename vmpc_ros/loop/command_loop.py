@@ -14,7 +14,8 @@ One tick (in this order):
 1. Watchdogs (a safe stop = speed ramped to 0 at the deceleration limit, steering held):
    no path, no odometry, odometry older than `odom_timeout` by its stamp, stamped more than
    `odom_timeout` in the future, received longer ago than max(odom_timeout, 5 periods) by the
-   wall clock, odometry whose position or v_x standard deviation (from its covariance) is
+   wall clock, odometry whose position lies beyond +-`core.path.MAX_ABS_COORDINATE` (no path
+   is there) or whose position or v_x standard deviation (from its covariance) is
    above `max_odom_position_std` / `max_odom_velocity_std` (e.g. a localization that has not
    converged or is lost), an odometry speed faster than the controller's max_speed
    (implausible) or below MIN_ODOM_SPEED (rolling backwards), or a latched stop.
@@ -71,7 +72,13 @@ from vmpc_ros.core.params import (
     load_vehicle,
     node_qp_solver_spec,
 )
-from vmpc_ros.core.path import PathError, PathErrorState, ReferencePath, tracking_error
+from vmpc_ros.core.path import (
+    MAX_ABS_COORDINATE,
+    PathError,
+    PathErrorState,
+    ReferencePath,
+    tracking_error,
+)
 from vmpc_ros.loop.prepared_path import PathRefused, PreparedPath
 
 MAX_PATH_CURVATURE = 1.0  # 1/m: a path bending tighter than a 1 m radius is refused
@@ -189,7 +196,11 @@ def odom_key(odom: OdomSample) -> str:
 
 
 def odom_refusal(odom: OdomSample, settings: "LoopSettings") -> str:
-    """Why the loop refuses this odometry by its standard deviations ("" if it does not)."""
+    """Why the loop refuses this odometry by its position (beyond the map's +-MAX_ABS_COORDINATE,
+    where no path can be) or its standard deviations ("" if it does not)."""
+    if not (abs(odom.x) <= MAX_ABS_COORDINATE and abs(odom.y) <= MAX_ABS_COORDINATE):
+        return (f"odometry not usable: position x={odom.x:.6g} m, y={odom.y:.6g} m beyond "
+                f"+-{MAX_ABS_COORDINATE:g} m (a path's coordinates are within it)")
     if not odom.position_std <= settings.max_odom_position_std:
         return (f"odometry not usable: position std {odom.position_std:.3g} m "
                 f"(max_odom_position_std {settings.max_odom_position_std:g} m)")
