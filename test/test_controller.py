@@ -557,6 +557,31 @@ def test_each_bands_qp_is_bounded_at_the_speed_of_its_own_build(sedan, controlle
     assert r.used_solution and r.predicted_steer.max() > 0.3
 
 
+def test_a_band_taken_up_again_without_a_build_clamps_at_its_own_bounds(sedan,
+                                                                         controller_file):
+    """Bands up to 8 m/s and above, the sedan with the vehicle file's bounds: 7.7 m/s (lower
+    band, built: angle bound 0.4104 rad), 8.3 m/s (upper band, built: 0.3533 rad), 7.7 m/s again
+    (the lower band's matrices reused, no build). 1.5 m of lateral error from 0.39 rad asks for
+    more: the command is 0.39 + the rate limit's 0.6 rad/s x 0.02 s = 0.402 rad, within the
+    lower band's 0.4104 rad (closed form; the clamp at the upper band's bound gave 0.378, the
+    bound relaxed to what the rate limit reaches from 0.39 rad)."""
+    from vmpc_ros.core.params import SpeedBand
+    sedan = dataclasses.replace(sedan, max_lateral_accel=9.0, max_lateral_jerk=50.0)
+    base = load_controller(controller_file, "vmpc")
+    short = load_controller(controller_file, "mpc").schedule
+    ctl = PathTrackingController(sedan, dataclasses.replace(base, speed_bands=(
+        SpeedBand(8.0, short, 12), SpeedBand(base.max_speed, base.schedule, 16))))
+    x0 = np.array([-1.5, 0.0, 0.0, 0.0])
+    for speed in (7.7, 8.3, 7.7):
+        n = len(ctl.preview_arc_lengths(0.0, speed))
+        rebuilds = ctl.rebuilds
+        r = ctl.step(x0, speed, np.full(n, 0.1), 0.39)
+        assert r.used_solution
+    assert ctl.rebuilds == rebuilds and ctl._band == 0            # no build: reused
+    assert sedan.steer_bounds_at(7.7)[0] == pytest.approx(0.41043, abs=1e-5)
+    assert r.steer == pytest.approx(0.39 + 0.6 * 0.02, abs=1e-6)  # OSQP: eps 1e-5 of 0.012
+
+
 def test_a_band_with_its_own_weights_solves_as_a_controller_with_those_weights(
         sedan, controller_file):
     # Reference: the same band's schedule alone, with the band's weights as the global ones

@@ -49,7 +49,8 @@ def test_the_graph_bench_writes_its_figures_and_the_controllers_tick_counts(tmp_
     by_trigger = result["ticks_by_trigger"]
     assert set(by_trigger) <= {"odom", "watchdog"} and sum(by_trigger.values()) == received
     assert by_trigger.get("odom", 0) > received / 2, by_trigger
-    # a tick without an odometry answered has no odom_to_command
-    assert result["odom_to_command"]["samples"] == received - result["reused_odometry"]
+    # a tick without a step, or on an odometry answered already, has no odom_to_command
+    without = result["ticks_without_latency"]
+    assert result["odom_to_command"]["samples"] == received - without
     assert result["thread_priority"] == 0
     assert f"the controller ticked {result['controller_ticks']} times" in proc.stdout

@@ -300,7 +300,7 @@ def test_a_child_the_kill_does_not_end_is_named_and_the_next_one_started(tmp_pat
                                                                           monkeypatch):
     """A child that outlives its kill (as one in an uninterruptible sleep would: `_kill`
     patched to do nothing, the child hung at its start, start timeout 1 s): its end names
-    its pid and that it was not reaped STOP_TIMEOUT s after SIGKILL, with why it was killed;
+    its pid and that it was not reaped after SIGKILL, with why it was killed;
     the next child is started beside it (SIGKILL ends the first one when it wakes) and comes
     up. The test kills the first child itself."""
     marker = tmp_path / "hung"
@@ -315,7 +315,9 @@ def test_a_child_the_kill_does_not_end_is_named_and_the_next_one_started(tmp_pat
         assert wait_for(lambda: intake.pid is not None, 30.0)
         hung = intake.pid
         assert not intake.wait_started(60.0)
-        assert re.fullmatch(rf"path intake process {hung} not reaped 5 s after SIGKILL "
+        intake.start_timeout = 60.0  # for the next child (its start takes 1-3 s on a busy
+        # host), read at its spawn after the 5 s backoff
+        assert re.fullmatch(rf"path intake process {hung} not reaped after SIGKILL "
                             r"\(path intake process not up within 1 s\); restart 1 in "
                             r"[0-5]\.\d s", intake.failure), intake.failure
         assert Path(f"/proc/{hung}").exists()          # still there, as the reason says

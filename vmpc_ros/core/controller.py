@@ -223,6 +223,10 @@ class PathTrackingController:
         self.relinearize()  # the build left for the band being left
         self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(j)
+        # the command's clamp (_limit) at the bounds of this band's QP, whose matrices the next
+        # step may reuse without a build
+        self._speed_steer_limit, self._speed_steer_rate = self._qp_speed_bounds
+        self._max_tick_change = self._speed_steer_rate * self.params.control_period
 
     # -- configuration ----------------------------------------------------------------------
 

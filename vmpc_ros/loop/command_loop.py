@@ -38,8 +38,9 @@ One tick (in this order):
 5. Speed command: the profile speed at s, capped by the lateral acceleration bound on the
    previewed curvature, v <= sqrt(a_lat,max / max|kappa|), and moved towards that target by at
    most max_accel T up or max_decel T down per tick (T = the control period). The first tick
-   that has a usable odometry (within the standard-deviation limits, a plausible speed) takes
-   over a moving vehicle at its speed (until then the command is a stand-still). Every speed
+   that has a usable odometry (a position within the map's bound, within the
+   standard-deviation limits, a plausible speed) takes over a moving vehicle at its speed
+   (until then the command is a stand-still). Every speed
    command lies in [0, min(max_speed, the path's highest profile speed)]: a take-over or a
    command above that is cut to it at once.
 

@@ -285,8 +285,8 @@ class PathIntakeProcess:
     def _run_child(self) -> str:
         """One child from its start to its end: why it ended. The child is reaped (killed
         after STOP_TIMEOUT s) whatever ends the reading, an exception included; `pid` is
-        None from then on. A child that SIGKILL has not ended STOP_TIMEOUT s later is left
-        to end when it wakes (the reason names it)."""
+        None from then on. A child that SIGKILL has not ended STOP_TIMEOUT s later (waited at
+        most twice) is left to end when it wakes (the reason names it)."""
         ours, theirs = socket.socketpair()
         fd = theirs.fileno()
         # this package where the controller found it (first), whatever its sys.path
@@ -331,8 +331,8 @@ class PathIntakeProcess:
         if proc.returncode is None:
             # SIGKILL is pending (e.g. in an uninterruptible sleep): it ends when it wakes, and
             # subprocess reaps it at a later spawn; the next child is started meanwhile
-            return (f"path intake process {proc.pid} not reaped {STOP_TIMEOUT:g} s after "
-                    f"SIGKILL ({reason or 'it ended its pipe'})")
+            return (f"path intake process {proc.pid} not reaped after SIGKILL "
+                    f"({reason or 'it ended its pipe'})")
         return reason or f"path intake process ended (exit code {proc.returncode})"
 
     def _read(self, conn: Connection, proc: subprocess.Popen, deadline: float) -> str:

@@ -10,8 +10,9 @@ every tick, and reports for `--seconds` of driving:
   loop_cpu: the part of tick_cpu spent in CommandLoop.tick (the rest is stamping and
         publishing the command);
   odom_to_command: receipt of an odometry -> the first command computed from it published
-        (with `--trigger timer` this includes waiting for the next tick; a watchdog tick that
-        reuses an odometry already answered has none: its count is printed);
+        (with `--trigger timer` this includes waiting for the next tick; a tick without a
+        step, e.g. a stop, or one on an odometry already answered has none: their count is
+        printed);
   step: the controller core's build + solve time of the same ticks (the part of the tick that
         is PathTrackingController.step's QP; it grows on ticks that re-linearize before the
         solve: with the default `relinearize: after_command` only the first tick, a speed band
@@ -23,8 +24,9 @@ made between the first and the last report seen and how many of their reports di
 (the bench's own process runs at the normal priority: on a busy host it falls behind and the
 diagnostics' queue of 10 drops the oldest; a graph that stalls shows as few ticks made). The
 JSON has those counts too: controller_ticks, reports_received, reports_lost,
-ticks_by_trigger (the reports by the tick's trigger), reused_odometry (ticks on an odometry
-already answered) and thread_priority (the controller's, in force; null if not reported).
+ticks_by_trigger (the reports by the tick's trigger), ticks_without_latency (reports
+without an odom_to_command: no step ran, e.g. a stop, or the odometry was answered already)
+and thread_priority (the controller's, in force; null if not reported).
 
 `--in-process` starts no graph: it times `CommandLoop.tick` alone, configured by the same params
 files (vmpc_controller.yaml: schedule, tuning, settings; the plant, sensors and filter of
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     ticks, cpu, latencies, steps, loop_cpu = [], [], [], [], []
     numbers: list[int] = []  # the controller's own tick numbers of the reports seen
     triggers: dict[str, int] = {}
-    reused = [0]  # ticks on an odometry already answered (no odom_to_command)
+    no_latency = [0]  # reports without an odom_to_command (no step ran, or odometry answered)
     priority = ["?"]  # the controller's thread_priority in force (its diagnostics)
 
     def on_diag(m):
@@ -151,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                     if v.get("odom_to_command_s", "nan") != "nan":
                         latencies.append(float(v["odom_to_command_s"]))
                     else:
-                        reused[0] += 1
+                        no_latency[0] += 1
 
     env = None
     if args.profile is not None:
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         steps.clear()
         triggers.clear()
         numbers.clear()
-        reused[0] = 0
+        no_latency[0] = 0
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -201,15 +203,15 @@ def main(argv: list[str] | None = None) -> int:
     report(result)
     print(f"{PROG}: ticks by trigger: "
           + ", ".join(f"{k} {n}" for k, n in sorted(triggers.items()))
-          + f"; on an odometry already answered: {reused[0]}; the controller's "
-          f"thread_priority in force: {priority[0]}")
+          + f"; without odom_to_command (no step, or odometry answered): {no_latency[0]}; "
+          f"the controller's thread_priority in force: {priority[0]}")
     span = max(numbers) - min(numbers) + 1
     print(f"{PROG}: the controller ticked {span} times from the first report seen to the "
           f"last; reports not received: {span - len(numbers)}")
     if args.json is not None:
         counts = {"controller_ticks": span, "reports_received": len(numbers),
                   "reports_lost": span - len(numbers), "ticks_by_trigger": dict(triggers),
-                  "reused_odometry": reused[0],
+                  "ticks_without_latency": no_latency[0],
                   "thread_priority": int(priority[0]) if priority[0].isdigit() else None}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({**result, **counts}, indent=2) + "\n")
