@@ -138,14 +138,15 @@ def kill_child(intake, delivered) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("intake_args", [dict(restart_delay=0.5, restart_max_delay=1.5,
-                                              stable_run=4.0)])
+                                              stable_run=10.0)])
 def test_a_killed_child_is_restarted_with_a_backoff_and_the_same_path_changes_nothing(
         published):
     """The child killed (SIGKILL: exit code -9, subprocess's convention): the intake says why
     and when it restarts, a new child (another pid) comes up and is told of, the latched pair
     comes again with its stamp and CommandLoop.install_path refuses it (False: the loop's state
     stays), a new pair is taken. Waits: 0.5 s, doubled after each end (1.0), capped at 1.5;
-    back to 0.5 after a child that was up 4 s (stable_run)."""
+    back to 0.5 after a child that was up 10 s (stable_run; the first restarted child, up while
+    two pairs come through it, must stay below it: 4 s was passed once at load 4-5)."""
     loop, intake, delivered, pub_path, pub_prof = published
     path, prof = _serialized_pair(300)
     pub_path.publish(_stamped(path, 5))
@@ -185,9 +186,9 @@ def test_a_killed_child_is_restarted_with_a_backoff_and_the_same_path_changes_no
         assert intake.wait_up(60.0, restarts=n), intake.failure
         assert intake.pid != pid
         assert intake.restarted().startswith(f"path intake process restarted ({n} restarts)")
-    # a child up for stable_run (4 s): the next wait is the first one again
+    # a child up for stable_run (10 s): the next wait is the first one again
     up = time.monotonic()
-    assert wait_for(lambda: time.monotonic() - up > 4.2, 10.0)
+    assert wait_for(lambda: time.monotonic() - up > 10.2, 15.0)
     kill_child(intake, delivered)
     assert intake.delay == 0.5
     assert intake.wait_up(60.0, restarts=4), intake.failure
