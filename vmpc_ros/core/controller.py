@@ -24,8 +24,9 @@ over the age of a measurement (and an extra known `actuation_delay`, added to D)
 
 Speed-dependent steering bounds (vehicle `max_lateral_accel`, `max_lateral_jerk`;
 `VehicleParams.steer_bounds_at`): the QP's angle and increment bounds and the final clamp use
-them at the model speed; when the speed rises and the previous command lies beyond the new
-angle bound, the bound is relaxed to what the rate limit can reach (the rate limit stays hard).
+them at the model speed (each speed band's at the speed of its own last build); when the speed
+rises and the previous command lies beyond the new angle bound, the bound is relaxed to what
+the rate limit can reach (the rate limit stays hard).
 
 Speed-scheduled horizons (`ControllerParams.bands`, the paper's Remark 1): one schedule, N_c and
 QP per speed band; a band's own cost weights (Q, R, rho of eq. 23, `SpeedBand.weights`) replace
@@ -100,7 +101,9 @@ MAX_DEFERRED_SPEED_CHANGE = 0.1
 # the attributes that belong to one horizon (one speed band)
 _HORIZON_ATTRS = ("schedule", "predictor", "_distinct", "_preview_times", "_move_dts", "qp",
                   "_prediction", "_prediction_speed", "_free_in", "_free_response", "_y_ref",
-                  "_model", "_propagator", "_qp_speed_bounds")
+                  "_model", "_propagator",
+                  # the speed's steering bounds of the band's QP (its last build's) and clamp
+                  "_speed_steer_limit", "_speed_steer_rate", "_max_tick_change")
 
 
 @dataclass(frozen=True)
@@ -192,7 +195,6 @@ class PathTrackingController:
         # move i changes u between points i-1 and i: its step length is dt_{i-1}; move 0 follows
         # the last applied command by one control period
         self._move_dts = np.concatenate(([p.control_period], dts[: nc - 1]))
-        self._qp_speed_bounds = (self._speed_steer_limit, self._speed_steer_rate)  # the QP's
         self.qp = TrackingQp(self._theta_pattern(), self._weights(), self._limits(),
                              QpSettings(p.solver_eps_abs, p.solver_eps_rel, p.solver_max_iter,
                                         p.solver_polish, p.solver_check_termination,
@@ -223,10 +225,6 @@ class PathTrackingController:
         self.relinearize()  # the build left for the band being left
         self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(j)
-        # the command's clamp (_limit) at the bounds of this band's QP, whose matrices the next
-        # step may reuse without a build
-        self._speed_steer_limit, self._speed_steer_rate = self._qp_speed_bounds
-        self._max_tick_change = self._speed_steer_rate * self.params.control_period
 
     # -- configuration ----------------------------------------------------------------------
 
@@ -271,9 +269,9 @@ class PathTrackingController:
         current = self._band
         for i in range(len(self._horizons)):
             self._load_horizon(i)
+            self._set_speed_bounds(math.nan)  # the static ones until the band's next build
             self.qp.set_weights(self._weights())
             self.qp.set_limits(self._limits())
-            self._qp_speed_bounds = (self._speed_steer_limit, self._speed_steer_rate)
             self._prediction = None  # P and A carry the weights and bounds: refresh next tick
             self._horizons[i] = {a: getattr(self, a) for a in _HORIZON_ATTRS}
         self._load_horizon(current)
@@ -537,11 +535,10 @@ class PathTrackingController:
             self._heading_gain = self.dynamics.steady_state_heading_error(v_model)
         self._model = model
         self._propagator = ZohPropagator(model)
+        bounds = (self._speed_steer_limit, self._speed_steer_rate)  # this band's QP's
         self._set_speed_bounds(v_model)
-        bounds = (self._speed_steer_limit, self._speed_steer_rate)
-        if bounds != self._qp_speed_bounds:  # this horizon's QP was last set at another speed
+        if (self._speed_steer_limit, self._speed_steer_rate) != bounds:
             self.qp.set_limits(self._limits())
-            self._qp_speed_bounds = bounds
         self.qp.set_prediction(pm.theta)
         self._free_response = np.hstack((pm.psi, pm.gamma))
         self._prediction, self._prediction_speed = pm, v_model
