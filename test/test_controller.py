@@ -492,11 +492,12 @@ def test_predict_error_state_is_one_exact_zoh_step(sedan, controller_file):
         np.testing.assert_array_equal(ctl.predict_error_state(x0, **args), x0)
 
 
-def banded_params(controller_file):
+def banded_params(controller_file, edge=10.0):
+    """mpc's schedule (N_c 12) up to `edge` m/s, vmpc's (N_c 16) above."""
     from vmpc_ros.core.params import SpeedBand
     base = load_controller(controller_file, "vmpc")
     short = load_controller(controller_file, "mpc").schedule
-    return dataclasses.replace(base, speed_bands=(SpeedBand(10.0, short, 12),
+    return dataclasses.replace(base, speed_bands=(SpeedBand(edge, short, 12),
                                                   SpeedBand(base.max_speed, base.schedule, 16)))
 
 
@@ -534,13 +535,9 @@ def test_each_bands_qp_is_bounded_at_the_speed_of_its_own_build(sedan, controlle
     of the build before, the lower band's, are the same, which must not hide that). Reference:
     steer_bounds_at at each speed, and the increments the rate bound times each move's step.
     With 1.5 m of lateral error the plan then steers beyond 0.2436 rad."""
-    from vmpc_ros.core.params import SpeedBand
     # the vehicle file's bounds (9 m/s^2, 50 m/s^3), without its steering actuator
     sedan = dataclasses.replace(sedan, max_lateral_accel=9.0, max_lateral_jerk=50.0)
-    base = load_controller(controller_file, "vmpc")
-    short = load_controller(controller_file, "mpc").schedule
-    ctl = PathTrackingController(sedan, dataclasses.replace(base, speed_bands=(
-        SpeedBand(5.0, short, 12), SpeedBand(base.max_speed, base.schedule, 16))))
+    ctl = PathTrackingController(sedan, banded_params(controller_file, edge=5.0))
     assert sedan.steer_bounds_at(10.0)[0] == pytest.approx(0.24358, abs=1e-5)
     steer = 0.0
     for speed, band in ((10.0, 1), (4.5, 0), (5.3, 1)):
@@ -565,12 +562,8 @@ def test_a_band_taken_up_again_without_a_build_clamps_at_its_own_bounds(sedan,
     more: the command is 0.39 + the rate limit's 0.6 rad/s x 0.02 s = 0.402 rad, within the
     lower band's 0.4104 rad (closed form; the clamp at the upper band's bound gave 0.378, the
     bound relaxed to what the rate limit reaches from 0.39 rad)."""
-    from vmpc_ros.core.params import SpeedBand
     sedan = dataclasses.replace(sedan, max_lateral_accel=9.0, max_lateral_jerk=50.0)
-    base = load_controller(controller_file, "vmpc")
-    short = load_controller(controller_file, "mpc").schedule
-    ctl = PathTrackingController(sedan, dataclasses.replace(base, speed_bands=(
-        SpeedBand(8.0, short, 12), SpeedBand(base.max_speed, base.schedule, 16))))
+    ctl = PathTrackingController(sedan, banded_params(controller_file, edge=8.0))
     x0 = np.array([-1.5, 0.0, 0.0, 0.0])
     for speed in (7.7, 8.3, 7.7):
         n = len(ctl.preview_arc_lengths(0.0, speed))
